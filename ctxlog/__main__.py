@@ -1,0 +1,5 @@
+"""`python -m ctxlog` runs the CLI."""
+
+from ctxlog.cli.app import main
+
+main()

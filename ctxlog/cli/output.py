@@ -1,0 +1,69 @@
+"""Console output shared by commands: rich consoles, error reporting, exit codes, progress."""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from collections.abc import Callable, Iterable, Iterator
+from functools import wraps
+from typing import Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from ..errors import EXIT_INTERNAL, CtxlogError
+
+console = Console(width=None if sys.stdout.isatty() else 160)
+err_console = Console(stderr=True)
+STATE = {"debug": False, "quiet": False}
+F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
+
+
+def handle_errors(fn: F) -> F:
+    """Turn ctxlog errors into a one-line message and their documented exit code."""
+
+    @wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except CtxlogError as err:
+            if STATE["debug"]:
+                traceback.print_exc()
+            err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+            raise typer.Exit(err.exit_code) from None
+        except KeyboardInterrupt:
+            err_console.print("[yellow]interrupted[/]")
+            raise typer.Exit(130) from None
+        except Exception as err:  # a bug: say so, and how to see more
+            if STATE["debug"]:
+                traceback.print_exc()
+            err_console.print(f"[bold red]internal error:[/] {type(err).__name__}: {err} "
+                              "(run with --debug for the traceback)", highlight=False)
+            raise typer.Exit(EXIT_INTERNAL) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def progress(items: Iterable[T], total: int | None = None, description: str = "") -> Iterator[T]:
+    """A progress bar on stderr (hidden with --quiet or when stderr is not a terminal)."""
+    disable = STATE["quiet"] or not sys.stderr.isatty()
+    if disable:
+        yield from items
+        return
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), console=err_console, transient=True) as bar:
+        task = bar.add_task(description, total=total)
+        for it in items:
+            yield it
+            bar.advance(task)
+
+
+def fmt_ns(t_ns: int) -> str:
+    """UTC ISO time with ms, for tables."""
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(t_ns / 1e9, tz=dt.UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]

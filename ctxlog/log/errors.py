@@ -1,0 +1,48 @@
+"""Errors of the canonical log layer."""
+
+from __future__ import annotations
+
+from ..errors import EXIT_TRUNCATED, InputError, OutputError
+
+
+class LogReadError(InputError):
+    """A log cannot be read."""
+
+
+class NotMcapError(LogReadError):
+    """The file is not an MCAP file (bad magic)."""
+
+    def __init__(self, path: object, head: bytes) -> None:
+        super().__init__(
+            f"{path}: not an MCAP file (first bytes {head[:8]!r}, expected b'\\x89MCAP0\\r\\n')"
+        )
+
+
+class TruncatedLogError(LogReadError):
+    """The MCAP file has no footer/summary, as a crashed recorder leaves it."""
+
+    exit_code = EXIT_TRUNCATED
+
+    def __init__(self, path: object, detail: str = "") -> None:
+        extra = f" ({detail})" if detail else ""
+        super().__init__(
+            f"{path}: truncated MCAP file: no summary or footer{extra}. "
+            f"Salvage every complete chunk with: ctxlog recover {path} RECOVERED.mcap"
+        )
+
+
+class ChannelNotFoundError(LogReadError):
+    """A requested topic is not in the log."""
+
+    def __init__(self, path: object, topic: str, available: list[str]) -> None:
+        super().__init__(
+            f"{path}: no channel {topic!r}; channels in the log: {', '.join(sorted(available)) or 'none'}"
+        )
+
+
+class SchemaMismatchError(LogReadError):
+    """A channel does not carry the schema a reader expected."""
+
+
+class LogWriteError(OutputError):
+    """A log cannot be written."""

@@ -1,0 +1,430 @@
+"""LogReader: channel listing, numpy kinematics, lazy frames and time windows over an MCAP log.
+
+Kinematics are read chunk by chunk: the chunk's message index gives every message's offset and
+log time, so the messages of a channel are cut out of the decompressed chunk with one numpy
+gather and decoded by their fixed layout (see :class:`ctxlog.log.schemas.KinLayout`). Only
+messages that are not in that layout (written by another tool) are parsed one by one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO
+
+import numpy as np
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader, make_reader
+from mcap.records import ChunkIndex
+from mcap.summary import Summary
+
+from .errors import (
+    ChannelNotFoundError,
+    LogReadError,
+    NotMcapError,
+    SchemaMismatchError,
+    TruncatedLogError,
+)
+from .schemas import (
+    EVENT_SCHEMA,
+    IMAGE_SCHEMA,
+    KINEMATICS_SCHEMA,
+    LABEL_SCHEMA,
+    LOG_SCHEMA,
+    Kinematics,
+    KinematicsPB,
+    KinLayout,
+    LabelPB,
+    Labels,
+    ScalarPB,
+    decode_scalars,
+    kinematics_from_messages,
+)
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_CHUNK, _OP_MESSAGE_INDEX = 0x06, 0x07
+
+
+@dataclass
+class ChannelInfo:
+    """One channel of a log, with counts and times in ns."""
+
+    id: int
+    topic: str
+    schema: str
+    encoding: str
+    metadata: dict[str, str]
+    count: int
+    start_ns: int = 0
+    end_ns: int = 0
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+    @property
+    def rate_hz(self) -> float:
+        """Mean rate: (count - 1) / duration."""
+        return (self.count - 1) / self.duration_s if self.count > 1 and self.end_ns > self.start_ns else 0.0
+
+
+@dataclass
+class Frame:
+    """A compressed video frame; :meth:`image` decodes it on demand (BGR uint8)."""
+
+    t_ns: int
+    data: bytes = field(repr=False)
+    format: str = "jpeg"
+    frame_id: str = ""
+
+    def image(self, grayscale: bool = False) -> np.ndarray:
+        import cv2
+
+        flag = cv2.IMREAD_GRAYSCALE if grayscale else cv2.IMREAD_COLOR
+        img = cv2.imdecode(np.frombuffer(self.data, np.uint8), flag)
+        if img is None:
+            raise LogReadError(f"frame at t={self.t_ns} ns: cannot decode {self.format} data")
+        return img
+
+
+@dataclass
+class EventRecord:
+    """A ``foxglove.Event``: times in ns, end inclusive, metadata as a dict."""
+
+    start_ns: int
+    end_ns: int
+    metadata: dict[str, str]
+
+
+@dataclass
+class LogRecord:
+    t_ns: int
+    level: int
+    message: str
+    name: str
+
+
+def check_mcap(path: Path) -> None:
+    """Raise NotMcapError / TruncatedLogError for files that are not complete MCAP files."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if head != MCAP_MAGIC:
+                raise NotMcapError(path, head)
+            f.seek(max(0, size - 8))
+            tail = f.read(8)
+    except FileNotFoundError:
+        raise LogReadError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise LogReadError(f"{path}: is a directory, expected an .mcap file") from None
+    if size < 16 or tail != MCAP_MAGIC:
+        raise TruncatedLogError(path, "the closing magic bytes are missing")
+
+
+class LogReader:
+    """Reads a canonical (or any indexed) MCAP log. Times are int ns; windows are [start, stop)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._fh: BinaryIO | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def open(self) -> LogReader:
+        check_mcap(self.path)
+        self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        self._reader = make_reader(self._fh)
+        try:
+            summary = self._reader.get_summary()
+        except McapError as err:
+            self.close()
+            raise TruncatedLogError(self.path, f"summary unreadable: {err}") from err
+        if summary is None:
+            self.close()
+            raise TruncatedLogError(self.path, "the file has no summary section")
+        self.summary: Summary = summary
+        self._by_topic = {c.topic: c for c in summary.channels.values()}
+        self._times: dict[int, np.ndarray] = {}
+        self._chunk_cache: tuple[int, bytes] | None = None
+        return self
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> LogReader:
+        return self.open()
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def fh(self) -> BinaryIO:
+        if self._fh is None:
+            raise LogReadError(f"{self.path}: reader is not open (use `with LogReader(...)`)")
+        return self._fh
+
+    @property
+    def mcap(self) -> SeekingReader:
+        """The underlying ``mcap`` reader, for anything not covered here."""
+        return self._reader  # type: ignore[return-value]
+
+    # -- listing -----------------------------------------------------------------------------
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self._by_topic)
+
+    def has(self, topic: str) -> bool:
+        return topic in self._by_topic
+
+    def channel(self, topic: str) -> ChannelInfo:
+        ch = self._channel(topic)
+        t = self.message_times(topic)
+        schema = self.summary.schemas.get(ch.schema_id)
+        return ChannelInfo(ch.id, ch.topic, schema.name if schema else "", ch.message_encoding,
+                           dict(ch.metadata), len(t),
+                           int(t.min()) if len(t) else 0, int(t.max()) if len(t) else 0)
+
+    def channels(self) -> list[ChannelInfo]:
+        """Every channel with its message count, start and end (from the message indexes)."""
+        return [self.channel(t) for t in self.topics]
+
+    def topics_with_schema(self, schema: str, prefix: str = "") -> list[str]:
+        out = []
+        for topic, ch in sorted(self._by_topic.items()):
+            s = self.summary.schemas.get(ch.schema_id)
+            if s is not None and s.name == schema and topic.startswith(prefix):
+                out.append(topic)
+        return out
+
+    def kinematics_topics(self) -> list[str]:
+        return self.topics_with_schema(KINEMATICS_SCHEMA)
+
+    def camera_topics(self) -> list[str]:
+        return self.topics_with_schema(IMAGE_SCHEMA, "/camera/")
+
+    @property
+    def start_ns(self) -> int:
+        st = self.summary.statistics
+        return int(st.message_start_time) if st else 0
+
+    @property
+    def end_ns(self) -> int:
+        st = self.summary.statistics
+        return int(st.message_end_time) if st else 0
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name (a repeated name keeps the last record)."""
+        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+
+    def attachments(self) -> dict[str, bytes]:
+        return {a.name: a.data for a in self._reader.iter_attachments()}
+
+    # -- message indexes ---------------------------------------------------------------------
+
+    def _channel(self, topic: str) -> Any:
+        ch = self._by_topic.get(topic)
+        if ch is None:
+            raise ChannelNotFoundError(self.path, topic, list(self._by_topic))
+        return ch
+
+    def _chunks_for(self, cid: int) -> list[ChunkIndex]:
+        return [ci for ci in self.summary.chunk_indexes if cid in ci.message_index_offsets]
+
+    def _read_index(self, ci: ChunkIndex, cid: int) -> tuple[np.ndarray, np.ndarray]:
+        f = self.fh
+        f.seek(ci.message_index_offsets[cid])
+        op, length = struct.unpack("<BQ", f.read(9))
+        if op != _OP_MESSAGE_INDEX:
+            raise LogReadError(f"{self.path}: bad message index at offset {ci.message_index_offsets[cid]}")
+        body = f.read(length)
+        (n_bytes,) = struct.unpack_from("<I", body, 2)
+        pairs = np.frombuffer(body, "<u8", count=n_bytes // 8, offset=6).reshape(-1, 2)
+        return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+
+    def message_times(self, topic: str) -> np.ndarray:
+        """Log times (int64 ns) of every message on ``topic``, in file order, without decoding.
+
+        Falls back to iterating messages when the file has no message indexes.
+        """
+        ch = self._channel(topic)
+        if ch.id not in self._times:
+            chunks = self._chunks_for(ch.id)
+            expected = self.summary.statistics.channel_message_counts.get(ch.id, 0) \
+                if self.summary.statistics else None
+            parts = [self._read_index(ci, ch.id)[0] for ci in chunks]
+            t = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+            if expected is not None and len(t) != expected:
+                t = np.array([m.log_time for _, _, m in
+                              self._reader.iter_messages(topics=[topic], log_time_order=False)],
+                             dtype=np.int64)
+            self._times[ch.id] = t
+        return self._times[ch.id]
+
+    def _chunk_data(self, ci: ChunkIndex) -> bytes:
+        if self._chunk_cache is not None and self._chunk_cache[0] == ci.chunk_start_offset:
+            return self._chunk_cache[1]
+        f = self.fh
+        f.seek(ci.chunk_start_offset)
+        raw = f.read(ci.chunk_length)
+        op, _ = struct.unpack_from("<BQ", raw, 0)
+        if op != _OP_CHUNK:
+            raise LogReadError(f"{self.path}: no chunk at offset {ci.chunk_start_offset}")
+        pos = 9 + 8 + 8 + 8 + 4
+        (clen,) = struct.unpack_from("<I", raw, pos)
+        comp = raw[pos + 4:pos + 4 + clen].decode()
+        pos += 4 + clen
+        (dlen,) = struct.unpack_from("<Q", raw, pos)
+        data = raw[pos + 8:pos + 8 + dlen]
+        if comp == "zstd":
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=ci.uncompressed_size)
+        elif comp == "lz4":
+            import lz4.frame
+
+            out = lz4.frame.decompress(data)
+        elif comp == "":
+            out = bytes(data)
+        else:
+            raise LogReadError(f"{self.path}: unsupported chunk compression {comp!r}")
+        self._chunk_cache = (ci.chunk_start_offset, out)
+        return out
+
+    def _fixed_rows(self, topic: str, start_ns: int | None, stop_ns: int | None
+                    ) -> Iterator[tuple[np.ndarray, np.ndarray | None, list[bytes] | None]]:
+        """Yield (t_ns, rows uint8[n, L] or None, raw messages or None) per chunk of ``topic``.
+
+        Rows are returned when every message of the chunk has the same size; otherwise the raw
+        message bytes come back for per-message decoding.
+        """
+        ch = self._channel(topic)
+        for ci in self._chunks_for(ch.id):
+            if start_ns is not None and ci.message_end_time < start_ns:
+                continue
+            if stop_ns is not None and ci.message_start_time >= stop_ns:
+                continue
+            t, off = self._read_index(ci, ch.id)
+            keep = np.ones(len(t), bool)
+            if start_ns is not None:
+                keep &= t >= start_ns
+            if stop_ns is not None:
+                keep &= t < stop_ns
+            t, off = t[keep], off[keep]
+            if len(t) == 0:
+                continue
+            buf = np.frombuffer(self._chunk_data(ci), np.uint8)
+            # Message record: opcode(1) length(8) channel(2) sequence(4) log(8) publish(8) data
+            lidx = off[:, None] + np.arange(1, 9)
+            lengths = np.ascontiguousarray(buf[lidx]).view("<u8").reshape(-1)
+            if (lengths == lengths[0]).all():
+                dl = int(lengths[0]) - 22
+                rows = buf[(off + 31)[:, None] + np.arange(dl)]
+                yield t, rows, None
+            else:
+                raws = [bytes(buf[o + 31:o + 31 + int(n) - 22]) for o, n in zip(off, lengths, strict=True)]
+                yield t, None, raws
+
+    # -- typed reads -------------------------------------------------------------------------
+
+    def kinematics(self, topic: str, start_ns: int | None = None,
+                   stop_ns: int | None = None) -> Kinematics:
+        """All samples of a kinematics channel in [start_ns, stop_ns), sorted by time."""
+        ch = self._channel(topic)
+        schema = self.summary.schemas.get(ch.schema_id)
+        if schema is None or schema.name != KINEMATICS_SCHEMA:
+            raise SchemaMismatchError(f"{self.path}: {topic} carries "
+                                      f"{schema.name if schema else 'no schema'}, expected {KINEMATICS_SCHEMA}")
+        layout = KinLayout.from_channel_metadata(ch.metadata)
+        parts: list[Kinematics] = []
+        for t, rows, raws in self._fixed_rows(topic, start_ns, stop_ns):
+            if rows is not None and layout is not None and layout.matches(rows):
+                parts.append(layout.decode(rows, t))
+            else:
+                msgs = [KinematicsPB.FromString(r.tobytes() if isinstance(r, np.ndarray) else r)
+                        for r in (raws if raws is not None else list(rows))]  # type: ignore[arg-type]
+                parts.append(kinematics_from_messages(msgs, t))
+        kin = Kinematics.concatenate(parts)
+        if len(kin) > 1 and (np.diff(kin.t_ns) < 0).any():
+            kin = kin.select(np.argsort(kin.t_ns, kind="stable"))
+        return kin
+
+    def scalars(self, topic: str, start_ns: int | None = None,
+                stop_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A ``ctxlog.Scalar`` series as (t_ns int64[n], values float64[n])."""
+        ts, vs = [], []
+        for t, rows, raws in self._fixed_rows(topic, start_ns, stop_ns):
+            v = decode_scalars(rows) if rows is not None else None
+            if v is None:
+                src = raws if raws is not None else [r.tobytes() for r in rows]  # type: ignore[union-attr]
+                v = np.array([ScalarPB.FromString(r).value for r in src])
+            ts.append(t)
+            vs.append(v)
+        if not ts:
+            return np.zeros(0, np.int64), np.zeros(0)
+        t_all, v_all = np.concatenate(ts), np.concatenate(vs)
+        order = np.argsort(t_all, kind="stable")
+        return t_all[order], v_all[order]
+
+    def _decoded(self, topic: str, schema: str, start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[tuple[int, Any]]:
+        ch = self._channel(topic)
+        s = self.summary.schemas.get(ch.schema_id)
+        if s is None or s.name != schema:
+            raise SchemaMismatchError(f"{self.path}: {topic} carries {s.name if s else 'no schema'}, "
+                                      f"expected {schema}")
+        cls = {LABEL_SCHEMA: LabelPB}.get(schema)
+        if cls is None:
+            from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+            from foxglove_schemas_protobuf.Event_pb2 import Event
+            from foxglove_schemas_protobuf.Log_pb2 import Log
+
+            cls = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}[schema]
+        kw: dict[str, Any] = {}
+        if start_ns is not None:
+            kw["starting_at"] = int(start_ns)
+        if stop_ns is not None:
+            kw["ending_before"] = int(stop_ns)
+        for _, _, m in self._reader.iter_messages(topics=[topic], log_time_order=True, **kw):
+            yield m.log_time, cls.FromString(m.data)
+
+    def frames(self, topic: str, start_ns: int | None = None,
+               stop_ns: int | None = None) -> Iterator[Frame]:
+        """Video frames in time order, decoded only when :meth:`Frame.image` is called."""
+        for t, img in self._decoded(topic, IMAGE_SCHEMA, start_ns, stop_ns):
+            yield Frame(t, img.data, img.format, img.frame_id)
+
+    def labels(self, topic: str) -> Labels:
+        """A label track (``ctxlog.Label`` state changes)."""
+        ch = self._channel(topic)
+        names = {int(k): v for k, v in json.loads(ch.metadata.get("names", "{}")).items()}
+        ts, ids = [], []
+        for t, lb in self._decoded(topic, LABEL_SCHEMA):
+            ts.append(t)
+            ids.append(lb.id)
+            if lb.name:
+                names.setdefault(int(lb.id), lb.name)
+        return Labels(np.array(ts, np.int64), np.array(ids, np.int64), names)
+
+    def events(self, topic: str) -> list[EventRecord]:
+        out = []
+        for _, ev in self._decoded(topic, EVENT_SCHEMA):
+            out.append(EventRecord(ev.start_time.ToNanoseconds(), ev.end_time.ToNanoseconds(),
+                                   {kv.key: kv.value for kv in ev.metadata}))
+        return out
+
+    def logs(self, topic: str) -> list[LogRecord]:
+        return [LogRecord(t, lg.level, lg.message, lg.name) for t, lg in self._decoded(topic, LOG_SCHEMA)]
+
+    def raw_messages(self, topics: Sequence[str] | None = None) -> Iterator[tuple[Any, Any, Any]]:
+        """(schema, channel, message) records in file order, payloads untouched."""
+        yield from self._reader.iter_messages(topics=list(topics) if topics else None,
+                                              log_time_order=False)

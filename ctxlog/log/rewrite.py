@@ -1,0 +1,133 @@
+"""Copy-through rewriting: a new MCAP with channels added or replaced (MCAP has no append).
+
+Untouched chunks are copied as compressed bytes with their message indexes, never decoded.
+A chunk is re-packed message by message only when it holds a dropped channel (or its channel
+ids do not line up with the new file's).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from mcap.records import ChunkIndex
+
+from .reader import LogReader
+from .writer import LogWriter
+
+_OP_SCHEMA, _OP_CHANNEL = 0x03, 0x04
+
+
+def _inline_channel_ids(data: bytes, msg_offsets: np.ndarray, msg_lengths: np.ndarray) -> set[int]:
+    """Channel ids defined by Channel records inside an uncompressed chunk.
+
+    Message extents come from the message index; only the gaps between them are parsed.
+    """
+    order = np.argsort(msg_offsets)
+    starts = msg_offsets[order]
+    ends = starts + 9 + msg_lengths[order]
+    gap_starts = np.r_[0, ends]
+    gap_ends = np.r_[starts, len(data)]
+    ids: set[int] = set()
+    for g0, g1 in zip(gap_starts.tolist(), gap_ends.tolist(), strict=True):
+        pos = g0
+        while pos + 9 <= g1:
+            op, length = struct.unpack_from("<BQ", data, pos)
+            if op == _OP_CHANNEL:
+                ids.add(struct.unpack_from("<H", data, pos + 9)[0])
+            pos += 9 + length
+    return ids
+
+
+def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
+            drop: Callable[[str], bool] = lambda topic: False,
+            add: Callable[[LogWriter], None] | None = None,
+            overwrite: bool = False) -> dict[str, int]:
+    """Write ``dst`` = ``src`` minus channels where ``drop(topic)``, plus what ``add`` writes.
+
+    Attachments and metadata are kept. Returns counts of chunks copied raw / re-packed.
+    ``src`` is never modified; ``dst`` appears atomically.
+    """
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        from .errors import LogWriteError
+
+        raise LogWriteError(f"{dst}: output would overwrite the input; choose another path")
+    stats = {"chunks_copied": 0, "chunks_repacked": 0, "messages_repacked": 0}
+    with LogReader(src) as r, LogWriter(dst, overwrite=overwrite) as w:
+        s = r.summary
+        sid_map = {old: w.register_schema(sc.name, sc.encoding, sc.data)
+                   for old, sc in sorted(s.schemas.items())}
+        cid_map: dict[int, int] = {}
+        for old, ch in sorted(s.channels.items()):
+            if drop(ch.topic):
+                continue
+            cid_map[old] = w.register_channel(ch.topic, ch.message_encoding,
+                                              sid_map.get(ch.schema_id, 0), ch.metadata)
+        dropped = {cid for cid, ch in s.channels.items() if drop(ch.topic)}
+        identity_s = all(k == v for k, v in sid_map.items())
+        fh = r.fh
+        mw = w.writer
+        stream = mw._Writer__stream  # type: ignore[attr-defined]
+        for ci in s.chunk_indexes:
+            cids = set(ci.message_index_offsets)
+            same_ids = identity_s and all(cid_map.get(c) == c for c in cids - dropped)
+            raw_ok = same_ids and not (cids & dropped)
+            idx = {c: r._read_index(ci, c) for c in cids}
+            data: bytes | None = None
+            if raw_ok and dropped:
+                data = r._chunk_data(ci)
+                buf = np.frombuffer(data, np.uint8)
+                offs = np.concatenate([o for _, o in idx.values()])
+                lens = np.ascontiguousarray(buf[offs[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
+                raw_ok = not (_inline_channel_ids(data, offs, lens.astype(np.int64)) & dropped)
+            if raw_ok:
+                mw.flush()
+                fh.seek(ci.chunk_start_offset)
+                chunk_bytes = fh.read(ci.chunk_length)
+                mi_start = min(ci.message_index_offsets.values())
+                fh.seek(mi_start)
+                mi_bytes = fh.read(ci.message_index_length)
+                new_start = stream.tell()
+                stream.write(chunk_bytes)
+                new_mi = stream.tell()
+                stream.write(mi_bytes)
+                mw._Writer__chunk_indices.append(ChunkIndex(  # type: ignore[attr-defined]
+                    message_start_time=ci.message_start_time, message_end_time=ci.message_end_time,
+                    chunk_start_offset=new_start, chunk_length=ci.chunk_length,
+                    message_index_offsets={c: new_mi + (o - mi_start)
+                                           for c, o in ci.message_index_offsets.items()},
+                    message_index_length=ci.message_index_length, compression=ci.compression,
+                    compressed_size=ci.compressed_size, uncompressed_size=ci.uncompressed_size))
+                st = mw._Writer__statistics  # type: ignore[attr-defined]
+                n_total = sum(len(t) for t, _ in idx.values())
+                st.message_start_time = (ci.message_start_time if st.message_count == 0
+                                         else min(st.message_start_time, ci.message_start_time))
+                st.message_end_time = max(st.message_end_time, ci.message_end_time)
+                st.message_count += n_total
+                for c, (t, _) in idx.items():
+                    st.channel_message_counts[c] += len(t)
+                st.chunk_count += 1
+                stats["chunks_copied"] += 1
+                continue
+            data = data if data is not None else r._chunk_data(ci)
+            stats["chunks_repacked"] += 1
+            for c in sorted(cids - dropped):
+                t, offs = idx[c]
+                new_c = cid_map[c]
+                for off in offs.tolist():
+                    length = struct.unpack_from("<Q", data, off + 1)[0]
+                    seq, log_t, pub_t = struct.unpack_from("<IQQ", data, off + 11)
+                    mw.add_message(new_c, log_t, data[off + 31:off + 9 + length], pub_t, seq)
+                    stats["messages_repacked"] += 1
+        for a in r.mcap.iter_attachments():
+            mw.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for m in r.mcap.iter_metadata():
+            mw.add_metadata(m.name, m.metadata)
+        # Channels registered above are known to LogWriter too, so `add` can write new ones.
+        if add is not None:
+            add(w)
+    return stats

@@ -1,0 +1,333 @@
+"""LogWriter: streams a canonical ctxlog MCAP file, atomically (``*.part`` then rename).
+
+Kinematics and scalar series are written in bulk: each call encodes its samples with numpy into
+one MCAP chunk per ~``chunk_size`` bytes (with its message index), so a 1 kHz log costs no Python
+work per sample. Everything else (frames, labels, events) goes through ``mcap.writer.Writer``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import time
+import zlib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import zstandard
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.Event_pb2 import Event
+from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, ChunkIndex, Schema
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from .. import __version__
+from .errors import LogWriteError
+from .schemas import (
+    EVENT_SCHEMA,
+    IMAGE_SCHEMA,
+    KINEMATICS_SCHEMA,
+    LABEL_SCHEMA,
+    LOG_SCHEMA,
+    SCALAR_SCHEMA,
+    Kinematics,
+    KinLayout,
+    Labels,
+    encode_label,
+    encode_scalars,
+    file_descriptor_set_bytes,
+)
+
+_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
+_FOXGLOVE = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}
+LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
+
+
+def part_path(path: Path) -> Path:
+    """The temporary file a writer fills before renaming it to ``path``."""
+    return path.with_name(path.name + ".part")
+
+
+class LogWriter:
+    """Writes a canonical log. Use as a context manager; the file appears only on success.
+
+    Args:
+        path: destination ``.mcap`` file.
+        overwrite: replace an existing file (default: refuse).
+        chunk_size: target uncompressed chunk size in bytes.
+        compression: "zstd" (default), "lz4" or "none".
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
+                 chunk_size: int = 1 << 20, compression: str = "zstd",
+                 library: str | None = None) -> None:
+        self.path = Path(path)
+        self.overwrite = overwrite
+        self.chunk_size = int(chunk_size)
+        self.compression = compression
+        self.library = library or f"ctxlog/{__version__}"
+        self._w: Writer | None = None
+        self._schemas: dict[str, int] = {}
+        self._schema_records: dict[int, Schema] = {}
+        self._channels: dict[str, int] = {}
+        self._channel_records: dict[int, Channel] = {}
+        self._layouts: dict[str, KinLayout] = {}
+        self._seq: dict[int, int] = {}
+        self._zstd = zstandard.ZstdCompressor(level=3)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    def open(self) -> LogWriter:
+        if self.path.exists() and not self.overwrite:
+            raise LogWriteError(f"{self.path}: exists (pass --force / overwrite=True to replace it)")
+        if not self.path.parent.is_dir():
+            raise LogWriteError(f"{self.path}: directory {self.path.parent} does not exist")
+        self._part = part_path(self.path)
+        self._fh = open(self._part, "wb")  # noqa: SIM115 - closed in close()/abort()
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[self.compression]
+        self._w = Writer(self._fh, chunk_size=self.chunk_size, compression=comp)
+        for attr in ("_Writer__stream", "_Writer__statistics", "_Writer__chunk_indices"):
+            if not hasattr(self._w, attr):  # bulk chunks rely on mcap 1.6's writer state
+                raise LogWriteError(f"unsupported mcap version: Writer lacks {attr}; pin mcap==1.6.0")
+        self._w.start(profile="ctxlog", library=self.library)
+        return self
+
+    def close(self) -> Path:
+        """Finish the MCAP (summary, footer), fsync and rename into place."""
+        if self._w is None:
+            raise LogWriteError(f"{self.path}: writer is not open")
+        self._w.finish()
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._fh.close()
+        self._w = None
+        os.replace(self._part, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial output."""
+        if self._w is not None:
+            self._fh.close()
+            self._w = None
+        part = part_path(self.path)
+        if part.exists():
+            part.unlink()
+
+    def __enter__(self) -> LogWriter:
+        return self.open()
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if et is None:
+            self.close()
+        else:
+            self.abort()
+
+    @property
+    def writer(self) -> Writer:
+        if self._w is None:
+            raise LogWriteError(f"{self.path}: writer is not open (use `with LogWriter(...)`)")
+        return self._w
+
+    # -- registration ------------------------------------------------------------------------
+
+    def schema_id(self, name: str) -> int:
+        """Register a known schema once (ctxlog.* or foxglove.*) and return its id."""
+        if name not in self._schemas:
+            if name.startswith("ctxlog."):
+                data = file_descriptor_set_bytes()
+            else:
+                data = build_file_descriptor_set(_FOXGLOVE[name]).SerializeToString()
+            self.register_schema(name, SchemaEncoding.Protobuf, data)
+        return self._schemas[name]
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = self.writer.register_schema(name, encoding, data)
+        self._schemas[name] = sid
+        self._schema_records[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
+        return sid
+
+    def channel_id(self, topic: str, schema: str, metadata: Mapping[str, str] | None = None,
+                   encoding: str = MessageEncoding.Protobuf) -> int:
+        """Register ``topic`` once; later calls return the same id."""
+        if topic not in self._channels:
+            sid = self.schema_id(schema)
+            meta = {str(k): str(v) for k, v in (metadata or {}).items()}
+            self.register_channel(topic, encoding, sid, meta)
+        return self._channels[topic]
+
+    def register_channel(self, topic: str, encoding: str, schema_id: int,
+                         metadata: Mapping[str, str]) -> int:
+        if topic in self._channels:
+            raise LogWriteError(f"{self.path}: channel {topic!r} registered twice")
+        cid = self.writer.register_channel(topic, encoding, schema_id, dict(metadata))
+        self._channels[topic] = cid
+        self._channel_records[cid] = Channel(id=cid, topic=topic, message_encoding=encoding,
+                                             schema_id=schema_id, metadata=dict(metadata))
+        self._seq[cid] = 0
+        return cid
+
+    # -- bulk fixed-layout series ------------------------------------------------------------
+
+    def write_kinematics(self, topic: str, kin: Kinematics,
+                         metadata: Mapping[str, str] | None = None) -> None:
+        """Append samples to a kinematics channel (call repeatedly to stream blocks).
+
+        The first call fixes the channel's fields; ``metadata`` (arm, robot, source rate, ...)
+        is stored on the channel next to the field list and units.
+        """
+        if len(kin) == 0:
+            return
+        layout = self._layouts.get(topic)
+        if layout is None:
+            layout = KinLayout.build(kin.present, kin.n_joints)
+            self._layouts[topic] = layout
+            meta = dict(layout.channel_metadata()) | dict(metadata or {})
+            self.channel_id(topic, KINEMATICS_SCHEMA, meta)
+        elif kin.present != layout.fields or kin.n_joints != layout.n_joints:
+            raise LogWriteError(f"{topic}: block carries {kin.present} with {kin.n_joints} joints, "
+                                f"channel was opened with {layout.fields} / {layout.n_joints}")
+        self.write_fixed(topic, kin.t_ns, layout.encode(kin))
+
+    def write_scalars(self, topic: str, t_ns: np.ndarray, values: np.ndarray,
+                      metadata: Mapping[str, str] | None = None) -> None:
+        """Append a scalar series (``ctxlog.Scalar``); state its unit in ``metadata['unit']``."""
+        t_ns = np.asarray(t_ns, np.int64)
+        if len(t_ns) == 0:
+            return
+        self.channel_id(topic, SCALAR_SCHEMA, {"layout": "ctxlog-fixed-v1", **(metadata or {})})
+        self.write_fixed(topic, t_ns, encode_scalars(t_ns, np.asarray(values, np.float64)))
+
+    def write_fixed(self, topic: str, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        """Write pre-encoded messages (uint8[n, L]) on a registered channel as whole chunks."""
+        cid = self._channels[topic]
+        n, length = rows.shape
+        per_chunk = max(1, self.chunk_size // (31 + length))
+        for s in range(0, n, per_chunk):
+            self._bulk_chunk(cid, t_ns[s:s + per_chunk], rows[s:s + per_chunk])
+
+    def _bulk_chunk(self, cid: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        w = self.writer
+        w.flush()  # close the chunk in progress so records stay in file order
+        n, length = rows.shape
+        rec = np.empty((n, 31 + length), np.uint8)
+        rec[:, 0] = _OP_MESSAGE
+        rec[:, 1:9] = np.full(n, 22 + length, "<u8").view(np.uint8).reshape(n, 8)
+        rec[:, 9:11] = np.full(n, cid, "<u2").view(np.uint8).reshape(n, 2)
+        seq0 = self._seq[cid]
+        seq = (np.arange(seq0, seq0 + n, dtype=np.int64) & 0xFFFFFFFF).astype("<u4")
+        self._seq[cid] = seq0 + n
+        rec[:, 11:15] = seq.view(np.uint8).reshape(n, 4)
+        tb = np.ascontiguousarray(t_ns, "<u8").view(np.uint8).reshape(n, 8)
+        rec[:, 15:23] = tb
+        rec[:, 23:31] = tb
+        rec[:, 31:] = rows
+        # Each bulk chunk repeats its schema and channel records, so it stands alone for
+        # streaming readers and for `ctxlog recover`.
+        rb = RecordBuilder()
+        ch = self._channel_records[cid]
+        if ch.schema_id:
+            self._schema_records[ch.schema_id].write(rb)
+        ch.write(rb)
+        head = rb.end()
+        payload = head + rec.tobytes()
+        offsets = len(head) + np.arange(n, dtype=np.uint64) * np.uint64(31 + length)
+        t_start, t_end = int(t_ns.min()), int(t_ns.max())
+        if self.compression == "zstd":
+            comp_name, data = "zstd", self._zstd.compress(payload)
+        elif self.compression == "lz4":
+            import lz4.frame
+
+            comp_name, data = "lz4", lz4.frame.compress(payload)
+        else:
+            comp_name, data = "", payload
+        cb = comp_name.encode()
+        body = struct.pack("<QQQI", t_start, t_end, len(payload), zlib.crc32(payload))
+        body += struct.pack("<I", len(cb)) + cb + struct.pack("<Q", len(data))
+        chunk_rec = struct.pack("<BQ", _OP_CHUNK, len(body) + len(data)) + body
+        stream = w._Writer__stream  # type: ignore[attr-defined]
+        chunk_start = stream.tell()
+        stream.write(chunk_rec)
+        stream.write(data)
+        chunk_len = len(chunk_rec) + len(data)
+        pairs = np.empty((n, 2), "<u8")
+        pairs[:, 0] = np.asarray(t_ns, np.int64).astype("<u8")
+        pairs[:, 1] = offsets
+        idx_body = struct.pack("<HI", cid, n * 16) + pairs.tobytes()
+        mi_start = stream.tell()
+        stream.write(struct.pack("<BQ", _OP_MESSAGE_INDEX, len(idx_body)) + idx_body)
+        mi_len = stream.tell() - mi_start
+        w._Writer__chunk_indices.append(ChunkIndex(  # type: ignore[attr-defined]
+            message_start_time=t_start, message_end_time=t_end, chunk_start_offset=chunk_start,
+            chunk_length=chunk_len, message_index_offsets={cid: mi_start},
+            message_index_length=mi_len, compression=comp_name, compressed_size=len(data),
+            uncompressed_size=len(payload)))
+        st = w._Writer__statistics  # type: ignore[attr-defined]
+        st.message_start_time = t_start if st.message_count == 0 else min(st.message_start_time, t_start)
+        st.message_end_time = max(st.message_end_time, t_end)
+        st.message_count += n
+        st.channel_message_counts[cid] += n
+        st.chunk_count += 1
+
+    # -- per-message channels ----------------------------------------------------------------
+
+    def add_message(self, topic: str, t_ns: int, data: bytes, publish_ns: int | None = None) -> None:
+        """Raw message on a registered channel."""
+        cid = self._channels[topic]
+        seq = self._seq[cid]
+        self._seq[cid] = seq + 1
+        self.writer.add_message(cid, int(t_ns), data,
+                                int(t_ns if publish_ns is None else publish_ns), seq & 0xFFFFFFFF)
+
+    def add_frame(self, topic: str, t_ns: int, data: bytes, *, frame_id: str = "",
+                  fmt: str = "jpeg", metadata: Mapping[str, str] | None = None) -> None:
+        """One compressed video frame (``foxglove.CompressedImage``) at its capture time."""
+        self.channel_id(topic, IMAGE_SCHEMA, metadata)
+        img = CompressedImage(frame_id=frame_id, format=fmt, data=data)
+        img.timestamp.FromNanoseconds(int(t_ns))
+        self.add_message(topic, t_ns, img.SerializeToString())
+
+    def write_labels(self, topic: str, labels: Labels, *, kind: str = "",
+                     metadata: Mapping[str, str] | None = None) -> None:
+        """A label track as state changes (``ctxlog.Label``), names kept on the channel too."""
+        meta = {"names": json.dumps({str(k): v for k, v in sorted(labels.names.items())}),
+                "kind": kind, **(metadata or {})}
+        self.channel_id(topic, LABEL_SCHEMA, meta)
+        for t, i in zip(labels.t_ns.tolist(), labels.ids.tolist(), strict=True):
+            self.add_message(topic, t, encode_label(t, i, labels.names.get(i, "")))
+
+    def write_events(self, topic: str, events: Iterable[tuple[int, int, Mapping[str, Any]]],
+                     metadata: Mapping[str, str] | None = None) -> None:
+        """``foxglove.Event`` spans: (start_ns, end_ns inclusive, key/values)."""
+        self.channel_id(topic, EVENT_SCHEMA, metadata)
+        for start, end, kv in events:
+            ev = Event(metadata=[KeyValuePair(key=str(k), value=str(v)) for k, v in kv.items()])
+            ev.start_time.FromNanoseconds(int(start))
+            ev.end_time.FromNanoseconds(int(end))
+            self.add_message(topic, start, ev.SerializeToString())
+
+    def write_logs(self, topic: str, entries: Iterable[tuple[int, str, str, str]],
+                   metadata: Mapping[str, str] | None = None) -> None:
+        """``foxglove.Log`` entries: (t_ns, level name, message, source name)."""
+        self.channel_id(topic, LOG_SCHEMA, metadata)
+        for t, level, message, name in entries:
+            lg = Log(level=LOG_LEVELS[level.upper()], message=message, name=name)
+            lg.timestamp.FromNanoseconds(int(t))
+            self.add_message(topic, t, lg.SerializeToString())
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """A metadata record; non-string values are stored as JSON."""
+        self.writer.add_metadata(name, {str(k): v if isinstance(v, str) else json.dumps(v)
+                                        for k, v in data.items()})
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, log_time: int = 0) -> None:
+        self.writer.add_attachment(time.time_ns(), int(log_time), name, media_type, data)
