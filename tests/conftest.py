@@ -1,0 +1,24 @@
+"""Shared fixtures: where the real recordings are, and sample logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+SAMPLE_LOGS = REPO / "sample_logs"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """../shared/data (real Raven II, JIGSAWS and COMPASS recordings); skips when absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real recordings not found at {SHARED_DATA} (a fresh clone has no ../shared; CI has it)")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def sample_logs() -> Path:
+    return SAMPLE_LOGS
