@@ -381,7 +381,7 @@ class LogReader:
         if s is None or s.name != schema:
             raise SchemaMismatchError(f"{self.path}: {topic} carries {s.name if s else 'no schema'}, "
                                       f"expected {schema}")
-        cls = {LABEL_SCHEMA: LabelPB}.get(schema)
+        cls: Any = {LABEL_SCHEMA: LabelPB}.get(schema)
         if cls is None:
             from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
             from foxglove_schemas_protobuf.Event_pb2 import Event

@@ -320,7 +320,7 @@ class LogWriter:
         """``foxglove.Log`` entries: (t_ns, level name, message, source name)."""
         self.channel_id(topic, LOG_SCHEMA, metadata)
         for t, level, message, name in entries:
-            lg = Log(level=LOG_LEVELS[level.upper()], message=message, name=name)
+            lg = Log(level=LOG_LEVELS[level.upper()], message=message, name=name)  # type: ignore[arg-type]
             lg.timestamp.FromNanoseconds(int(t))
             self.add_message(topic, t, lg.SerializeToString())
 
