@@ -1,0 +1,172 @@
+"""Write a faulty log: the fault applied to one arm's kinematics, plus its ground truth.
+
+The output is a canonical MCAP with
+
+* the faulty ``/kinematics/<arm>`` channel (same fields and channel metadata as the input);
+* ``/truth/fault``: one ``foxglove.Event`` spanning the fault window, with ``type``,
+  ``magnitude``, ``unit``, ``target`` (grasper target, rad), ``arm``, ``subtask``, ``direction``,
+  ``mode``, ``start_ns``/``end_ns``, ``spec`` (the full spec as JSON);
+* metadata ``ctxlog.fault``: the same keys plus the source file and its sha256, and how the
+  consequences were obtained (``consequences`` = ``replayed`` or ``kinematics-only``).
+
+For simulated logs (provenance ``source_format=sim``) the faulty trajectory is re-run through
+:func:`ctxlog.sim.replay`, so the video and ``/truth/events`` (block dropped, drop failed, ...)
+are real consequences of the fault. Other logs get the perturbed kinematics only, with their
+video copied unchanged; analysis channels (``/ctxlog/...``) of the input are dropped because
+they describe the fault-free data. The input file is never modified.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError, OutputError
+from ..log import Kinematics, LogReader, LogWriter, Topic, rewrite
+from ..log.schemas import META_PROVENANCE
+from .models import FaultSpec, FaultSpecError, ResolvedWindow, apply_fault
+
+META_FAULT = "ctxlog.fault"
+UNITS = {"jump": "m", "grasper": "rad", "scale": "1"}
+
+
+class FaultInjectionError(InputError):
+    """The fault cannot be applied to this log (missing channel, labels, bad window, ...)."""
+
+
+@dataclass
+class InjectionResult:
+    """What ``inject`` wrote."""
+
+    path: Path
+    spec: FaultSpec
+    window: ResolvedWindow
+    consequences: str  # "replayed" (simulator re-run) or "kinematics-only"
+    samples_changed: int
+    truth_events: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": str(self.path), "spec": self.spec.to_dict(),
+                "start_ns": self.window.start_ns, "end_ns": self.window.end_ns,
+                "subtask": self.window.subtask_id, "subtask_name": self.window.subtask_name,
+                "consequences": self.consequences, "samples_changed": self.samples_changed,
+                "truth_events": self.truth_events}
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fault_record(spec: FaultSpec, win: ResolvedWindow) -> dict[str, str]:
+    """The key/values of the ``/truth/fault`` event and the ``ctxlog.fault`` metadata."""
+    rec = {
+        "type": spec.kind, "magnitude": repr(float(spec.magnitude)), "unit": UNITS[spec.kind],
+        "target": repr(float(spec.magnitude)) if spec.kind == "grasper" else "",
+        "arm": spec.arm, "mode": spec.mode if spec.kind == "grasper" else "",
+        "direction": json.dumps(spec.unit_direction().round(6).tolist()) if spec.kind == "jump" else "",
+        "subtask": "" if win.subtask_id is None else str(win.subtask_id),
+        "subtask_name": win.subtask_name, "window": spec.window.describe(),
+        "start_ns": str(win.start_ns), "end_ns": str(win.end_ns),
+        "duration_s": f"{(win.end_ns - win.start_ns) / 1e9:.6f}",
+        "seed": str(spec.seed), "spec": json.dumps(spec.to_dict(), sort_keys=True), "id": spec.digest(),
+    }
+    return rec
+
+
+def _changed(a: Kinematics, b: Kinematics) -> int:
+    import numpy as np
+
+    diff = np.zeros(len(a), bool)
+    for name in a.present:
+        x, y = getattr(a, name), getattr(b, name)
+        diff |= (x != y).reshape(len(a), -1).any(axis=1)
+    return int(diff.sum())
+
+
+def read_for_injection(src: Path, arm: str) -> tuple[Kinematics, Any, dict[str, str], dict[str, str]]:
+    """(kinematics of ``arm``, subtask labels or None, channel metadata, provenance)."""
+    topic = Topic.kinematics(arm)
+    with LogReader(src) as r:
+        if not r.has(topic):
+            raise FaultInjectionError(f"{src}: no {topic} channel (kinematics channels: "
+                                      f"{', '.join(r.kinematics_topics()) or 'none'})")
+        kin = r.kinematics(topic)
+        labels = r.labels(Topic.LABEL_SUBTASK) if r.has(Topic.LABEL_SUBTASK) else None
+        meta = dict(r.channel(topic).metadata)
+        prov = r.metadata().get(META_PROVENANCE, {})
+    return kin, labels, meta, prov
+
+
+def inject(src: str | os.PathLike[str], dst: str | os.PathLike[str], spec: FaultSpec, *,
+           replay: bool | None = None, overwrite: bool = False) -> InjectionResult:
+    """Write ``dst`` = ``src`` with ``spec`` injected (see the module docstring).
+
+    ``replay``: None = replay through the simulator when the log is simulated; True = require
+    it (error if the log is not simulated); False = kinematics only.
+    """
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise OutputError(f"{dst}: the faulty log would overwrite its input; choose another path")
+    if dst.exists() and not overwrite:
+        raise OutputError(f"{dst}: exists (pass --force to replace it)")
+    kin, labels, ch_meta, prov = read_for_injection(src, spec.arm)
+    try:
+        faulty, win = apply_fault(kin, spec, labels)
+    except FaultSpecError as err:
+        raise FaultInjectionError(f"{src}: {err}") from None
+    rec = fault_record(spec, win)
+    is_sim = prov.get("source_format") == "sim"
+    if replay is True and not is_sim:
+        raise FaultInjectionError(f"{src}: replay needs a simulated log (provenance source_format="
+                                  f"{prov.get('source_format', '?')!r}, expected 'sim')")
+    do_replay = is_sim if replay is None else replay
+    meta = rec | {"source": str(src), "source_sha256": _sha256(src),
+                  "consequences": "replayed" if do_replay else "kinematics-only"}
+    topic = Topic.kinematics(spec.arm)
+    if do_replay:
+        events = _replay(src, dst, spec.arm, faulty, rec, meta, overwrite)
+    else:
+        events = []
+
+        def add(w: LogWriter) -> None:
+            w.write_kinematics(topic, faulty, ch_meta)
+            w.write_events(Topic.TRUTH_FAULT, [(win.start_ns, win.end_ns - 1, rec)],
+                           {"kind": "fault"})
+            w.add_metadata(META_FAULT, meta)
+
+        rewrite(src, dst, drop=lambda t: t in (topic, Topic.TRUTH_FAULT) or t.startswith(Topic.ANALYSIS_PREFIX),
+                add=add, overwrite=overwrite)
+    return InjectionResult(dst, spec, win, meta["consequences"], _changed(kin, faulty), events)
+
+
+def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, str],
+            meta: dict[str, str], overwrite: bool) -> list[dict[str, Any]]:
+    """Re-run the simulator on the faulty trajectory, then add the fault's ground truth."""
+    from .. import sim
+
+    replay_fn = getattr(sim, "replay", None)
+    if replay_fn is None:
+        raise FaultInjectionError(f"{src}: ctxlog.sim has no replay(); cannot replay a simulated log")
+    with tempfile.TemporaryDirectory(dir=dst.parent, prefix=".inject-") as tmp:
+        mid = Path(tmp) / "replayed.mcap"
+        replay_fn(src, mid, arm=arm, kinematics=faulty)
+        start, end = int(rec["start_ns"]), int(rec["end_ns"])
+
+        def add(w: LogWriter) -> None:
+            w.write_events(Topic.TRUTH_FAULT, [(start, end - 1, rec)], {"kind": "fault"})
+            w.add_metadata(META_FAULT, meta)
+
+        rewrite(mid, dst, drop=lambda t: t == Topic.TRUTH_FAULT or t.startswith(Topic.ANALYSIS_PREFIX),
+                add=add, overwrite=overwrite)
+    with LogReader(dst) as r:
+        evs = r.events(Topic.TRUTH_EVENTS) if r.has(Topic.TRUTH_EVENTS) else []
+    return [{"start_ns": e.start_ns, "end_ns": e.end_ns, **e.metadata} for e in evs]
