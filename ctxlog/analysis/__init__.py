@@ -1,0 +1,1 @@
+"""Context-aware safety analysis: segmentation, constraints, violations, vision, time to react."""

@@ -1,0 +1,239 @@
+"""Kinematic tracks of a log and the per-frame features the segmenters use.
+
+A :class:`Track` is one log's kinematics (both arms aligned on the left arm's sample times),
+its ground-truth labels if any, and where it came from. Features are computed at a decimated
+frame rate (``frame_rate_hz``, default 30 Hz) and are **causal**: every feature of frame ``i``
+uses samples up to frame ``i`` only (backward differences, trailing windows), so the same
+emission model serves the offline (Viterbi) and the causal (forward-filter) decoders.
+
+Units: positions m, angles rad, velocities per second, times ns (int64) or s where stated.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..log import UNLABELLED, Kinematics, LogReader, Topic
+
+ARMS = ("left", "right")
+LABEL_TOPICS = (Topic.LABEL_SUBTASK, Topic.LABEL_GESTURE)
+
+
+@dataclass
+class Track:
+    """One log's kinematics, aligned on the left arm's sample times.
+
+    Attributes:
+        path: the log file.
+        t_ns: int64[n] sample times (ns since the Unix epoch).
+        arms: arm name -> Kinematics with exactly ``n`` rows (nearest sample of that arm).
+        labels: int64[n] ground-truth label id per sample (``UNLABELLED`` = -1), or None.
+        label_kind: "subtask" / "gesture" / None.
+        label_names: id -> name.
+        rate_hz: median native sample rate.
+        cameras: camera topics of the log.
+        meta: the log's ``ctxlog.provenance`` metadata (subject, trial, task, ...).
+    """
+
+    path: str
+    t_ns: np.ndarray
+    arms: dict[str, Kinematics]
+    labels: np.ndarray | None = None
+    label_kind: str | None = None
+    label_names: dict[int, str] = field(default_factory=dict)
+    rate_hz: float = 0.0
+    cameras: list[str] = field(default_factory=list)
+    meta: dict[str, str] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @property
+    def subject(self) -> str:
+        """Subject id from the provenance, else the file-name prefix before '_T' (S1_T2 -> S1)."""
+        s = self.meta.get("subject")
+        if s:
+            return str(s)
+        stem = Path(self.path).stem
+        return stem.split("_T")[0] if "_T" in stem else stem[:1]
+
+    def frame_index(self, frame_rate_hz: float) -> np.ndarray:
+        """Native sample indices of the decimated frames (every ``step``-th sample)."""
+        step = max(1, round(self.rate_hz / frame_rate_hz)) if self.rate_hz > 0 else 1
+        return np.arange(0, len(self), step)
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _align(kin: Kinematics, t_ns: np.ndarray) -> Kinematics:
+    if len(kin) == len(t_ns) and np.array_equal(kin.t_ns, t_ns):
+        return kin
+    i = np.clip(np.searchsorted(kin.t_ns, t_ns), 1, max(1, len(kin) - 1))
+    prev = np.clip(i - 1, 0, len(kin) - 1)
+    i = np.clip(i, 0, len(kin) - 1)
+    nearest = np.where(np.abs(kin.t_ns[i] - t_ns) < np.abs(kin.t_ns[prev] - t_ns), i, prev)
+    out = kin.select(nearest)
+    out.t_ns = t_ns.copy()
+    return out
+
+
+def load_track(path: str | Path, label_topic: str | None = None) -> Track:
+    """Read a canonical log's kinematics (and ground-truth labels if present)."""
+    path = Path(path)
+    with LogReader(path) as r:
+        arms_present = [a for a in ARMS if r.has(Topic.kinematics(a))]
+        if not arms_present:
+            raise InputError(f"{path}: no /kinematics/left or /kinematics/right channel; "
+                             "analysis needs patient-side arm kinematics")
+        raw = {a: r.kinematics(Topic.kinematics(a)) for a in arms_present}
+        ref = raw[arms_present[0]]
+        if len(ref) < 10:
+            raise InputError(f"{path}: {Topic.kinematics(arms_present[0])} has only {len(ref)} samples")
+        t_ns = ref.t_ns
+        arms = {a: _align(k, t_ns) for a, k in raw.items()}
+        labels = None
+        kind = None
+        names: dict[int, str] = {}
+        topics = [label_topic] if label_topic else list(LABEL_TOPICS)
+        for lt in topics:
+            if lt and r.has(lt):
+                lb = r.labels(lt)
+                labels = lb.at(t_ns)
+                names = dict(lb.names)
+                kind = lt.rsplit("/", 1)[-1]
+                break
+        meta = r.metadata().get("ctxlog.provenance", {})
+        cams = r.camera_topics()
+    dt = np.diff(t_ns)
+    rate = 1e9 / float(np.median(dt)) if len(dt) else 0.0
+    return Track(str(path), t_ns, arms, labels, kind, names, rate, cams, dict(meta))
+
+
+# --------------------------------------------------------------------------------------------
+# Feature helpers (vectorized)
+
+
+def _trailing_mean(x: np.ndarray, w: int) -> np.ndarray:
+    """Mean of x[max(0, i-w+1) .. i] along axis 0 (causal moving average)."""
+    if w <= 1:
+        return x
+    c = np.cumsum(np.concatenate([np.zeros((1, *x.shape[1:])), x]), axis=0)
+    i = np.arange(1, len(x) + 1)
+    lo = np.maximum(0, i - w)
+    cnt = (i - lo).reshape((-1,) + (1,) * (x.ndim - 1))
+    return (c[i] - c[lo]) / cnt
+
+
+def _backdiff(x: np.ndarray, k: int, dt: float) -> np.ndarray:
+    """(x[i] - x[i-k]) / (k dt), with x[<0] = x[0] (causal)."""
+    idx = np.maximum(np.arange(len(x)) - k, 0)
+    return (x - x[idx]) / (k * dt)
+
+
+def arm_signals(kin: Kinematics, idx: np.ndarray) -> dict[str, np.ndarray]:
+    """The raw signals of one arm at frames ``idx``: position, grasper, joints, orientation."""
+    out: dict[str, np.ndarray] = {}
+    if kin.position is not None:
+        out["position"] = kin.position[idx]
+    if kin.grasper_angle is not None:
+        out["grasper"] = kin.grasper_angle[idx][:, None]
+    if kin.joint_positions is not None:
+        out["joints"] = kin.joint_positions[idx]
+    if kin.orientation is not None:
+        q = kin.orientation[idx]
+        out["orientation"] = q * np.where(q[:, 3:4] < 0, -1.0, 1.0)  # one hemisphere
+    return out
+
+
+def frame_features(track: Track, frame_rate_hz: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """Causal per-frame features of a track.
+
+    Returns (idx, X): native sample index of each frame (int64[m]) and float64[m, d] features:
+    per arm the raw signals (position m, grasper rad, joints rad, orientation quaternion), their
+    velocities over 1 and 5 frames (per s), trailing means of the speeds over 0.5 s and 2 s, the
+    trailing min/max of the grasper over 1 s; and across arms the tool-tip separation (m), the
+    elapsed time (s) and the cumulative path length of each arm (m).
+    """
+    idx = track.frame_index(frame_rate_hz)
+    dt = (idx[1] - idx[0]) / track.rate_hz if len(idx) > 1 and track.rate_hz > 0 else 1 / frame_rate_hz
+    fr = 1.0 / dt
+    cols: list[np.ndarray] = []
+    pos = {}
+    for arm in ARMS:
+        kin = track.arms.get(arm)
+        if kin is None:
+            continue
+        sig = arm_signals(kin, idx)
+        for name, v in sig.items():
+            cols.append(v)
+            if name in ("position", "grasper", "joints"):
+                v1 = _backdiff(v, 1, dt)
+                v5 = _backdiff(v, 5, dt)
+                cols += [_trailing_mean(v1, 3), v5]
+                sp = np.linalg.norm(v5, axis=1, keepdims=True)
+                cols += [_trailing_mean(sp, max(1, round(0.5 * fr))), _trailing_mean(sp, max(1, round(2 * fr)))]
+        if "grasper" in sig:
+            g = sig["grasper"][:, 0]
+            w = max(1, round(fr))
+            from numpy.lib.stride_tricks import sliding_window_view
+
+            gp = np.concatenate([np.full(w - 1, g[0]), g])
+            win = sliding_window_view(gp, w)
+            cols += [win.min(axis=1)[:, None], win.max(axis=1)[:, None]]
+        if "position" in sig:
+            pos[arm] = sig["position"]
+            step = np.r_[0.0, np.linalg.norm(np.diff(sig["position"], axis=0), axis=1)]
+            cols.append(np.cumsum(step)[:, None])
+    if len(pos) == 2:
+        cols.append(np.linalg.norm(pos["left"] - pos["right"], axis=1, keepdims=True))
+    cols.append(((track.t_ns[idx] - track.t_ns[0]) / 1e9)[:, None])
+    X = np.concatenate([np.asarray(c, np.float64).reshape(len(idx), -1) for c in cols], axis=1)
+    return idx, np.nan_to_num(X, copy=False)
+
+
+def frame_labels(track: Track, idx: np.ndarray) -> np.ndarray | None:
+    return None if track.labels is None else track.labels[idx]
+
+
+def expand_to_samples(idx: np.ndarray, frame_ids: np.ndarray, n: int, causal: bool) -> np.ndarray:
+    """Per-frame label ids -> per native sample (hold the previous frame's id when causal,
+    the nearest frame's id otherwise)."""
+    s = np.arange(n)
+    j = np.searchsorted(idx, s, side="right") - 1
+    j = np.clip(j, 0, len(idx) - 1)
+    if not causal:
+        nxt = np.clip(j + 1, 0, len(idx) - 1)
+        j = np.where(np.abs(idx[nxt] - s) < np.abs(s - idx[j]), nxt, j)
+    return frame_ids[j]
+
+
+def runs(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run-length encoding: (start index, end index exclusive, value) of each run."""
+    ids = np.asarray(ids)
+    if len(ids) == 0:
+        z = np.zeros(0, np.int64)
+        return z, z, z
+    ch = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    starts = np.r_[0, ch]
+    ends = np.r_[ch, len(ids)]
+    return starts, ends, ids[starts]
+
+
+def json_dumps(doc: object) -> str:
+    return json.dumps(doc, indent=1, allow_nan=False, sort_keys=False)
+
+
+__all__ = ["ARMS", "UNLABELLED", "Track", "arm_signals", "expand_to_samples", "frame_features",
+           "frame_labels", "load_track", "runs", "sha256_file"]

@@ -1,0 +1,75 @@
+"""Leave-one-subject-out evaluation of the segmenters.
+
+    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--json]
+
+For every subject, each method is fitted on the other subjects' labelled logs and scored on the
+held-out subject's logs (segment overlap = the study's "Jaccard", frame accuracy, mean IoU),
+for the offline and (where defined) the causal decoder. Prints one line per method and the
+mean over logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .features import Track, load_track
+from .segment import make_segmenter, scores, transition_errors_s
+
+
+def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = None,
+         causal: bool = True) -> dict[str, Any]:
+    """Leave-one-subject-out scores of ``method`` over labelled ``tracks``."""
+    subjects = sorted({t.subject for t in tracks})
+    per_log: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    for s in subjects:
+        train = [t for t in tracks if t.subject != s]
+        test = [t for t in tracks if t.subject == s]
+        seg = make_segmenter(method, **(params or {})).fit(train, [t.labels for t in train])
+        for t in test:
+            pred = seg.predict(t)
+            row: dict[str, Any] = {"log": Path(t.path).name, "subject": s, **scores(pred, t.labels)}
+            te = transition_errors_s(pred, t.labels, t.t_ns)
+            row["transition_error_s"] = float(np.median(te)) if te else float("nan")
+            if causal and seg.causal_supported:
+                pc = seg.predict_causal(t)
+                row.update({f"causal_{k}": v for k, v in scores(pc, t.labels).items()})
+            per_log.append(row)
+    keys = [k for k in per_log[0] if k not in ("log", "subject")]
+    mean = {k: float(np.nanmean([r[k] for r in per_log if k in r])) for k in keys}
+    return {"method": method, "subjects": subjects, "mean": mean, "logs": per_log,
+            "seconds": time.perf_counter() - t0}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ctxlog.analysis.loso", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("logs", nargs="+", type=Path, help="labelled canonical logs (.mcap)")
+    ap.add_argument("--methods", default="hmm,paper", help="comma-separated segmentation methods")
+    ap.add_argument("--json", action="store_true", help="print the full result as JSON")
+    a = ap.parse_args(argv)
+    tracks = [load_track(p) for p in a.logs]
+    tracks = [t for t in tracks if t.labels is not None]
+    out = [loso(tracks, m) for m in a.methods.split(",")]
+    if a.json:
+        print(json.dumps(out, indent=1))
+    else:
+        for r in out:
+            m = r["mean"]
+            print(f"{r['method']:6s} overlap {m['overlap']:.3f}  accuracy {m['accuracy']:.3f}  "
+                  f"IoU {m['iou']:.3f}  transition error median {m['transition_error_s']:.2f} s"
+                  + (f"  | causal overlap {m['causal_overlap']:.3f} accuracy {m['causal_accuracy']:.3f}"
+                     if "causal_overlap" in m else "")
+                  + f"  ({len(r['logs'])} logs, {len(r['subjects'])} folds, {r['seconds']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

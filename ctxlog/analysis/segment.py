@@ -1,0 +1,509 @@
+"""Segmentation of a log's kinematics into subtasks (or gestures), several methods, one interface.
+
+Every segmenter follows the scikit-learn conventions (params stored by ``__init__``, ``fit``
+returns self, learned state ends in ``_``) plus JSON persistence::
+
+    seg = make_segmenter("hmm").fit(tracks, labels)   # labels: per-sample ids, one array per track
+    ids = seg.predict(track)                          # int64[n]: offline (whole-log) decoding
+    ids_live = seg.predict_causal(track)              # int64[n]: past samples only
+    doc = seg.to_json(); seg2 = segmenter_from_json(doc)
+
+Methods:
+
+``hmm`` (default)
+    A hidden semi-Markov model decoded over frames at ``frame_rate_hz`` (30 Hz). Emissions are
+    class-conditional Gaussians in the space of a shrinkage LDA fitted on causal windowed
+    kinematic features (joints, Cartesian position, grasper, orientation and their velocities;
+    see :func:`ctxlog.analysis.features.frame_features`), tempered by ``emission_weight``.
+    Durations are negative-binomial (each label is a chain of sub-states fitted to the mean and
+    variance of the demonstrated durations). The label grammar (which label follows which, how a
+    trial starts and ends) is learned from the labelled demonstrations, so repeated gesture
+    sequences (knot tying: G12 G13 G14 G15 G12 ... G11) work as well as a fixed subtask order.
+    Offline: Viterbi; causal: forward filtering (argmax of the filtered label marginal). Both are
+    vectorized over states with a Python loop over frames (30 Hz, not 1 kHz).
+
+``paper``
+    The study's baseline: a Dirichlet-process ``BayesianGaussianMixture`` (10 components, full
+    covariance) fitted on each log's min-max-scaled left-arm joint positions with 4 consecutive
+    samples stacked; component changes are candidate boundaries, kept at least 100 native samples
+    apart, then pruned to the known number of subtasks by the nearest reference transitions
+    (median fraction of the trajectory at each boundary in the demonstrations). Downsampled to
+    ``frame_rate_hz`` (50 Hz) for speed; logs without joint positions (JIGSAWS) use the left
+    arm's position, orientation and grasper instead. Its causal mode is not defined by the
+    study; ``predict_causal`` returns the offline result and says so in ``causal_supported``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from collections import Counter
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import ModelError, NotFittedError
+from .features import UNLABELLED, Track, expand_to_samples, frame_features, runs
+
+FORMAT = 1
+
+
+# --------------------------------------------------------------------------------------------
+# Metrics
+
+
+def segment_overlap(pred: np.ndarray, gt: np.ndarray) -> float:
+    """The study's "Jaccard": mean over ground-truth segments of |pred ∩ gt| / |gt|."""
+    s, e, v = runs(gt)
+    cov = [float(np.mean(pred[a:b] == c)) for a, b, c in zip(s, e, v, strict=True) if c != UNLABELLED]
+    return float(np.mean(cov)) if cov else float("nan")
+
+
+def frame_accuracy(pred: np.ndarray, gt: np.ndarray) -> float:
+    m = gt != UNLABELLED
+    return float(np.mean(pred[m] == gt[m])) if m.any() else float("nan")
+
+
+def mean_iou(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Mean over ground-truth classes of |pred=c ∧ gt=c| / |pred=c ∨ gt=c| (labelled samples)."""
+    m = gt != UNLABELLED
+    p, g = pred[m], gt[m]
+    ious = [float(np.sum((p == c) & (g == c)) / np.sum((p == c) | (g == c))) for c in np.unique(g)]
+    return float(np.mean(ious)) if ious else float("nan")
+
+
+def transition_errors_s(pred: np.ndarray, gt: np.ndarray, t_ns: np.ndarray) -> list[float]:
+    """|time of each ground-truth boundary - nearest predicted boundary| in s."""
+    gb = np.flatnonzero(gt[1:] != gt[:-1]) + 1
+    pb = np.flatnonzero(pred[1:] != pred[:-1]) + 1
+    if len(gb) == 0 or len(pb) == 0:
+        return []
+    tb, tp = t_ns[gb], t_ns[pb]
+    j = np.clip(np.searchsorted(tp, tb), 1, len(tp) - 1) if len(tp) > 1 else np.zeros(len(tb), int)
+    d = np.minimum(np.abs(tp[j] - tb), np.abs(tp[np.maximum(j - 1, 0)] - tb))
+    return (d / 1e9).tolist()
+
+
+def scores(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    return {"overlap": segment_overlap(pred, gt), "accuracy": frame_accuracy(pred, gt),
+            "iou": mean_iou(pred, gt)}
+
+
+# --------------------------------------------------------------------------------------------
+# Reference transitions and label grammar (shared by the model file and the segmenters)
+
+
+def label_sequence(ids: np.ndarray) -> list[int]:
+    """Labels in order of appearance of their runs (unlabelled runs skipped)."""
+    _, _, v = runs(ids)
+    return [int(x) for x in v if x != UNLABELLED]
+
+
+def reference_transitions(labels: list[np.ndarray]) -> dict[str, Any]:
+    """Template label sequence and the median fraction of the trajectory at each boundary.
+
+    The template is the most common sequence among the demonstrations with the median number
+    of segments (for a fixed-order task: its subtask order).
+    """
+    seqs = [label_sequence(y) for y in labels]
+    seqs_ok = [s for s in seqs if s]
+    if not seqs_ok:
+        raise ModelError("no labelled demonstrations: reference transitions need ground-truth labels")
+    med = int(np.median([len(s) for s in seqs_ok]))
+    cands = [tuple(s) for s in seqs_ok if len(s) == med] or [tuple(min(seqs_ok, key=lambda s: abs(len(s) - med)))]
+    template = list(Counter(cands).most_common(1)[0][0])
+    fracs = []
+    for y, s in zip(labels, seqs, strict=True):
+        if s != template:
+            continue
+        st, _, v = runs(y)
+        st = st[v != UNLABELLED]
+        fracs.append(st[1:] / len(y))
+    return {"sequence": template, "fractions": np.median(np.array(fracs), axis=0).tolist() if fracs else []}
+
+
+# --------------------------------------------------------------------------------------------
+# Base
+
+
+class Segmenter:
+    """Interface: ``fit(tracks, labels) -> self``, ``predict(track)``, ``predict_causal(track)``."""
+
+    name: ClassVar[str] = ""
+    causal_supported: ClassVar[bool] = True
+    _state: ClassVar[tuple[str, ...]] = ()
+
+    def get_params(self) -> dict[str, Any]:
+        import inspect
+
+        return {k: getattr(self, k) for k in inspect.signature(type(self).__init__).parameters if k != "self"}
+
+    def set_params(self, **params: Any) -> Segmenter:
+        for k, v in params.items():
+            setattr(self, k, v)
+        return self
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
+
+    def _check_fitted(self) -> None:
+        if not all(hasattr(self, k) for k in self._state):
+            raise NotFittedError(f"{type(self).__name__} is not fitted: call fit(tracks, labels) first")
+
+    def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> Segmenter:
+        raise NotImplementedError
+
+    def predict(self, track: Track) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict_causal(self, track: Track) -> np.ndarray:
+        return self.predict(track)
+
+    def to_json(self) -> dict[str, Any]:
+        self._check_fitted()
+        return {"format": FORMAT, "kind": type(self).__name__, "method": self.name,
+                "params": self.get_params(), "state": {k: _to_jsonable(getattr(self, k)) for k in self._state}}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> Segmenter:
+        if doc.get("kind") != cls.__name__ or doc.get("format") != FORMAT:
+            raise ModelError(f"expected a {cls.__name__} v{FORMAT} segmenter, got {doc.get('kind')!r} "
+                             f"v{doc.get('format')!r}")
+        seg = cls(**doc.get("params", {}))
+        for k in cls._state:
+            if k not in doc.get("state", {}):
+                raise ModelError(f"{cls.__name__}: state key {k!r} missing from the model file")
+            setattr(seg, k, _from_jsonable(doc["state"][k]))
+        return seg
+
+
+def _to_jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return {"ndarray": v.tolist(), "dtype": str(v.dtype)}
+    if isinstance(v, dict):
+        return {str(k): _to_jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_to_jsonable(x) for x in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _from_jsonable(v: Any) -> Any:
+    if isinstance(v, dict) and set(v) == {"ndarray", "dtype"}:
+        return np.asarray(v["ndarray"], dtype=v["dtype"])
+    if isinstance(v, dict):
+        return {k: _from_jsonable(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_from_jsonable(x) for x in v]
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# Default: hidden semi-Markov model with LDA-Gaussian emissions
+
+
+class HSMMSegmenter(Segmenter):
+    """Hidden semi-Markov segmenter (method ``hmm``); see the module docstring.
+
+    Args:
+        frame_rate_hz: decoding rate (frames per second; native samples are decimated to it).
+        emission_weight: exponent on the emission likelihoods (frames are correlated, so < 1).
+        max_substates: cap on the sub-state chain length per label (duration model).
+        shrinkage: LDA covariance shrinkage (a float in [0, 1], or "auto" = Ledoit-Wolf).
+        cov_reg: ridge added to the per-label covariances in LDA space.
+        transition_floor: probability given to label transitions never seen in training.
+    """
+
+    name = "hmm"
+    _state = ("states_", "names_", "feat_mean_", "feat_scale_", "proj_", "proj_offset_",
+              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_")
+
+    def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
+                 max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
+                 transition_floor: float = 1e-4) -> None:
+        self.frame_rate_hz = frame_rate_hz
+        self.emission_weight = emission_weight
+        self.max_substates = max_substates
+        self.shrinkage = shrinkage
+        self.cov_reg = cov_reg
+        self.transition_floor = transition_floor
+
+    # -- fitting -------------------------------------------------------------------------
+
+    def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> HSMMSegmenter:
+        from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+        if not tracks or len(tracks) != len(labels):
+            raise ModelError(f"fit needs one label array per track, got {len(tracks)} tracks and "
+                             f"{len(labels)} label arrays")
+        Xs, ys = [], []
+        for tr, y in zip(tracks, labels, strict=True):
+            idx, X = frame_features(tr, self.frame_rate_hz)
+            Xs.append(X)
+            ys.append(np.asarray(y)[idx])
+        d = {X.shape[1] for X in Xs}
+        if len(d) != 1:
+            raise ModelError(f"training logs carry different kinematic fields (feature widths {sorted(d)})")
+        X_all, y_all = np.concatenate(Xs), np.concatenate(ys)
+        states = np.unique(y_all)
+        names: dict[int, str] = {}
+        for tr in tracks:
+            names.update(tr.label_names)
+        names.setdefault(UNLABELLED, "unlabelled")
+        mean = X_all.mean(axis=0)
+        scale = X_all.std(axis=0)
+        scale[scale < 1e-12] = 1.0
+        Xn = (X_all - mean) / scale
+        n_comp = int(min(len(states) - 1, Xn.shape[1]))
+        lda = LinearDiscriminantAnalysis(solver="eigen", shrinkage=self.shrinkage, n_components=n_comp)
+        lda.fit(Xn, y_all)
+        z0 = lda.transform(np.zeros((1, Xn.shape[1])))[0]
+        W = lda.transform(np.eye(Xn.shape[1])) - z0
+        Z = Xn @ W + z0
+        means, covs = [], []
+        for s in states:
+            zs = Z[y_all == s]
+            means.append(zs.mean(axis=0))
+            c = np.cov(zs.T) if len(zs) > 1 else np.eye(Z.shape[1])
+            c = np.atleast_2d(c) + self.cov_reg * np.eye(Z.shape[1])
+            covs.append(c)
+        S = len(states)
+        pos = {int(s): i for i, s in enumerate(states)}
+        # durations (frames) and grammar
+        durs: dict[int, list[int]] = {int(s): [] for s in states}
+        trans = np.zeros((S, S))
+        start = np.zeros(S)
+        end = np.zeros(S)
+        for y in ys:
+            st, en, v = runs(y)
+            for a, b, c in zip(st, en, v, strict=True):
+                durs[int(c)].append(int(b - a))
+            vi = [pos[int(c)] for c in v]
+            start[vi[0]] += 1
+            end[vi[-1]] += 1
+            for i, j in itertools.pairwise(vi):
+                trans[i, j] += 1
+        m_arr, q_arr = np.zeros(S, int), np.zeros(S)
+        for s, i in pos.items():
+            ds = np.asarray(durs[s], float)
+            mu = max(ds.mean(), 1.0)
+            var = ds.var() if len(ds) > 1 else mu**2 / 4
+            q = 1.0 / (1.0 + max(var, 1e-6) / mu)
+            m = int(np.clip(round(mu * q), 1, self.max_substates))
+            m = max(1, min(m, int(0.5 * ds.min())))
+            m_arr[i] = m
+            q_arr[i] = min(m / mu, 0.999)
+        self.states_ = states.astype(np.int64)
+        self.names_ = {int(k): v for k, v in names.items() if k in pos}
+        self.feat_mean_, self.feat_scale_ = mean, scale
+        self.proj_, self.proj_offset_ = W, z0
+        self.means_, self.covs_ = np.array(means), np.array(covs)
+        self.dur_m_, self.dur_q_ = m_arr, q_arr
+        self.trans_, self.start_, self.end_ = trans, start, end
+        return self
+
+    # -- decoding ------------------------------------------------------------------------
+
+    def frame_loglik(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
+        """(frame sample indices, log-likelihood float[m, S] per label), tempered."""
+        self._check_fitted()
+        idx, X = frame_features(track, self.frame_rate_hz)
+        if X.shape[1] != self.feat_mean_.shape[0]:
+            raise ModelError(f"{track.path}: {X.shape[1]} kinematic features, the model was trained on "
+                             f"{self.feat_mean_.shape[0]} (different arms or fields)")
+        Z = ((X - self.feat_mean_) / self.feat_scale_) @ self.proj_ + self.proj_offset_
+        ll = np.empty((len(Z), len(self.states_)))
+        for i, (mu, c) in enumerate(zip(self.means_, self.covs_, strict=True)):
+            L = np.linalg.cholesky(c)
+            r = np.linalg.solve(L, (Z - mu).T)
+            ll[:, i] = -0.5 * np.sum(r * r, axis=0) - np.log(np.diag(L)).sum()
+        return idx, self.emission_weight * ll
+
+    def _expanded(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(log A [N, N], log start [N], log end [N], label index of each sub-state [N])."""
+        S = len(self.states_)
+        m = self.dur_m_.astype(int)
+        off = np.r_[0, np.cumsum(m)[:-1]]
+        N = int(m.sum())
+        lab = np.repeat(np.arange(S), m)
+        floor = self.transition_floor
+        T = self.trans_ + floor * (1 - np.eye(S))
+        T = T / np.maximum(T.sum(axis=1, keepdims=True), 1e-300)
+        A = np.zeros((N, N))
+        for s in range(S):
+            q = self.dur_q_[s]
+            for k in range(m[s]):
+                i = off[s] + k
+                A[i, i] = 1 - q
+                if k + 1 < m[s]:
+                    A[i, i + 1] = q
+                else:
+                    A[i, off] += q * T[s]
+        st = np.zeros(N)
+        st[off] = (self.start_ + floor) / (self.start_ + floor).sum()
+        en = np.full(N, floor)
+        en[off + m - 1] = (self.end_ + floor) / (self.end_ + floor).sum()
+        with np.errstate(divide="ignore"):
+            return np.log(A), np.log(st), np.log(en), lab
+
+    def _viterbi(self, ll: np.ndarray) -> np.ndarray:
+        logA, logs, loge, lab = self._expanded()
+        B = ll[:, lab]
+        Tn, N = B.shape
+        psi = np.empty((Tn, N), np.int32)
+        delta = logs + B[0]
+        for t in range(1, Tn):
+            cand = delta[:, None] + logA
+            psi[t] = np.argmax(cand, axis=0)
+            delta = cand[psi[t], np.arange(N)] + B[t]
+        path = np.empty(Tn, np.int64)
+        path[-1] = int(np.argmax(delta + loge))
+        for t in range(Tn - 1, 0, -1):
+            path[t - 1] = psi[t, path[t]]
+        return lab[path]
+
+    def _filter(self, ll: np.ndarray) -> np.ndarray:
+        logA, logs, _, lab = self._expanded()
+        A = np.exp(logA)
+        B = np.exp(ll[:, lab] - ll.max(axis=1, keepdims=True))
+        S = len(self.states_)
+        onehot = np.zeros((len(lab), S))
+        onehot[np.arange(len(lab)), lab] = 1
+        alpha = np.exp(logs) * B[0]
+        out = np.empty(len(B), np.int64)
+        for t in range(len(B)):
+            if t:
+                alpha = (alpha @ A) * B[t]
+            tot = alpha.sum()
+            alpha = alpha / tot if tot > 0 else np.full_like(alpha, 1 / len(alpha))
+            out[t] = int(np.argmax(alpha @ onehot))
+        return out
+
+    def predict(self, track: Track) -> np.ndarray:
+        idx, ll = self.frame_loglik(track)
+        return expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False)
+
+    def predict_causal(self, track: Track) -> np.ndarray:
+        idx, ll = self.frame_loglik(track)
+        return expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True)
+
+
+# --------------------------------------------------------------------------------------------
+# The study's baseline
+
+
+def _paper_signal(track: Track, idx: np.ndarray) -> np.ndarray:
+    kin = track.arms["left"] if "left" in track.arms else next(iter(track.arms.values()))
+    if kin.joint_positions is not None:
+        return kin.joint_positions[idx]
+    parts = [kin.position[idx]]
+    if kin.orientation is not None:
+        parts.append(kin.orientation[idx])
+    if kin.grasper_angle is not None:
+        parts.append(kin.grasper_angle[idx][:, None])
+    return np.concatenate(parts, axis=1)
+
+
+class PaperSegmenter(Segmenter):
+    """The study's DP-GMM transition segmenter (method ``paper``); see the module docstring.
+
+    Args:
+        n_components: mixture components (upper bound for the Dirichlet process).
+        stack: consecutive samples stacked into one observation.
+        min_gap_samples: minimum distance between boundaries, in native samples.
+        frame_rate_hz: rate the joints are downsampled to before clustering.
+        max_iter: variational EM iterations.
+        random_state: seed of the mixture's initialization.
+    """
+
+    name = "paper"
+    causal_supported = False
+    _state = ("sequence_", "fractions_", "names_")
+
+    def __init__(self, n_components: int = 10, stack: int = 4, min_gap_samples: int = 100,
+                 frame_rate_hz: float = 50.0, max_iter: int = 100, random_state: int = 0) -> None:
+        self.n_components = n_components
+        self.stack = stack
+        self.min_gap_samples = min_gap_samples
+        self.frame_rate_hz = frame_rate_hz
+        self.max_iter = max_iter
+        self.random_state = random_state
+
+    def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> PaperSegmenter:
+        ref = reference_transitions(labels)
+        self.sequence_ = [int(s) for s in ref["sequence"]]
+        self.fractions_ = [float(f) for f in ref["fractions"]]
+        names: dict[int, str] = {}
+        for tr in tracks:
+            names.update(tr.label_names)
+        self.names_ = {int(k): v for k, v in names.items()}
+        return self
+
+    def boundaries(self, track: Track) -> np.ndarray:
+        """Candidate boundaries (native sample indices) from the DP-GMM component changes."""
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.mixture import BayesianGaussianMixture
+
+        idx = track.frame_index(self.frame_rate_hz)
+        X = _paper_signal(track, idx)
+        lo, hi = X.min(axis=0), X.max(axis=0)
+        X = (X - lo) / np.where(hi - lo > 1e-12, hi - lo, 1.0)
+        k = self.stack
+        if len(X) <= k + self.n_components:
+            return np.zeros(0, np.int64)
+        Xs = np.concatenate([X[i:len(X) - k + 1 + i] for i in range(k)], axis=1)
+        bgm = BayesianGaussianMixture(n_components=self.n_components, covariance_type="full",
+                                      weight_concentration_prior_type="dirichlet_process",
+                                      max_iter=self.max_iter, random_state=self.random_state,
+                                      reg_covar=1e-5)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            comp = bgm.fit_predict(Xs)
+        ch = np.flatnonzero(comp[1:] != comp[:-1]) + 1
+        cand = idx[ch]
+        kept: list[int] = []
+        for c in cand.tolist():
+            if (not kept or c - kept[-1] >= self.min_gap_samples) and c >= self.min_gap_samples:
+                kept.append(c)
+        return np.asarray(kept, np.int64)
+
+    def predict(self, track: Track) -> np.ndarray:
+        self._check_fitted()
+        n = len(track)
+        cand = self.boundaries(track)
+        chosen: list[int] = []
+        avail = list(cand.tolist())
+        for f in self.fractions_:
+            target = f * n
+            if avail:
+                j = int(np.argmin([abs(c - target) for c in avail]))
+                chosen.append(avail.pop(j))
+            else:
+                chosen.append(int(target))
+        b = np.sort(np.asarray(chosen, np.int64))
+        seg = np.searchsorted(b, np.arange(n), side="right")
+        return np.asarray(self.sequence_, np.int64)[np.clip(seg, 0, len(self.sequence_) - 1)]
+
+
+METHODS: dict[str, type[Segmenter]] = {"hmm": HSMMSegmenter, "paper": PaperSegmenter}
+DEFAULT_METHOD = "hmm"
+
+
+def make_segmenter(method: str = DEFAULT_METHOD, **params: Any) -> Segmenter:
+    cls = METHODS.get(method)
+    if cls is None:
+        raise ModelError(f"unknown segmentation method {method!r}; choose one of {sorted(METHODS)}")
+    return cls(**params)
+
+
+def segmenter_from_json(doc: dict[str, Any]) -> Segmenter:
+    cls = METHODS.get(str(doc.get("method")))
+    if cls is None:
+        raise ModelError(f"model file names an unknown segmentation method {doc.get('method')!r}")
+    return cls.from_json(doc)
+
+
+__all__ = ["DEFAULT_METHOD", "METHODS", "HSMMSegmenter", "PaperSegmenter", "Segmenter", "frame_accuracy",
+           "label_sequence", "make_segmenter", "mean_iou", "reference_transitions", "scores",
+           "segment_overlap", "segmenter_from_json", "transition_errors_s"]
