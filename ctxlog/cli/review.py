@@ -57,7 +57,7 @@ def review(
 
     Exit codes: 0 ok, 3 unreadable input, 4 truncated input, 5 output exists or not writable.
     """
-    from viewers import export_review
+    from viewers.review import export_review
 
     dst = out if out is not None else log.with_suffix(".rrd")
     s = export_review(log, dst, overwrite=force, recording_id=recording_id, video=not no_video)

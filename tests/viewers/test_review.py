@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from ctxlog.cli.app import app
 from ctxlog.errors import EXIT_INPUT, EXIT_OUTPUT, InputError, OutputError
 from ctxlog.log import LogWriter, Topic, rewrite
-from viewers import export_review, parse_bounds
+from viewers.review import export_review, parse_bounds
 
 from .conftest import (
     BOUNDS,
