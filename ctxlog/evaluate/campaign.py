@@ -1,0 +1,435 @@
+"""Fault-injection campaigns: a grid of faults over a set of logs, run in parallel, resumable.
+
+A campaign is a grid (scenario x magnitude x target subtask x duration x seed) over logs. Each
+cell is a *run* with a deterministic id (a hash of the input log's sha256, the fault spec, the
+margins, the model and the code version): the run injects the fault (replaying the simulator for
+simulated logs), annotates the faulty log at every margin, and records
+
+* the faulty log path and the fault window,
+* the ground-truth outcome from the simulator (``/truth/events``: failure or not, which, when),
+* per margin, the annotate summary: violations (count, first time, first time after the fault
+  onset), vision failures, time to react,
+
+as ``<out>/runs/<run_id>.json``, written atomically. A run whose result file exists is never
+redone, so an interrupted campaign resumes where it stopped and a second identical call does no
+work. Runs execute in a ``ProcessPoolExecutor`` (default 2 workers).
+
+Models: ``model = "loso"`` (default) learns, for each subject, a model on the *other* subjects'
+fault-free logs, so a fault is never judged by a model that saw the very demonstration it was
+injected into; a path uses that model for every run.
+
+Grid file (TOML)::
+
+    [campaign]
+    logs = ["sample_logs/S*_T*.mcap"]    # globs, relative to the TOML file's directory
+    margins = ["0", "1", "calibrated"]   # constraint margins in sd (or "calibrated")
+    seeds = [0, 1]
+    model = "loso"
+    controls = true                       # one fault-free run per log (scenario "none")
+    vision = true
+
+    [[scenario]]
+    name = "sudden jump"
+    kind = "jump"                         # jump | grasper | scale
+    magnitude = [0.01, 0.02]              # m (jump), rad (grasper target), factor (scale)
+    subtask = ["Moving to the block", "Moving to the receptacle"]
+    duration_s = [0.3]
+    offset_frac = [0.2, 0.6]              # range the seed draws the start inside the subtask from
+    arm = "left"
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import time
+import tomllib
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from itertools import product
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import CtxlogError, InputError, OutputError
+from ..faults import FaultSpec, Window, inject
+from ..log import LogReader, Topic
+from . import analyzer
+
+CAMPAIGN_FORMAT = 1
+
+
+class CampaignError(InputError):
+    """A campaign grid is malformed or names logs that do not exist."""
+
+
+# ------------------------------------------------------------------------------------------
+# Grid
+
+
+@dataclass
+class Scenario:
+    """One row of the grid: a fault kind and the values to sweep."""
+
+    name: str
+    kind: str
+    magnitude: list[float]
+    subtask: list[int | str] = field(default_factory=list)
+    duration_s: list[float | None] = field(default_factory=lambda: [None])
+    start_frac: list[float] = field(default_factory=list)  # alternative to subtask windows
+    offset_frac: tuple[float, float] = (0.2, 0.6)
+    arm: str = "left"
+    mode: str = "step"
+    ramp_s: float = 0.5
+    direction: tuple[float, float, float] | None = None
+
+    def faults(self, seed: int) -> list[FaultSpec]:
+        """Every fault of this scenario for one seed (seed -> start offset, jump direction)."""
+        out = []
+        targets: list[tuple[str, Any]] = [("subtask", s) for s in self.subtask]
+        targets += [("start_frac", f) for f in self.start_frac]
+        if not targets:
+            raise CampaignError(f"scenario {self.name!r}: give subtask = [...] or start_frac = [...]")
+        for mag, (how, tgt), dur in product(self.magnitude, targets, self.duration_s):
+            key = json.dumps([self.name, mag, tgt, dur, seed])
+            rng = np.random.default_rng(int(hashlib.sha256(key.encode()).hexdigest()[:8], 16))
+            lo, hi = self.offset_frac
+            off = float(round(rng.uniform(lo, hi), 4))
+            if how == "subtask":
+                win = Window(subtask=tgt, offset_frac=off, duration_s=dur)
+            else:
+                win = Window(start_frac=float(tgt), duration_s=dur)
+            spec = FaultSpec(self.kind, float(mag), win, arm=self.arm, direction=self.direction,
+                             mode=self.mode, ramp_s=self.ramp_s, seed=int(rng.integers(1 << 31)))
+            spec.validate()
+            out.append(spec)
+        return out
+
+
+@dataclass
+class CampaignConfig:
+    """Logs x scenarios x seeds, plus how every run is annotated."""
+
+    logs: list[Path]
+    scenarios: list[Scenario]
+    seeds: list[int] = field(default_factory=lambda: [0])
+    margins: list[str] = field(default_factory=lambda: ["0", "1", "calibrated"])
+    model: str = "loso"
+    controls: bool = True
+    vision: bool = True
+    train_logs: list[Path] = field(default_factory=list)  # fault-free logs to learn from (default: logs)
+
+    @staticmethod
+    def from_toml(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None) -> CampaignConfig:
+        path = Path(path)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise CampaignError(f"{path}: no such grid file") from None
+        except tomllib.TOMLDecodeError as err:
+            raise CampaignError(f"{path}: not valid TOML: {err}") from None
+        return CampaignConfig.from_dict(doc, base=path.parent, where=str(path), overrides=overrides)
+
+    @staticmethod
+    def from_dict(doc: dict[str, Any], base: Path = Path("."), where: str = "grid",
+                  overrides: dict[str, Any] | None = None) -> CampaignConfig:
+        c = dict(doc.get("campaign", {}))
+        c.update({k: v for k, v in (overrides or {}).items() if v is not None})
+        logs = expand_logs(c.get("logs", []), base, where)
+        train = expand_logs(c.get("train_logs", []), base, where) if c.get("train_logs") else []
+        scen = []
+        for i, s in enumerate(doc.get("scenario", [])):
+            s = dict(s)
+            try:
+                for k in ("magnitude", "subtask", "duration_s", "start_frac"):
+                    if k in s and not isinstance(s[k], list):
+                        s[k] = [s[k]]
+                if "offset_frac" in s:
+                    s["offset_frac"] = tuple(s["offset_frac"])
+                if "direction" in s:
+                    s["direction"] = tuple(s["direction"])
+                scen.append(Scenario(**s))
+            except TypeError as err:
+                raise CampaignError(f"{where}: [[scenario]] #{i + 1}: {err}") from None
+        if not scen:
+            raise CampaignError(f"{where}: no [[scenario]] tables")
+        return CampaignConfig(
+            logs=logs, scenarios=scen, seeds=[int(x) for x in c.get("seeds", [0])],
+            margins=[str(m) for m in c.get("margins", ["0", "1", "calibrated"])],
+            model=_model_path(str(c.get("model", "loso")), base), controls=bool(c.get("controls", True)),
+            vision=bool(c.get("vision", True)), train_logs=train)
+
+
+def _model_path(model: str, base: Path) -> str:
+    if model == "loso" or Path(model).is_absolute():
+        return model
+    return str(base / model)
+
+
+def expand_logs(patterns: Iterable[str | os.PathLike[str]], base: Path, where: str) -> list[Path]:
+    out: list[Path] = []
+    for p in patterns:
+        p = Path(p)
+        pat = str(p if p.is_absolute() else base / p)
+        hits = sorted(Path(x) for x in glob.glob(pat))
+        if not hits:
+            raise CampaignError(f"{where}: logs pattern {str(p)!r} matches no file (looked in {base})")
+        out.extend(h for h in hits if h not in out)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Runs
+
+
+@dataclass
+class RunSpec:
+    """One run: everything that determines its result (and so its id)."""
+
+    log: str
+    log_sha256: str
+    subject: str
+    scenario: str
+    fault: dict[str, Any] | None  # FaultSpec.to_dict(), None for a fault-free control run
+    margins: list[str]
+    model: str  # model file path
+    model_sha256: str
+    vision: bool
+
+    @property
+    def run_id(self) -> str:
+        key = {"v": CAMPAIGN_FORMAT, "ctxlog": __version__, "log": self.log_sha256,
+               "scenario": self.scenario, "fault": self.fault, "margins": self.margins,
+               "model": self.model_sha256, "vision": self.vision}
+        return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self) | {"run_id": self.run_id}
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def log_subject(path: Path) -> str:
+    """Subject id of a log: provenance ``subject``, else the file-name prefix (S3_T1 -> S3)."""
+    with LogReader(path) as r:
+        s = r.metadata().get("ctxlog.provenance", {}).get("subject", "")
+    if s:
+        return str(s)
+    stem = path.stem
+    return stem.split("_T")[0] if "_T" in stem else stem
+
+
+def write_json_atomic(path: Path, doc: Any) -> None:
+    part = path.with_name(path.name + ".part")
+    part.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=True))
+    os.replace(part, path)
+
+
+def prepare_models(cfg: CampaignConfig, out: Path, subjects: dict[Path, str],
+                   on_progress: Callable[[str], None] | None = None) -> dict[str, Path]:
+    """Model file per subject (``loso``: learned without that subject), cached under out/models."""
+    if cfg.model != "loso":
+        p = Path(cfg.model)
+        if not p.is_file():
+            raise CampaignError(f"model {p}: no such file")
+        return {s: p for s in set(subjects.values())}
+    train = cfg.train_logs or cfg.logs
+    train_subj = {p: (subjects[p] if p in subjects else log_subject(p)) for p in train}
+    mdir = out / "models"
+    mdir.mkdir(parents=True, exist_ok=True)
+    models: dict[str, Path] = {}
+    for s in sorted(set(subjects.values())):
+        fold = sorted(p for p, ps in train_subj.items() if ps != s)
+        if not fold:
+            raise CampaignError(f"leave-one-subject-out: no training logs without subject {s}")
+        key = hashlib.sha256(json.dumps([sha256_file(p) for p in fold] + [__version__]).encode())
+        dst = mdir / f"loso-{s}-{key.hexdigest()[:12]}.json"
+        if not dst.exists():
+            if on_progress:
+                on_progress(f"learning model without subject {s} ({len(fold)} logs)")
+            analyzer.learn_to(fold, dst)
+        models[s] = dst
+    return models
+
+
+def expand_runs(cfg: CampaignConfig, out: Path,
+                on_progress: Callable[[str], None] | None = None) -> list[RunSpec]:
+    """All runs of the grid (models are learned here, once, if needed)."""
+    shas = {p: sha256_file(p) for p in cfg.logs}
+    subjects = {p: log_subject(p) for p in cfg.logs}
+    models = prepare_models(cfg, out, subjects, on_progress)
+    msha = {m: sha256_file(m) for m in set(models.values())}
+    runs: list[RunSpec] = []
+    for p in cfg.logs:
+        m = models[subjects[p]]
+        base = {"log": str(p), "log_sha256": shas[p], "subject": subjects[p], "margins": cfg.margins,
+                "model": str(m), "model_sha256": msha[m], "vision": cfg.vision}
+        if cfg.controls:
+            runs.append(RunSpec(scenario="none", fault=None, **base))
+        for sc in cfg.scenarios:
+            for seed in cfg.seeds:
+                runs.extend(RunSpec(scenario=sc.name, fault=f.to_dict(), **base) for f in sc.faults(seed))
+    return runs
+
+
+def truth_outcome(path: Path) -> dict[str, Any]:
+    """The simulator's ground truth of a log: the first failure event (type, time), if any."""
+    with LogReader(path) as r:
+        evs = r.events(Topic.TRUTH_EVENTS) if r.has(Topic.TRUTH_EVENTS) else []
+        has_truth = r.has(Topic.TRUTH_EVENTS)
+    events = [{"start_ns": e.start_ns, "end_ns": e.end_ns, **e.metadata} for e in evs]
+    fails = [e for e in events if analyzer.is_failure_event(e)]
+    first = min(fails, key=lambda e: e["start_ns"]) if fails else None
+    return {"available": has_truth, "failure": first is not None,
+            "type": analyzer.failure_type(first) if first else "",
+            "t_ns": first["start_ns"] if first else None, "events": events}
+
+
+def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:
+    """Do one run (in a worker process) and write its result file; returns the result."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    rid = run["run_id"]
+    res: dict[str, Any] = {"format": CAMPAIGN_FORMAT, **run}
+    try:
+        src = Path(run["log"])
+        logs = out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        if run["fault"] is None:
+            faulty = src
+            window = None
+        else:
+            spec = FaultSpec.from_dict(run["fault"])
+            faulty = logs / f"{rid}.mcap"
+            ir = inject(src, faulty, spec, overwrite=True)
+            window = {"start_ns": ir.window.start_ns, "end_ns": ir.window.end_ns,
+                      "subtask": ir.window.subtask_id, "subtask_name": ir.window.subtask_name,
+                      "consequences": ir.consequences, "samples_changed": ir.samples_changed}
+        res["faulty_log"] = str(faulty)
+        res["window"] = window
+        res["truth"] = truth_outcome(faulty)
+        model = analyzer.load(run["model"]) if run["margins"] else None
+        res["margins"] = {}
+        for i, margin in enumerate(run["margins"]):
+            annotated = logs / f"{rid}.m{margin}.annotated.mcap"
+            summ = analyzer.annotate(faulty, annotated, model, margin, run["vision"])
+            res["margins"][margin] = summ
+            if i > 0:  # keep the first margin's annotated log (plots); the rest is in the JSON
+                annotated.unlink(missing_ok=True)
+            else:
+                res["annotated_log"] = str(annotated)
+        res["error"] = None
+    except CtxlogError as err:
+        res["error"] = f"{type(err).__name__}: {err}"
+    except Exception as err:  # a bug in a worker must not stop the campaign; it is recorded
+        res["error"] = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=6)}"
+    res["seconds"] = time.perf_counter() - t0
+    write_json_atomic(out / "runs" / f"{rid}.json", res)
+    return res
+
+
+def load_result(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return doc if isinstance(doc, dict) and doc.get("format") == CAMPAIGN_FORMAT else None
+
+
+@dataclass
+class CampaignSummary:
+    out: Path
+    total: int
+    done: int  # runs executed now
+    skipped: int  # runs whose result already existed
+    failed: list[str]  # run ids whose result has an error
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self) | {"out": str(self.out)}
+
+
+def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: int = 2,
+                 retry_failed: bool = False, limit: int | None = None,
+                 on_progress: Callable[[str], None] | None = None,
+                 on_run: Callable[[dict[str, Any]], None] | None = None) -> CampaignSummary:
+    """Run every pending run of ``cfg`` into ``out`` (see the module docstring).
+
+    ``on_progress(msg)`` gets stage messages; ``on_run(result)`` is called after each finished
+    or skipped run (for a progress bar). ``limit`` caps how many runs are executed this call.
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    try:
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{out}: cannot create the campaign directory: {err}") from None
+    runs = expand_runs(cfg, out, on_progress)
+    ids = [r.run_id for r in runs]
+    if len(set(ids)) != len(ids):
+        seen: set[str] = set()
+        runs = [r for r in runs if not (r.run_id in seen or seen.add(r.run_id))]  # type: ignore[func-returns-value]
+    write_json_atomic(out / "campaign.json", {"format": CAMPAIGN_FORMAT, "ctxlog": __version__,
+                                              "runs": [r.to_dict() for r in runs]})
+    pending, skipped, failed = [], 0, []
+    for r in runs:
+        prev = load_result(out / "runs" / f"{r.run_id}.json")
+        if prev is not None and not (retry_failed and prev.get("error")):
+            skipped += 1
+            if prev.get("error"):
+                failed.append(r.run_id)
+            if on_run:
+                on_run(prev)
+            continue
+        pending.append(r.to_dict())
+    if limit is not None:
+        pending = pending[:limit]
+    done = 0
+    if pending:
+        if workers <= 1:
+            for r in pending:
+                res = execute_run(r, str(out))
+                done += 1
+                if res.get("error"):
+                    failed.append(res["run_id"])
+                if on_run:
+                    on_run(res)
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as ex:
+                futs = {ex.submit(execute_run, r, str(out)) for r in pending}
+                while futs:
+                    fin, futs = wait(futs, return_when=FIRST_COMPLETED)
+                    for f in fin:
+                        res = f.result()
+                        done += 1
+                        if res.get("error"):
+                            failed.append(res["run_id"])
+                        if on_run:
+                            on_run(res)
+    return CampaignSummary(out, len(runs), done, skipped, failed, time.perf_counter() - t0)
+
+
+def load_results(out: str | os.PathLike[str], run_ids: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Every result file of a campaign directory (optionally only ``run_ids``), sorted by id."""
+    out = Path(out)
+    rdir = out / "runs"
+    if not rdir.is_dir():
+        raise CampaignError(f"{out}: not a campaign directory (no runs/ inside)")
+    docs = [load_result(p) for p in sorted(rdir.glob("*.json"))]
+    res = [d for d in docs if d is not None]
+    if run_ids is not None:
+        keep = set(run_ids)
+        res = [d for d in res if d["run_id"] in keep]
+    return res

@@ -1,0 +1,98 @@
+"""Campaign grid expansion, parallel execution, resumability (no detector needed: margins=[])."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ctxlog.evaluate.campaign import CampaignConfig, CampaignError, load_results, run_campaign
+from ctxlog.log import LogReader, Topic
+
+GRID = """
+[campaign]
+logs = ["logs/S*_T1.mcap"]
+margins = []
+seeds = [0, 1]
+model = "model.json"
+
+[[scenario]]
+name = "sudden jump"
+kind = "jump"
+magnitude = [0.01, 0.02]
+subtask = ["Grabbing the block"]
+duration_s = 0.2
+
+[[scenario]]
+name = "block drop"
+kind = "grasper"
+magnitude = 0.8
+subtask = [3]
+"""
+
+
+@pytest.fixture
+def grid(tmp_path: Path, small_logs: list[Path]) -> Path:
+    (tmp_path / "model.json").write_text("{}")
+    p = tmp_path / "grid.toml"
+    p.write_text(GRID)
+    return p
+
+
+def test_grid_expansion_is_deterministic(grid: Path):
+    cfg = CampaignConfig.from_toml(grid)
+    assert [p.name for p in cfg.logs] == ["S1_T1.mcap", "S2_T1.mcap"]
+    a = [f.digest() for f in cfg.scenarios[0].faults(0)]
+    assert a == [f.digest() for f in cfg.scenarios[0].faults(0)]
+    assert a != [f.digest() for f in cfg.scenarios[0].faults(1)]  # the seed moves the window
+    assert len(cfg.scenarios[0].faults(0)) == 2 and len(cfg.scenarios[1].faults(0)) == 1
+
+
+def test_campaign_runs_in_parallel_and_resumes(grid: Path, tmp_path: Path):
+    cfg = CampaignConfig.from_toml(grid)
+    out = tmp_path / "camp"
+    seen: list[str] = []
+    s1 = run_campaign(cfg, out, workers=2, on_run=lambda r: seen.append(r["run_id"]))
+    # per log: 1 control + (2 jumps + 1 drop) x 2 seeds = 7; two logs
+    assert (s1.total, s1.done, s1.skipped, s1.failed) == (14, 14, 0, [])
+    assert len(set(seen)) == 14
+    res = load_results(out)
+    assert len(res) == 14
+    jump = next(r for r in res if r["scenario"] == "sudden jump")
+    with LogReader(jump["faulty_log"]) as r:
+        (ev,) = r.events(Topic.TRUTH_FAULT)
+        assert ev.metadata["type"] == "jump"
+    assert jump["window"]["subtask"] == 2 and jump["truth"]["available"] is False
+    ctrl = next(r for r in res if r["scenario"] == "none")
+    assert ctrl["fault"] is None and ctrl["faulty_log"] == ctrl["log"]
+    mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
+    # a second identical call does no work
+    s2 = run_campaign(cfg, out, workers=2)
+    assert (s2.done, s2.skipped) == (0, 14)
+    assert mtimes == {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
+    # an interrupted run (result missing, stale .part left behind) is redone, only it
+    victim = out / "runs" / f"{jump['run_id']}.json"
+    victim.rename(victim.with_name(victim.name + ".part"))
+    s3 = run_campaign(cfg, out, workers=1)
+    assert (s3.done, s3.skipped) == (1, 13)
+    assert json.loads(victim.read_text())["run_id"] == jump["run_id"]
+
+
+def test_campaign_records_errors_and_rejects_bad_grids(tmp_path: Path, small_logs: list[Path]):
+    (tmp_path / "model.json").write_text("{}")
+    doc = {"campaign": {"logs": [str(small_logs[0])], "margins": [], "model": str(tmp_path / "model.json"),
+                        "controls": False},
+           "scenario": [{"name": "bad", "kind": "jump", "magnitude": [0.01], "subtask": ["Dropping"]}]}
+    cfg = CampaignConfig.from_dict(doc)
+    s = run_campaign(cfg, tmp_path / "c", workers=1)
+    assert s.done == 1 and len(s.failed) == 1
+    (r,) = load_results(tmp_path / "c")
+    assert "Dropping" in r["error"]
+    assert run_campaign(cfg, tmp_path / "c", workers=1).done == 0  # deterministic error: not redone
+    assert run_campaign(cfg, tmp_path / "c", workers=1, retry_failed=True).done == 1
+    with pytest.raises(CampaignError, match="matches no file"):
+        CampaignConfig.from_dict({"campaign": {"logs": ["nope/*.mcap"]}, "scenario": [{}]})
+    with pytest.raises(CampaignError, match="scenario"):
+        CampaignConfig.from_dict({"campaign": {"logs": [str(small_logs[0])]},
+                                  "scenario": [{"name": "x", "kind": "jump", "magnitude": 1, "bogus": 1}]})
