@@ -1,0 +1,217 @@
+"""Shared pieces of the converters: report, repairs, provenance, rotations, timelines.
+
+Units: positions m, angles rad, timestamps int64 ns since the Unix epoch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import warnings
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ctxlog import __version__
+from ctxlog.errors import RepairWarning
+from ctxlog.log import LogWriter
+from ctxlog.log.schemas import META_PROVENANCE, META_REPAIRS
+
+from .errors import StrictModeError
+
+CONVERTER_VERSION = "1"
+MAX_LISTED = 10  # places listed per repair kind before "... and N more"
+
+
+@dataclass
+class Repairs:
+    """Repairs a converter made to its input; with ``strict`` the first one raises instead."""
+
+    strict: bool = False
+    items: list[dict[str, str]] = field(default_factory=list)
+
+    def add(self, kind: str, where: str, detail: str) -> None:
+        """Record one repair (``where``: file and line/timestamp; ``detail``: what was done)."""
+        if self.strict:
+            raise StrictModeError(f"{where}: {detail} (refused by --strict)")
+        self.items.append({"kind": kind, "where": where, "detail": detail})
+        warnings.warn(f"{where}: {detail}", RepairWarning, stacklevel=2)
+
+    def __bool__(self) -> bool:
+        return bool(self.items)
+
+    def summary(self) -> str:
+        kinds: dict[str, int] = {}
+        for it in self.items:
+            kinds[it["kind"]] = kinds.get(it["kind"], 0) + 1
+        return "; ".join(f"{k} x{v}" if v > 1 else k for k, v in kinds.items())
+
+    def write(self, w: LogWriter) -> None:
+        if self.items:
+            w.add_metadata(META_REPAIRS, {"summary": self.summary(), "repairs": self.items})
+
+
+@dataclass
+class ConversionReport:
+    """What one conversion did (the CLI prints :meth:`summary`)."""
+
+    format: str
+    sources: list[str]
+    output: str
+    rows: dict[str, int] = field(default_factory=dict)  # topic -> messages written
+    rate_hz: dict[str, float] = field(default_factory=dict)  # topic -> mean rate
+    dropped: dict[str, int] = field(default_factory=dict)  # reason -> rows dropped
+    repairs: list[dict[str, str]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    start_ns: int = 0
+    end_ns: int = 0
+    parts: list[ConversionReport] = field(default_factory=list)  # JIGSAWS folder: one per trial
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def summary(self) -> str:
+        if self.parts:
+            n = sum(sum(p.rows.values()) for p in self.parts)
+            return f"{len(self.parts)} trials -> {self.output} ({n} messages)"
+        chans = ", ".join(f"{t} {n}" + (f" @ {self.rate_hz[t]:.1f} Hz" if t in self.rate_hz else "")
+                          for t, n in self.rows.items())
+        out = [f"{self.format}: {', '.join(self.sources)} -> {self.output} "
+               f"({self.duration_s:.3f} s): {chans}"]
+        if self.dropped:
+            out.append("dropped: " + ", ".join(f"{v} {k}" for k, v in self.dropped.items()))
+        if self.repairs:
+            out.append(f"repairs ({len(self.repairs)}): " + "; ".join(
+                f"{r['where']}: {r['detail']}" for r in self.repairs[:MAX_LISTED]))
+        out.extend(f"note: {n}" for n in self.notes)
+        return "\n".join(out)
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def file_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """{path, sha256, bytes} of a source file (read in 1 MiB blocks, never modified)."""
+    p = Path(path)
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        while blk := f.read(1 << 20):
+            h.update(blk)
+    return {"path": str(p), "sha256": h.hexdigest(), "bytes": p.stat().st_size}
+
+
+def source_files(paths: Iterable[str | os.PathLike[str]]) -> list[dict[str, Any]]:
+    out = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            out.extend(file_info(q) for q in sorted(p.rglob("*")) if q.is_file())
+        else:
+            out.append(file_info(p))
+    return out
+
+
+def write_provenance(w: LogWriter, source_format: str, sources: Iterable[str | os.PathLike[str]],
+                     *, converter: str, original_units: Mapping[str, str],
+                     original_rates_hz: Mapping[str, float], **extra: Any) -> None:
+    """The ``ctxlog.provenance`` metadata record (docs/log-format.md)."""
+    rec: dict[str, Any] = {
+        "source_format": source_format, "source_files": source_files(sources),
+        "original_units": dict(original_units), "original_rates_hz": dict(original_rates_hz),
+        "converter": f"converters.{converter}/{CONVERTER_VERSION}", "ctxlog_version": __version__}
+    rec.update({k: v for k, v in extra.items() if v is not None})
+    w.add_metadata(META_PROVENANCE, rec)
+
+
+def listed(items: list[Any], n: int = MAX_LISTED) -> str:
+    """'a, b, c ... and 7 more' for messages."""
+    s = ", ".join(str(i) for i in items[:n])
+    return s + (f" ... and {len(items) - n} more" if len(items) > n else "")
+
+
+def row_ranges(rows: np.ndarray) -> str:
+    """Sorted ints -> '10-5617, 5620' (1-based line/row numbers, for messages)."""
+    rows = np.asarray(rows, np.int64)
+    if len(rows) == 0:
+        return ""
+    brk = np.flatnonzero(np.diff(rows) != 1)
+    starts = np.r_[rows[0], rows[brk + 1]]
+    ends = np.r_[rows[brk], rows[-1]]
+    parts = [f"{a}-{b}" if a != b else f"{a}" for a, b in zip(starts.tolist(), ends.tolist(), strict=True)]
+    return listed(parts)
+
+
+# --------------------------------------------------------------------------------------------
+# Rotations
+
+
+def orthonormality_error(R: np.ndarray) -> np.ndarray:
+    """max |R R^T - I| per matrix (float64[n]); also invariant to transposition."""
+    eye = np.eye(3)
+    return np.abs(np.einsum("nij,nkj->nik", R, R) - eye).max(axis=(1, 2))
+
+
+def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.ndarray, np.ndarray]:
+    """float[n, 9] rotation matrices -> (unit quaternions float[n, 4] (x, y, z, w), bad mask).
+
+    ``order`` says how the 9 numbers are laid out: "row" (r11 r12 r13 r21 ...) or "col".
+    Orthonormality (|R R^T - I| < 0.05 and det > 0) is the same for both orders (R^T is
+    orthonormal iff R is), so it cannot pick the order; it flags corrupt rows. Those are
+    projected onto the nearest rotation (SVD), as scipy does.
+    """
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(flat9, np.float64).reshape(-1, 3, 3)
+    if order == "col":
+        R = R.transpose(0, 2, 1)
+    n = R.shape[0]
+    q = np.full((n, 4), np.nan)
+    finite = np.isfinite(R).all(axis=(1, 2))
+    bad = ~finite
+    if finite.any():
+        Rf = R[finite]
+        err = orthonormality_error(Rf)
+        det = np.linalg.det(Rf)
+        badf = (err > 0.05) | (det <= 0)
+        bad[np.flatnonzero(finite)[badf]] = True
+        ok = np.flatnonzero(finite)[~(np.abs(det) < 1e-9)]
+        if len(ok):
+            Rk = R[ok]
+            # project onto SO(3) (handles small numeric drift and mildly corrupt rows)
+            u, _, vt = np.linalg.svd(Rk)
+            d = np.sign(np.linalg.det(u @ vt))
+            u[:, :, 2] *= d[:, None]
+            q[ok] = Rotation.from_matrix(u @ vt).as_quat()
+    return q, bad
+
+
+def dedupe_sort(t: np.ndarray) -> tuple[np.ndarray, int, int, list[int], list[int]]:
+    """Order of rows that sorts ``t`` and drops duplicated stamps (keeps the first).
+
+    Returns (index array, n_backwards, n_duplicates, first backward stamps, first duplicated stamps).
+    """
+    t = np.asarray(t, np.int64)
+    back = np.flatnonzero(np.diff(t) < 0)
+    order = np.argsort(t, kind="stable") if len(back) else np.arange(len(t))
+    ts = t[order]
+    dup = np.flatnonzero(np.diff(ts) == 0) + 1
+    keep = np.ones(len(ts), bool)
+    keep[dup] = False
+    return (order[keep], len(back), len(dup), t[back + 1][:MAX_LISTED].tolist(),
+            ts[dup][:MAX_LISTED].tolist())
+
+
+def mean_rate(t: np.ndarray) -> float:
+    t = np.asarray(t)
+    return float((len(t) - 1) / ((t[-1] - t[0]) / 1e9)) if len(t) > 1 and t[-1] > t[0] else 0.0
+
+
+def dumps(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True)
