@@ -1,0 +1,155 @@
+"""Per-subtask safety constraints: min, max, mean and sd of each monitored kinematic parameter.
+
+For subtask ``s`` and parameter ``p`` (per arm) the envelope applied with a margin of ``k`` sd is
+``[min - k sd, max + k sd]``: both bounds move outward by the same amount (unlike the study,
+whose lower bound was scaled by the same factor as the upper one). The study compared k = 0 and
+k = 1; any k >= 0 can be chosen at monitoring time.
+
+Monitored parameters are pluggable: :data:`PARAMETERS` maps a name to (unit, extractor), the
+extractor taking a :class:`~ctxlog.log.Kinematics` and returning float64[n] or None when the
+arm lacks the field. Defaults: Cartesian ``x``, ``y``, ``z`` (m) and ``grasper`` (rad).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import ModelError, NotFittedError
+from ..log import Kinematics
+from .features import UNLABELLED, Track
+
+FORMAT = 1
+
+
+def _pos(i: int) -> Callable[[Kinematics], np.ndarray | None]:
+    return lambda k: None if k.position is None else k.position[:, i]
+
+
+def _joint(i: int) -> Callable[[Kinematics], np.ndarray | None]:
+    return lambda k: None if k.joint_positions is None or k.joint_positions.shape[1] <= i \
+        else k.joint_positions[:, i]
+
+
+PARAMETERS: dict[str, tuple[str, Callable[[Kinematics], np.ndarray | None]]] = {
+    "x": ("m", _pos(0)),
+    "y": ("m", _pos(1)),
+    "z": ("m", _pos(2)),
+    "grasper": ("rad", lambda k: k.grasper_angle),
+    **{f"j{i}": ("rad", _joint(i)) for i in range(8)},
+}
+DEFAULT_PARAMETERS = ("x", "y", "z", "grasper")
+
+
+def register_parameter(name: str, unit: str, extractor: Callable[[Kinematics], np.ndarray | None]) -> None:
+    """Make a new monitored parameter available (e.g. a speed, a force component)."""
+    PARAMETERS[name] = (unit, extractor)
+
+
+def parameter_values(track: Track, arm: str, parameter: str) -> np.ndarray | None:
+    if parameter not in PARAMETERS:
+        raise ModelError(f"unknown monitored parameter {parameter!r}; known: {sorted(PARAMETERS)}")
+    kin = track.arms.get(arm)
+    return None if kin is None else PARAMETERS[parameter][1](kin)
+
+
+class SubtaskConstraints:
+    """Per-subtask, per-parameter statistics of fault-free demonstrations.
+
+    Args:
+        parameters: names of monitored parameters (keys of :data:`PARAMETERS`).
+        arms: arms to monitor.
+
+    Learned state: ``subtasks_`` (label ids), ``names_``, ``stats_`` (list of
+    ``{"arm", "parameter", "unit", "stats": {subtask id: {"min", "max", "mean", "sd", "n"}}}``).
+    """
+
+    _state: ClassVar[tuple[str, ...]] = ("subtasks_", "names_", "stats_")
+
+    def __init__(self, parameters: tuple[str, ...] | list[str] = DEFAULT_PARAMETERS,
+                 arms: tuple[str, ...] | list[str] = ("left", "right")) -> None:
+        self.parameters = parameters
+        self.arms = arms
+
+    def get_params(self) -> dict[str, Any]:
+        return {"parameters": list(self.parameters), "arms": list(self.arms)}
+
+    def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> SubtaskConstraints:
+        """Statistics per subtask over every sample of ``tracks`` labelled with it."""
+        if not tracks:
+            raise ModelError("no training logs")
+        ys = np.concatenate([np.asarray(y) for y in labels])
+        subtasks = [int(s) for s in np.unique(ys) if s != UNLABELLED]
+        names: dict[int, str] = {}
+        for t in tracks:
+            names.update(t.label_names)
+        stats = []
+        for arm in self.arms:
+            for p in self.parameters:
+                vals = [parameter_values(t, arm, p) for t in tracks]
+                if any(v is None for v in vals):
+                    continue
+                v_all = np.concatenate(vals)  # type: ignore[arg-type]
+                per: dict[str, dict[str, float]] = {}
+                for s in subtasks:
+                    x = v_all[ys == s]
+                    x = x[np.isfinite(x)]
+                    if len(x) == 0:
+                        continue
+                    per[str(s)] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
+                                   "sd": float(x.std()), "n": len(x)}
+                stats.append({"arm": arm, "parameter": p, "unit": PARAMETERS[p][0], "stats": per})
+        if not stats:
+            raise ModelError(f"none of the monitored parameters {list(self.parameters)} is present on "
+                             f"arms {list(self.arms)}")
+        self.subtasks_ = subtasks
+        self.names_ = {s: names.get(s, str(s)) for s in subtasks}
+        self.stats_ = stats
+        return self
+
+    def _check(self) -> None:
+        if not all(hasattr(self, k) for k in self._state):
+            raise NotFittedError("SubtaskConstraints is not fitted")
+
+    def bounds(self, margin_sd: float) -> list[dict[str, Any]]:
+        """Per (arm, parameter): ``{subtask id: (lower, upper)}`` with ``k = margin_sd``."""
+        self._check()
+        k = float(margin_sd)
+        if k < 0:
+            raise ModelError(f"margin must be >= 0 sd, got {k}")
+        out = []
+        for e in self.stats_:
+            b = {s: (st["min"] - k * st["sd"], st["max"] + k * st["sd"]) for s, st in e["stats"].items()}
+            out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "bounds": b})
+        return out
+
+    def bounds_doc(self, margin_sd: float) -> dict[str, Any]:
+        """The ``ctxlog.bounds.json`` attachment (docs/log-format.md)."""
+        return {"margin_sd": float(margin_sd), "subtasks": {str(s): n for s, n in self.names_.items()},
+                "parameters": [{**b, "bounds": {s: [lo, hi] for s, (lo, hi) in b["bounds"].items()}}
+                               for b in self.bounds(margin_sd)]}
+
+    def to_json(self) -> dict[str, Any]:
+        self._check()
+        return {"format": FORMAT, "kind": type(self).__name__, "params": self.get_params(),
+                "state": {"subtasks_": self.subtasks_, "names_": {str(k): v for k, v in self.names_.items()},
+                          "stats_": self.stats_}}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> SubtaskConstraints:
+        if doc.get("kind") != cls.__name__ or doc.get("format") != FORMAT:
+            raise ModelError(f"expected {cls.__name__} v{FORMAT}, got {doc.get('kind')!r} v{doc.get('format')!r}")
+        c = cls(**doc.get("params", {}))
+        st = doc.get("state", {})
+        try:
+            c.subtasks_ = [int(s) for s in st["subtasks_"]]
+            c.names_ = {int(k): v for k, v in st["names_"].items()}
+            c.stats_ = list(st["stats_"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"constraints state malformed: {err}") from err
+        return c
+
+
+__all__ = ["DEFAULT_PARAMETERS", "PARAMETERS", "SubtaskConstraints", "parameter_values", "register_parameter"]

@@ -1,0 +1,255 @@
+"""The model file: learning from fault-free demonstrations, JSON persistence, loading.
+
+A model file is versioned, human-readable JSON (``allow_nan=False``)::
+
+    {"format": 1, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
+     "params": {"method", "margins", "persistence_ms", "vision", ...},
+     "state": {"label_kind", "subtasks": {id: name}, "reference_transitions": {"sequence", "fractions"},
+               "segmenter": {...}, "constraints": {...},
+               "calibration": {"margins", "false_alarm_rate": {"offline", "causal", "any"},
+                               "default_margin_sd", "loo_overlap"},
+               "vision": {"camera", "rate_hz", "reference_track", "dtw_threshold", ...} | null},
+     "provenance": {"inputs": [{"path", "sha256", "bytes"}], "created_utc"}}
+
+``learn`` calibrates the default margin by leaving each demonstration out in turn: the
+segmenter and the constraints are refitted without it, the held-out log is segmented (offline
+and causal) and checked at every margin of the grid; the false-alarm rate of a margin is the
+fraction of held-out fault-free logs with at least one violation. The default margin is the
+smallest margin of the grid with no false alarm on either path.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import ModelError, OutputError
+from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
+from .features import Track, load_track, sha256_file
+from .segment import (
+    DEFAULT_METHOD,
+    Segmenter,
+    make_segmenter,
+    reference_transitions,
+    segment_overlap,
+    segmenter_from_json,
+)
+from .violations import DEFAULT_PERSISTENCE_MS, detect_violations
+
+FORMAT = 1
+KIND = "ctxlog.ContextModel"
+DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
+
+
+@dataclass
+class ContextModel:
+    """Everything ``ctxlog annotate`` needs, learned from fault-free demonstrations."""
+
+    params: dict[str, Any]
+    label_kind: str
+    subtasks: dict[int, str]
+    reference: dict[str, Any]
+    segmenter: Segmenter
+    constraints: SubtaskConstraints
+    calibration: dict[str, Any]
+    vision: dict[str, Any] | None = None
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def default_margin_sd(self) -> float:
+        return float(self.calibration.get("default_margin_sd", 1.0))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "kind": KIND, "ctxlog_version": __version__, "params": self.params,
+                "state": {"label_kind": self.label_kind,
+                          "subtasks": {str(k): v for k, v in self.subtasks.items()},
+                          "reference_transitions": self.reference,
+                          "segmenter": self.segmenter.to_json(),
+                          "constraints": self.constraints.to_json(),
+                          "calibration": self.calibration, "vision": self.vision},
+                "provenance": self.provenance}
+
+    def dumps(self) -> str:
+        try:
+            return json.dumps(self.to_json(), indent=1, allow_nan=False)
+        except ValueError as err:
+            raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.dumps().encode()).hexdigest()
+
+    def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+        """Write atomically (``path.part`` then rename)."""
+        path = Path(path)
+        if path.exists() and not overwrite:
+            raise OutputError(f"{path}: exists (pass --force to replace it)")
+        if not path.parent.is_dir():
+            raise OutputError(f"{path}: directory {path.parent} does not exist")
+        part = path.with_name(path.name + ".part")
+        part.write_text(self.dumps() + "\n")
+        os.replace(part, path)
+        return path
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any], source: str = "<model>") -> ContextModel:
+        if not isinstance(doc, dict) or doc.get("kind") != KIND:
+            raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
+                             f"expected {KIND!r})")
+        if doc.get("format") != FORMAT:
+            raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads format {FORMAT}")
+        try:
+            st = doc["state"]
+            return cls(params=dict(doc.get("params", {})), label_kind=st["label_kind"],
+                       subtasks={int(k): v for k, v in st["subtasks"].items()},
+                       reference=st["reference_transitions"],
+                       segmenter=segmenter_from_json(st["segmenter"]),
+                       constraints=SubtaskConstraints.from_json(st["constraints"]),
+                       calibration=st["calibration"], vision=st.get("vision"),
+                       provenance=doc.get("provenance", {}))
+        except KeyError as err:
+            raise ModelError(f"{source}: model file lacks {err}") from err
+
+
+def load_model(path: str | os.PathLike[str]) -> ContextModel:
+    """Read a model file written by ``ctxlog learn``."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such model file") from None
+    except json.JSONDecodeError as err:
+        raise ModelError(f"{path}: line {err.lineno}: not valid JSON ({err.msg})") from err
+    return ContextModel.from_json(doc, str(path))
+
+
+# --------------------------------------------------------------------------------------------
+# Learning
+
+
+def _labelled(tracks: list[Track]) -> list[Track]:
+    lab = [t for t in tracks if t.labels is not None and (t.labels >= 0).any()]
+    if not lab:
+        raise ModelError("none of the training logs carries ground-truth labels (/labels/subtask or "
+                         "/labels/gesture); the segmenter and the constraints need labelled demonstrations")
+    kinds = {t.label_kind for t in lab}
+    if len(kinds) > 1:
+        raise ModelError(f"training logs mix label kinds {sorted(k or '' for k in kinds)}; learn one task at a time")
+    return lab
+
+
+def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
+              parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
+              on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring)."""
+    n = len(tracks)
+    margins = sorted(float(m) for m in margins)
+    alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
+    overlaps = []
+    if n < 2:
+        return {"margins": margins, "false_alarm_rate": None, "default_margin_sd": 1.0,
+                "note": "a single demonstration: no leave-one-out calibration, default 1 sd"}
+    for i in range(n):
+        tr = [t for j, t in enumerate(tracks) if j != i]
+        ys = [y for j, y in enumerate(labels) if j != i]
+        seg = make_segmenter(method, **seg_params).fit(tr, ys)
+        cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, ys)
+        held = tracks[i]
+        preds = {"offline": seg.predict(held)}
+        preds["causal"] = seg.predict_causal(held) if seg.causal_supported else preds["offline"]
+        overlaps.append(segment_overlap(preds["offline"], labels[i]))
+        for p, ids in preds.items():
+            for k, m in enumerate(margins):
+                alarms[p][i, k] = bool(detect_violations(held, ids, cons, m, persistence_ms=persistence_ms, path=p))
+        if on_progress:
+            on_progress(Path(held.path).name)
+    rate = {p: a.mean(axis=0).tolist() for p, a in alarms.items()}
+    anyp = (alarms["offline"] | alarms["causal"])
+    rate["any"] = anyp.mean(axis=0).tolist()
+    ok = [m for m, r in zip(margins, rate["any"], strict=True) if r == 0]
+    default = ok[0] if ok else margins[-1]
+    return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(default),
+            "held_out_logs": [Path(t.path).name for t in tracks],
+            "loo_overlap": float(np.nanmean(overlaps)),
+            "note": "leave-one-demonstration-out" + ("" if ok else
+                                                      "; no margin of the grid was free of false alarms: "
+                                                      "the largest one is the default")}
+
+
+def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METHOD,
+          margins: Sequence[float] = DEFAULT_MARGINS, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
+          parameters: Sequence[str] = DEFAULT_PARAMETERS, vision: bool = True,
+          segmenter_params: dict[str, Any] | None = None,
+          on_progress: Callable[[str], None] | None = None) -> ContextModel:
+    """Learn a context model from fault-free canonical logs (with ground-truth labels).
+
+    Args:
+        paths: canonical MCAP logs of fault-free demonstrations of one task.
+        method: segmentation method (``hmm`` default, ``paper``).
+        margins: margin grid (sd) measured by the leave-one-out calibration.
+        persistence_ms: minimum violation duration.
+        parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
+        vision: learn the block reference track from the logs' videos.
+    """
+    if not paths:
+        raise ModelError("learn needs at least one training log")
+    seg_params = dict(segmenter_params or {})
+    tracks = [load_track(p) for p in paths]
+    lab = _labelled(tracks)
+    labels = [t.labels for t in lab]  # type: ignore[misc]
+    seg = make_segmenter(method, **seg_params).fit(lab, labels)
+    # logs without labels are labelled by the fitted segmenter for the constraints
+    extra = [t for t in tracks if all(t is not u for u in lab)]
+    all_tr = lab + extra
+    all_y = labels + [seg.predict(t) for t in extra]
+    cons = SubtaskConstraints(parameters=tuple(parameters)).fit(all_tr, all_y)
+    ref = reference_transitions(labels)
+    names: dict[int, str] = {}
+    for t in lab:
+        names.update(t.label_names)
+    subtasks = {int(s): names.get(int(s), str(s)) for s in cons.subtasks_}
+    cal = calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
+                    persistence_ms=persistence_ms, on_progress=on_progress)
+    vis = learn_vision(lab) if vision else None
+    inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
+    params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
+              "persistence_ms": float(persistence_ms), "parameters": list(parameters), "vision": bool(vision)}
+    prov = {"inputs": inputs, "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            "subjects": sorted({t.subject for t in lab})}
+    return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov)
+
+
+def learn_vision(tracks: list[Track], rate_hz: float = 10.0) -> dict[str, Any] | None:
+    """Reference block track (medoid of the demonstrations) and the fault-free DTW threshold."""
+    from .vision import analyse_video, medoid_reference, resample_track
+
+    with_cam = [t for t in tracks if t.cameras]
+    if not with_cam:
+        return None
+    cam = with_cam[0].cameras[0]
+    series, used = [], []
+    for t in with_cam:
+        if cam not in t.cameras:
+            continue
+        va = analyse_video(t.path, cam)
+        if len(va.t_ns) < 2 or va.block[:, 2].mean() < 0.05:
+            continue
+        series.append(resample_track(va, rate_hz))
+        used.append(Path(t.path).name)
+    if not series:
+        return {"camera": cam, "reference_track": None, "note": "no red block found in the training videos"}
+    ref, thr = medoid_reference(series)
+    return {"camera": cam, "rate_hz": rate_hz, "reference_track": np.round(ref, 5).tolist(),
+            "dtw_threshold": float(thr), "dtw_factor": 1.5, "ssim_z": 12.0, "logs": used}
+
+
+__all__ = ["DEFAULT_MARGINS", "ContextModel", "calibrate", "learn", "learn_vision", "load_model"]
