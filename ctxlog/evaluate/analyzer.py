@@ -34,56 +34,57 @@ def failure_type(ev: dict[str, Any] | None) -> str:
     return str(ev.get("type", ""))
 
 
-def learn_to(paths: list[Path], dst: Path) -> Path:
-    """Learn a model on fault-free ``paths`` and write it to ``dst`` (JSON)."""
-    from .. import analysis
+def learn_to(paths: list[Path], dst: Path, vision: bool = True) -> Path:
+    """Learn a model on fault-free ``paths`` (``ctxlog learn``) and write it to ``dst`` (JSON)."""
+    from ..analysis.model import learn
 
-    model = analysis.learn([str(p) for p in paths])
-    saver = getattr(analysis, "save_model", None)
-    if saver is not None:
-        saver(model, dst)
-    else:
-        model.save(dst)
+    learn([str(p) for p in paths], vision=vision).save(dst, overwrite=True)
     return dst
 
 
 def load(path: str | Path) -> Any:
-    from .. import analysis
+    from ..analysis.model import load_model
 
-    return analysis.load_model(path)
+    return load_model(path)
 
 
 def parse_margin(margin: str) -> float | str:
-    try:
-        return float(margin)
-    except ValueError:
-        return margin
+    """"calibrated" / "auto" -> the model's calibrated default margin; else sd as a float."""
+    if margin in ("calibrated", "auto"):
+        return "auto"
+    return float(margin)
 
 
 def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dict[str, Any]:
-    """Annotate ``src`` into ``dst`` at ``margin`` and summarize what the monitor saw."""
-    from .. import analysis
+    """Annotate ``src`` into ``dst`` at ``margin`` (``ctxlog annotate``); what the monitor saw.
 
-    summ = analysis.annotate_log(src, dst, model, margin=parse_margin(margin), vision=vision,
-                                 overwrite=True)
-    out = read_annotation(dst)
-    out["summary"] = _jsonable(summ)
-    return out
+    Returns first violation times per path (offline / causal), the first violation after any
+    time (for the caller), violation counts per parameter, vision failures and times to react.
+    """
+    from ..analysis.annotate import annotate_log
 
-
-def _jsonable(summ: Any) -> Any:
-    for attr in ("to_dict", "as_dict"):
-        f = getattr(summ, attr, None)
-        if callable(f):
-            return f()
-    try:
-        from dataclasses import asdict, is_dataclass
-
-        if is_dataclass(summ):
-            return asdict(summ)  # type: ignore[arg-type]
-    except TypeError:
-        pass
-    return str(summ)
+    s = annotate_log(src, dst, model, margin=parse_margin(margin), vision=vision, overwrite=True)
+    by_path: dict[str, list[Any]] = {}
+    for v in s.violations:
+        by_path.setdefault(v.path, []).append(v)
+    viol = {}
+    for p, vs in by_path.items():
+        params: dict[str, int] = {}
+        for v in vs:
+            params[v.parameter] = params.get(v.parameter, 0) + 1
+        first = min(vs, key=lambda v: v.start_ns)
+        viol[p] = {"count": len(vs), "first_ns": int(first.start_ns), "first_parameter": first.parameter,
+                   "first_subtask": first.subtask_name, "times_ns": sorted(int(v.start_ns) for v in vs)[:500],
+                   "parameters": params}
+    return {
+        "margin_sd": float(s.margin_sd),
+        "violations": viol,
+        "vision_ran": bool(s.vision.get("ran", False)),
+        "vision_failures": [{"t_ns": int(f.time_ns), "type": f.type, "method": f.method,
+                             "confidence": float(f.confidence)} for f in s.failures],
+        "time_to_react": [r.to_dict() for r in s.reactions],
+        "start_ns": int(s.start_ns), "end_ns": int(s.end_ns),
+    }
 
 
 def read_annotation(path: Path) -> dict[str, Any]:

@@ -322,9 +322,15 @@ def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:
         res["truth"] = truth_outcome(faulty)
         model = analyzer.load(run["model"]) if run["margins"] else None
         res["margins"] = {}
+        vision_seen = None
         for i, margin in enumerate(run["margins"]):
             annotated = logs / f"{rid}.m{margin}.annotated.mcap"
-            summ = analyzer.annotate(faulty, annotated, model, margin, run["vision"])
+            # vision does not depend on the margin: run it once, reuse its failures
+            summ = analyzer.annotate(faulty, annotated, model, margin, run["vision"] and i == 0)
+            if i == 0:
+                vision_seen = (summ["vision_ran"], summ["vision_failures"])
+            elif vision_seen is not None:
+                summ["vision_ran"], summ["vision_failures"] = vision_seen
             res["margins"][margin] = summ
             if i > 0:  # keep the first margin's annotated log (plots); the rest is in the JSON
                 annotated.unlink(missing_ok=True)
@@ -356,6 +362,7 @@ class CampaignSummary:
     skipped: int  # runs whose result already existed
     failed: list[str]  # run ids whose result has an error
     seconds: float
+    run_ids: list[str] = field(default_factory=list)  # every run of the grid
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self) | {"out": str(self.out)}
@@ -364,7 +371,8 @@ class CampaignSummary:
 def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: int = 2,
                  retry_failed: bool = False, limit: int | None = None,
                  on_progress: Callable[[str], None] | None = None,
-                 on_run: Callable[[dict[str, Any]], None] | None = None) -> CampaignSummary:
+                 on_run: Callable[[dict[str, Any]], None] | None = None,
+                 on_start: Callable[[int], None] | None = None) -> CampaignSummary:
     """Run every pending run of ``cfg`` into ``out`` (see the module docstring).
 
     ``on_progress(msg)`` gets stage messages; ``on_run(result)`` is called after each finished
@@ -383,6 +391,8 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
         runs = [r for r in runs if not (r.run_id in seen or seen.add(r.run_id))]  # type: ignore[func-returns-value]
     write_json_atomic(out / "campaign.json", {"format": CAMPAIGN_FORMAT, "ctxlog": __version__,
                                               "runs": [r.to_dict() for r in runs]})
+    if on_start:
+        on_start(len(runs))
     pending, skipped, failed = [], 0, []
     for r in runs:
         prev = load_result(out / "runs" / f"{r.run_id}.json")
@@ -418,7 +428,8 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
                             failed.append(res["run_id"])
                         if on_run:
                             on_run(res)
-    return CampaignSummary(out, len(runs), done, skipped, failed, time.perf_counter() - t0)
+    return CampaignSummary(out, len(runs), done, skipped, failed, time.perf_counter() - t0,
+                           [r.run_id for r in runs])
 
 
 def load_results(out: str | os.PathLike[str], run_ids: Sequence[str] | None = None) -> list[dict[str, Any]]:

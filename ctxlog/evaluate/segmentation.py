@@ -259,3 +259,82 @@ def score_all(pred: np.ndarray, gt: np.ndarray, tol: int, max_jitter: int | None
         f1_50=f1_at_k(pred, gt, 0.50, ignore), n_frames=int(np.sum(np.asarray(gt) != ignore)),
         jitter_frames=[float(x) for x in j.offset],
         jitter_pairs=[(int(a), int(b)) for a, b in zip(j.from_label, j.to_label, strict=True)])
+
+
+# ------------------------------------------------------------------------------------------
+# Leave-one-subject-out evaluation of the analyzer's segmenters
+
+
+@dataclass
+class LosoResult:
+    """Scores of one method (offline or causal decoding) over held-out logs."""
+
+    method: str
+    decoding: str  # "offline" | "causal"
+    frame_rate_hz: float
+    tol_frames: int
+    logs: list[dict] = field(default_factory=list)  # one row per held-out log
+
+    def mean(self) -> dict[str, float]:
+        keys = ("coverage", "iou", "transition_jaccard", "edit", "f1_10", "f1_25", "f1_50")
+        return {k: float(np.nanmean([r[k] for r in self.logs])) if self.logs else float("nan")
+                for k in keys}
+
+    def jitter_table(self) -> dict[str, dict[str, float]]:
+        """Per transition "a->b": signed jitter stats in frames over all held-out logs."""
+        acc: dict[str, list[float]] = {}
+        for r in self.logs:
+            for (a, b), v in zip(r["jitter_pairs"], r["jitter_frames"], strict=True):
+                acc.setdefault(f"{a}->{b}", []).append(v)
+        out = {}
+        for k, vals in acc.items():
+            a = np.asarray(vals, float)
+            ok = a[~np.isnan(a)]
+            out[k] = {"n": int(a.size), "matched": int(ok.size),
+                      "mean": float(ok.mean()) if ok.size else float("nan"),
+                      "min": float(ok.min()) if ok.size else float("nan"),
+                      "max": float(ok.max()) if ok.size else float("nan")}
+        return out
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "decoding": self.decoding, "frame_rate_hz": self.frame_rate_hz,
+                "tol_frames": self.tol_frames, "mean": self.mean(), "jitter": self.jitter_table(),
+                "logs": self.logs}
+
+
+def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
+                      frame_rate_hz: float = 30.0, tol_s: float = 1.0,
+                      on_progress=None) -> list[LosoResult]:  # type: ignore[no-untyped-def]
+    """Fit each method on all subjects but one, score on the held-out subject's logs.
+
+    Labels are compared on frames at ``frame_rate_hz`` (every k-th native sample), so jitter is
+    in frames of that rate; ``tol_s`` is the transition-matching tolerance.
+    """
+    from ..analysis.features import load_track
+    from ..analysis.segment import make_segmenter
+
+    tracks = [t for t in (load_track(p, "/labels/subtask") for p in paths) if t.labels is not None]
+    subjects = sorted({t.subject for t in tracks})
+    tol = max(1, round(tol_s * frame_rate_hz))
+    results: list[LosoResult] = []
+    for method in methods:
+        res = {d: LosoResult(method, d, frame_rate_hz, tol) for d in ("offline", "causal")}
+        for s in subjects:
+            train = [t for t in tracks if t.subject != s]
+            test = [t for t in tracks if t.subject == s]
+            if not train:
+                continue
+            if on_progress:
+                on_progress(f"{method}: fold without subject {s}")
+            seg = make_segmenter(method).fit(train, [t.labels for t in train])
+            for t in test:
+                idx = t.frame_index(frame_rate_hz)
+                gt = t.labels[idx]  # type: ignore[index]
+                preds = {"offline": seg.predict(t)}
+                if seg.causal_supported:
+                    preds["causal"] = seg.predict_causal(t)
+                for d, p in preds.items():
+                    sc = score_all(np.asarray(p)[idx], gt, tol)
+                    res[d].logs.append({"log": str(t.path), "subject": s, **sc.to_dict()})
+        results.extend(r for r in res.values() if r.logs)
+    return results

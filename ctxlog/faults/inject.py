@@ -134,6 +134,8 @@ def inject(src: str | os.PathLike[str], dst: str | os.PathLike[str], spec: Fault
     topic = Topic.kinematics(spec.arm)
     if do_replay:
         events = _replay(src, dst, spec.arm, faulty, rec, meta, overwrite)
+        with LogReader(dst) as r:
+            faulty = r.kinematics(topic)
     else:
         events = []
 
@@ -148,25 +150,58 @@ def inject(src: str | os.PathLike[str], dst: str | os.PathLike[str], spec: Fault
     return InjectionResult(dst, spec, win, meta["consequences"], _changed(kin, faulty), events)
 
 
+def _with_ik(src: Path, orig: Kinematics, faulty: Kinematics, scene_json: str | None) -> Kinematics:
+    """Recompute joints and orientation of the perturbed samples with the simulator's RCM
+    inverse kinematics, so every channel stays consistent; other samples keep their values."""
+    import numpy as np
+
+    from ..sim.motion import arms, kinematics_from_path, roll_wrist
+    from ..sim.task import Scene
+
+    scene = Scene.from_dict(json.loads(scene_json)) if scene_json else Scene()
+    arm = arms(scene)[0]
+    roll, wrist = roll_wrist(arm, orig)
+    pos_d = faulty.position_desired if faulty.position_desired is not None else faulty.position
+    g = faulty.grasper_angle if faulty.grasper_angle is not None else np.ones(len(faulty))
+    ik = kinematics_from_path(arm, faulty.t_ns, faulty.position, pos_d, g, roll, wrist)
+    changed = np.zeros(len(orig), bool)
+    for name in orig.present:
+        changed |= (getattr(orig, name) != getattr(faulty, name)).reshape(len(orig), -1).any(axis=1)
+    out = faulty.copy()
+    for name in ("joint_positions", "orientation"):
+        if getattr(out, name) is not None and getattr(ik, name) is not None:
+            getattr(out, name)[changed] = getattr(ik, name)[changed]
+    return out
+
+
 def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, str],
             meta: dict[str, str], overwrite: bool) -> list[dict[str, Any]]:
-    """Re-run the simulator on the faulty trajectory, then add the fault's ground truth."""
-    from .. import sim
+    """Re-run the simulator's world on the faulty trajectory (block physics, events, video),
+    write the log, then add the fault's ground truth and metadata."""
+    from ..sim.output import write_mcap
+    from ..sim.replay import FaultRecord, replay
+    from ..sim.task import Scene
 
-    replay_fn = getattr(sim, "replay", None)
-    if replay_fn is None:
-        raise FaultInjectionError(f"{src}: ctxlog.sim has no replay(); cannot replay a simulated log")
+    if arm != "left":
+        raise FaultInjectionError(f"{src}: the simulator's block follows the left tool; a replayed "
+                                  f"fault must target arm 'left', got {arm!r} (use --no-replay)")
+    with LogReader(src) as r:
+        left = r.kinematics(Topic.KIN_LEFT)
+        right = r.kinematics(Topic.KIN_RIGHT) if r.has(Topic.KIN_RIGHT) else left.copy()
+        labels = r.labels(Topic.LABEL_SUBTASK) if r.has(Topic.LABEL_SUBTASK) else None
+        prov = r.metadata().get(META_PROVENANCE, {})
+        video = json.loads(prov.get("video", "{}") or "{}")
+    faulty = _with_ik(src, left, faulty, prov.get("scene"))
+    scene = Scene.from_dict(json.loads(prov["scene"])) if prov.get("scene") else None
+    keep = {k: prov[k] for k in ("subject", "trial", "task") if k in prov}
+    keep["fault_of"] = src.name
+    start, end = int(rec["start_ns"]), int(rec["end_ns"])
+    res = replay(faulty, right, seed=int(prov.get("seed", "0") or 0), scene=scene, labels=labels,
+                 faults=[FaultRecord(start, end - 1, rec)],
+                 width=int(video.get("width", 640)), height=int(video.get("height", 480)),
+                 provenance=keep)
     with tempfile.TemporaryDirectory(dir=dst.parent, prefix=".inject-") as tmp:
         mid = Path(tmp) / "replayed.mcap"
-        replay_fn(src, mid, arm=arm, kinematics=faulty)
-        start, end = int(rec["start_ns"]), int(rec["end_ns"])
-
-        def add(w: LogWriter) -> None:
-            w.write_events(Topic.TRUTH_FAULT, [(start, end - 1, rec)], {"kind": "fault"})
-            w.add_metadata(META_FAULT, meta)
-
-        rewrite(mid, dst, drop=lambda t: t == Topic.TRUTH_FAULT or t.startswith(Topic.ANALYSIS_PREFIX),
-                add=add, overwrite=overwrite)
-    with LogReader(dst) as r:
-        evs = r.events(Topic.TRUTH_EVENTS) if r.has(Topic.TRUTH_EVENTS) else []
-    return [{"start_ns": e.start_ns, "end_ns": e.end_ns, **e.metadata} for e in evs]
+        write_mcap(res, mid, keep_labels=labels)
+        rewrite(mid, dst, add=lambda w: w.add_metadata(META_FAULT, meta), overwrite=overwrite)
+    return [e.to_dict() for e in res.events]

@@ -1,0 +1,105 @@
+"""`ctxlog evaluate`: segmentation (leave one subject out) and detection tables of a campaign."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import typer
+
+from ..errors import InputError
+from .output import STATE, console, err_console, handle_errors
+
+REPO_GRID = Path(__file__).resolve().parents[2] / "docs" / "campaign_study.toml"
+
+
+class EvaluateUsageError(InputError):
+    """Nothing to evaluate, or inconsistent inputs."""
+
+
+def register(app: typer.Typer) -> None:
+    app.command("evaluate")(evaluate)
+
+
+def _say(msg: str) -> None:
+    if not STATE["quiet"]:
+        err_console.print(msg, highlight=False)
+
+
+@handle_errors
+def evaluate(
+    sample_logs: Path = typer.Option(None, "--sample-logs", help="Directory of fault-free demos "
+                                     "(S*_T*.mcap): segmentation LOSO + the study campaign + tables."),
+    campaign_dir: Path = typer.Option(None, "--campaign", help="Report on an existing campaign directory."),
+    grid: Path = typer.Option(None, "--grid", help=f"Campaign grid for --sample-logs (default {REPO_GRID.name} "
+                              "in docs/)."),
+    logs: list[Path] = typer.Option(None, "--log", help="Labelled logs for the segmentation evaluation."),
+    out: Path = typer.Option(Path("eval_out"), "--out", "-o", help="Output directory (results.md, "
+                             "detection.csv, evaluation.json, eval_*.png; campaign/ with --sample-logs)."),
+    methods: str = typer.Option("hmm,paper", "--methods", help="Segmentation methods to compare."),
+    tol: float = typer.Option(1.0, "--tol", help="Transition-matching tolerance in s (transition Jaccard)."),
+    workers: int = typer.Option(2, "--workers", "-j", help="Campaign worker processes."),
+    no_segmentation: bool = typer.Option(False, "--no-segmentation", help="Skip the segmentation part."),
+    as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
+) -> None:
+    """Reproduce the study's tables.
+
+    Segmentation: each method is fitted on all subjects but one and scored on the held-out
+    subject (coverage = the study's Jaccard, IoU Jaccard, transition Jaccard, signed jitter per
+    transition, edit score, F1@10/25/50). Detection: per scenario and margin, the study's
+    confusion table (failure predicted before it happened / false alarm / missed / correct
+    no-failure) against the simulator's ground truth and against vision, precision, recall, F1
+    and time to react.
+
+    One command from the sample logs: ctxlog evaluate --sample-logs sample_logs --out eval_out
+    """
+    from ..evaluate.campaign import CampaignConfig, load_results, run_campaign
+    from ..evaluate.report import write_report
+    from ..evaluate.segmentation import loso_segmentation
+
+    if sample_logs is None and campaign_dir is None and not logs:
+        raise EvaluateUsageError("nothing to evaluate: give --sample-logs DIR, --campaign DIR or --log FILE")
+    out.mkdir(parents=True, exist_ok=True)
+    seg_logs: list[Path] = list(logs or [])
+    results = []
+    if sample_logs is not None:
+        demos = sorted(sample_logs.glob("S*_T*.mcap"))
+        if not demos:
+            raise EvaluateUsageError(f"{sample_logs}: no fault-free demonstrations S*_T*.mcap")
+        seg_logs = seg_logs or demos
+        g = grid or REPO_GRID
+        if not g.is_file():
+            raise EvaluateUsageError(f"campaign grid {g} not found (pass --grid)")
+        cfg = CampaignConfig.from_toml(g, {"logs": [str(p.resolve()) for p in demos]})
+        show = not (STATE["quiet"] or not sys.stderr.isatty())
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeRemainingColumn(), console=err_console, transient=True, disable=not show) as bar:
+            task = bar.add_task("campaign", total=None)
+            summ = run_campaign(cfg, out / "campaign", workers=workers,
+                                on_progress=lambda m: (bar.update(task, description=m), None if show else _say(m)),
+                                on_start=lambda n: bar.update(task, total=n, description="runs"),
+                                on_run=lambda r: bar.advance(task))
+        _say(f"campaign: {summ.total} runs ({summ.done} executed, {summ.skipped} reused, "
+             f"{len(summ.failed)} errors) in {summ.seconds:.0f} s")
+        campaign_dir = out / "campaign"
+        results = load_results(campaign_dir, summ.run_ids)
+    elif campaign_dir is not None:
+        results = load_results(campaign_dir)
+    seg = []
+    if seg_logs and not no_segmentation:
+        seg = loso_segmentation(seg_logs, tuple(m for m in methods.split(",") if m), tol_s=tol, on_progress=_say)
+    doc = write_report(out, results, seg)
+    if as_json:
+        typer.echo(json.dumps(doc, indent=1, default=str))
+        return
+    console.print((out / "results.md").read_text(), highlight=False, markup=False)
+    console.print(f"wrote {', '.join(Path(p).name for p in doc['files'].values())} to {out}", highlight=False)
