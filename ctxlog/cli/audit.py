@@ -1,0 +1,130 @@
+"""`ctxlog audit`: batch audit of a log archive, with a resumable index and a ranked report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from ..errors import EXIT_FINDINGS, InputError
+from .output import console, err_console, handle_errors, progress
+
+
+def register(app: typer.Typer) -> None:
+    app.command("audit")(audit)
+
+
+@handle_errors
+def audit(
+    archive: Path = typer.Argument(None, help="Folder of recordings (searched recursively) or one log. "
+                                   "Not needed with --query.", show_default=False),
+    model: Path = typer.Option(None, "--model", "-m", help="Model JSON written by `ctxlog learn`."),
+    out: Path = typer.Option(Path("audit_out"), "--out", "-o",
+                             help="Output folder: audit.sqlite, report.html/.md/.csv, audit_*.png, "
+                                  "logs/<log>-<key>/ (annotated MCAP, .rrd, findings.json). Never "
+                                  "searched for logs."),
+    workers: int = typer.Option(0, "--workers", "-j", help="Local worker processes (0 = one per CPU "
+                                "core). Each worker holds one log at a time."),
+    scheduler: str = typer.Option(None, "--scheduler", help="Run on a Dask distributed cluster "
+                                  "instead, e.g. tcp://10.0.0.5:8786 (workers must see the same paths)."),
+    review: bool = typer.Option(False, "--review", help="Also export a Rerun review (.rrd) per log."),
+    recover: bool = typer.Option(False, "--recover", help="Salvage truncated MCAP files (as `ctxlog "
+                                 "recover` does) and audit what is left, instead of reporting them."),
+    margin: float = typer.Option(None, "--margin", help="Constraint margin in standard deviations "
+                                 "(default: the model's)."),
+    vision: bool = typer.Option(True, "--vision/--no-vision", help="Detect failures in the video."),
+    retry_errors: bool = typer.Option(False, "--retry-errors", help="Redo logs that failed because "
+                                      "of their content (internal errors and crashes are always retried)."),
+    force: bool = typer.Option(False, "--force", help="Redo every log, ignoring the index."),
+    fail_on_findings: bool = typer.Option(False, "--fail-on-findings", help=f"Exit with code "
+                                          f"{EXIT_FINDINGS} if any log shows a failure or a violation, "
+                                          f"or could not be audited."),
+    query: str = typer.Option(None, "--query", help="Run a view of the index in --out "
+                              "(v_risky_logs, v_violations_by_subtask, v_time_to_react, v_data_quality, "
+                              "v_errors, v_runs, v_logs) or any SELECT, and print it."),
+    as_json: bool = typer.Option(False, "--json", help="Machine-readable JSON on stdout."),
+) -> None:
+    """Audit every log in ARCHIVE: which logs show unsafe motion, where, and how much warning.
+
+    Finds MCAP files, Raven CSV + video sets, ROS1/ROS2 bags and JIGSAWS trials; converts each
+    one if needed, annotates it with MODEL (subtasks, violations of the per-subtask bounds,
+    vision failures, time to react), checks its data quality (gaps, clocks, video sync,
+    truncation, converter repairs) and writes a report ranking the logs by risk.
+
+    The index (OUT/audit.sqlite) is keyed by the sha256 of each log's content, the model's
+    sha256, the ctxlog version and the options: running again skips what is done, and an audit
+    that was killed resumes where it stopped. A log that cannot be audited is recorded with its
+    error and the audit goes on.
+
+    Exit codes: 0 the audit ran (findings or not), 6 findings with --fail-on-findings,
+    2 usage, 3 unreadable model or archive, 5 output folder not writable.
+    """
+    from ..audit import Audit, AuditOptions, Index
+
+    if query:
+        _query(Index(out / "audit.sqlite", readonly=True), query, as_json)
+        return
+    if archive is None:
+        raise typer.BadParameter("ARCHIVE is required (or use --query)", param_hint="ARCHIVE")
+    if model is None:
+        raise typer.BadParameter("--model is required to audit", param_hint="--model")
+    opts = AuditOptions(margin=margin, vision=vision, recover=recover, review=review)
+    a = Audit(archive, model, out, options=opts, workers=workers or None, scheduler=scheduler,
+              retry_errors=retry_errors, force=force)
+    plan = a.plan()
+    err_console.print(f"{plan.sources} logs found, {plan.skipped} unchanged (index), "
+                      f"{len(plan.todo)} to audit"
+                      + (f", {plan.duplicates} duplicate copies" if plan.duplicates else ""),
+                      highlight=False)
+    for res in progress(a.execute(plan), total=len(plan.todo), description="auditing"):
+        if res["status"] == "error":
+            err_console.print(f"[yellow]{res['name']}:[/] {res.get('error_class')}: "
+                              f"{res.get('error')}", highlight=False, soft_wrap=True)
+    summary = a.finish()
+    if as_json:
+        typer.echo(json.dumps(summary.to_dict(), indent=2))
+    else:
+        _render(summary, out)
+    if fail_on_findings and summary.findings:
+        raise typer.Exit(EXIT_FINDINGS)
+
+
+def _render(summary, out: Path) -> None:  # type: ignore[no-untyped-def]
+    from ..audit import Index
+
+    with Index(out / "audit.sqlite", readonly=True) as ix:
+        cols, rows = ix.query("SELECT log, status, band, risk, n_failures, n_violations, min_ttr_s, "
+                              "n_quality, error_class FROM v_risky_logs LIMIT 15")
+    t = Table(show_edge=False, header_style="bold", title="logs ranked by risk (top 15)")
+    for c in ("log", "status", "band", "risk", "failures", "violations", "min warning s",
+              "quality", "error"):
+        t.add_column(c, justify="right" if c in ("risk", "failures", "violations", "min warning s",
+                                                  "quality") else "left")
+    for r in rows:
+        t.add_row(*["" if v is None else f"{v:.2f}" if isinstance(v, float) else str(v) for v in r])
+    console.print(t)
+    console.print(f"{summary.sources} logs: {summary.processed} audited now, {summary.skipped} "
+                  f"unchanged, {summary.errors} errors this run; {summary.findings} with findings; "
+                  f"{summary.wall_s:.1f} s", highlight=False)
+    if "html" in summary.report:
+        console.print(f"report: {summary.report['html']}  (also report.md, report.csv; index "
+                      f"{out / 'audit.sqlite'})", highlight=False)
+
+
+def _query(ix, query: str, as_json: bool) -> None:  # type: ignore[no-untyped-def]
+    with ix:
+        cols, rows = ix.query(query)
+    if as_json:
+        typer.echo(json.dumps([dict(zip(cols, r, strict=True)) for r in rows], indent=2, default=str))
+        return
+    if not cols:
+        raise InputError(f"query returned no columns: {query}")
+    t = Table(show_edge=False, header_style="bold")
+    for c in cols:
+        t.add_column(c)
+    for r in rows:
+        t.add_row(*["" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v) for v in r])
+    console.print(t)
+    console.print(f"{len(rows)} rows", highlight=False)
