@@ -449,9 +449,14 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     lay = layout(src, names, time_source)
     _sniff_summary(src, lay)
     null_extra: list[str] = []
+    bad_cells: list[str] = []
     for attempt in (0, 1):
         repairs = Repairs(strict=strict)
         invalid: list[str] = []
+        if attempt:
+            repairs.add("non_numeric_cells", str(src),
+                        f"non-numeric cells where numbers are expected: {listed(bad_cells)}; "
+                        f"their rows are dropped")
         try:
             with LogWriter(dst, overwrite=force) as w:
                 st = _Stream(w, src, lay, set(runlevels) if runlevels is not None else None,
@@ -493,6 +498,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
             if strict or attempt == 1:
                 raise BadInputError(f"{src}: non-numeric cells where numbers are expected: "
                                     f"{listed(found)}") from None
+            bad_cells = found
             null_extra = sorted(tokens)  # retry: those cells become NaN, their rows get dropped
     raise AssertionError("unreachable")
 
