@@ -34,7 +34,10 @@ def ns(t_s: float) -> int:
 def kinematics(phase: float) -> Kinematics:
     n = int(DURATION * RATE)
     t = np.arange(n) / RATE
-    pos = np.stack([0.03 * np.sin(t / 2 + phase), 0.02 * np.cos(t / 3), 0.005 * np.sin(t + phase)], 1)
+    z = 0.005 * np.sin(t + phase)
+    if phase == 0.0:  # the left arm lifts above subtask 3's upper z bound around VIOLATION_S
+        z = z + 0.006 * np.exp(-(((t - 6.65) / 0.12) ** 2))
+    pos = np.stack([0.03 * np.sin(t / 2 + phase), 0.02 * np.cos(t / 3), z], 1)
     grasper = np.where(t < 3, 1.5, np.where(t < 6, 0.8, 0.1))
     return Kinematics(t_ns=T0 + (t * 1e9).astype(np.int64), position=pos,
                       orientation=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
@@ -74,7 +77,7 @@ def write_log(path: Path, *, annotated: bool) -> Path:
             w.write_events("/ctxlog/violations", [
                 (ns(VIOLATION_S[0]), ns(VIOLATION_S[1]),
                  {"parameter": "z", "arm": "left", "subtask": "3", "subtask_name": SUBTASKS[3],
-                  "bound": "upper", "limit": "0.004", "extreme": "0.0049", "unit": "m",
+                  "bound": "upper", "limit": "0.004", "extreme": "0.0078", "unit": "m",
                   "margin_sd": "3.0", "path": "offline"}),
                 (ns(7.0), ns(7.2),
                  {"parameter": "grasper", "arm": "right", "subtask": "3", "subtask_name": SUBTASKS[3],

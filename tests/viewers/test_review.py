@@ -196,3 +196,14 @@ def test_cli(annotated_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     not_mcap.write_bytes(b"hello world, not an mcap")
     res = runner.invoke(app, ["review", str(not_mcap), "-o", str(tmp_path / "x.rrd")])
     assert res.exit_code == EXIT_INPUT and "not an MCAP file" in res.output
+
+
+def test_preview_png(annotated_rrd, tmp_path: Path) -> None:
+    from viewers.preview import load_rrd, render_preview
+
+    _, out = annotated_rrd
+    data = load_rrd(out)
+    assert data["/monitor/time_to_react/0"]["static"]["SeriesLines:names"] == [
+        f"time to react {TTR_S:.2f} s (offline)"]
+    png = render_preview(out, tmp_path / "layout.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
