@@ -236,7 +236,7 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                                    "end_s": round((ev.end_ns - t0) / 1e9, 6),
                                    "type": m.get("type", "failure"), "method": m.get("method", ""),
                                    "confidence": _f(m.get("confidence"))})
-            f.failures.sort(key=lambda x: x["t_s"])
+            f.failures = merge_failures(f.failures)
         if r.has("/ctxlog/time_to_react"):
             for ev in r.events("/ctxlog/time_to_react"):
                 m = ev.metadata
@@ -253,6 +253,26 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
     if off:
         f.time_to_react = off + [t for t in f.time_to_react if t["path"] == "causal"]
     return f
+
+
+def merge_failures(fails: list[dict[str, Any]], within_s: float = 1.0) -> list[dict[str, Any]]:
+    """One failure per event: detections of the same type starting within ``within_s`` of each
+    other (e.g. SSIM and DTW seeing the same drop) are merged; methods are joined with ``+``
+    and the highest confidence is kept."""
+    out: list[dict[str, Any]] = []
+    for x in sorted(fails, key=lambda x: x["t_s"]):
+        prev = next((o for o in reversed(out) if o["type"] == x["type"]
+                     and x["t_s"] - o["t_s"] <= within_s), None)
+        if prev is None:
+            out.append(dict(x))
+            continue
+        methods = [m for m in prev["method"].split("+") if m]
+        if x["method"] and x["method"] not in methods:
+            prev["method"] = "+".join([*methods, x["method"]])
+        cs = [c for c in (prev.get("confidence"), x.get("confidence")) if c is not None]
+        prev["confidence"] = max(cs) if cs else None
+        prev["end_s"] = max(prev.get("end_s", prev["t_s"]), x.get("end_s", x["t_s"]))
+    return out
 
 
 def primary_ttrs(f: Findings) -> list[dict[str, Any]]:

@@ -212,8 +212,11 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
         src, extra_q, conv_rep = canonical_input(task, out, convert)
         annotated = out / "annotated.mcap"
         summary = (annotate or default_annotate)(src, annotated, task)
-        f = read_findings(annotated, source=task["name"], fmt=task["format"],
-                          annotation=_summary_dict(summary))
+        ann = _summary_dict(summary)
+        for heavy in ("violations", "failures", "times_to_react"):  # read from the log instead
+            if isinstance(ann.get(heavy), list):
+                ann[f"n_{heavy}"] = len(ann.pop(heavy))
+        f = read_findings(annotated, source=task["name"], fmt=task["format"], annotation=ann)
         f.quality = extra_q + f.quality
         if conv_rep:
             f.annotation["conversion"] = conv_rep
