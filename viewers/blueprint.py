@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import rerun.blueprint as rrb
+import rerun.encodings as rre
 
 TIMELINE = "time"  # duration since the log's first message (never "log_time": rerun owns that name)
 FRAME_TIMELINE = "frame"  # video frame counter (sequence)
@@ -97,7 +98,12 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
         rrb.Vertical(*right, row_shares=shares or None, name="signals"),
         column_shares=[2.0, 3.0],
     )
-    time_panel = rrb.TimePanel(timeline=TIMELINE, expanded=True)
+    selection = None
+    if layout.time_selection_s is not None:  # highlight first violation -> failure in the time panel
+        lo, hi = layout.time_selection_s
+        selection = rre.AbsoluteTimeRange(min=rre.TimeInt(nanos=round(lo * 1e9)),
+                                          max=rre.TimeInt(nanos=round(max(lo, hi) * 1e9)))
+    time_panel = rrb.TimePanel(timeline=TIMELINE, state="expanded", time_selection=selection)
     return rrb.Blueprint(main, rrb.BlueprintPanel(state="collapsed"),
                          rrb.SelectionPanel(state="collapsed"), time_panel)
 

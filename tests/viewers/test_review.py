@@ -207,3 +207,39 @@ def test_preview_png(annotated_rrd, tmp_path: Path) -> None:
         f"time to react {TTR_S:.2f} s (offline)"]
     png = render_preview(out, tmp_path / "layout.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _blueprint(path: Path) -> tuple[dict[str, tuple[str, bool]], dict]:
+    """Views of the stored blueprint as origin -> (class, visible), and the time panel."""
+    rd = RrdReader(str(path))
+    views, panel = {}, {}
+    for c in rd.stream(store=rd.blueprints()[0]):
+        rb = c.to_record_batch()
+        row = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names if ":" in n}
+        if "ViewBlueprint:space_origin" in row:
+            vis = (row.get("ViewBlueprint:visible") or [True])[0]
+            views[row["ViewBlueprint:space_origin"][0]] = (row["ViewBlueprint:class_identifier"][0], vis)
+        if c.entity_path == "/time_panel":
+            panel = row
+    return views, panel
+
+
+def test_default_blueprint(annotated_rrd, plain_log: Path, tmp_path: Path) -> None:
+    _, out = annotated_rrd
+    views, panel = _blueprint(out)
+    assert views["/camera/endoscope"] == ("2D", True)
+    assert views["/lanes"] == ("StateTimeline", True)
+    assert views["/events"] == ("TextLog", True)
+    assert views["/monitor"] == ("TimeSeries", True)
+    for arm in ("left", "right"):
+        for p in ("x", "y", "z", "grasper"):
+            assert views[f"/kinematics/{arm}/{p}"] == ("TimeSeries", True)
+        assert views[f"/kinematics/{arm}/joints"] == ("TimeSeries", False)  # hidden by default
+    assert panel["TimePanelBlueprint:timeline"] == ["time"]
+    sel = panel["TimePanelBlueprint:time_selection"][0]  # first violation -> failure
+    assert (sel["min"], sel["max"]) == (round(VIOLATION_S[0] * 1e9), round(FAILURE_S * 1e9))
+    # a plain log gets no monitor view (nothing to show) but keeps video, lanes and plots
+    export_review(plain_log, tmp_path / "plain.rrd")
+    views, panel = _blueprint(tmp_path / "plain.rrd")
+    assert "/monitor" not in views and "/camera/endoscope" in views and "/lanes" in views
+    assert "TimePanelBlueprint:time_selection" not in panel or not panel["TimePanelBlueprint:time_selection"]
