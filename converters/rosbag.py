@@ -86,6 +86,19 @@ def read_topic_map(path: str | os.PathLike[str] | None) -> dict[str, str]:
     return out
 
 
+def _add_missing_raven_types(reader: Any, notes: list[str]) -> None:
+    """AnyReader uses its default typestore only when *no* connection has a definition; register
+    the shipped raven_state for bags that define every type but that one."""
+    from rosbags.typesys import get_types_from_msg
+
+    missing = sorted({c.msgtype for c in reader.connections
+                      if c.msgtype.split("/")[-1].lower() in ("raven_state", "ravenstate")
+                      and c.msgtype not in reader.typestore.fielddefs})
+    for name in missing:
+        reader.typestore.register(get_types_from_msg(raven_msgdef(), name))
+        notes.append(f"{name}: no definition in the bag, using ctxlog's shipped raven_state.msg")
+
+
 def _guess_role(topic: str, msgtype: str) -> str | None:
     t = topic.lower()
     if msgtype in RAVEN_TYPES:
@@ -149,6 +162,7 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
         raise BadInputError(f"{', '.join(map(str, paths))}: cannot read as a ROS bag ({err})") from None
     try:
         is_ros1 = bool(getattr(reader, "is2", True) is False)
+        _add_missing_raven_types(reader, report.notes)
         roles: dict[str, str] = {}
         for c in reader.connections:
             if c.topic in roles:

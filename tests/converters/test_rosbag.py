@@ -186,3 +186,21 @@ def test_not_a_bag(tmp_path):
     with pytest.raises(BadInputError, match="cannot read as a ROS bag"):
         converters.convert(p, tmp_path / "x.mcap")
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("drop", ["raven", "all"])
+def test_ros2_bag_without_raven_definition(tmp_path, drop):
+    import sqlite3
+
+    bag = tmp_path / "nodef"
+    st = write_ros2(bag)
+    db = next(bag.glob("*.db3"))
+    con = sqlite3.connect(db)
+    con.execute("DELETE FROM message_definitions" + (" WHERE topic_type LIKE 'raven%'" if drop == "raven" else ""))
+    con.commit()
+    con.close()
+    out = tmp_path / "n.mcap"
+    rep = converters.convert(bag, out)
+    _check(out, st, rep)
+    if drop == "raven":
+        assert any("shipped raven_state.msg" in n for n in rep.notes)
