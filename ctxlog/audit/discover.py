@@ -126,11 +126,13 @@ def _fallback_discover(root: Path) -> list[tuple[str, Any]]:
 
 
 def _converters_discover() -> Any | None:
+    # converters.api, not converters: an editable install made before converters/__init__.py
+    # existed maps the package as a namespace package (the lead knows; reinstall fixes it)
     try:
-        import converters
+        from converters import api
     except ImportError:
         return None
-    return getattr(converters, "discover", None)
+    return getattr(api, "discover", None)
 
 
 def discover(archive: str | os.PathLike[str], *, exclude: Iterable[str | os.PathLike[str]] = ()
@@ -184,9 +186,9 @@ def _jigsaws_siblings(kin: Path) -> list[Path]:
 
 def _detect(path: Path) -> str:
     try:
-        import converters
+        from converters import api
 
-        det = getattr(converters, "detect", None)
+        det = getattr(api, "detect", None)
         if det is not None:
             return str(det(path))
     except Exception:  # unknown formats fall back to the suffix

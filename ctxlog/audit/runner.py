@@ -153,7 +153,7 @@ def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = 
     conv = convert
     if conv is None:
         try:
-            from converters import convert as conv  # type: ignore[no-redef]
+            from converters.api import convert as conv  # type: ignore[no-redef]
         except ImportError:
             conv = None
     if conv is None:
@@ -188,7 +188,7 @@ def default_annotate(src: Path, dst: Path, task: Task) -> Any:
 
 def default_export(src: Path, dst: Path, task: Task) -> Any:
     """Export the Rerun review (``viewers.export_review``)."""
-    from viewers import export_review
+    from viewers.review import export_review
 
     return export_review(src, dst, **_accepted(export_review, overwrite=True,
                                                recording_id=Path(task["name"]).stem))

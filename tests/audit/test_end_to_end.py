@@ -60,3 +60,42 @@ def test_audit_sample_logs_end_to_end(sample_logs, tmp_path):
     assert (out / "report.html").is_file()
     s2 = run_audit(arch, model, out, workers=2)
     assert (s2.processed, s2.skipped) == (0, s1.sources)
+
+
+@pytest.mark.shared
+def test_audit_real_jigsaws_trials_through_the_converter(shared_data, tmp_path):
+    """Real JIGSAWS recordings: discovered as trials, converted, annotated, reported, resumed."""
+    pytest.importorskip("ctxlog.analysis")
+    from converters.api import convert
+    from ctxlog.analysis import learn
+
+    src = shared_data / "JIGSAWS_Knot_Tying"
+    arch = tmp_path / "archive" / "jigsaws"
+    kin = sorted((src / "kinematics" / "AllGestures").glob("*.txt"))[:4]
+    for sub in ("kinematics/AllGestures", "transcriptions"):
+        (arch / sub).mkdir(parents=True)
+        for k in kin:
+            f = src / sub / k.name
+            if f.exists():
+                shutil.copy(f, arch / sub / k.name)
+    if (src / "meta_file_Knot_Tying.txt").exists():
+        shutil.copy(src / "meta_file_Knot_Tying.txt", arch)
+    train = []
+    for k in kin:
+        convert(arch / "kinematics" / "AllGestures" / k.name, tmp_path / f"{k.stem}.mcap")
+        train.append(tmp_path / f"{k.stem}.mcap")
+    model = tmp_path / "model.json"
+    learn(train, vision=False).save(model)
+    (tmp_path / "archive" / "broken.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 40)
+    out = tmp_path / "out"
+    s1 = run_audit(tmp_path / "archive", model, out, workers=2)
+    assert s1.sources == 5 and s1.processed == 5 and s1.errors == 1
+    with Index(out / "audit.sqlite", readonly=True) as ix:
+        rows = {r["log"]: r for r in ix.rows("SELECT * FROM v_logs")}
+    assert rows["broken.bag"]["status"] == "error"
+    assert rows["broken.bag"]["exit_code"] == 3
+    done = [r for r in rows.values() if r["status"] == "done"]
+    assert len(done) == 4 and all(r["format"] == "jigsaws" for r in done)
+    assert all(Path(r["annotated"]).is_file() for r in done)
+    s2 = run_audit(tmp_path / "archive", model, out, workers=2)
+    assert (s2.processed, s2.skipped) == (0, 5)
