@@ -138,7 +138,11 @@ def render_preview(rrd: str | Path, png: str | Path, *, title: str | None = None
         elif "/ssim/" in e:
             ax.plot(d["t"], v, lw=1, color="#5aa0c8", label=f"SSIM {e.rsplit('/', 1)[-1]}")
     ax.set_ylim(-0.05, 1.15)
-    ax.legend(loc="lower left", fontsize=7, ncols=4)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="lower left", fontsize=7, ncols=4)
+    else:
+        ax.text(0.5, 0.5, "plain log: no /ctxlog analysis channels (not in the blueprint)",
+                ha="center", transform=ax.transAxes, color="gray")
     ax.set_title(f"{MONITOR_ROOT} (TimeSeriesView)", loc="left")
 
     # Kinematics with bounds.
