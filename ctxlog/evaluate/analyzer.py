@@ -28,6 +28,12 @@ def is_failure_event(ev: dict[str, Any]) -> bool:
     return str(ev.get("type", "")) in FAILURE_EVENTS or str(ev.get("failure", "")).lower() == "true"
 
 
+def failure_time(ev: dict[str, Any]) -> int:
+    """When a failure happened (ns): its start, except ``drop_failed`` whose event spans the drop
+    phase: that failure is a fact only at the phase's end, when the block should be gone."""
+    return int(ev["end_ns"] if ev.get("type") == "drop_failed" else ev["start_ns"])
+
+
 def failure_type(ev: dict[str, Any] | None) -> str:
     if not ev:
         return ""

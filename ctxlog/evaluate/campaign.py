@@ -124,6 +124,7 @@ class CampaignConfig:
     controls: bool = True
     vision: bool = True
     train_logs: list[Path] = field(default_factory=list)  # fault-free logs to learn from (default: logs)
+    per_scenario: int | None = None  # keep this many (log x fault) runs per scenario (hash order)
 
     @staticmethod
     def from_toml(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None) -> CampaignConfig:
@@ -163,7 +164,8 @@ class CampaignConfig:
             logs=logs, scenarios=scen, seeds=[int(x) for x in c.get("seeds", [0])],
             margins=[str(m) for m in c.get("margins", ["0", "1", "calibrated"])],
             model=_model_path(str(c.get("model", "loso")), base), controls=bool(c.get("controls", True)),
-            vision=bool(c.get("vision", True)), train_logs=train)
+            vision=bool(c.get("vision", True)), train_logs=train,
+            per_scenario=int(c["per_scenario"]) if c.get("per_scenario") else None)
 
 
 def _model_path(model: str, base: Path) -> str:
@@ -278,9 +280,21 @@ def expand_runs(cfg: CampaignConfig, out: Path,
                 "model": str(m), "model_sha256": msha[m], "vision": cfg.vision}
         if cfg.controls:
             runs.append(RunSpec(scenario="none", fault=None, **base))
-        for sc in cfg.scenarios:
+    for sc in cfg.scenarios:
+        cell = []
+        for p in cfg.logs:
+            m = models[subjects[p]]
+            base = {"log": str(p), "log_sha256": shas[p], "subject": subjects[p], "margins": cfg.margins,
+                    "model": str(m), "model_sha256": msha[m], "vision": cfg.vision}
             for seed in cfg.seeds:
-                runs.extend(RunSpec(scenario=sc.name, fault=f.to_dict(), **base) for f in sc.faults(seed))
+                cell.extend(RunSpec(scenario=sc.name, fault=f.to_dict(), **base) for f in sc.faults(seed))
+        if cfg.per_scenario is not None and len(cell) > cfg.per_scenario:
+            # a deterministic subsample that does not depend on the model files
+            key = {id(r): hashlib.sha256(json.dumps([r.log_sha256, r.fault], sort_keys=True).encode()).hexdigest()
+                   for r in cell}
+            keep = sorted(cell, key=lambda r: key[id(r)])[:cfg.per_scenario]
+            cell = [r for r in cell if any(r is k for k in keep)]
+        runs.extend(cell)
     return runs
 
 
@@ -291,10 +305,10 @@ def truth_outcome(path: Path) -> dict[str, Any]:
         has_truth = r.has(Topic.TRUTH_EVENTS)
     events = [{"start_ns": e.start_ns, "end_ns": e.end_ns, **e.metadata} for e in evs]
     fails = [e for e in events if analyzer.is_failure_event(e)]
-    first = min(fails, key=lambda e: e["start_ns"]) if fails else None
+    first = min(fails, key=analyzer.failure_time) if fails else None
     return {"available": has_truth, "failure": first is not None,
             "type": analyzer.failure_type(first) if first else "",
-            "t_ns": first["start_ns"] if first else None, "events": events}
+            "t_ns": analyzer.failure_time(first) if first else None, "events": events}
 
 
 def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:

@@ -32,6 +32,15 @@ class Outcome:
     failure_ns: int | None  # first actual failure (from the chosen truth source)
     first_violation_ns: int | None  # first violation the monitor raised (for this margin)
     failure_type: str = ""
+    onset_ns: int | None = None  # fault onset (None for fault-free runs)
+    first_after_onset_ns: int | None = None  # first violation at or after the onset
+
+    @property
+    def latency_s(self) -> float | None:
+        """Alarm latency: first violation at/after the fault onset minus the onset (s)."""
+        if self.onset_ns is None or self.first_after_onset_ns is None:
+            return None
+        return (self.first_after_onset_ns - self.onset_ns) / 1e9
 
     @property
     def actual(self) -> bool:
@@ -62,6 +71,7 @@ class Confusion:
     fn: int = 0
     tn: int = 0
     react_s: list[float] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)  # alarm latency after fault onset, TP runs
 
     @property
     def n(self) -> int:
@@ -101,8 +111,10 @@ class Confusion:
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        lat = np.asarray(self.latency_s, float)
         d.update(n=self.n, precision=self.precision, recall=self.recall, f1=self.f1,
-                 accuracy=self.accuracy, react=self.react_stats())
+                 accuracy=self.accuracy, react=self.react_stats(),
+                 latency_median_s=float(np.median(lat)) if lat.size else float("nan"))
         return d
 
 
@@ -114,6 +126,8 @@ def confusion(outcomes: Iterable[Outcome]) -> Confusion:
     c = Confusion(tp=int((actual & pred).sum()), fp=int((~actual & pred).sum()),
                   fn=int((actual & ~pred).sum()), tn=int((~actual & ~pred).sum()))
     c.react_s = [o.time_to_react_s for o in outs if o.time_to_react_s is not None]  # type: ignore[misc]
+    c.latency_s = [o.latency_s for o in outs  # type: ignore[misc]
+                   if o.actual and o.predicted and o.latency_s is not None]
     return c
 
 

@@ -72,7 +72,12 @@ def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
             fail, ftype = r["truth"]["t_ns"], r["truth"]["type"]
         else:
             fail, ftype = _vision_first(m)
-        out.append(Outcome(r["run_id"], r["scenario"], fail, _first_violation(m, path), ftype))
+        onset = r["window"]["start_ns"] if r.get("window") else None
+        after = None
+        if onset is not None and path in m.get("violations", {}):
+            ts = [t for t in m["violations"][path].get("times_ns", []) if t >= onset]
+            after = min(ts) if ts else None
+        out.append(Outcome(r["run_id"], r["scenario"], fail, _first_violation(m, path), ftype, onset, after))
     return out
 
 
@@ -133,20 +138,22 @@ def margin_label(m: str) -> str:
 
 def markdown_tables(rows: Sequence[TableRow], with_study: bool = True) -> str:
     head = ("| scenario | margin | truth | runs | failure predicted | false alarm | missed | "
-            "correct no-failure | precision | recall | F1 | react mean / median / min (s) |\n"
-            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n")
+            "correct no-failure | precision | recall | F1 | react mean / median / min (s) | "
+            "alarm latency after onset, median (s) |\n"
+            "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|\n")
     lines = []
     for r in rows:
         t, rs = r.table, r.table.react_stats()
         lines.append(f"| {r.scenario} | {margin_label(r.margin)} | {r.truth} | {t.n} | {t.tp} | {t.fp} | "
                      f"{t.fn} | {t.tn} | {_f(t.precision)} | {_f(t.recall)} | {_f(t.f1)} | "
-                     f"{_f(rs['mean'], 1)} / {_f(rs['median'], 1)} / {_f(rs['min'], 1)} |")
+                     f"{_f(rs['mean'], 2)} / {_f(rs['median'], 2)} / {_f(rs['min'], 2)} | "
+                     f"{_f(float(np.median(t.latency_s)) if t.latency_s else float('nan'), 3)} |")
         st = STUDY.get((r.scenario, r.margin)) if with_study and r.truth == "vision" else None
         if st:
             c = Confusion(st["tp"], st["fp"], st["fn"], st["tn"])
             lines.append(f"| *study* | {margin_label(r.margin)} | vision | {c.n} | {c.tp} | {c.fp} | {c.fn} | "
                          f"{c.tn} | {_f(c.precision)} | {_f(c.recall)} | {_f(c.f1)} | "
-                         f"{_f(st['react_mean_s'], 1)} (mean) |")
+                         f"{_f(st['react_mean_s'], 1)} (mean) | – |")
     return head + "\n".join(lines) + "\n"
 
 
