@@ -73,6 +73,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     files: dict[str, Path] = {}
     logs = [lg for lg in data["logs"] if lg["status"] == "done"]
@@ -93,7 +94,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
 
     # 1. risk per log, ranked
     ranked = sorted(logs, key=lambda lg: -(lg["risk"] or 0))[:40]
-    fig, ax = plt.subplots(figsize=(9, max(2.5, 0.28 * len(ranked) + 1)))
+    fig, ax = plt.subplots(figsize=(7, max(2.4, 0.26 * len(ranked) + 1.2)))
     if ranked:
         names = [lg["log"] for lg in ranked][::-1]
         vals = [lg["risk"] or 0 for lg in ranked][::-1]
@@ -110,8 +111,9 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
     save(fig, "risk")
 
     # 2. violations per subtask, stacked by parameter
-    fig, ax = plt.subplots(figsize=(9, 3.6))
     rows = data["by_subtask"]
+    n_sub = len({r["subtask"] for r in rows})
+    fig, ax = plt.subplots(figsize=(7, max(2.4, 0.45 * n_sub + 1.4)))
     if rows:
         subtasks = sorted({r["subtask"] or "?" for r in rows})
         params = sorted({f"{r['arm']}/{r['parameter']}" if r["arm"] else r["parameter"]
@@ -133,7 +135,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
     save(fig, "violations")
 
     # 3. time-to-react distribution
-    fig, ax = plt.subplots(figsize=(9, 3.2))
+    fig, ax = plt.subplots(figsize=(7, 3.0))
     ttrs = [t["seconds"] for lg in logs for t in data["per"][lg["key"]]["ttr"]
             if t["seconds"] is not None and t["path"] != "causal"]
     if not ttrs:
@@ -145,6 +147,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
                    label=f"{TTR_REFERENCE_S:g} s reference")
         ax.set_xlabel("time from first violation to failure (s)")
         ax.set_ylabel("failures")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.legend(fontsize=8)
     else:
         empty(ax, "no failure was preceded by a violation")
@@ -153,13 +156,15 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
 
     # 4. failures and violations over the archive (logs in recording order)
     chrono = sorted(logs, key=lambda lg: (lg["start_ns"] or 0, lg["log"]))
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 4.2), sharex=True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 4.0), sharex=True)
     if chrono:
         x = range(len(chrono))
         a1.bar(x, [lg["n_failures"] or 0 for lg in chrono], color=BAND_COLOURS["high"])
         a1.set_ylabel("failures")
         a2.bar(x, [lg["n_violations"] or 0 for lg in chrono], color=BAND_COLOURS["medium"])
         a2.set_ylabel("violations")
+        for a in (a1, a2):
+            a.yaxis.set_major_locator(MaxNLocator(integer=True))
         if len(chrono) <= 40:
             a2.set_xticks(list(x), [lg["log"].rsplit("/", 1)[-1][:18] for lg in chrono],
                           rotation=60, ha="right", fontsize=7)
@@ -184,7 +189,8 @@ th{background:#f4f4f4;text-align:left} td.n{text-align:right;font-variant-numeri
 .cards{display:flex;gap:12px;flex-wrap:wrap;margin:12px 0}
 .card{border:1px solid #ddd;border-radius:6px;padding:8px 14px;min-width:110px}
 .card b{display:block;font-size:22px} .err{color:#a00} code{background:#f4f4f4;padding:0 3px}
-img{max-width:100%;border:1px solid #eee;margin:6px 0} .small{font-size:12px;color:#555}
+img{max-width:100%;border:1px solid #eee} .small{font-size:12px;color:#555}
+.plots{display:grid;grid-template-columns:1fr 1fr;gap:12px;align-items:start}
 """
 
 
@@ -219,6 +225,12 @@ def _links(lg: dict[str, Any], out: Path) -> str:
         if rel:
             parts.append(f'<a href="{_e(rel)}">{label}</a>')
     return " · ".join(parts) or "–"
+
+
+def _warning(lg: dict[str, Any]) -> str:
+    if lg["min_ttr_s"] is not None:
+        return _num(lg["min_ttr_s"])
+    return '<b class="err">none</b>' if (lg["n_failures"] or 0) > 0 else "–"
 
 
 def _anchor(lg: dict[str, Any]) -> str:
@@ -295,14 +307,15 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
         h.append(f'<tr><td class="n">{i}</td><td><a href="#{_anchor(lg)}">{_e(lg["log"])}</a></td>'
                  f'<td class="n">{_num(lg["risk"], 1)}</td><td>{_band(lg["band"])}</td>'
                  f'<td class="n">{_num(lg["n_failures"])}</td><td class="n">{_num(lg["n_violations"])}</td>'
-                 f'<td class="n">{_num(lg["min_ttr_s"])}</td>'
+                 f'<td class="n">{_warning(lg)}</td>'
                  f'<td>{_e(", ".join(kinds)) or "ok"}</td><td>{_links(lg, out)}</td></tr>')
     h.append('</table>')
 
-    h.append('<h2 id="plots">Plots</h2>')
+    h.append('<h2 id="plots">Plots</h2><div class="plots">')
     for name in ("risk", "violations", "ttr", "failures"):
         if name in plots:
-            h.append(f'<p><img src="{_e(plots[name].name)}" alt="{_e(name)} plot"></p>')
+            h.append(f'<div><img src="{_e(plots[name].name)}" alt="{_e(name)} plot"></div>')
+    h.append('</div>')
 
     if errs:
         h.append('<h2 id="errors">Logs that could not be audited</h2>')
