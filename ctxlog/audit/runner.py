@@ -246,8 +246,16 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
 # -- scheduling ----------------------------------------------------------------------------------
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops workers
+def _worker_init() -> None:
+    """Worker processes ignore Ctrl-C (the parent stops them) and die with the parent (Linux)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: a killed parent leaves no orphans
+    except (OSError, AttributeError):
+        pass
 
 
 def _crash_result(task: Task, why: str) -> Result:
@@ -272,7 +280,7 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
     try:
         while True:
             if pool is None:
-                pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+                pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
             limit = 1 if suspects else workers
             while len(inflight) < limit:
                 if suspects:

@@ -122,5 +122,5 @@ def crashing_annotate(src: Path, dst: Path, task: dict[str, Any]) -> dict[str, A
 def slow_annotate(src: Path, dst: Path, task: dict[str, Any]) -> dict[str, Any]:
     import time
 
-    time.sleep(0.3)
+    time.sleep(float(os.environ.get("CTXLOG_TEST_SLEEP", "0.3")))
     return fake_annotate(src, dst, task)

@@ -324,3 +324,55 @@ def test_dask_cluster_gives_the_same_results(archive, tmp_path):
     with Index(tmp_path / "dask" / "audit.sqlite", readonly=True) as ix:
         _, runs = ix.query("SELECT scheduler FROM runs")
     assert runs[0][0].startswith("tcp://127.0.0.1:")
+
+
+_RUN = """
+import sys
+from ctxlog.audit import run_audit, with_stages
+from tests.audit.fixtures import slow_annotate
+run_audit(sys.argv[1], sys.argv[2], sys.argv[3], workers=2, validate_model=False,
+          log_fn=with_stages(annotate=slow_annotate))
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGKILL"])
+def test_killed_audit_process_resumes_with_nothing_lost(archive, tmp_path, sig):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    arch, model, _ = archive
+    out = tmp_path / "out"
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen([sys.executable, "-c", _RUN, str(arch), str(model), str(out)],
+                            cwd=repo, env={**os.environ, "CTXLOG_TEST_SLEEP": "1.0"})
+    db = out / "audit.sqlite"
+    deadline = time.monotonic() + 120
+    n_done = 0
+    while time.monotonic() < deadline and proc.poll() is None:  # wait for the first finished log
+        if db.exists():
+            try:
+                with sqlite3.connect(db) as c:
+                    n_done = c.execute("SELECT COUNT(*) FROM results WHERE status != 'started'"
+                                       ).fetchone()[0]
+            except sqlite3.Error:
+                n_done = 0
+            if n_done:
+                break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the audit finished before it could be interrupted"
+    proc.send_signal(getattr(signal, sig))
+    proc.wait(timeout=60)
+    with sqlite3.connect(db) as c:
+        finished = c.execute("SELECT COUNT(*) FROM results WHERE status != 'started'").fetchone()[0]
+        unfinished = c.execute("SELECT COUNT(*) FROM results WHERE status = 'started'").fetchone()[0]
+        run = c.execute("SELECT status FROM runs").fetchone()[0]
+    assert 1 <= finished < 7 and unfinished >= 1
+    assert run == ("interrupted" if sig == "SIGINT" else "running")
+    s = _audit(arch, model, out)
+    assert s.processed == 7 - finished
+    st = _status(out)
+    assert sum(v[0] == "done" for v in st.values()) == 5
+    assert all(v[0] != "started" for v in st.values())
