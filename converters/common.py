@@ -154,8 +154,50 @@ def row_ranges(rows: np.ndarray) -> str:
 
 def orthonormality_error(R: np.ndarray) -> np.ndarray:
     """max |R R^T - I| per matrix (float64[n]); also invariant to transposition."""
-    eye = np.eye(3)
-    return np.abs(np.einsum("nij,nkj->nik", R, R) - eye).max(axis=(1, 2))
+    r0, r1, r2 = R[:, 0], R[:, 1], R[:, 2]
+    err = np.abs((r0 * r0).sum(1) - 1.0)
+    for a, b, one in ((r1, r1, 1.0), (r2, r2, 1.0), (r0, r1, 0.0), (r0, r2, 0.0), (r1, r2, 0.0)):
+        np.maximum(err, np.abs((a * b).sum(1) - one), out=err)
+    return err
+
+
+def determinants(R: np.ndarray) -> np.ndarray:
+    """det of each 3x3 matrix: r0 . (r1 x r2), vectorized."""
+    return (R[:, 0] * np.cross(R[:, 1], R[:, 2])).sum(1)
+
+
+def quaternions_from_rotations(R: np.ndarray) -> np.ndarray:
+    """float[n, 3, 3] rotation matrices -> unit quaternions float[n, 4] (x, y, z, w), w >= 0.
+
+    Shepperd's method, vectorized (no per-matrix Python work); for exact rotations it equals
+    scipy's ``Rotation.from_matrix(R).as_quat()`` up to sign.
+    """
+    m = R
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    k = np.argmax(np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1), axis=1)
+    q = np.empty((len(m), 4))
+    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
+    s01, s02, s12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for case, diag in enumerate((tr, m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
+                                     m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2],
+                                     m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1])):
+            sel = k == case
+            if not sel.any():
+                continue
+            r = np.sqrt(np.maximum(1.0 + diag[sel], 1e-300)) * 2.0  # r = 4 * (largest component)
+            a, b, c = d21[sel] / r, d02[sel] / r, d10[sel] / r
+            if case == 0:
+                q[sel] = np.column_stack([a, b, c, r / 4])
+            elif case == 1:
+                q[sel] = np.column_stack([r / 4, s01[sel] / r, s02[sel] / r, a])
+            elif case == 2:
+                q[sel] = np.column_stack([s01[sel] / r, r / 4, s12[sel] / r, b])
+            else:
+                q[sel] = np.column_stack([s02[sel] / r, s12[sel] / r, r / 4, c])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q
 
 
 def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.ndarray, np.ndarray]:
@@ -163,11 +205,9 @@ def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.n
 
     ``order`` says how the 9 numbers are laid out: "row" (r11 r12 r13 r21 ...) or "col".
     Orthonormality (|R R^T - I| < 0.05 and det > 0) is the same for both orders (R^T is
-    orthonormal iff R is), so it cannot pick the order; it flags corrupt rows. Those are
-    projected onto the nearest rotation (SVD), as scipy does.
+    orthonormal iff R is), so it cannot pick the order; it flags corrupt rows. Rows slightly off
+    (> 1e-4) are projected onto the nearest rotation (SVD) first; NaN rows give NaN.
     """
-    from scipy.spatial.transform import Rotation
-
     R = np.asarray(flat9, np.float64).reshape(-1, 3, 3)
     if order == "col":
         R = R.transpose(0, 2, 1)
@@ -175,20 +215,21 @@ def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.n
     q = np.full((n, 4), np.nan)
     finite = np.isfinite(R).all(axis=(1, 2))
     bad = ~finite
-    if finite.any():
-        Rf = R[finite]
+    idx = np.flatnonzero(finite)
+    if len(idx):
+        Rf = R[idx]
         err = orthonormality_error(Rf)
-        det = np.linalg.det(Rf)
-        badf = (err > 0.05) | (det <= 0)
-        bad[np.flatnonzero(finite)[badf]] = True
-        ok = np.flatnonzero(finite)[~(np.abs(det) < 1e-9)]
-        if len(ok):
-            Rk = R[ok]
-            # project onto SO(3) (handles small numeric drift and mildly corrupt rows)
-            u, _, vt = np.linalg.svd(Rk)
-            d = np.sign(np.linalg.det(u @ vt))
-            u[:, :, 2] *= d[:, None]
-            q[ok] = Rotation.from_matrix(u @ vt).as_quat()
+        det = determinants(Rf)
+        bad[idx[(err > 0.05) | (det <= 0)]] = True
+        off = (err > 1e-4) & (np.abs(det) > 1e-9)
+        if off.any():  # project onto SO(3)
+            u, _, vt = np.linalg.svd(Rf[off])
+            dd = np.sign(np.linalg.det(u @ vt))
+            u[:, :, 2] *= dd[:, None]
+            Rf = Rf.copy()
+            Rf[off] = u @ vt
+        ok = np.abs(det) > 1e-9
+        q[idx[ok]] = quaternions_from_rotations(Rf[ok])
     return q, bad
 
 

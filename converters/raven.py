@@ -461,7 +461,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
             with LogWriter(dst, overwrite=force) as w:
                 st = _Stream(w, src, lay, set(runlevels) if runlevels is not None else None,
                              repairs, ori_order)
-                reader = _arrow_read(src, lay, block_size, null_extra, invalid)
+                reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid))
                 tname = f"c{lay.time_col}"
                 data_names = [f"c{c}" for c in lay.used]
                 buf: list[Any] = []
@@ -501,6 +501,46 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
             bad_cells = found
             null_extra = sorted(tokens)  # retry: those cells become NaN, their rows get dropped
     raise AssertionError("unreachable")
+
+
+def _prefetch(reader: Any, depth: int = 8) -> Any:
+    """Iterate Arrow batches parsed in a background thread (Arrow releases the GIL), so parsing
+    overlaps the numpy work and compression of the previous block. Errors are re-raised here."""
+    import queue
+    import threading
+
+    q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def run() -> None:
+        try:
+            for b in reader:
+                while not stop.is_set():
+                    try:
+                        q.put(b, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as err:  # handed to the consumer
+            q.put(err)
+
+    th = threading.Thread(target=run, name="ctxlog-csv-parse", daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        th.join(timeout=5)
 
 
 def _feed(st: _Stream, table: Any, tname: str, data_names: list[str], final: bool = False) -> None:

@@ -1,0 +1,170 @@
+"""Benchmark: Raven `rostopic echo -p` CSV -> canonical MCAP, ctxlog's converter vs a naive one.
+
+Generates a realistic 1 kHz raven_state CSV in a temp dir (default 120 s, the columns the
+simulator and ContextMonitor exports carry: %time, hdr, runlevel, sublevel, pos, ori, pos_d,
+jpos, grasp_d, seg_label; ``--full`` adds every other raven_state array column), then times in
+the same run:
+
+* ctxlog: ``converters.convert`` (Arrow block parser, numpy transforms, bulk chunk writer);
+* baseline: pandas.read_csv (csv module if pandas is missing) + one protobuf message built,
+  serialized and written with the mcap writer per row and arm.
+
+Prints rows/s for both and the ratio. Usage: python bench/convert_raven.py [--seconds 120] [--full]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+T0 = 1_700_000_000_000_000_000
+FULL_EXTRA = {"type": 2, "ori_d": 18, "encVals": 16, "dac_val": 16, "tau": 16, "mpos": 16,
+              "mvel": 16, "mvel_d": 16, "jvel": 16, "mpos_d": 16, "jpos_d": 16, "encoffsets": 16,
+              "current_cmd": 16, "sim_mpos": 3, "sim_mvel": 3, "sim_jpos": 3}
+
+
+def generate(path: Path, seconds: float, full: bool) -> int:
+    n = int(seconds * 1000)
+    rng = np.random.default_rng(1)
+    k = np.arange(n)
+    stamp = T0 + k * 1_000_000
+    recv = stamp + rng.integers(80_000, 600_000, n)
+    cols = ["%time", "field.hdr.seq", "field.hdr.stamp", "field.hdr.frame_id", "field.runlevel",
+            "field.sublevel"]
+    data: list[np.ndarray] = [recv, k, stamp]
+    fmt = ["%d", "%d", "%d", "/0_link", "%d", "%d"]
+    data += [np.where(k < 50, 1, 3), np.zeros(n, np.int64)]
+    pos = (np.column_stack([np.sin(k / 900 + i) for i in range(6)]) * 60_000).astype(np.int64)
+    a = k / 3000
+    c, s = np.cos(a), np.sin(a)
+    R = np.column_stack([c, -s, 0 * a, s, c, 0 * a, 0 * a, 0 * a, 1 + 0 * a])
+    groups = [("pos", pos, "%d"), ("ori", np.hstack([R, R]), "%.6f"),
+              ("pos_d", pos + rng.integers(-20, 20, (n, 6)), "%d"),
+              ("jpos", np.column_stack([30 * np.sin(k / 700 + i) for i in range(16)]), "%.4f"),
+              ("grasp_d", np.column_stack([np.full(n, 1.57), 1.0 + 0.5 * np.sin(k / 2000)]), "%.5f")]
+    if full:
+        groups += [(g, rng.normal(size=(n, w)) * 10, "%.4f") for g, w in FULL_EXTRA.items()]
+    for name, arr, f in groups:
+        cols += [f"field.{name}{i}" for i in range(arr.shape[1])]
+        data += list(arr.T)
+        fmt += [f] * arr.shape[1]
+    cols.append("field.seg_label")
+    data.append(np.minimum(k * 7 // n, 6))
+    fmt.append("%d")
+    line = ",".join(fmt) + "\n"
+    rows = np.empty((n, len(data)), object)
+    for j, col in enumerate(data):
+        rows[:, j] = col.tolist()
+    with open(path, "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        fh.writelines(line % tuple(r) for r in rows.tolist())
+    return n
+
+
+def _rows(src: Path):
+    with open(src) as f:
+        next(f)
+        yield from f
+
+
+def parse_only(src: Path) -> None:
+    import pyarrow.csv as pcsv
+
+    for _ in pcsv.open_csv(src):
+        pass
+
+
+def naive(src: Path, dst: Path) -> int:
+    """Read the whole CSV, then one protobuf message per row and arm through mcap's Writer."""
+    from mcap.writer import Writer
+
+    from ctxlog.log.schemas import KinematicsPB, file_descriptor_set_bytes
+
+    try:
+        import pandas as pd
+
+        df = pd.read_csv(src)
+        cols = {c: df[c].to_numpy() for c in df.columns}
+        n = len(df)
+    except ImportError:  # csv module fallback
+        import csv
+
+        with open(src, newline="") as f:
+            rd = csv.reader(f)
+            head = next(rd)
+            rows = list(rd)
+        cols = {h: np.array([r[i] for r in rows]) for i, h in enumerate(head)}
+        n = len(rows)
+    with open(dst, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ctxlog", library="naive")
+        sid = w.register_schema("ctxlog.Kinematics", "protobuf", file_descriptor_set_bytes())
+        chans = {arm: w.register_channel(f"/kinematics/{arm}", "protobuf", sid) for arm in ("left", "right")}
+        for i in range(n):
+            if int(cols["field.runlevel"][i]) not in (2, 3):
+                continue
+            t = int(cols["field.hdr.stamp"][i])
+            for a, arm in enumerate(("left", "right")):
+                m = KinematicsPB(timestamp_ns=t)
+                m.position.x = float(cols[f"field.pos{3 * a}"][i]) * 1e-6
+                m.position.y = float(cols[f"field.pos{3 * a + 1}"][i]) * 1e-6
+                m.position.z = float(cols[f"field.pos{3 * a + 2}"][i]) * 1e-6
+                m.position_desired.x = float(cols[f"field.pos_d{3 * a}"][i]) * 1e-6
+                m.position_desired.y = float(cols[f"field.pos_d{3 * a + 1}"][i]) * 1e-6
+                m.position_desired.z = float(cols[f"field.pos_d{3 * a + 2}"][i]) * 1e-6
+                m.joint_positions.extend(np.deg2rad(float(cols[f"field.jpos{8 * a + j}"][i]))
+                                         for j in range(8))
+                m.grasper_angle = float(cols[f"field.grasp_d{a}"][i])
+                w.add_message(chans[arm], t, m.SerializeToString(), t)
+        w.finish()
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=120.0, help="recording length at 1 kHz")
+    ap.add_argument("--full", action="store_true", help="every raven_state array column")
+    args = ap.parse_args()
+    # (converters.api works even if the editable install predates converters/__init__.py)
+    from converters import api as converters
+
+    with tempfile.TemporaryDirectory() as d:
+        src = Path(d) / "raven.csv"
+        t = time.perf_counter()
+        n = generate(src, args.seconds, args.full)
+        ncol = len(src.open().readline().split(","))
+        print(f"generated {n} rows x {ncol} columns ({src.stat().st_size / 1e6:.1f} MB) "
+              f"in {time.perf_counter() - t:.1f} s")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            # warm-up on a small file: imports (pyarrow, cv2, ...) are not throughput
+            small = Path(d) / "small.csv"
+            small.write_text("".join(src.open().readline() for _ in range(1))
+                             + "".join(line for _, line in zip(range(2000), _rows(src), strict=False)))
+            converters.convert(small, Path(d) / "small.mcap")
+            t = time.perf_counter()
+            rep = converters.convert(src, Path(d) / "ctxlog.mcap")
+            t_ours = time.perf_counter() - t
+        t = time.perf_counter()
+        parse_only(src)
+        t_parse = time.perf_counter() - t
+        print(f"context: Arrow CSV parse alone (no conversion, no writing) {n / t_parse:,.0f} rows/s "
+              f"on this machine now (shared cores: compare runs by ratio)")
+        print(f"ctxlog converter: {t_ours:.2f} s, {n / t_ours:,.0f} rows/s "
+              f"({rep.rows['/kinematics/left']} samples/arm written, fields: position, orientation, "
+              f"joints, grasper, position_desired, subtask labels)")
+        t = time.perf_counter()
+        naive(src, Path(d) / "naive.mcap")
+        t_naive = time.perf_counter() - t
+        print(f"naive baseline (pandas/csv + per-row protobuf + mcap writer, fewer fields): "
+              f"{t_naive:.2f} s, {n / t_naive:,.0f} rows/s")
+        print(f"ratio: {t_naive / t_ours:.1f}x faster")
+
+
+if __name__ == "__main__":
+    main()
