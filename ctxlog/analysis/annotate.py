@@ -32,7 +32,7 @@ class AnnotationSummary:
     output: str
     model_sha256: str
     method: str
-    margin_sd: float
+    margin_sd: float | dict[str, float]
     subtasks: dict[str, list[dict[str, Any]]]
     violations: list[Violation]
     failures: list[Failure]
@@ -64,9 +64,10 @@ def _spans(track: Track, ids: np.ndarray, names: dict[int, str], path: str) -> l
              "end_ns": int(t[b - 1])} for a, b, c in zip(st, en, v, strict=True)]
 
 
-def resolve_margin(model: ContextModel, margin: float | str | None) -> float:
+def resolve_margin(model: ContextModel, margin: float | str | None) -> float | dict[str, float]:
+    """None / "auto" -> the model's calibrated (per-parameter) margins; else a uniform k."""
     if margin is None or margin == "auto":
-        return model.default_margin_sd
+        return model.auto_margin
     try:
         k = float(margin)
     except (TypeError, ValueError):
@@ -86,7 +87,8 @@ def run_vision(in_path: str, track: Track, model: ContextModel, reference: str |
     va = analyse_video(in_path, cam, stride=stride)
     info: dict[str, Any] = {"ran": True, "camera": cam, "frames": va.frames_total,
                             "frames_analysed": len(va.t_ns), "stride": stride}
-    fails = ssim_failures(va, z_threshold=float(vm.get("ssim_z", 12.0)))
+    fails = ssim_failures(va, z_threshold=float(vm.get("ssim_z", 12.0)),
+                          min_drop=float(vm.get("ssim_min_drop", 0.05)))
     ref_track, thr = None, float(vm.get("dtw_threshold") or 0.0)
     if reference is not None:
         ref_va = analyse_video(reference, cam, stride=stride)
@@ -135,9 +137,12 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         ids = {"offline": seg.predict(track), "causal": seg.predict_causal(track)}
     except ModelError as err:
         raise InputError(f"{in_path}: {err}") from err
+    tol = float(model.params.get("tolerance_ms", 300.0))
+    seq = model.reference.get("sequence") or [None]
     viols: list[Violation] = []
     for p, s in ids.items():
-        viols += detect_violations(track, s, model.constraints, k, persistence_ms=pers, path=p)
+        viols += detect_violations(track, s, model.constraints, k, persistence_ms=pers, tolerance_ms=tol,
+                                   first=seq[0], last=seq[-1], path=p)
     viols.sort(key=lambda v: (v.start_ns, v.path))
     if vision:
         fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
@@ -145,7 +150,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     else:
         fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
     reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
-    names = model.subtasks
+    names = {-1: "unlabelled", **model.subtasks}
     spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
     bounds_doc = model.constraints.bounds_doc(k)
     model_json = model.dumps()
@@ -159,10 +164,12 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                            kind=model.label_kind, metadata={"path": p, "method": method})
         w.write_events("/ctxlog/subtask_spans",
                        [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
-                        for p in ("offline", "causal") for s in spans[p]],
+                        for s in sorted(spans["offline"] + spans["causal"], key=lambda x: x["start_ns"])],
                        metadata={"method": method})
         w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
-                       metadata={"margin_sd": f"{k:g}", "persistence_ms": f"{pers:g}"})
+                       metadata={"margin_sd": json.dumps(k) if isinstance(k, dict) else f"{k:g}",
+                                  "persistence_ms": f"{pers:g}",
+                                  "tolerance_ms": f"{tol:g}"})
         w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
                                                for v in viols])
         if va is not None:
@@ -178,9 +185,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                          json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
         w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
         w.add_metadata("ctxlog.annotation", {
-            "model_sha256": sha, "method": method, "margin_sd": f"{k:g}",
+            "model_sha256": sha, "method": method, "margin_sd": json.dumps(k) if isinstance(k, dict) else f"{k:g}",
+            "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
             "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
-            "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
+            "tolerance_ms": f"{tol:g}", "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
             "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
             "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
             "ctxlog_version": model.to_json()["ctxlog_version"]})

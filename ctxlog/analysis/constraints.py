@@ -55,6 +55,18 @@ def parameter_values(track: Track, arm: str, parameter: str) -> np.ndarray | Non
     return None if kin is None else PARAMETERS[parameter][1](kin)
 
 
+def margin_for(margin_sd: float | dict[str, float], arm: str, parameter: str) -> float:
+    """The k applying to ``arm.parameter``."""
+    if isinstance(margin_sd, dict):
+        k = margin_sd.get(f"{arm}.{parameter}", max(margin_sd.values()) if margin_sd else 0.0)
+    else:
+        k = margin_sd
+    k = float(k)
+    if not np.isfinite(k) or k < 0:
+        raise ModelError(f"margin for {arm} {parameter} must be a finite number >= 0 sd, got {k}")
+    return k
+
+
 class SubtaskConstraints:
     """Per-subtask, per-parameter statistics of fault-free demonstrations.
 
@@ -113,21 +125,29 @@ class SubtaskConstraints:
         if not all(hasattr(self, k) for k in self._state):
             raise NotFittedError("SubtaskConstraints is not fitted")
 
-    def bounds(self, margin_sd: float) -> list[dict[str, Any]]:
-        """Per (arm, parameter): ``{subtask id: (lower, upper)}`` with ``k = margin_sd``."""
+    def bounds(self, margin_sd: float | dict[str, float]) -> list[dict[str, Any]]:
+        """Per (arm, parameter): ``{subtask id: (lower, upper)}`` with ``k = margin_sd``.
+
+        ``margin_sd`` is one k for every parameter, or a map ``"arm.parameter" -> k`` (as
+        calibrated per parameter by ``ctxlog learn``; missing keys use the largest k given).
+        """
         self._check()
-        k = float(margin_sd)
-        if k < 0:
-            raise ModelError(f"margin must be >= 0 sd, got {k}")
         out = []
         for e in self.stats_:
+            k = margin_for(margin_sd, e["arm"], e["parameter"])
             b = {s: (st["min"] - k * st["sd"], st["max"] + k * st["sd"]) for s, st in e["stats"].items()}
-            out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "bounds": b})
+            out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "margin_sd": k,
+                        "bounds": b})
         return out
 
-    def bounds_doc(self, margin_sd: float) -> dict[str, Any]:
-        """The ``ctxlog.bounds.json`` attachment (docs/log-format.md)."""
-        return {"margin_sd": float(margin_sd), "subtasks": {str(s): n for s, n in self.names_.items()},
+    def bounds_doc(self, margin_sd: float | dict[str, float]) -> dict[str, Any]:
+        """The ``ctxlog.bounds.json`` attachment (docs/log-format.md). With per-parameter
+        margins the top-level ``margin_sd`` is the largest one and ``margin_mode`` says so."""
+        per = isinstance(margin_sd, dict)
+        top = max(margin_sd.values()) if per and margin_sd else margin_sd
+        return {"margin_sd": float(top),  # type: ignore[arg-type]
+                "margin_mode": "calibrated per parameter" if per else "uniform",
+                "subtasks": {str(s): n for s, n in self.names_.items()},
                 "parameters": [{**b, "bounds": {s: [lo, hi] for s, (lo, hi) in b["bounds"].items()}}
                                for b in self.bounds(margin_sd)]}
 
@@ -152,4 +172,4 @@ class SubtaskConstraints:
         return c
 
 
-__all__ = ["DEFAULT_PARAMETERS", "PARAMETERS", "SubtaskConstraints", "parameter_values", "register_parameter"]
+__all__ = ["DEFAULT_PARAMETERS", "PARAMETERS", "SubtaskConstraints", "margin_for", "parameter_values", "register_parameter"]

@@ -43,11 +43,11 @@ from .segment import (
     segment_overlap,
     segmenter_from_json,
 )
-from .violations import DEFAULT_PERSISTENCE_MS, detect_violations
+from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
 FORMAT = 1
 KIND = "ctxlog.ContextModel"
-DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
+DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
 
 
 @dataclass
@@ -66,7 +66,14 @@ class ContextModel:
 
     @property
     def default_margin_sd(self) -> float:
+        """The smallest uniform margin (sd) free of false alarms in the calibration."""
         return float(self.calibration.get("default_margin_sd", 1.0))
+
+    @property
+    def auto_margin(self) -> float | dict[str, float]:
+        """What ``--margin auto`` applies: per-parameter calibrated margins when available."""
+        per = self.calibration.get("per_parameter") or {}
+        return {k: float(v) for k, v in per.items()} if per else self.default_margin_sd
 
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "kind": KIND, "ctxlog_version": __version__, "params": self.params,
@@ -149,44 +156,68 @@ def _labelled(tracks: list[Track]) -> list[Track]:
 
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
-              on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring)."""
+              tolerance_ms: float = DEFAULT_TOLERANCE_MS, on_progress: Callable[[str], None] | None = None
+              ) -> dict[str, Any]:
+    """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
+
+    Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
+    at which that parameter raised no alarm on any held-out log (either path). ``--margin auto``
+    applies these; a uniform ``--margin K`` applies K to every parameter.
+    """
     n = len(tracks)
     margins = sorted(float(m) for m in margins)
-    alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
-    overlaps = []
     if n < 2:
-        return {"margins": margins, "false_alarm_rate": None, "default_margin_sd": 1.0,
+        return {"margins": margins, "false_alarm_rate": None, "default_margin_sd": 1.0, "per_parameter": {},
                 "note": "a single demonstration: no leave-one-out calibration, default 1 sd"}
+    alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
+    par_alarm: dict[str, np.ndarray] = {}
+    overlaps = []
     for i in range(n):
         tr = [t for j, t in enumerate(tracks) if j != i]
         ys = [y for j, y in enumerate(labels) if j != i]
         seg = make_segmenter(method, **seg_params).fit(tr, ys)
         cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, ys)
         held = tracks[i]
+        seq = reference_transitions(ys)["sequence"]
         preds = {"offline": seg.predict(held)}
         preds["causal"] = seg.predict_causal(held) if seg.causal_supported else preds["offline"]
         overlaps.append(segment_overlap(preds["offline"], labels[i]))
+        for e in cons.stats_:
+            par_alarm.setdefault(f"{e['arm']}.{e['parameter']}", np.zeros((n, len(margins)), bool))
         for p, ids in preds.items():
             for k, m in enumerate(margins):
-                alarms[p][i, k] = bool(detect_violations(held, ids, cons, m, persistence_ms=persistence_ms, path=p))
+                vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
+                                       tolerance_ms=tolerance_ms, first=seq[0], last=seq[-1], path=p)
+                alarms[p][i, k] = bool(vs)
+                for v in vs:
+                    par_alarm[f"{v.arm}.{v.parameter}"][i, k] = True
         if on_progress:
             on_progress(Path(held.path).name)
     rate = {p: a.mean(axis=0).tolist() for p, a in alarms.items()}
-    anyp = (alarms["offline"] | alarms["causal"])
-    rate["any"] = anyp.mean(axis=0).tolist()
+    rate["any"] = (alarms["offline"] | alarms["causal"]).mean(axis=0).tolist()
     ok = [m for m, r in zip(margins, rate["any"], strict=True) if r == 0]
-    default = ok[0] if ok else margins[-1]
-    return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(default),
+    uniform = ok[0] if ok else margins[-1]
+    per: dict[str, float] = {}
+    per_rate: dict[str, list[float]] = {}
+    for key, a in sorted(par_alarm.items()):
+        r = a.mean(axis=0)
+        per_rate[key] = r.tolist()
+        free = [m for m, x in zip(margins, r, strict=True) if x == 0]
+        per[key] = float(free[0] if free else margins[-1])
+    stuck = [k for k, r in per_rate.items() if r[-1] > 0]
+    note = "leave-one-demonstration-out; auto = per-parameter margins"
+    if stuck:
+        note += f"; still alarming at the largest margin: {', '.join(stuck)}"
+    return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(uniform),
+            "uniform_margin_free_of_alarms": bool(ok), "per_parameter": per,
+            "per_parameter_false_alarm_rate": per_rate,
             "held_out_logs": [Path(t.path).name for t in tracks],
-            "loo_overlap": float(np.nanmean(overlaps)),
-            "note": "leave-one-demonstration-out" + ("" if ok else
-                                                      "; no margin of the grid was free of false alarms: "
-                                                      "the largest one is the default")}
+            "loo_overlap": float(np.nanmean(overlaps)), "note": note}
 
 
 def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METHOD,
           margins: Sequence[float] = DEFAULT_MARGINS, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
+          tolerance_ms: float = DEFAULT_TOLERANCE_MS,
           parameters: Sequence[str] = DEFAULT_PARAMETERS, vision: bool = True,
           segmenter_params: dict[str, Any] | None = None,
           on_progress: Callable[[str], None] | None = None) -> ContextModel:
@@ -197,6 +228,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         method: segmentation method (``hmm`` default, ``paper``).
         margins: margin grid (sd) measured by the leave-one-out calibration.
         persistence_ms: minimum violation duration.
+        tolerance_ms: boundary tolerance (see :mod:`ctxlog.analysis.violations`).
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
     """
@@ -218,11 +250,12 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         names.update(t.label_names)
     subtasks = {int(s): names.get(int(s), str(s)) for s in cons.subtasks_}
     cal = calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
-                    persistence_ms=persistence_ms, on_progress=on_progress)
+                    persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress)
     vis = learn_vision(lab) if vision else None
     inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
     params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
-              "persistence_ms": float(persistence_ms), "parameters": list(parameters), "vision": bool(vision)}
+              "persistence_ms": float(persistence_ms),
+              "tolerance_ms": float(tolerance_ms), "parameters": list(parameters), "vision": bool(vision)}
     prov = {"inputs": inputs, "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "subjects": sorted({t.subject for t in lab})}
     return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov)
@@ -230,17 +263,18 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
 
 def learn_vision(tracks: list[Track], rate_hz: float = 10.0) -> dict[str, Any] | None:
     """Reference block track (medoid of the demonstrations) and the fault-free DTW threshold."""
-    from .vision import analyse_video, medoid_reference, resample_track
+    from .vision import analyse_video, medoid_reference, resample_track, ssim_peak
 
     with_cam = [t for t in tracks if t.cameras]
     if not with_cam:
         return None
     cam = with_cam[0].cameras[0]
-    series, used = [], []
+    series, used, peaks = [], [], []
     for t in with_cam:
         if cam not in t.cameras:
             continue
         va = analyse_video(t.path, cam)
+        peaks.append(ssim_peak(va))
         if len(va.t_ns) < 2 or va.block[:, 2].mean() < 0.05:
             continue
         series.append(resample_track(va, rate_hz))
@@ -248,8 +282,12 @@ def learn_vision(tracks: list[Track], rate_hz: float = 10.0) -> dict[str, Any] |
     if not series:
         return {"camera": cam, "reference_track": None, "note": "no red block found in the training videos"}
     ref, thr = medoid_reference(series)
+    z_max = max(p[0] for p in peaks)
+    d_max = max(p[1] for p in peaks)
     return {"camera": cam, "rate_hz": rate_hz, "reference_track": np.round(ref, 5).tolist(),
-            "dtw_threshold": float(thr), "dtw_factor": 1.5, "ssim_z": 12.0, "logs": used}
+            "dtw_threshold": float(thr), "dtw_factor": 1.5,
+            "ssim_z": float(1.1 * z_max), "ssim_min_drop": float(1.1 * d_max),
+            "ssim_fault_free_max": {"z": z_max, "dissimilarity": d_max}, "logs": used}
 
 
 __all__ = ["DEFAULT_MARGINS", "ContextModel", "calibrate", "learn", "learn_vision", "load_model"]

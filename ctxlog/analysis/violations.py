@@ -4,6 +4,14 @@ A violation is a run of consecutive samples of one (arm, parameter) outside ``[l
 of the subtask in force (offline or causal segmentation), lasting at least ``persistence_ms``
 (default 10 ms, i.e. 10 samples at 1 kHz; the study used ~1000 samples). Runs are found by
 run-length encoding of boolean masks with numpy; nothing loops over samples.
+
+Boundary tolerance: a segmentation boundary is uncertain by a few hundred ms (the study reports
+jitter up to 76 frames), so within ``tolerance_ms`` of a boundary between subtasks ``a`` and
+``b`` a sample may lie in the union of the two envelopes. The log start (end) counts as a
+boundary with the task's first (last) subtask when the segmentation starts (ends) elsewhere.
+On the causal path this means a live monitor confirms an alarm ``tolerance_ms`` after it
+starts (an alarm is withdrawn if a subtask change arrives within that time); the reported start
+of a violation is still the first violating sample.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from .constraints import SubtaskConstraints, parameter_values
 from .features import Track, runs
 
 DEFAULT_PERSISTENCE_MS = 10.0
+DEFAULT_TOLERANCE_MS = 300.0
 _NONE = np.iinfo(np.int64).min
 
 
@@ -58,7 +67,7 @@ class Violation:
         return asdict(self)
 
 
-def sample_bounds(constraints: SubtaskConstraints, margin_sd: float, subtask_ids: np.ndarray
+def sample_bounds(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], subtask_ids: np.ndarray
                   ) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
     """Per (arm, parameter) entry: (entry, lower[n], upper[n]) for the subtask of each sample
     (NaN where the subtask has no statistics, so nothing is flagged there)."""
@@ -75,16 +84,51 @@ def sample_bounds(constraints: SubtaskConstraints, margin_sd: float, subtask_ids
     return out
 
 
+def neighbour_subtask(t_ns: np.ndarray, ids: np.ndarray, tolerance_ms: float,
+                      first: int | None = None, last: int | None = None) -> np.ndarray:
+    """Per sample, the subtask across the nearest boundary if it is within ``tolerance_ms``,
+    else the sample's own subtask."""
+    ids = np.asarray(ids, np.int64)
+    n = len(ids)
+    if n == 0 or tolerance_ms <= 0:
+        return ids.copy()
+    bi = np.flatnonzero(ids[1:] != ids[:-1]) + 1  # first sample of the new subtask
+    before, after, bt = ids[bi - 1], ids[bi], t_ns[bi]
+    if first is not None and ids[0] != first:
+        bi, before, after, bt = np.r_[0, bi], np.r_[first, before], np.r_[ids[0], after], np.r_[t_ns[0], bt]
+    if last is not None and ids[-1] != last:
+        bi, before, after, bt = np.r_[bi, n], np.r_[before, ids[-1]], np.r_[after, last], np.r_[bt, t_ns[-1]]
+    if len(bi) == 0:
+        return ids.copy()
+    j = np.clip(np.searchsorted(bt, t_ns), 0, len(bt) - 1)
+    jp = np.clip(j - 1, 0, len(bt) - 1)
+    near = np.where(np.abs(bt[jp] - t_ns) < np.abs(bt[j] - t_ns), jp, j)
+    dist = np.abs(bt[near] - t_ns)
+    idx = np.arange(n)
+    other = np.where(idx < bi[near], after[near], before[near])
+    return np.where(dist <= tolerance_ms * 1e6, other, ids)
+
+
 def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
-                      margin_sd: float, *, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
-                      path: str = "offline") -> list[Violation]:
-    """Violations of ``track`` given its per-sample subtask ids, sorted by start time."""
+                      margin_sd: float | dict[str, float], *, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
+                      tolerance_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None,
+                      last: int | None = None, path: str = "offline") -> list[Violation]:
+    """Violations of ``track`` given its per-sample subtask ids, sorted by start time.
+
+    ``first`` / ``last``: the task's first and last subtask (for the boundary tolerance at
+    the log's ends).
+    """
     subtask_ids = np.asarray(subtask_ids, np.int64)
     t = track.t_ns
     dt = int(np.median(np.diff(t))) if len(t) > 1 else 0
     min_ns = persistence_ms * 1e6
     out: list[Violation] = []
-    for b, lo, hi in sample_bounds(constraints, margin_sd, subtask_ids):
+    alt = neighbour_subtask(t, subtask_ids, tolerance_ms, first, last)
+    alt_bounds = sample_bounds(constraints, margin_sd, alt)
+    for (b, lo, hi), (_, lo2, hi2) in zip(sample_bounds(constraints, margin_sd, subtask_ids), alt_bounds,
+                                          strict=True):
+        lo = np.fmin(lo, lo2)
+        hi = np.fmax(hi, hi2)
         v = parameter_values(track, b["arm"], b["parameter"])
         if v is None:
             continue
@@ -102,7 +146,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
             keep = dur >= min_ns
             for a, e, s, x in zip(st[keep], en[keep], val[keep], ext[keep], strict=True):
                 out.append(Violation(b["parameter"], b["arm"], int(s), constraints.names_.get(int(s), str(s)),
-                                     bound, float(lim[a]), float(x), b["unit"], float(margin_sd), path,
+                                     bound, float(lim[a]), float(x), b["unit"], float(b["margin_sd"]), path,
                                      int(t[a]), int(t[e - 1])))
     out.sort(key=lambda x: (x.start_ns, x.arm, x.parameter))
     return out
@@ -119,4 +163,4 @@ def summarize(violations: list[Violation]) -> dict[str, dict[str, int]]:
     return {"by_subtask": by_sub, "by_parameter": by_par}
 
 
-__all__ = ["DEFAULT_PERSISTENCE_MS", "Violation", "detect_violations", "sample_bounds", "summarize"]
+__all__ = ["DEFAULT_PERSISTENCE_MS", "DEFAULT_TOLERANCE_MS", "Violation", "detect_violations", "neighbour_subtask", "sample_bounds", "summarize"]

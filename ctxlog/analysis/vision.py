@@ -165,9 +165,19 @@ def robust_z(x: np.ndarray) -> np.ndarray:
     return (x - med) / max(mad, 1e-4)
 
 
+def ssim_peak(va: VideoAnalysis) -> tuple[float, float]:
+    """(largest robust z, largest 1 - SSIM) of a video: the fault-free reference values."""
+    if len(va.ssim) < 10:
+        return 0.0, 0.0
+    d = 1.0 - va.ssim[1:]
+    return float(robust_z(d).max()), float(d.max())
+
+
 def ssim_failures(va: VideoAnalysis, *, z_threshold: float = 12.0, min_drop: float = 0.05,
                   merge_s: float = 1.0) -> list[Failure]:
-    """Sharp SSIM drops against the log's own baseline (robust z of 1 - SSIM)."""
+    """Sharp SSIM drops against the log's own baseline: robust z of ``1 - SSIM`` above
+    ``z_threshold`` and ``1 - SSIM`` above ``min_drop`` (both learned from fault-free videos
+    by ``ctxlog learn``: 1.1 x the largest values seen there)."""
     if len(va.ssim) < 10:
         return []
     d = 1.0 - va.ssim
@@ -181,7 +191,7 @@ def ssim_failures(va: VideoAnalysis, *, z_threshold: float = 12.0, min_drop: flo
     groups = np.split(idx, np.flatnonzero(np.diff(va.t_ns[idx]) > merge_s * 1e9) + 1)
     for g in groups:
         k = g[np.argmax(z[g])]
-        conf = float(1 - np.exp(-(z[k] - z_threshold) / z_threshold - 0.7))
+        conf = float(1 - np.exp(-5 * (z[k] - z_threshold) / z_threshold - 0.7))
         out.append(Failure("sudden-scene-change", "ssim", int(va.t_ns[g[0] - 1] if g[0] > 0 else va.t_ns[g[0]]),
                            int(va.t_ns[g[-1]]), int(va.t_ns[k]), float(np.clip(conf, 0, 1)), float(z[k]),
                            va.camera))
@@ -281,4 +291,4 @@ def medoid_reference(tracks: list[np.ndarray]) -> tuple[np.ndarray, float]:
 
 
 __all__ = ["Failure", "VideoAnalysis", "analyse_video", "dtw_deviation", "dtw_failures", "dtw_path",
-           "medoid_reference", "resample_track", "robust_z", "ssim", "ssim_failures"]
+           "medoid_reference", "resample_track", "robust_z", "ssim", "ssim_failures", "ssim_peak"]

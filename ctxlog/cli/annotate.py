@@ -1,0 +1,82 @@
+"""`ctxlog annotate`: segment a log, flag violations and video failures, write /ctxlog/ channels."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from ..errors import InputError
+from .output import console, err_console, fmt_ns, handle_errors
+
+
+def register(app: typer.Typer) -> None:
+    app.command("annotate")(annotate)
+
+
+@handle_errors
+def annotate(
+    log: Path = typer.Argument(..., help="Canonical log to analyse (.mcap); never modified.", show_default=False),
+    model: Path = typer.Option(..., "--model", "-m", help="Model file written by `ctxlog learn`."),
+    output: Path = typer.Option(..., "--output", "-o", help="Annotated copy to write (.mcap)."),
+    margin: str = typer.Option("auto", "--margin", help="Margin in sd (e.g. 0, 1) or 'auto' for the "
+                               "model's calibrated default."),
+    no_vision: bool = typer.Option(False, "--no-vision", help="Skip the video detectors."),
+    reference: Path | None = typer.Option(None, "--reference", help="Fault-free log of the same task whose "
+                                          "block track is the DTW reference (default: the model's)."),
+    vision_stride: int = typer.Option(1, "--vision-stride", min=1, help="Analyse every n-th video frame."),
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Annotate LOG: subtasks (offline and causal segmentation), context-specific violations,
+    vision failures (SSIM drops, block-trajectory DTW deviation) and time to react, written as
+    the /ctxlog/ channels of docs/log-format.md into OUTPUT (earlier /ctxlog/ channels are
+    replaced), with the bounds and the model attached.
+    """
+    from ..analysis import annotate_log, load_model
+
+    if not log.is_file():
+        raise InputError(f"{log}: no such log file")
+    if reference is not None and not reference.is_file():
+        raise InputError(f"--reference {reference}: no such log file")
+    m = load_model(model)
+    s = annotate_log(log, output, m, margin=margin, vision=not no_vision, overwrite=force,
+                     reference=reference, vision_stride=vision_stride)
+    if as_json:
+        typer.echo(json.dumps(s.to_dict(), indent=1))
+        return
+    t0 = s.start_ns
+
+    def rel(t: int) -> str:
+        return f"{(t - t0) / 1e9:8.3f}"
+
+    mtxt = (f"auto ({', '.join(f'{k} {v:g}' for k, v in s.margin_sd.items())} sd)" if isinstance(s.margin_sd, dict)
+            else f"{s.margin_sd:g} sd")
+    console.print(f"[bold]{output}[/]: method {s.method}, margin {mtxt}, model {s.model_sha256[:12]}", highlight=False)
+    console.print("subtasks (offline): " + " | ".join(f"{x['name']} @{rel(x['start_ns']).strip()}s"
+                                                     for x in s.subtasks["offline"]), highlight=False)
+    for p in ("offline", "causal"):
+        vs = [v for v in s.violations if v.path == p]
+        console.print(f"{p} violations: {len(vs)}")
+        if vs:
+            tb = Table(show_edge=False, header_style="bold")
+            for c in ("start s", "end s", "arm", "parameter", "subtask", "bound", "limit", "extreme"):
+                tb.add_column(c)
+            for v in vs[:20]:
+                tb.add_row(rel(v.start_ns), rel(v.end_ns), v.arm, v.parameter, v.subtask_name, v.bound,
+                           f"{v.limit:.4g}", f"{v.extreme:.4g}")
+            console.print(tb)
+            if len(vs) > 20:
+                console.print(f"  ... {len(vs) - 20} more")
+    if not s.vision.get("ran"):
+        console.print(f"vision: not run ({s.vision.get('reason')})")
+    console.print(f"failures: {len(s.failures)}")
+    for f in s.failures:
+        console.print(f"  {rel(f.time_ns)} s  {f.type} ({f.method}, confidence {f.confidence:.2f})  {fmt_ns(f.time_ns)} UTC")
+    for r in s.reactions:
+        console.print(f"  time to react ({r.path}): {r.seconds:.3f} s  from {r.violation.arm} "
+                      f"{r.violation.parameter} violation at {rel(r.violation.start_ns).strip()} s "
+                      f"to {r.failure.type} at {rel(r.failure.time_ns).strip()} s")
+    err_console.print(f"wrote {output}")

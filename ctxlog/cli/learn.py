@@ -1,0 +1,95 @@
+"""`ctxlog learn`: learn a context model (segmenter, per-subtask constraints, calibrated margin)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from ..errors import InputError
+from .output import console, err_console, handle_errors
+
+
+def register(app: typer.Typer) -> None:
+    app.command("learn")(learn)
+
+
+def _margins(text: str) -> list[float]:
+    try:
+        vals = sorted({float(x) for x in text.split(",") if x.strip()})
+    except ValueError:
+        raise InputError(f"--margins: expected comma-separated numbers of sd (e.g. 0,1,2), got {text!r}") from None
+    if not vals or any(v < 0 for v in vals):
+        raise InputError(f"--margins: need at least one margin >= 0, got {text!r}")
+    return vals
+
+
+@handle_errors
+def learn(
+    logs: list[Path] = typer.Argument(..., help="Fault-free canonical logs of one task (.mcap), with "
+                                      "ground-truth labels (/labels/subtask or /labels/gesture).",
+                                      show_default=False),
+    output: Path = typer.Option(..., "--output", "-o", help="Model file to write (JSON)."),
+    method: str = typer.Option("hmm", "--method", help="Segmentation method: hmm (hidden semi-Markov, "
+                               "default) or paper (the study's DP-GMM baseline)."),
+    margins: str = typer.Option("0,0.5,1,1.5,2,3,4,5,6,8,10,15,20,30", "--margins",
+                                help="Margins (sd) measured by the leave-one-out calibration; the default "
+                                "margin is the smallest with no false alarm."),
+    persistence_ms: float = typer.Option(10.0, "--persistence-ms", help="Minimum violation duration (ms)."),
+    no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
+) -> None:
+    """Learn from fault-free demonstrations: the task's subtasks, a segmentation model, reference
+    transitions, per-subtask min/max/mean/sd of each monitored parameter (x, y, z, grasper per
+    arm) and a default margin calibrated by leaving each demonstration out in turn.
+
+    Prints the false-alarm rate measured at each margin (fraction of held-out fault-free logs
+    with at least one violation, offline / causal path); it is stored in the model too.
+    """
+    from ..analysis import learn as learn_model
+    from ..analysis.segment import METHODS
+
+    if method not in METHODS:
+        raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
+    grid = _margins(margins)
+    if output.exists() and not force:
+        from ..errors import OutputError
+
+        raise OutputError(f"{output}: exists (pass --force to replace it)")
+    for p in logs:
+        if not p.is_file():
+            raise InputError(f"{p}: no such log file")
+    err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
+    model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision)
+    model.save(output, overwrite=force)
+    cal = model.calibration
+    if as_json:
+        typer.echo(json.dumps(cal, indent=1))
+        return
+    console.print(f"[bold]{output}[/]: {len(model.subtasks)} {model.label_kind}s "
+                  f"({', '.join(model.subtasks.values())}), method {method}")
+    rate = cal.get("false_alarm_rate")
+    if rate:
+        t = Table(show_edge=False, header_style="bold", title="false alarms on held-out fault-free logs")
+        for c in ("margin sd", "offline", "causal", "any"):
+            t.add_column(c, justify="right")
+        for i, m in enumerate(cal["margins"]):
+            t.add_row(f"{m:g}", *(f"{rate[p][i]:.0%}" for p in ("offline", "causal", "any")))
+        console.print(t)
+        console.print(f"leave-one-out segment overlap: {cal.get('loo_overlap', float('nan')):.3f}")
+    console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
+                  + ("" if cal.get("uniform_margin_free_of_alarms", True) else " (none in the grid: largest)"))
+    per = cal.get("per_parameter") or {}
+    if per:
+        console.print("default (--margin auto), per parameter: "
+                      + ", ".join(f"{k} {v:g} sd" for k, v in per.items()), highlight=False)
+    console.print(f"({cal.get('note', '')})", highlight=False)
+    v = model.vision
+    if v and v.get("reference_track"):
+        console.print(f"video reference: {v['camera']}, {len(v['reference_track'])} points at {v['rate_hz']:g} Hz, "
+                      f"DTW threshold {v['dtw_threshold']:.3f}")
+    elif not no_vision:
+        console.print("video reference: none (" + ((v or {}).get("note") or "no camera channel in the training logs") + ")")
