@@ -22,9 +22,10 @@ from .api import (
     convert,
     detect,
     discover,
+    mcap_profile,
     video_siblings,
 )
 
 __all__ = ["FORMATS", "BadInputError", "ConversionError", "ConversionReport", "EmptyDataError",
            "Repairs", "StrictModeError", "UnknownFormatError", "convert", "detect", "discover",
-           "video_siblings"]
+           "mcap_profile", "video_siblings"]

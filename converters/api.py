@@ -46,6 +46,17 @@ def _is_rosbag2_dir(path: Path) -> bool:
         any(path.glob("*.db3")) or any(path.glob("*.mcap")))
 
 
+def mcap_profile(path: str | os.PathLike[str]) -> str | None:
+    """The header profile of an MCAP file ("ctxlog", "ros2", ...), or None if unreadable."""
+    try:
+        from mcap.reader import make_reader
+
+        with open(path, "rb") as f:
+            return make_reader(f).get_header().profile
+    except Exception:  # not MCAP, truncated, ...
+        return None
+
+
 def detect(path: str | os.PathLike[str]) -> str | None:
     """The format of ``path`` ("raven-csv", "rosbag", "jigsaws", "compass", "mcap") or None."""
     from .compass import looks_like_compass
@@ -168,7 +179,14 @@ def convert(src: str | os.PathLike[str] | list[str | os.PathLike[str]], dst: str
                 f"columns, a ROS 1 .bag, a ROS 2 bag folder, a JIGSAWS trial/task, or a COMPASS CSV); "
                 f"pass --format")
         if kinds == {"mcap"}:
-            fmt = "rosbag"  # a lone ROS 2 .mcap bag; the rosbag converter says if it is not one
+            for s in srcs:
+                prof = mcap_profile(s)
+                if prof != "ros2":
+                    raise UnknownFormatError(
+                        f"{s}: an MCAP file with profile {prof!r}"
+                        + (": already a canonical ctxlog log, nothing to convert (see `ctxlog info`)"
+                           if prof == "ctxlog" else ", not a ROS 2 bag (expected profile 'ros2')"))
+            fmt = "rosbag"  # a lone ROS 2 .mcap bag
         elif len(kinds) > 1:
             raise BadInputError(f"sources of different formats: {', '.join(sorted(map(str, kinds)))}")
         else:
@@ -187,4 +205,4 @@ def convert(src: str | os.PathLike[str] | list[str | os.PathLike[str]], dst: str
 
 __all__ = ["FORMATS", "BadInputError", "ConversionError", "ConversionReport", "EmptyDataError",
            "Repairs", "StrictModeError", "UnknownFormatError", "convert", "detect", "discover",
-           "video_siblings"]
+           "mcap_profile", "video_siblings"]

@@ -279,6 +279,10 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
                 meta: dict[str, str] = {"arm": arm}
                 if "raven" in parts:
                     src_topic, kin = parts["raven"]
+                    unused = [parts[k][0] for k in ("pose", "joints") if k in parts]
+                    if unused:
+                        report.notes.append(f"{arm}: kinematics from raven_state {src_topic}; "
+                                            f"{', '.join(unused)} not used")
                     meta |= arm_metadata(arm, mean_rate(kin.t_ns), src_topic)
                 elif "pose" in parts:
                     src_topic, t, pos, q = parts["pose"]

@@ -49,6 +49,9 @@ def test_detect_and_discover(tmp_path, shared_data):
     # a converted log is discovered as mcap
     converters.convert(csv1, arch / "raven" / "run1.mcap")
     assert ("mcap", arch / "raven" / "run1.mcap") in converters.discover(arch)
+    assert converters.mcap_profile(arch / "raven" / "run1.mcap") == "ctxlog"
+    with pytest.raises(converters.UnknownFormatError, match="already a canonical ctxlog log"):
+        converters.convert(arch / "raven" / "run1.mcap", tmp_path / "again.mcap")
 
 
 def test_cli_jigsaws_folder_and_bag(tmp_path, shared_data):

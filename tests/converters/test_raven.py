@@ -244,3 +244,18 @@ def test_cli_convert(tmp_path, shared_data):
     res = CliRunner().invoke(app, ["convert", str(src), "-o", str(tmp_path / "o.mcap")])
     assert res.exit_code == 5  # exists without --force
     assert SIM_COLUMNS[0] == "%time"
+
+
+def test_video_start_and_fps(tmp_path):
+    st = raven_state(2000)
+    src = write_raven_csv(tmp_path / "run.csv", st)
+    write_video(tmp_path / "cam.mp4", 30, fps=25.0)
+    start = T0 + 100_000_000
+    rep = converters.convert(src, tmp_path / "v.mcap", video=tmp_path / "cam.mp4",
+                             video_start_ns=start, video_fps=25.0, camera="left")
+    assert rep.rows["/camera/left"] == 30
+    with LogReader(tmp_path / "v.mcap") as r:
+        t = [f.t_ns for f in r.frames("/camera/left")]
+    assert t == [start + k * 40_000_000 for k in range(30)]
+    with pytest.raises(BadInputError, match="needs frame times"):
+        converters.convert(src, tmp_path / "w.mcap", video=tmp_path / "cam.mp4")

@@ -204,3 +204,12 @@ def test_ros2_bag_without_raven_definition(tmp_path, drop):
     _check(out, st, rep)
     if drop == "raven":
         assert any("shipped raven_state.msg" in n for n in rep.notes)
+
+
+def test_lone_ros2_mcap_file(tmp_path):
+    bag = tmp_path / "r2m"
+    st = write_ros2(bag, StoragePlugin.MCAP)
+    f = next(bag.glob("*.mcap"))
+    assert converters.detect(f) == "mcap" and converters.mcap_profile(f) == "ros2"
+    out = tmp_path / "lone.mcap"
+    _check(out, st, converters.convert(f, out))
