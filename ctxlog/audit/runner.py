@@ -72,6 +72,7 @@ def result_key(input_hash: str, model_hash: str, options: AuditOptions,
 
 # -- the per-log pipeline (worker side) ----------------------------------------------------------
 
+_LOCKED: set[str] = set()  # output directories this process is auditing
 _MODELS: dict[str, Any] = {}  # per worker process: model hash -> loaded model
 
 
@@ -213,9 +214,11 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
         annotated = out / "annotated.mcap"
         summary = (annotate or default_annotate)(src, annotated, task)
         ann = _summary_dict(summary)
-        for heavy in ("violations", "failures", "times_to_react"):  # read from the log instead
-            if isinstance(ann.get(heavy), list):
-                ann[f"n_{heavy}"] = len(ann.pop(heavy))
+        for heavy in ("violations", "failures", "times_to_react", "subtasks"):  # in the log
+            if isinstance(ann.get(heavy), list | dict):
+                v = ann.pop(heavy)
+                ann[f"n_{heavy}"] = ({k: len(x) for k, x in v.items()} if isinstance(v, dict)
+                                     else len(v))
         f = read_findings(annotated, source=task["name"], fmt=task["format"], annotation=ann)
         f.quality = extra_q + f.quality
         if conv_rep:
@@ -223,9 +226,12 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
         f.outputs = {"annotated": str(annotated)}
         if task["options"].get("review"):
             rrd = out / "review.rrd"
-            (export or default_export)(annotated, rrd, task)
-            f.outputs["review"] = str(rrd)
-            res["review"] = str(rrd)
+            try:
+                (export or default_export)(annotated, rrd, task)
+                f.outputs["review"] = str(rrd)
+                res["review"] = str(rrd)
+            except Exception as err:  # the findings stand without the review file
+                f.annotation["review_error"] = f"{type(err).__name__}: {err}"
         fj = out / "findings.json"
         f.outputs["findings"] = str(fj)
         f.write(fj)
@@ -480,6 +486,14 @@ class Audit:
             (self.out / MARKER).write_text("ctxlog audit output; discovery skips this directory\n")
         except OSError as err:
             raise OutputError(f"{self.out}: cannot create the output directory: {err}") from err
+        self._lock()
+        try:
+            return self._plan(mh, on_source)
+        except BaseException:
+            self._unlock()
+            raise
+
+    def _plan(self, mh: str, on_source: Callable[[Source], None] | None) -> Plan:
         self._t0 = time.perf_counter()
         self.index = Index(self.out / "audit.sqlite")
         sched = self.scheduler if isinstance(self.scheduler, str) or self.scheduler is None \
@@ -523,6 +537,30 @@ class Audit:
         self.counts["sources"] = plan.sources
         return plan
 
+    def _lock(self) -> None:
+        """One audit per output directory at a time (a lock held until the run ends)."""
+        import fcntl
+
+        me = str(self.out.resolve())
+        self._lock_fh = open(self.out / "audit.lock", "w")  # noqa: SIM115 - held for the run
+        try:
+            if me in _LOCKED:  # POSIX locks do not conflict within one process
+                raise OSError
+            # a POSIX record lock: not inherited by forked workers, released when this process dies
+            fcntl.lockf(self._lock_fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _LOCKED.add(me)
+        except OSError:
+            self._lock_fh.close()
+            self._lock_fh = None
+            raise OutputError(f"{self.out}: another `ctxlog audit` is writing to this directory "
+                              f"(audit.lock is held); wait for it or choose another --out") from None
+
+    def _unlock(self) -> None:
+        fh = getattr(self, "_lock_fh", None)
+        if fh is not None and not fh.closed:
+            fh.close()
+            _LOCKED.discard(str(self.out.resolve()))
+
     def _handout(self, tasks: list[Task]) -> Iterator[Task]:
         assert self.index is not None
         for t in tasks:  # marked 'started' only when a worker is about to get it
@@ -547,6 +585,7 @@ class Audit:
             status = "done"
         finally:
             if status != "done":
+                self._unlock()
                 self.index.finish_run(self.run_id, status=status,
                                       wall_s=time.perf_counter() - self._t0,
                                       n_sources=self.counts["sources"],
@@ -574,6 +613,7 @@ class Audit:
                                self.counts["errors"], int(n_find), round(wall, 3), files)
         self.index.close()
         self.index = None
+        self._unlock()
         return summary
 
 

@@ -14,6 +14,7 @@ from ctxlog.audit import (
     Audit,
     AuditOptions,
     Index,
+    Plan,
     content_hash,
     discover,
     read_findings,
@@ -376,3 +377,17 @@ def test_killed_audit_process_resumes_with_nothing_lost(archive, tmp_path, sig):
     st = _status(out)
     assert sum(v[0] == "done" for v in st.values()) == 5
     assert all(v[0] != "started" for v in st.values())
+
+
+def test_one_audit_per_output_directory(archive, tmp_path):
+    from ctxlog.errors import OutputError
+
+    arch, model, _ = archive
+    a = Audit(arch, model, tmp_path / "out", log_fn=FN, validate_model=False)
+    a.plan()
+    with pytest.raises(OutputError, match="another `ctxlog audit`"):
+        Audit(arch, model, tmp_path / "out", log_fn=FN, validate_model=False).plan()
+    for _ in a.execute(Plan()):
+        pass
+    a.finish()
+    assert Audit(arch, model, tmp_path / "out", log_fn=FN, validate_model=False).plan().skipped == 0
