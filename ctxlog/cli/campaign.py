@@ -61,6 +61,7 @@ def campaign(
     model: str = typer.Option(None, "--model", help="'loso' (per-subject models learned without that "
                               "subject) or a model file from `ctxlog learn`."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Skip vision failure detection."),
+    inject_only: bool = typer.Option(False, "--inject-only", help="Only inject (and replay); no annotation."),
     limit: int = typer.Option(None, "--limit", help="Execute at most this many pending runs."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Redo runs that ended in an error."),
     dry_run: bool = typer.Option(False, "--dry-run", help="List the runs and exit."),
@@ -74,6 +75,8 @@ def campaign(
     """
     cfg = config_from_options(grid, logs, kind, magnitudes, subtasks, durations, seeds, margins,
                               model, no_vision)
+    if inject_only:
+        cfg.margins = []
     if dry_run:
         from ..evaluate.campaign import expand_runs
 

@@ -83,7 +83,7 @@ def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dic
                    "first_subtask": first.subtask_name, "times_ns": sorted(int(v.start_ns) for v in vs)[:500],
                    "parameters": params}
     return {
-        "margin_sd": float(s.margin_sd),
+        "margin_sd": s.margin_sd if isinstance(s.margin_sd, dict) else float(s.margin_sd),
         "violations": viol,
         "vision_ran": bool(s.vision.get("ran", False)),
         "vision_failures": [{"t_ns": int(f.time_ns), "type": f.type, "method": f.method,

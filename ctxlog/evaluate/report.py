@@ -281,7 +281,8 @@ def plot_trajectory(result: dict[str, Any], path: Path, arm: str = "left") -> Pa
         scale = 1e3 if p in ("x", "y", "z") else 1.0
         ax.plot(ts, cols[p] * scale, lw=0.8, color="k")
         if bounds is not None and sub is not None:
-            for b in bounds.get("parameters", []):
+            params_doc = (bounds.get("causal") or {}).get("parameters") or bounds.get("parameters", [])
+            for b in params_doc:
                 if b.get("parameter") != p or b.get("arm", arm) != arm:
                     continue
                 lo = np.full(len(ts), np.nan)

@@ -1,0 +1,53 @@
+"""ctxlog inject / campaign / evaluate through the CLI (typer CliRunner)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from ctxlog.cli.app import app
+from ctxlog.errors import EXIT_INPUT, EXIT_OUTPUT
+from ctxlog.log import LogReader, Topic
+
+runner = CliRunner()
+
+
+def test_inject_cli(small_logs: list[Path], tmp_path: Path):
+    out = tmp_path / "f.mcap"
+    r = runner.invoke(app, ["inject", str(small_logs[0]), str(out), "--type", "scale", "--magnitude", "2",
+                            "--subtask", "Grabbing the block", "--duration", "0.5", "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["consequences"] == "kinematics-only" and doc["samples_changed"] > 0
+    with LogReader(out) as lr:
+        assert lr.events(Topic.TRUTH_FAULT)[0].metadata["type"] == "scale"
+    r = runner.invoke(app, ["inject", str(small_logs[0]), str(out), "-t", "scale", "-m", "2", "--start", "0.1"])
+    assert r.exit_code == EXIT_OUTPUT and "exists" in r.output
+    r = runner.invoke(app, ["inject", str(small_logs[0]), str(tmp_path / "g.mcap"), "-t", "grasper", "-m", "3",
+                            "--start", "0.1"])
+    assert r.exit_code == EXIT_INPUT and "outside" in r.output
+    r = runner.invoke(app, ["inject", str(small_logs[0]), str(tmp_path / "g.mcap"), "-t", "jump", "-m", "0.01",
+                            "--start", "0.1", "--direction", "1,2"])
+    assert r.exit_code == EXIT_INPUT and "three" in r.output
+
+
+def test_campaign_and_evaluate_cli(small_logs: list[Path], tmp_path: Path):
+    model = tmp_path / "model.json"
+    model.write_text("{}")
+    camp = tmp_path / "camp"
+    args = ["campaign", "--out", str(camp), "--log", str(small_logs[0]), "--log", str(small_logs[1]),
+            "--type", "jump", "--magnitude", "0.01", "--subtask", "Moving up", "--duration", "0.1",
+            "--seed", "0", "--seed", "1", "--model", str(model), "--inject-only", "-j", "1", "--json"]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert (s["total"], s["done"], s["failed"]) == (2 + 4, 6, [])  # 2 controls + 2 logs x 2 seeds
+    s = json.loads(runner.invoke(app, args).stdout)
+    assert (s["done"], s["skipped"]) == (0, 6)
+    r = runner.invoke(app, ["evaluate", "--campaign", str(camp), "--out", str(tmp_path / "ev"), "--json"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "ev" / "results.md").exists()
+    r = runner.invoke(app, ["evaluate", "--out", str(tmp_path / "ev2")])
+    assert r.exit_code == EXIT_INPUT and "nothing to evaluate" in r.output
