@@ -217,12 +217,55 @@ def arm_metadata(arm: str, rate_hz: float, source: str) -> dict[str, str]:
 # Block-wise CSV conversion
 
 
+class _Worker:
+    """One background thread running submitted calls in order (LogWriter is used from it only
+    while blocks stream; zstd and numpy release the GIL, so this overlaps with parsing)."""
+
+    def __init__(self, depth: int = 2) -> None:
+        import queue
+        import threading
+
+        self._q: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._err: BaseException | None = None
+        self._th = threading.Thread(target=self._run, name="ctxlog-write", daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._q.get()
+            if job is None:
+                return
+            if self._err is None:
+                try:
+                    job[0](*job[1:])
+                except BaseException as err:  # re-raised in the caller's thread
+                    self._err = err
+
+    def submit(self, fn: Any, *args: Any) -> None:
+        if self._err is not None:
+            raise self._err
+        self._q.put((fn, *args))
+
+    def close(self, quiet: bool = False) -> None:
+        """Finish the queued calls; raise the first error unless ``quiet``."""
+        if self._th.is_alive():
+            self._q.put(None)
+            self._th.join()
+        if not quiet:
+            self.raise_error()
+
+    def raise_error(self) -> None:
+        if self._err is not None:
+            raise self._err
+
+
 class _Stream:
     """Sorts, de-duplicates, filters and writes blocks of rows (bounded memory)."""
 
     def __init__(self, w: LogWriter, path: Path, lay: RavenLayout, runlevels: set[int] | None,
                  repairs: Repairs, ori_order: str) -> None:
         self.w, self.path, self.lay, self.runlevels = w, path, lay, runlevels
+        self.out = _Worker()  # encodes + compresses blocks while the next block is prepared
         self.repairs, self.ori_order = repairs, ori_order
         used = lay.used
         self.pos = {c: k for k, c in enumerate(used)}
@@ -319,7 +362,8 @@ class _Stream:
             self.rate_est = mean_rate(t)
         for arm, kin in kins.items():
             topic = Topic.kinematics(arm)
-            self.w.write_kinematics(topic, kin, arm_metadata(arm, self.rate_est, self.path.name))
+            self.out.submit(self.w.write_kinematics, topic, kin,
+                            arm_metadata(arm, self.rate_est, self.path.name))
             self.counts[topic] = self.counts.get(topic, 0) + len(kin)
         for arm, b in bad.items():
             if b.any():
@@ -461,28 +505,12 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
             with LogWriter(dst, overwrite=force) as w:
                 st = _Stream(w, src, lay, set(runlevels) if runlevels is not None else None,
                              repairs, ori_order)
-                reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid))
-                tname = f"c{lay.time_col}"
-                data_names = [f"c{c}" for c in lay.used]
-                buf: list[Any] = []
-                nbuf = 0
-                for batch in reader:
-                    buf.append(batch)
-                    nbuf += batch.num_rows
-                    if nbuf >= block_rows:
-                        _feed(st, pa.Table.from_batches(buf), tname, data_names)
-                        buf, nbuf = [], 0
-                    if invalid and strict:
-                        break
-                if buf:
-                    _feed(st, pa.Table.from_batches(buf), tname, data_names, final=False)
-                if invalid:
-                    lines, n_inv = _line_numbers(src, len(names))
-                    repairs.add("dropped_malformed_rows", f"{src} line {listed(lines)}",
-                                f"dropped {n_inv} rows with the wrong number of columns or cut short "
-                                f"(expected {len(names)} columns like the header; e.g. {invalid[0]})")
-                    st._drop("malformed rows", n_inv)
-                _feed_final(st, len(lay.used))
+                try:
+                    _stream_file(st, src, lay, names, block_size, block_rows, null_extra, invalid,
+                                 repairs, strict)
+                finally:
+                    st.out.close(quiet=True)  # before LogWriter closes or aborts the file
+                st.out.raise_error()
                 st.finish()
                 if st.written == 0:
                     raise EmptyDataError(
@@ -541,6 +569,35 @@ def _prefetch(reader: Any, depth: int = 8) -> Any:
     finally:
         stop.set()
         th.join(timeout=5)
+
+
+def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], block_size: int,
+                 block_rows: int, null_extra: list[str], invalid: list[str], repairs: Repairs,
+                 strict: bool) -> None:
+    import pyarrow as pa
+
+    reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid))
+    tname = f"c{lay.time_col}"
+    data_names = [f"c{c}" for c in lay.used]
+    buf: list[Any] = []
+    nbuf = 0
+    for batch in reader:
+        buf.append(batch)
+        nbuf += batch.num_rows
+        if nbuf >= block_rows:
+            _feed(st, pa.Table.from_batches(buf), tname, data_names)
+            buf, nbuf = [], 0
+        if invalid and strict:
+            break
+    if buf:
+        _feed(st, pa.Table.from_batches(buf), tname, data_names)
+    if invalid:
+        lines, n_inv = _line_numbers(src, len(names))
+        repairs.add("dropped_malformed_rows", f"{src} line {listed(lines)}",
+                    f"dropped {n_inv} rows with the wrong number of columns or cut short "
+                    f"(expected {len(names)} columns like the header; e.g. {invalid[0]})")
+        st._drop("malformed rows", n_inv)
+    _feed_final(st, len(lay.used))
 
 
 def _feed(st: _Stream, table: Any, tname: str, data_names: list[str], final: bool = False) -> None:
