@@ -73,10 +73,19 @@ def _rows(src: Path):
 
 
 def parse_only(src: Path) -> None:
-    import pyarrow.csv as pcsv
+    """The converter's own Arrow read (typed columns), nothing else: a ceiling for this machine."""
+    from converters.raven import _arrow_read, layout, read_header
 
-    for _ in pcsv.open_csv(src):
+    lay = layout(src, read_header(src))
+    for _ in _arrow_read(src, lay, 1 << 20, [], []):
         pass
+
+
+def cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def naive(src: Path, dst: Path) -> int:
@@ -147,23 +156,24 @@ def main() -> None:
             small.write_text("".join(src.open().readline() for _ in range(1))
                              + "".join(line for _, line in zip(range(2000), _rows(src), strict=False)))
             converters.convert(small, Path(d) / "small.mcap")
-            t = time.perf_counter()
+            t, c = time.perf_counter(), cpu_s()
             rep = converters.convert(src, Path(d) / "ctxlog.mcap")
-            t_ours = time.perf_counter() - t
+            t_ours, c_ours = time.perf_counter() - t, cpu_s() - c
         t = time.perf_counter()
         parse_only(src)
         t_parse = time.perf_counter() - t
         print(f"context: Arrow CSV parse alone (no conversion, no writing) {n / t_parse:,.0f} rows/s "
               f"on this machine now (shared cores: compare runs by ratio)")
         print(f"ctxlog converter: {t_ours:.2f} s, {n / t_ours:,.0f} rows/s "
+              f"[{c_ours:.2f} CPU s, {n / c_ours:,.0f} rows per CPU s] "
               f"({rep.rows['/kinematics/left']} samples/arm written, fields: position, orientation, "
               f"joints, grasper, position_desired, subtask labels)")
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu_s()
         naive(src, Path(d) / "naive.mcap")
-        t_naive = time.perf_counter() - t
+        t_naive, c_naive = time.perf_counter() - t, cpu_s() - c
         print(f"naive baseline (pandas/csv + per-row protobuf + mcap writer, fewer fields): "
-              f"{t_naive:.2f} s, {n / t_naive:,.0f} rows/s")
-        print(f"ratio: {t_naive / t_ours:.1f}x faster")
+              f"{t_naive:.2f} s, {n / t_naive:,.0f} rows/s [{c_naive:.2f} CPU s]")
+        print(f"ratio: {t_naive / t_ours:.1f}x faster (wall), {c_naive / c_ours:.1f}x less CPU")
 
 
 if __name__ == "__main__":

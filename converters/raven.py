@@ -269,7 +269,6 @@ class _Stream:
         self.repairs, self.ori_order = repairs, ori_order
         used = lay.used
         self.pos = {c: k for k, c in enumerate(used)}
-        self.data_cols = [self.pos[c] for c in used if c != lay.time_col]
         self.carry_t = np.zeros(0, np.int64)
         self.carry_v = np.zeros((0, len(used)))
         self.last_raw: int | None = None
@@ -301,7 +300,7 @@ class _Stream:
         row0 = self.rows_in
         self.rows_in += n
         # rows with a missing time or a NaN / empty / non-numeric cell in a used column
-        bad = ~t_valid | np.isnan(v[:, self.data_cols]).any(axis=1)
+        bad = ~t_valid | np.isnan(v).any(axis=1)  # the time column slot holds 0.0
         if bad.any():
             idx = np.flatnonzero(bad)
             self.n_nan += len(idx)
@@ -318,12 +317,15 @@ class _Stream:
         if self.runlevels is not None and "runlevel" in self.lay.scalars:
             rl = v[:, self.pos[self.lay.scalars["runlevel"]]]
             keep = np.isin(rl, list(self.runlevels))
-            self._drop(f"runlevel not in {sorted(self.runlevels)}", int((~keep).sum()))
-            t, v = t[keep], v[keep]
-        t = np.r_[self.carry_t, t]
-        v = np.concatenate([self.carry_v, v])
-        order = np.argsort(t, kind="stable")
-        t, v = t[order], v[order]
+            if not keep.all():
+                self._drop(f"runlevel not in {sorted(self.runlevels)}", int((~keep).sum()))
+                t, v = t[keep], v[keep]
+        if len(self.carry_t):
+            t = np.r_[self.carry_t, t]
+            v = np.concatenate([self.carry_v, v])
+        if len(t) > 1 and (np.diff(t) < 0).any():
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[order]
         if self.last_written is not None:
             late = t < self.last_written
             if late.any():
@@ -352,6 +354,9 @@ class _Stream:
         n = len(t)
         arrays = {}
         for f, m in self.lay.arrays.items():
+            if len(m) == ARRAY_WIDTH[f]:  # every element present: one gather
+                arrays[f] = v[:, [self.pos[m[e]] for e in range(ARRAY_WIDTH[f])]]
+                continue
             a = np.full((n, ARRAY_WIDTH[f]), np.nan)
             for e, c in m.items():
                 a[:, e] = v[:, self.pos[c]]
