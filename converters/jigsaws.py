@@ -176,8 +176,12 @@ def block_kinematics(data: np.ndarray, t: np.ndarray, c0: int) -> tuple[Kinemati
 
 def convert_jigsaws(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                     t0_ns: int | None = None, strict: bool = False, force: bool = False,
-                    jpeg_quality: int = 90, video: bool | None = True, **_: Any) -> ConversionReport:
-    """One trial (its kinematics .txt) -> ``dst`` .mcap, or a task folder -> ``dst``/<trial>.mcap."""
+                    jpeg_quality: int = 90, with_video: bool = True, **_: Any) -> ConversionReport:
+    """One trial (its kinematics .txt) -> ``dst`` .mcap, or a task folder -> ``dst``/<trial>.mcap.
+
+    The trial's ``video/<trial>_capture1.avi`` / ``_capture2.avi`` are added unless
+    ``with_video=False``.
+    """
     src = Path(src)
     if src.is_dir():
         if not is_jigsaws_task(src):
@@ -187,7 +191,8 @@ def convert_jigsaws(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
         rep = ConversionReport("jigsaws", [str(src)], str(out))
         for k in trials(src):
             rep.parts.append(convert_jigsaws(k, out / f"{k.stem}.mcap", t0_ns=t0_ns, strict=strict,
-                                             force=force, jpeg_quality=jpeg_quality, video=video))
+                                             force=force, jpeg_quality=jpeg_quality,
+                                             with_video=with_video))
         return rep
     if not src.is_file():
         raise BadInputError(f"{src}: no such file")
@@ -230,7 +235,7 @@ def convert_jigsaws(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             sources.append(tr)
         else:
             report.notes.append(f"no transcription {tr}: no /labels/gesture")
-        if video:
+        if with_video:
             from .video import add_video
 
             for cap in ("capture1", "capture2"):

@@ -139,6 +139,19 @@ def layout(path: Path, names: list[str], time_source: str = "stamp") -> RavenLay
     return RavenLayout(names, variant, tcol, tname, arrays, scalars, ignored, notes)
 
 
+def _check_stamps(path: Path, lay: RavenLayout, n: int = 50) -> None:
+    """Header stamps that are all zero on the first rows (publisher never set them): use %time."""
+    if lay.time_name != "field.hdr.stamp":
+        return
+    with open(path, newline="") as f:
+        rows = [r for _, r in zip(range(n + 1), csv.reader(f), strict=False)][1:]
+    vals = [r[lay.time_col].strip() for r in rows if len(r) > lay.time_col]
+    if vals and all(v in ("0", "") for v in vals):
+        lay.time_col, lay.time_name = 0, "%time"
+        lay.notes.append(f"field.hdr.stamp is 0 on the first {len(vals)} rows (never set): "
+                         f"using %time (receive time)")
+
+
 def _sniff_summary(path: Path, lay: RavenLayout, n: int = 50) -> None:
     """Notice columns outside the layout that hold values on a few leading rows only (range.csv's
     max/min summary): they are not data, say so."""
@@ -496,6 +509,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
         raise BadInputError(f"{src}: no such file")
     names = read_header(src)
     lay = layout(src, names, time_source)
+    _check_stamps(src, lay)
     _sniff_summary(src, lay)
     null_extra: list[str] = []
     bad_cells: list[str] = []

@@ -99,7 +99,7 @@ def test_videos_and_t0_option(shared_data, tmp_path):
     write_video(task / "video" / "Knot_Tying_E001_capture1.avi", 90)
     write_video(task / "video" / "Knot_Tying_E001_capture2.avi", 90)
     t0 = 1_600_000_000 * 10**9
-    rep = converters.convert(kin, tmp_path / "e1.mcap", t0_ns=t0)
+    rep = converters.convert(kin, tmp_path / "e1.mcap", t0_ns=t0, video=None)  # as the CLI passes it
     assert rep.rows["/camera/capture1"] == rep.rows["/camera/capture2"] == 90
     # transcription end 95 > 90 rows: clipped and reported
     assert any(r["kind"] == "clipped_gesture" for r in rep.repairs)

@@ -259,3 +259,14 @@ def test_video_start_and_fps(tmp_path):
     assert t == [start + k * 40_000_000 for k in range(30)]
     with pytest.raises(BadInputError, match="needs frame times"):
         converters.convert(src, tmp_path / "w.mcap", video=tmp_path / "cam.mp4")
+
+
+def test_zero_header_stamps_fall_back_to_receive_time(tmp_path):
+    st = raven_state(300)
+    recv = st["recv"].copy()
+    st["stamp"] = np.zeros_like(st["stamp"])
+    src = write_raven_csv(tmp_path / "z.csv", st)
+    rep = converters.convert(src, tmp_path / "z.mcap")
+    assert any("never set" in n for n in rep.notes)
+    with LogReader(tmp_path / "z.mcap") as r:
+        np.testing.assert_array_equal(r.kinematics(Topic.KIN_LEFT).t_ns, recv[10:])
