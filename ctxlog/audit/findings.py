@@ -130,6 +130,11 @@ def _ttr_for(ttrs: list[dict[str, Any]], failure: dict[str, Any], n_failures: in
     return min(float(t["seconds"]) for t in use) if use else None
 
 
+def _id_order(a: dict[str, Any]) -> tuple[float, str]:
+    i = str(a["id"])
+    return (float(i) if i.lstrip("-").isdigit() else float("inf"), i)
+
+
 def _f(x: Any) -> float | None:
     try:
         v = float(x)
@@ -206,7 +211,7 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                 a = agg.setdefault(key, {"id": key[0], "name": key[1], "count": 0, "seconds": 0.0})
                 a["count"] += 1
                 a["seconds"] += (ev.end_ns - ev.start_ns) / 1e9
-            f.subtasks = sorted(agg.values(), key=lambda a: str(a["id"]))
+            f.subtasks = sorted(agg.values(), key=_id_order)
         elif r.has("/ctxlog/subtask"):
             lab = r.labels("/ctxlog/subtask")
             ids = [int(i) for i in lab.ids.tolist() if int(i) >= 0]

@@ -233,6 +233,22 @@ def _warning(lg: dict[str, Any]) -> str:
     return '<b class="err">none</b>' if (lg["n_failures"] or 0) > 0 else "–"
 
 
+def _vision_note(lg: dict[str, Any]) -> str:
+    """Whether failures could be looked for in the video (from findings.json)."""
+    try:
+        import json
+
+        ann = json.loads(Path(lg["findings_json"]).read_text()).get("annotation", {})
+    except (OSError, TypeError, ValueError):
+        return ""
+    v = ann.get("vision")
+    if not isinstance(v, dict):
+        return ""
+    if v.get("ran"):
+        return f' · vision: {_e(v.get("frames_analysed", "?"))} frames of {_e(v.get("camera", ""))} analysed'
+    return f' · <b>vision not run</b>: {_e(v.get("reason", "no video"))} (failures cannot be seen)'
+
+
 def _anchor(lg: dict[str, Any]) -> str:
     return "log-" + lg["key"][:12]
 
@@ -338,7 +354,7 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
                  f'<span class="small">risk {_num(lg["risk"], 1)} · {_num(lg["duration_s"], 1)} s · '
                  f'{_e(lg["format"])} · {_links(lg, out)}</span></h3>')
         subs = ", ".join(f'{_e(s["subtask"])} ×{s["count"]}' for s in p["subtasks"]) or "none found"
-        h.append(f'<p class="small">Subtasks found: {subs}</p>')
+        h.append(f'<p class="small">Subtasks found: {subs}{_vision_note(lg)}</p>')
         if p["failures"]:
             h.append('<table><tr><th>failure at (s)</th><th>type</th><th>method</th><th>confidence</th>'
                      '</tr>' + "".join(
