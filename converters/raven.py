@@ -495,7 +495,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
                       frame_times: str | os.PathLike[str] | None = None,
                       video_start_ns: int | None = None, video_fps: float | None = None,
                       camera: str = "endoscope", jpeg_quality: int = 90,
-                      block_size: int = 1 << 20, block_rows: int = 65536,
+                      block_size: int = 1 << 20, block_rows: int = 32768,
                       **_: Any) -> ConversionReport:
     """Convert one Raven CSV (and optionally its video) to ``dst`` (.mcap).
 
