@@ -19,7 +19,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import re
 from pathlib import Path
 from typing import Any
 
@@ -85,16 +84,23 @@ def convert_compass(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
     t_all = t0 + np.round(np.arange(n) * (1e9 / RATE_HZ)).astype(np.int64)
     report = ConversionReport("compass", [str(src)], str(dst))
 
+    cells = np.array([body[i] for i in data_rows], dtype=str).reshape(len(data_rows), len(header))
+
     def numeric(name: str) -> np.ndarray:
+        """Column ``name`` of the data rows as float (empty -> NaN), vectorized."""
         c = col[name]
-        out = np.empty(len(data_rows))
-        for k, i in enumerate(data_rows):
-            s = body[i][c].strip()
-            try:
-                out[k] = float(s) if s else np.nan
-            except ValueError:
-                raise BadInputError(f"{src}: line {i + 2} column {c + 1} ({name}): {s!r} is not a number") from None
-        return out
+        raw = np.char.strip(cells[:, c])
+        raw = np.where(raw == "", "nan", raw)
+        try:
+            return raw.astype(np.float64)
+        except ValueError:
+            for k, v in enumerate(raw.tolist()):
+                try:
+                    float(v)
+                except ValueError:
+                    raise BadInputError(f"{src}: line {data_rows[k] + 2} column {c + 1} ({name}): "
+                                        f"{v!r} is not a number") from None
+            raise
 
     t = t_all[data_rows]
     with LogWriter(dst, overwrite=force) as w:
@@ -131,8 +137,9 @@ def convert_compass(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             w.write_labels(Topic.label(var), lab, kind=var, metadata={"source": src.name})
             report.rows[Topic.label(var)] = len(lab.ids)
         if "label" in col:
-            raw = [body[i][col["label"]].strip() for i in data_rows]
-            ids = np.array([int(m.group(1)) if (m := re.fullmatch(r"G(\d+)", s)) else -1 for s in raw])
+            lab = np.char.strip(cells[:, col["label"]])
+            is_g = np.char.startswith(lab, "G") & np.char.isdigit(np.char.lstrip(lab, "G"))
+            ids = np.where(is_g, np.char.lstrip(lab, "G"), "-1").astype(np.int64)
             if (ids >= 0).any():
                 lab = Labels.from_samples(t, ids, {int(g): f"G{g}" for g in np.unique(ids) if g >= 0},
                                           end_ns=end)

@@ -58,3 +58,14 @@ def test_partly_empty_fixture(tmp_path):
         converters.convert(src, tmp_path / "x.mcap")
     rep = converters.convert(src, tmp_path / "x.mcap", data_rows_only=True)
     assert rep.rows[Topic.KIN_LEFT] == 25
+
+
+def test_non_numeric_cell(tmp_path):
+    src = write_compass(tmp_path / "n.csv", n=20)
+    lines = src.read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[1] = "oops"
+    lines[5] = ",".join(cells)
+    src.write_text("\n".join(lines) + "\n")
+    with pytest.raises(converters.BadInputError, match=r"line 6 column 2 \(PSML_position_y\): 'oops'"):
+        converters.convert(src, tmp_path / "n.mcap")
