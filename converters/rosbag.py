@@ -195,7 +195,8 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
                          and not roles[c.topic].startswith("camera:")]
             col: dict[str, dict[str, list[Any]]] = {}
             fallback: set[str] = set()
-            for conn, t_bag, raw in reader.messages(connections=kin_conns):
+            # (an empty connections list means "all" to rosbags: guard it)
+            for conn, t_bag, raw in (reader.messages(connections=kin_conns) if kin_conns else ()):
                 msg = reader.deserialize(raw, conn.msgtype)
                 d = col.setdefault(conn.topic, {"t": [], "type": [conn.msgtype]})
                 st = _stamp(msg) if time_source == "stamp" else None
@@ -315,7 +316,7 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
             params = [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
             last: dict[str, int] = {}
             cam_times: dict[str, list[int]] = {}
-            for conn, t_bag, raw in reader.messages(connections=cam_conns):
+            for conn, t_bag, raw in (reader.messages(connections=cam_conns) if cam_conns else ()):
                 msg = reader.deserialize(raw, conn.msgtype)
                 name = roles[conn.topic].split(":", 1)[1]
                 topic_out = Topic.camera(name)

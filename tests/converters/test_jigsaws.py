@@ -116,8 +116,13 @@ def test_bad_rows(shared_data, tmp_path):
     bad = lines[20].split()
     bad[5] = "nan"
     lines[20] = " ".join(bad)
+    rot = lines[30].split()
+    rot[41:50] = ["2.0"] * 9  # slave left rotation (columns 42-50) is not a rotation
+    lines[30] = " ".join(rot)
     kin.write_text("\n".join(lines) + "\n")
     rep = converters.convert(kin, tmp_path / "b.mcap")
+    bad_rot = next(r for r in rep.repairs if r["kind"] == "non_orthonormal_rotation")
+    assert "(left)" in bad_rot["where"] and "lines 31" in bad_rot["detail"]
     where = {r["kind"]: r["where"] for r in rep.repairs}
     assert where["dropped_malformed_rows"].endswith("line 11")
     assert where["dropped_nan_rows"].endswith("line 21")

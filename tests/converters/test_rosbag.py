@@ -213,3 +213,32 @@ def test_lone_ros2_mcap_file(tmp_path):
     assert converters.detect(f) == "mcap" and converters.mcap_profile(f) == "ros2"
     out = tmp_path / "lone.mcap"
     _check(out, st, converters.convert(f, out))
+
+
+def test_bag_duplicate_and_backward_stamps(tmp_path):
+    from converters import StrictModeError
+
+    ts = typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    bag = tmp_path / "d.bag"
+    stamps = [T0 + i * DT for i in range(10)]
+    stamps[4] = stamps[3]  # duplicated
+    stamps[7], stamps[8] = stamps[8], stamps[7]  # backwards
+    with Bag1Writer(bag) as w:
+        c = w.add_connection("/psm1/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        for i, t in enumerate(stamps):
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=float(i), y=0.0, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+            m = T["geometry_msgs/msg/PoseStamped"](header=_hdr(ts, t, i, True), pose=pose)
+            w.write(c, T0 + i * DT, ts.serialize_ros1(m, "geometry_msgs/msg/PoseStamped"))
+    rep = converters.convert(bag, tmp_path / "d.mcap")
+    assert {r["kind"] for r in rep.repairs} == {"sorted_timestamps", "dropped_duplicate_stamps"}
+    with LogReader(tmp_path / "d.mcap") as r:
+        k = r.kinematics(Topic.KIN_LEFT)
+        assert "ctxlog.repairs" in r.metadata()
+    assert len(k) == 9 and np.all(np.diff(k.t_ns) > 0)
+    np.testing.assert_allclose(k.position[:, 0], [0, 1, 2, 3, 5, 6, 8, 7, 9])
+    with pytest.raises(StrictModeError, match=r"/psm1/pose: .*backwards"):
+        converters.convert(bag, tmp_path / "s.mcap", strict=True)
+    assert not (tmp_path / "s.mcap").exists()
