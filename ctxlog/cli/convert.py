@@ -61,10 +61,7 @@ def convert(
 ) -> None:
     """Convert recordings to canonical ctxlog MCAP logs (SI units, one ns clock for every channel).
 
-    Formats are detected from file contents. Repairs made to the input (dropped duplicated stamps,
-    sorted rows, dropped NaN rows, ...) are printed and stored in the log's `ctxlog.repairs`
-    metadata; --strict makes them errors. Inputs are never modified; the output appears only when
-    the conversion succeeded. Check the result with `ctxlog info OUT`.
+    Formats are detected from file contents. Repairs made to the input (dropped duplicated stamps, sorted rows, dropped NaN rows, short video, ...) are printed and stored in the log's ctxlog.repairs metadata; --strict makes them errors. Inputs are never modified; the output appears only when the conversion succeeded. Check the result with `ctxlog info OUT`. Details: docs/converters.md.
     """
     from converters import api as converters
     from converters.jigsaws import is_jigsaws_task, trials
