@@ -103,6 +103,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
         ax.set_yticks(range(len(names)), [n if len(n) < 45 else "…" + n[-44:] for n in names],
                       fontsize=8)
         ax.set_xlabel("risk score")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.axvline(10, color=BAND_COLOURS["high"], ls="--", lw=0.8)
         ax.axvline(3, color=BAND_COLOURS["medium"], ls="--", lw=0.8)
     else:
@@ -128,6 +129,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
             left = [a + b for a, b in zip(left, vals, strict=True)]
         ax.set_yticks(range(len(subtasks)), subtasks, fontsize=8)
         ax.set_xlabel("violation events (offline path)")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.legend(fontsize=7, loc="lower right", title="arm/parameter", title_fontsize=7)
     else:
         empty(ax, "no violations in the archive")
