@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -135,7 +134,7 @@ def inject(src: str | os.PathLike[str], dst: str | os.PathLike[str], spec: Fault
     if do_replay:
         events = _replay(src, dst, spec.arm, faulty, rec, meta, overwrite)
         with LogReader(dst) as r:
-            faulty = r.kinematics(topic)
+            faulty = r.kinematics(topic)  # with the IK-consistent joints and orientation
     else:
         events = []
 
@@ -176,9 +175,16 @@ def _with_ik(src: Path, orig: Kinematics, faulty: Kinematics, scene_json: str | 
 
 def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, str],
             meta: dict[str, str], overwrite: bool) -> list[dict[str, Any]]:
-    """Re-run the simulator's world on the faulty trajectory (block physics, events, video),
-    write the log, then add the fault's ground truth and metadata."""
-    from ..sim.output import write_mcap
+    """Re-run the simulator's world on the faulty trajectory and write the faulty log.
+
+    Block physics and ``/truth/events`` come from :func:`ctxlog.sim.replay.replay`. Video
+    frames before the fault onset show the same world as the fault-free log, so they are copied
+    from it byte for byte; frames from the onset on are rendered from the replayed world at the
+    original capture times (same camera model and seed). Everything else (right arm, labels,
+    provenance, attachments) is copied from the input.
+    """
+    from ..sim.camera import Renderer, encode_jpeg
+    from ..sim.motion import arms
     from ..sim.replay import FaultRecord, replay
     from ..sim.task import Scene
 
@@ -190,18 +196,57 @@ def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, s
         right = r.kinematics(Topic.KIN_RIGHT) if r.has(Topic.KIN_RIGHT) else left.copy()
         labels = r.labels(Topic.LABEL_SUBTASK) if r.has(Topic.LABEL_SUBTASK) else None
         prov = r.metadata().get(META_PROVENANCE, {})
-        video = json.loads(prov.get("video", "{}") or "{}")
+        ch_meta = dict(r.channel(Topic.KIN_LEFT).metadata)
+        cams = r.camera_topics()
+        cam_meta = {c: dict(r.channel(c).metadata) for c in cams}
     faulty = _with_ik(src, left, faulty, prov.get("scene"))
     scene = Scene.from_dict(json.loads(prov["scene"])) if prov.get("scene") else None
-    keep = {k: prov[k] for k in ("subject", "trial", "task") if k in prov}
-    keep["fault_of"] = src.name
+    seed = int(prov.get("seed", "0") or 0)
     start, end = int(rec["start_ns"]), int(rec["end_ns"])
-    res = replay(faulty, right, seed=int(prov.get("seed", "0") or 0), scene=scene, labels=labels,
-                 faults=[FaultRecord(start, end - 1, rec)],
-                 width=int(video.get("width", 640)), height=int(video.get("height", 480)),
-                 provenance=keep)
-    with tempfile.TemporaryDirectory(dir=dst.parent, prefix=".inject-") as tmp:
-        mid = Path(tmp) / "replayed.mcap"
-        write_mcap(res, mid, keep_labels=labels)
-        rewrite(mid, dst, add=lambda w: w.add_metadata(META_FAULT, meta), overwrite=overwrite)
+    res = replay(faulty, right, seed=seed, scene=scene, labels=labels,
+                 faults=[FaultRecord(start, end - 1, rec)])
+    # the first frame whose world may differ: the fault onset (the world only looks back)
+    changed = _first_difference(left, faulty)
+    onset = start if changed is None else min(start, changed)
+
+    def add(w: LogWriter) -> None:
+        w.write_kinematics(Topic.KIN_LEFT, faulty, ch_meta)
+        w.write_events(Topic.TRUTH_EVENTS, [(e.start_ns, e.end_ns, e.metadata()) for e in res.events],
+                       metadata={"source": "ctxlog.sim world model (replayed by ctxlog inject)"})
+        w.write_events(Topic.TRUTH_FAULT, [(start, end - 1, rec)], {"kind": "fault"})
+        w.add_metadata(META_FAULT, meta)
+        with LogReader(src) as r:
+            for cam in cams:
+                cm = cam_meta[cam]
+                renderer = None
+                quality = int(cm.get("jpeg_quality", "90") or 90)
+                name = cam.rsplit("/", 1)[-1]
+                for fr in r.frames(cam):
+                    if fr.t_ns < onset:
+                        w.add_frame(cam, fr.t_ns, fr.data, frame_id=fr.frame_id, fmt=fr.format, metadata=cm)
+                        continue
+                    if renderer is None:
+                        img0 = fr.image()
+                        renderer = Renderer(res.scene, arms(res.scene), width=img0.shape[1],
+                                            height=img0.shape[0], seed=seed)
+                    st = res.frame_state(fr.t_ns)
+                    img = renderer.render((fr.t_ns - int(faulty.t_ns[0])) / 1e9, st["block"], st["left"],
+                                          st["right"])
+                    w.add_frame(cam, fr.t_ns, encode_jpeg(img, quality), frame_id=fr.frame_id or name,
+                                metadata=cm)
+
+    drop_topics = {Topic.KIN_LEFT, Topic.TRUTH_EVENTS, Topic.TRUTH_FAULT, *cams}
+    rewrite(src, dst, drop=lambda t: t in drop_topics or t.startswith(Topic.ANALYSIS_PREFIX), add=add,
+            overwrite=overwrite)
     return [e.to_dict() for e in res.events]
+
+
+def _first_difference(a: Kinematics, b: Kinematics) -> int | None:
+    """Time (ns) of the first sample where any field of ``b`` differs from ``a``."""
+    import numpy as np
+
+    diff = np.zeros(len(a), bool)
+    for name in a.present:
+        diff |= (getattr(a, name) != getattr(b, name)).reshape(len(a), -1).any(axis=1)
+    idx = np.flatnonzero(diff)
+    return int(a.t_ns[idx[0]]) if idx.size else None

@@ -48,6 +48,12 @@ def test_block_drop_is_replayed_and_flagged_before_it_happens(demos: list[Path],
     with LogReader(demos[2]) as r0, LogReader(faulty) as r:
         assert r.has(Topic.TRUTH_FAULT) and r.metadata()["ctxlog.fault"]["consequences"] == "replayed"
         assert r.channel("/camera/endoscope").count == r0.channel("/camera/endoscope").count
+        f0 = list(r0.frames("/camera/endoscope"))
+        f1 = list(r.frames("/camera/endoscope"))
+        assert [f.t_ns for f in f0] == [f.t_ns for f in f1]
+        before = [i for i, f in enumerate(f0) if f.t_ns < res.window.start_ns]
+        assert before and all(f0[i].data == f1[i].data for i in before)  # same world: same frames
+        assert any(a.data != b.data for a, b in zip(f0[len(before):], f1[len(before):], strict=True))
         k0, k = r0.kinematics(Topic.KIN_LEFT), r.kinematics(Topic.KIN_LEFT)
         inside = (k.t_ns >= res.window.start_ns) & (k.t_ns < res.window.end_ns)
         assert (k.joint_positions[inside] != k0.joint_positions[inside]).any()  # IK-consistent jaws
