@@ -1,0 +1,1 @@
+"""Raven II debridement (block transfer) simulator: trajectories, block world, camera, outputs."""
