@@ -194,13 +194,20 @@ def convert(src: str | os.PathLike[str] | list[str | os.PathLike[str]], dst: str
     if len(srcs) > 1 and fmt != "rosbag":
         raise BadInputError(f"{fmt}: convert one source per output (got {len(srcs)}); "
                             f"only ROS bags can be merged into one log")
+    unused_video = None
     if fmt == "raven-csv" and opts.get("video") is None and opts.pop("siblings", True):
         video, frames = video_siblings(srcs[0])
         if video is not None and (frames is not None or opts.get("video_start_ns") is not None):
             opts["video"], opts["frame_times"] = video, opts.get("frame_times") or frames
+        elif video is not None:
+            unused_video = video
     opts.pop("siblings", None)
     fn = _converter(fmt)
-    return fn(srcs if fmt == "rosbag" else srcs[0], dst, **opts)
+    report = fn(srcs if fmt == "rosbag" else srcs[0], dst, **opts)
+    if unused_video is not None:
+        report.notes.append(f"{unused_video} not added: no {srcs[0].stem}_frames.csv next to it "
+                            f"(pass --frame-times, or --video-start-ns and --video-fps)")
+    return report
 
 
 __all__ = ["FORMATS", "BadInputError", "ConversionError", "ConversionReport", "EmptyDataError",
