@@ -550,7 +550,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     raise AssertionError("unreachable")
 
 
-def _prefetch(reader: Any, depth: int = 8) -> Any:
+def _prefetch(reader: Any, transform: Any = None, depth: int = 8) -> Any:
     """Iterate Arrow batches parsed in a background thread (Arrow releases the GIL), so parsing
     overlaps the numpy work and compression of the previous block. Errors are re-raised here."""
     import queue
@@ -563,6 +563,8 @@ def _prefetch(reader: Any, depth: int = 8) -> Any:
     def run() -> None:
         try:
             for b in reader:
+                if transform is not None:
+                    b = transform(b)
                 while not stop.is_set():
                     try:
                         q.put(b, timeout=0.1)
@@ -593,23 +595,22 @@ def _prefetch(reader: Any, depth: int = 8) -> Any:
 def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], block_size: int,
                  block_rows: int, null_extra: list[str], invalid: list[str], repairs: Repairs,
                  strict: bool) -> None:
-    import pyarrow as pa
-
-    reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid))
     tname = f"c{lay.time_col}"
     data_names = [f"c{c}" for c in lay.used]
-    buf: list[Any] = []
+    reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid),
+                       lambda b: _batch_arrays(b, tname, data_names))
+    buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     nbuf = 0
-    for batch in reader:
-        buf.append(batch)
-        nbuf += batch.num_rows
+    for arrs in reader:
+        buf.append(arrs)
+        nbuf += len(arrs[0])
         if nbuf >= block_rows:
-            _feed(st, pa.Table.from_batches(buf), tname, data_names)
+            _feed(st, buf)
             buf, nbuf = [], 0
         if invalid and strict:
             break
     if buf:
-        _feed(st, pa.Table.from_batches(buf), tname, data_names)
+        _feed(st, buf)
     if invalid:
         lines, n_inv = _line_numbers(src, len(names))
         repairs.add("dropped_malformed_rows", f"{src} line {listed(lines)}",
@@ -619,17 +620,29 @@ def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], blo
     _feed_final(st, len(lay.used))
 
 
-def _feed(st: _Stream, table: Any, tname: str, data_names: list[str], final: bool = False) -> None:
-    tcol = table.column(tname)
+def _batch_arrays(batch: Any, tname: str, data_names: list[str]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Arrow record batch -> (t int64, t valid, float64[n, used columns]); runs in the parse
+    thread. The time column's slot in the matrix holds 0.0."""
+    names = batch.schema.names
+    tcol = batch.column(names.index(tname))
     t_valid = ~np.asarray(tcol.is_null().to_numpy(zero_copy_only=False), bool)
-    t = np.asarray(tcol.fill_null(0).to_numpy(), np.int64)
-    v = np.empty((table.num_rows, len(data_names)))
+    t = np.asarray(tcol.fill_null(0).to_numpy(zero_copy_only=False), np.int64)
+    v = np.empty((batch.num_rows, len(data_names)))
     for k, nm in enumerate(data_names):
         if nm == tname:
             v[:, k] = 0.0
         else:
-            v[:, k] = table.column(nm).to_numpy(zero_copy_only=False)
-    st.feed(t, t_valid, v, final=final)
+            v[:, k] = batch.column(names.index(nm)).to_numpy(zero_copy_only=False)
+    return t, t_valid, v
+
+
+def _feed(st: _Stream, buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
+    if len(buf) == 1:
+        st.feed(*buf[0])
+        return
+    st.feed(np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
+            np.concatenate([b[2] for b in buf]))
 
 
 def _feed_final(st: _Stream, ncols: int) -> None:
