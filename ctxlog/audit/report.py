@@ -443,11 +443,37 @@ def render_csv(data: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
+def _plot_signature(data: dict[str, Any]) -> str:
+    import hashlib
+    import json
+
+    cols = ("log", "status", "band", "risk", "n_failures", "n_violations", "start_ns")
+    sig = {"logs": [[lg[c] for c in cols] for lg in data["logs"]],
+           "by_subtask": data["by_subtask"],
+           "ttr": [[t["seconds"], t["path"]] for p in data["per"].values() for t in p["ttr"]],
+           "plots": PLOTS}
+    return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _cached_plots(sig: str, out: Path) -> dict[str, Path] | None:
+    """The plots of the last report when what they show has not changed (a re-run with nothing
+    new then spends no time in matplotlib); None when they must be drawn."""
+    marker = out / ".plots.sha256"
+    files = {k: out / v for k, v in PLOTS.items()}
+    if marker.exists() and marker.read_text() == sig and all(f.exists() for f in files.values()):
+        return files
+    return None
+
+
 def write_report(index: Index, out: str | os.PathLike[str]) -> dict[str, Path]:
     """Write report.html, report.md, report.csv and the audit_*.png plots into ``out``."""
     out = Path(out)
     data = collect(index)
-    files = dict(_plots(data, out))
+    sig = _plot_signature(data)
+    files = _cached_plots(sig, out)
+    if files is None:
+        files = dict(_plots(data, out))
+        _write_text(out / ".plots.sha256", sig)  # only once every plot is in place
     files["html"] = _write_text(out / "report.html", render_html(data, out, files))
     files["md"] = _write_text(out / "report.md", render_markdown(data, out))
     files["csv"] = _write_text(out / "report.csv", render_csv(data))
