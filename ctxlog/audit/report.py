@@ -144,9 +144,11 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
         ttrs = [t["seconds"] for lg in logs for t in data["per"][lg["key"]]["ttr"]
                 if t["seconds"] is not None]
     if ttrs:
-        ax.hist(ttrs, bins=min(30, max(5, len(ttrs))), color="#2c7fb8", edgecolor="white")
+        top = max(TTR_REFERENCE_S, max(ttrs)) * 1.05
+        ax.hist(ttrs, bins=[top * i / 30 for i in range(31)], color="#2c7fb8", edgecolor="white")
         ax.axvline(TTR_REFERENCE_S, color=BAND_COLOURS["high"], ls="--", lw=1,
                    label=f"{TTR_REFERENCE_S:g} s reference")
+        ax.set_xlim(0, max(TTR_REFERENCE_S, max(ttrs)) * 1.08)
         ax.set_xlabel("time from first violation to failure (s)")
         ax.set_ylabel("failures")
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
