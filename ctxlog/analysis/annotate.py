@@ -32,7 +32,7 @@ class AnnotationSummary:
     output: str
     model_sha256: str
     method: str
-    margin_sd: float | dict[str, float]
+    margin_sd: float | dict[str, Any]
     subtasks: dict[str, list[dict[str, Any]]]
     violations: list[Violation]
     failures: list[Failure]
@@ -64,10 +64,11 @@ def _spans(track: Track, ids: np.ndarray, names: dict[int, str], path: str) -> l
              "end_ns": int(t[b - 1])} for a, b, c in zip(st, en, v, strict=True)]
 
 
-def resolve_margin(model: ContextModel, margin: float | str | None) -> float | dict[str, float]:
-    """None / "auto" -> the model's calibrated (per-parameter) margins; else a uniform k."""
+def resolve_margin(model: ContextModel, margin: float | str | None, path: str = "offline"
+                   ) -> float | dict[str, float]:
+    """None / "auto" -> the model's calibrated (per-path, per-parameter) margins; else a uniform k."""
     if margin is None or margin == "auto":
-        return model.auto_margin
+        return model.auto_margin(path)
     try:
         k = float(margin)
     except (TypeError, ValueError):
@@ -130,7 +131,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
 
         raise OutputError(f"{out_path}: exists (pass --force / overwrite=True to replace it)")
     track = load_track(in_path)
-    k = resolve_margin(model, margin)
+    margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
+    k = margins["offline"]
     pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
     seg = model.segmenter
     try:
@@ -141,7 +143,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     seq = model.reference.get("sequence") or [None]
     viols: list[Violation] = []
     for p, s in ids.items():
-        viols += detect_violations(track, s, model.constraints, k, persistence_ms=pers, tolerance_ms=tol,
+        viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tol,
                                    first=seq[0], last=seq[-1], path=p)
     viols.sort(key=lambda v: (v.start_ns, v.path))
     if vision:
@@ -152,7 +154,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
     names = {-1: "unlabelled", **model.subtasks}
     spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
-    bounds_doc = model.constraints.bounds_doc(k)
+    bounds_doc = model.constraints.bounds_doc(k)  # the offline path's bounds (the contract's keys)
+    causal_doc = model.constraints.bounds_doc(margins["causal"])
+    bounds_doc["path"] = "offline"
+    bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
     model_json = model.dumps()
     sha = model.sha256
     method = seg.name
@@ -167,7 +172,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                         for s in sorted(spans["offline"] + spans["causal"], key=lambda x: x["start_ns"])],
                        metadata={"method": method})
         w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
-                       metadata={"margin_sd": json.dumps(k) if isinstance(k, dict) else f"{k:g}",
+                       metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                                   "persistence_ms": f"{pers:g}",
                                   "tolerance_ms": f"{tol:g}"})
         w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
@@ -185,7 +190,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                          json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
         w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
         w.add_metadata("ctxlog.annotation", {
-            "model_sha256": sha, "method": method, "margin_sd": json.dumps(k) if isinstance(k, dict) else f"{k:g}",
+            "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
             "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
             "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
             "tolerance_ms": f"{tol:g}", "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
@@ -194,7 +199,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             "ctxlog_version": model.to_json()["ctxlog_version"]})
 
     rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite)
-    return AnnotationSummary(str(in_path), str(out_path), sha, method, k, spans, viols, fails, reactions, vinfo,
+    auto = isinstance(k, dict)
+    return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols, fails, reactions, vinfo,
                              int(track.t_ns[0]), int(track.t_ns[-1]))
 
 

@@ -11,11 +11,13 @@ A model file is versioned, human-readable JSON (``allow_nan=False``)::
                "vision": {"camera", "rate_hz", "reference_track", "dtw_threshold", ...} | null},
      "provenance": {"inputs": [{"path", "sha256", "bytes"}], "created_utc"}}
 
-``learn`` calibrates the default margin by leaving each demonstration out in turn: the
-segmenter and the constraints are refitted without it, the held-out log is segmented (offline
-and causal) and checked at every margin of the grid; the false-alarm rate of a margin is the
-fraction of held-out fault-free logs with at least one violation. The default margin is the
-smallest margin of the grid with no false alarm on either path.
+``learn`` calibrates the margins by leaving each demonstration out in turn (with >= 3 subjects,
+together with its subject's other demonstrations): the segmenter and the constraints are
+refitted without it, the held-out log is segmented (offline and causal) and checked at every
+margin of the grid; the false-alarm rate of a margin is the fraction of held-out fault-free logs
+with at least one violation (stored per path, and per parameter). ``--margin auto`` (the
+default) applies, per path and ``arm.parameter``, ``1.5 x`` the smallest alarm-free margin
+``+ 0.5`` sd; ``default_margin_sd`` is the smallest *uniform* margin free of false alarms.
 """
 
 from __future__ import annotations
@@ -69,10 +71,10 @@ class ContextModel:
         """The smallest uniform margin (sd) free of false alarms in the calibration."""
         return float(self.calibration.get("default_margin_sd", 1.0))
 
-    @property
-    def auto_margin(self) -> float | dict[str, float]:
-        """What ``--margin auto`` applies: per-parameter calibrated margins when available."""
-        per = self.calibration.get("per_parameter") or {}
+    def auto_margin(self, path: str = "offline") -> float | dict[str, float]:
+        """What ``--margin auto`` applies on ``path``: per-parameter calibrated margins when
+        available, else the smallest uniform margin free of false alarms."""
+        per = (self.calibration.get("per_parameter") or {}).get(path) or {}
         return {k: float(v) for k, v in per.items()} if per else self.default_margin_sd
 
     def to_json(self) -> dict[str, Any]:
@@ -156,8 +158,8 @@ def _labelled(tracks: list[Track]) -> list[Track]:
 
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
-              tolerance_ms: float = DEFAULT_TOLERANCE_MS, on_progress: Callable[[str], None] | None = None
-              ) -> dict[str, Any]:
+              tolerance_ms: float = DEFAULT_TOLERANCE_MS, safety: float = 1.5,
+              on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
     Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
@@ -170,11 +172,16 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         return {"margins": margins, "false_alarm_rate": None, "default_margin_sd": 1.0, "per_parameter": {},
                 "note": "a single demonstration: no leave-one-out calibration, default 1 sd"}
     alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
-    par_alarm: dict[str, np.ndarray] = {}
+    par_alarm: dict[tuple[str, str], np.ndarray] = {}
     overlaps = []
+    subjects = [t.subject for t in tracks]
+    by_subject = len(set(subjects)) >= 3
     for i in range(n):
-        tr = [t for j, t in enumerate(tracks) if j != i]
-        ys = [y for j, y in enumerate(labels) if j != i]
+        # leave the demonstration out, and with >= 3 subjects its subject's other demonstrations
+        # too, so the margins are measured on a subject the model has not seen
+        keep = [j for j in range(n) if j != i and not (by_subject and subjects[j] == subjects[i])]
+        tr = [tracks[j] for j in keep]
+        ys = [labels[j] for j in keep]
         seg = make_segmenter(method, **seg_params).fit(tr, ys)
         cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, ys)
         held = tracks[i]
@@ -183,34 +190,38 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         preds["causal"] = seg.predict_causal(held) if seg.causal_supported else preds["offline"]
         overlaps.append(segment_overlap(preds["offline"], labels[i]))
         for e in cons.stats_:
-            par_alarm.setdefault(f"{e['arm']}.{e['parameter']}", np.zeros((n, len(margins)), bool))
+            for p in ("offline", "causal"):
+                par_alarm.setdefault((p, f"{e['arm']}.{e['parameter']}"), np.zeros((n, len(margins)), bool))
         for p, ids in preds.items():
             for k, m in enumerate(margins):
                 vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
                                        tolerance_ms=tolerance_ms, first=seq[0], last=seq[-1], path=p)
                 alarms[p][i, k] = bool(vs)
                 for v in vs:
-                    par_alarm[f"{v.arm}.{v.parameter}"][i, k] = True
+                    par_alarm[(p, f"{v.arm}.{v.parameter}")][i, k] = True
         if on_progress:
             on_progress(Path(held.path).name)
     rate = {p: a.mean(axis=0).tolist() for p, a in alarms.items()}
     rate["any"] = (alarms["offline"] | alarms["causal"]).mean(axis=0).tolist()
     ok = [m for m, r in zip(margins, rate["any"], strict=True) if r == 0]
     uniform = ok[0] if ok else margins[-1]
-    per: dict[str, float] = {}
-    per_rate: dict[str, list[float]] = {}
-    for key, a in sorted(par_alarm.items()):
+    per: dict[str, dict[str, float]] = {"offline": {}, "causal": {}}
+    per_rate: dict[str, dict[str, list[float]]] = {"offline": {}, "causal": {}}
+    for (p, key), a in sorted(par_alarm.items()):
         r = a.mean(axis=0)
-        per_rate[key] = r.tolist()
+        per_rate[p][key] = r.tolist()
         free = [m for m, x in zip(margins, r, strict=True) if x == 0]
-        per[key] = float(free[0] if free else margins[-1])
-    stuck = [k for k, r in per_rate.items() if r[-1] > 0]
-    note = "leave-one-demonstration-out; auto = per-parameter margins"
+        k_free = float(free[0] if free else margins[-1])
+        per[p][key] = float(round(safety * k_free + (0.5 if safety > 1 else 0.0), 3))
+    stuck = sorted({f"{k} ({p})" for p, d in per_rate.items() for k, r in d.items() if r[-1] > 0})
+    note = ("each demonstration held out" + (" with its subject" if by_subject else "")
+            + f"; auto = per-parameter margins, {safety:g} x the smallest alarm-free margin + 0.5")
     if stuck:
         note += f"; still alarming at the largest margin: {', '.join(stuck)}"
     return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(uniform),
             "uniform_margin_free_of_alarms": bool(ok), "per_parameter": per,
-            "per_parameter_false_alarm_rate": per_rate,
+            "per_parameter_false_alarm_rate": per_rate, "safety": safety,
+            "folds": "leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
             "held_out_logs": [Path(t.path).name for t in tracks],
             "loo_overlap": float(np.nanmean(overlaps)), "note": note}
 

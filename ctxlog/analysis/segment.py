@@ -28,7 +28,7 @@ Methods:
     samples stacked; component changes are candidate boundaries, kept at least 100 native samples
     apart, then pruned to the known number of subtasks by the nearest reference transitions
     (median fraction of the trajectory at each boundary in the demonstrations). Downsampled to
-    ``frame_rate_hz`` (50 Hz) for speed; logs without joint positions (JIGSAWS) use the left
+    ``frame_rate_hz`` (30 Hz) for speed; logs without joint positions (JIGSAWS) use the left
     arm's position, orientation and grasper instead. Its causal mode is not defined by the
     study; ``predict_causal`` returns the offline result and says so in ``causal_supported``.
 """
@@ -422,7 +422,7 @@ class PaperSegmenter(Segmenter):
     _state = ("sequence_", "fractions_", "names_")
 
     def __init__(self, n_components: int = 10, stack: int = 4, min_gap_samples: int = 100,
-                 frame_rate_hz: float = 50.0, max_iter: int = 100, random_state: int = 0) -> None:
+                 frame_rate_hz: float = 30.0, max_iter: int = 100, random_state: int = 0) -> None:
         self.n_components = n_components
         self.stack = stack
         self.min_gap_samples = min_gap_samples

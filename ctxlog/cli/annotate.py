@@ -52,7 +52,7 @@ def annotate(
     def rel(t: int) -> str:
         return f"{(t - t0) / 1e9:8.3f}"
 
-    mtxt = (f"auto ({', '.join(f'{k} {v:g}' for k, v in s.margin_sd.items())} sd)" if isinstance(s.margin_sd, dict)
+    mtxt = ("auto, calibrated per path and parameter (see ctxlog.bounds.json)" if isinstance(s.margin_sd, dict)
             else f"{s.margin_sd:g} sd")
     console.print(f"[bold]{output}[/]: method {s.method}, margin {mtxt}, model {s.model_sha256[:12]}", highlight=False)
     console.print("subtasks (offline): " + " | ".join(f"{x['name']} @{rel(x['start_ns']).strip()}s"

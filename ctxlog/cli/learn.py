@@ -83,9 +83,9 @@ def learn(
     console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
                   + ("" if cal.get("uniform_margin_free_of_alarms", True) else " (none in the grid: largest)"))
     per = cal.get("per_parameter") or {}
-    if per:
-        console.print("default (--margin auto), per parameter: "
-                      + ", ".join(f"{k} {v:g} sd" for k, v in per.items()), highlight=False)
+    for p, d in per.items():
+        console.print(f"default (--margin auto), {p} path: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
+                      + " sd", highlight=False)
     console.print(f"({cal.get('note', '')})", highlight=False)
     v = model.vision
     if v and v.get("reference_track"):
