@@ -210,6 +210,10 @@ def _num(x: Any, nd: int = 2) -> str:
     return str(x)
 
 
+def _g(x: Any) -> str:
+    return "–" if x is None else f"{float(x):.3g}"
+
+
 def _band(b: str | None) -> str:
     b = b or "unknown"
     fg = "#222" if b == "low" else "#fff"
@@ -352,7 +356,11 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
                  'only with <code>--retry-errors</code>.</p>')
 
     h.append('<h2 id="details">Per-log findings</h2>')
+    clean = [lg for lg in done if not (per[lg["key"]]["failures"] or per[lg["key"]]["violations"]
+                                       or per[lg["key"]]["quality"])]
     for lg in done:
+        if lg in clean:
+            continue
         p = per[lg["key"]]
         h.append(f'<h3 id="{_anchor(lg)}">{_e(lg["log"])} {_band(lg["band"])} '
                  f'<span class="small">risk {_num(lg["risk"], 1)} · {_num(lg["duration_s"], 1)} s · '
@@ -379,14 +387,22 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
                          f'<tr><td>{_e(v["subtask"])}</td><td>{_e(v["arm"])}</td><td>{_e(v["parameter"])}</td>'
                          f'<td>{_e(v["bound"])}</td><td class="n">{v["count"]}</td>'
                          f'<td class="n">{_num(v["first_s"])}</td>'
-                         f'<td class="n">{_num(v["worst_excess"], 4)} {_e(v["unit"])}</td>'
+                         f'<td class="n">{_g(v["worst_excess"])} {_e(v["unit"])}</td>'
                          f'<td>{_e(v["path"])}</td></tr>' for v in vio) + '</table>')
         if p["quality"]:
             h.append('<ul class="small">' + "".join(
                 f'<li><b>{_e(q["kind"])}</b> {_e(q["topic"])}: {_e(q["detail"])}</li>'
                 for q in p["quality"]) + '</ul>')
-        if not (p["failures"] or vio or p["quality"]):
-            h.append('<p class="small">No violations, no failures, no data-quality problems.</p>')
+    if clean:
+        h.append('<h3 id="clean">No violations, no failures, no data-quality problems '
+                 f'({len(clean)} logs)</h3><table><tr><th>log</th><th>duration (s)</th>'
+                 '<th>subtasks found</th><th>outputs</th></tr>')
+        for lg in clean:
+            subs = ", ".join(_e(s["subtask"]) for s in per[lg["key"]]["subtasks"]) or "none"
+            h.append(f'<tr id="{_anchor(lg)}"><td>{_e(lg["log"])}</td>'
+                     f'<td class="n">{_num(lg["duration_s"], 1)}</td><td class="small">{subs}'
+                     f'{_vision_note(lg)}</td><td>{_links(lg, out)}</td></tr>')
+        h.append('</table>')
 
     qp = ", ".join(f"{k} {v:g}" for k, v in QUALITY_POINTS.items())
     h.append('<h2 id="method">How the risk score is computed</h2>')
