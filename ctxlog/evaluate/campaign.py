@@ -14,9 +14,12 @@ as ``<out>/runs/<run_id>.json``, written atomically. A run whose result file exi
 redone, so an interrupted campaign resumes where it stopped and a second identical call does no
 work. Runs execute in a ``ProcessPoolExecutor`` (default 2 workers).
 
-Models: ``model = "loso"`` (default) learns, for each subject, a model on the *other* subjects'
-fault-free logs, so a fault is never judged by a model that saw the very demonstration it was
-injected into; a path uses that model for every run.
+Models: ``model = "all"`` learns one model on every fault-free log (the study's protocol: the
+demonstration a fault is injected into is also in the training set); ``model = "loso"`` learns,
+for each subject, a model on the *other* subjects' logs, so a fault is never judged by a model
+that saw the demonstration it was injected into (stricter); a path uses that model file.
+``compare_models = ["loso"]`` annotates every faulty log with further models too (results under
+``by_model``), so one campaign (one injection per run) scores both protocols.
 
 Grid file (TOML)::
 
@@ -121,6 +124,7 @@ class CampaignConfig:
     seeds: list[int] = field(default_factory=lambda: [0])
     margins: list[str] = field(default_factory=lambda: ["0", "1", "calibrated"])
     model: str = "loso"
+    compare_models: list[str] = field(default_factory=list)
     controls: bool = True
     vision: bool = True
     train_logs: list[Path] = field(default_factory=list)  # fault-free logs to learn from (default: logs)
@@ -163,13 +167,15 @@ class CampaignConfig:
         return CampaignConfig(
             logs=logs, scenarios=scen, seeds=[int(x) for x in c.get("seeds", [0])],
             margins=[str(m) for m in c.get("margins", ["0", "1", "calibrated"])],
-            model=_model_path(str(c.get("model", "loso")), base), controls=bool(c.get("controls", True)),
+            model=_model_path(str(c.get("model", "loso")), base),
+            compare_models=[_model_path(str(m), base) for m in c.get("compare_models", [])],
+            controls=bool(c.get("controls", True)),
             vision=bool(c.get("vision", True)), train_logs=train,
             per_scenario=int(c["per_scenario"]) if c.get("per_scenario") else None)
 
 
 def _model_path(model: str, base: Path) -> str:
-    if model == "loso" or Path(model).is_absolute():
+    if model in ("loso", "all") or Path(model).is_absolute():
         return model
     return str(base / model)
 
@@ -203,12 +209,17 @@ class RunSpec:
     model: str  # model file path
     model_sha256: str
     vision: bool
+    model_name: str = ""
+    extra_models: dict[str, str] = field(default_factory=dict)  # name -> model path
+    extra_model_sha256: dict[str, str] = field(default_factory=dict)
 
     @property
     def run_id(self) -> str:
         key = {"v": CAMPAIGN_FORMAT, "ctxlog": __version__, "log": self.log_sha256,
                "scenario": self.scenario, "fault": self.fault, "margins": self.margins,
                "model": self.model_sha256, "vision": self.vision}
+        if self.extra_models:
+            key["extra"] = self.extra_model_sha256
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
     def to_dict(self) -> dict[str, Any]:
@@ -239,30 +250,36 @@ def write_json_atomic(path: Path, doc: Any) -> None:
     os.replace(part, path)
 
 
-def prepare_models(cfg: CampaignConfig, out: Path, subjects: dict[Path, str],
+def prepare_models(kind: str, cfg: CampaignConfig, out: Path, subjects: dict[Path, str],
                    on_progress: Callable[[str], None] | None = None) -> dict[str, Path]:
-    """Model file per subject (``loso``: learned without that subject), cached under out/models."""
-    if cfg.model != "loso":
-        p = Path(cfg.model)
+    """Model file per subject for ``kind`` ("all", "loso" or a path), learned once and cached
+    under out/models (the cache key is the training logs' sha256 and the ctxlog version)."""
+    if kind not in ("loso", "all"):
+        p = Path(kind)
         if not p.is_file():
             raise CampaignError(f"model {p}: no such file")
         return {s: p for s in set(subjects.values())}
     train = cfg.train_logs or cfg.logs
     train_subj = {p: (subjects[p] if p in subjects else log_subject(p)) for p in train}
+    shas = {p: sha256_file(p) for p in train}
     mdir = out / "models"
     mdir.mkdir(parents=True, exist_ok=True)
     models: dict[str, Path] = {}
-    for s in sorted(set(subjects.values())):
-        fold = sorted(p for p, ps in train_subj.items() if ps != s)
+    folds = {s: sorted(p for p, ps in train_subj.items() if ps != s) for s in sorted(set(subjects.values()))} \
+        if kind == "loso" else {"*": sorted(train)}
+    for s, fold in folds.items():
         if not fold:
             raise CampaignError(f"leave-one-subject-out: no training logs without subject {s}")
-        key = hashlib.sha256(json.dumps([sha256_file(p) for p in fold] + [__version__]).encode())
-        dst = mdir / f"loso-{s}-{key.hexdigest()[:12]}.json"
+        key = hashlib.sha256(json.dumps([*sorted(shas[p] for p in fold), __version__]).encode())
+        dst = mdir / (f"loso-{s}-{key.hexdigest()[:12]}.json" if kind == "loso" else f"all-{key.hexdigest()[:12]}.json")
         if not dst.exists():
             if on_progress:
-                on_progress(f"learning model without subject {s} ({len(fold)} logs)")
+                on_progress(f"learning model {'without subject ' + s if kind == 'loso' else 'on all demos'} "
+                            f"({len(fold)} logs)")
             analyzer.learn_to(fold, dst)
         models[s] = dst
+    if kind == "all":
+        return {s: models["*"] for s in set(subjects.values())}
     return models
 
 
@@ -271,23 +288,29 @@ def expand_runs(cfg: CampaignConfig, out: Path,
     """All runs of the grid (models are learned here, once, if needed)."""
     shas = {p: sha256_file(p) for p in cfg.logs}
     subjects = {p: log_subject(p) for p in cfg.logs}
-    models = prepare_models(cfg, out, subjects, on_progress)
-    msha = {m: sha256_file(m) for m in set(models.values())}
+    kinds = [cfg.model, *[m for m in cfg.compare_models if m != cfg.model]]
+    models = {k: prepare_models(k, cfg, out, subjects, on_progress) if cfg.margins else
+              {s: Path(k) for s in set(subjects.values())} for k in kinds}
+    msha = {m: (sha256_file(m) if m.is_file() else "") for per in models.values() for m in per.values()}
+
+    def base(p: Path) -> dict[str, Any]:
+        s = subjects[p]
+        m = models[cfg.model][s]
+        extra = {Path(k).name if k not in ("loso", "all") else k: str(models[k][s]) for k in kinds[1:]}
+        return {"log": str(p), "log_sha256": shas[p], "subject": s, "margins": cfg.margins,
+                "model": str(m), "model_sha256": msha[m], "vision": cfg.vision,
+                "model_name": cfg.model if cfg.model in ("loso", "all") else Path(cfg.model).name,
+                "extra_models": extra, "extra_model_sha256": {k: msha[Path(v)] for k, v in extra.items()}}
+
     runs: list[RunSpec] = []
-    for p in cfg.logs:
-        m = models[subjects[p]]
-        base = {"log": str(p), "log_sha256": shas[p], "subject": subjects[p], "margins": cfg.margins,
-                "model": str(m), "model_sha256": msha[m], "vision": cfg.vision}
-        if cfg.controls:
-            runs.append(RunSpec(scenario="none", fault=None, **base))
+    if cfg.controls:
+        runs.extend(RunSpec(scenario="none", fault=None, **base(p)) for p in cfg.logs)
     for sc in cfg.scenarios:
         cell = []
         for p in cfg.logs:
-            m = models[subjects[p]]
-            base = {"log": str(p), "log_sha256": shas[p], "subject": subjects[p], "margins": cfg.margins,
-                    "model": str(m), "model_sha256": msha[m], "vision": cfg.vision}
+            b = base(p)
             for seed in cfg.seeds:
-                cell.extend(RunSpec(scenario=sc.name, fault=f.to_dict(), **base) for f in sc.faults(seed))
+                cell.extend(RunSpec(scenario=sc.name, fault=f.to_dict(), **b) for f in sc.faults(seed))
         if cfg.per_scenario is not None and len(cell) > cfg.per_scenario:
             # a deterministic subsample that does not depend on the model files
             key = {id(r): hashlib.sha256(json.dumps([r.log_sha256, r.fault], sort_keys=True).encode()).hexdigest()
@@ -350,6 +373,19 @@ def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:
                 annotated.unlink(missing_ok=True)
             else:
                 res["annotated_log"] = str(annotated)
+        res["by_model"] = {run.get("model_name") or "model": res["margins"]}
+        for name, path in (run.get("extra_models") or {}).items():
+            if not run["margins"]:
+                break
+            other = analyzer.load(path)
+            res["by_model"][name] = {}
+            for margin in run["margins"]:
+                tmp = logs / f"{rid}.{name}.m{margin}.annotated.mcap"
+                summ = analyzer.annotate(faulty, tmp, other, margin, False)
+                tmp.unlink(missing_ok=True)
+                if vision_seen is not None:
+                    summ["vision_ran"], summ["vision_failures"] = vision_seen
+                res["by_model"][name][margin] = summ
         res["error"] = None
     except CtxlogError as err:
         res["error"] = f"{type(err).__name__}: {err}"

@@ -39,10 +39,11 @@ class TableRow:
     truth: str
     path: str
     table: Confusion
+    model: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {"scenario": self.scenario, "margin": self.margin, "truth": self.truth,
-                "path": self.path, **self.table.to_dict()}
+                "path": self.path, "model": self.model, **self.table.to_dict()}
 
 
 def _first_violation(m: dict[str, Any], path: str) -> int | None:
@@ -58,14 +59,32 @@ def _vision_first(m: dict[str, Any]) -> tuple[int | None, str]:
     return int(first["t_ns"]), str(first.get("type", ""))
 
 
+def _margins(r: dict[str, Any], model: str | None) -> dict[str, Any]:
+    if model is None:
+        return r.get("margins") or {}
+    return (r.get("by_model") or {}).get(model) or {}
+
+
+def models_of(results: Sequence[dict[str, Any]]) -> list[str]:
+    """Model names in campaign results, the primary model first."""
+    seen: list[str] = []
+    for r in results:
+        for m in r.get("by_model") or {}:
+            if m not in seen:
+                seen.append(m)
+    return seen
+
+
 def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
-             path: str = "causal") -> list[Outcome]:
-    """One :class:`Outcome` per successful run for ``margin`` and truth source."""
+             path: str = "causal", model: str | None = None) -> list[Outcome]:
+    """One :class:`Outcome` per successful run for ``margin`` and truth source (and model:
+    None = the campaign's primary model)."""
     out = []
     for r in results:
-        if r.get("error") or margin not in (r.get("margins") or {}):
+        ms = _margins(r, model)
+        if r.get("error") or margin not in ms:
             continue
-        m = r["margins"][margin]
+        m = ms[margin]
         if truth == "sim":
             if not r["truth"]["available"]:
                 continue
@@ -99,16 +118,17 @@ def margins_of(results: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def detection_tables(results: Sequence[dict[str, Any]], truths: Sequence[str] = ("sim", "vision"),
-                     paths: Sequence[str] = ("causal",)) -> list[TableRow]:
+                     paths: Sequence[str] = ("causal",), model: str | None = None) -> list[TableRow]:
     rows = []
+    name = model or (models_of(results) or [""])[0]
     for sc in scenarios_of(results):
         rs = [r for r in results if r["scenario"] == sc]
         for m in margins_of(results):
             for tr in truths:
                 for p in paths:
-                    oc = outcomes(rs, m, tr, p)
+                    oc = outcomes(rs, m, tr, p, model)
                     if oc:
-                        rows.append(TableRow(sc, m, tr, p, confusion(oc)))
+                        rows.append(TableRow(sc, m, tr, p, confusion(oc), name))
     return rows
 
 
@@ -172,12 +192,12 @@ def markdown_vision(vs: dict[str, VisionScore]) -> str:
 def csv_rows(rows: Sequence[TableRow]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["scenario", "margin", "truth", "path", "runs", "tp_failure_predicted", "fp_false_alarm",
+    w.writerow(["model", "scenario", "margin", "truth", "path", "runs", "tp_failure_predicted", "fp_false_alarm",
                 "fn_missed", "tn_correct_no_failure", "precision", "recall", "f1", "react_mean_s",
                 "react_median_s", "react_min_s"])
     for r in rows:
         t, rs = r.table, r.table.react_stats()
-        w.writerow([r.scenario, r.margin, r.truth, r.path, t.n, t.tp, t.fp, t.fn, t.tn,
+        w.writerow([r.model, r.scenario, r.margin, r.truth, r.path, t.n, t.tp, t.fp, t.fn, t.tn,
                     f"{t.precision:.4f}", f"{t.recall:.4f}", f"{t.f1:.4f}", f"{rs['mean']:.3f}",
                     f"{rs['median']:.3f}", f"{rs['min']:.3f}"])
     return buf.getvalue()
@@ -364,7 +384,10 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
                  paths: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
     """results.md, detection.csv, segmentation.json, evaluation.json and eval_*.png into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    models = models_of(results) if results else []
     rows = detection_tables(results, paths=paths) if results else []
+    for extra in models[1:]:
+        rows += detection_tables(results, paths=paths, model=extra)
     vis = vision_scores(results) if results else {}
     files: dict[str, str] = {}
     md = ["# ctxlog evaluation\n"]
@@ -385,16 +408,20 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
     if rows:
         errs = [r for r in results if r.get("error")]
         md += [f"\n## Detection ({len(results) - len(errs)} runs" + (f", {len(errs)} failed" if errs else "")
-               + ")\n", "Causal monitor (what a live monitor sees):\n",
-               markdown_tables([r for r in rows if r.path == "causal"])]
-        if any(r.path == "offline" for r in rows):
-            md += ["\nOffline segmentation (whole-log decoding):\n",
-                   markdown_tables([r for r in rows if r.path == "offline"], with_study=False)]
+               + ")\n"]
+        for mname in models or [""]:
+            sel = [r for r in rows if r.model == mname]
+            md += [f"\n### Model: {mname or 'model'}\n", "Causal monitor (what a live monitor sees):\n",
+                   markdown_tables([r for r in sel if r.path == "causal"])]
+            if any(r.path == "offline" for r in sel):
+                md += ["\nOffline segmentation (whole-log decoding):\n",
+                       markdown_tables([r for r in sel if r.path == "offline"], with_study=False)]
         md += ["\n## Vision vs simulator ground truth\n", markdown_vision(vis)]
         write_text_atomic(out / "detection.csv", csv_rows(rows))
         files["detection_csv"] = str(out / "detection.csv")
-        for name, fn in (("eval_confusion.png", lambda p: plot_confusions([r for r in rows if r.path == "causal"], p)),
-                         ("eval_react.png", lambda p: plot_react([r for r in rows if r.path == "causal"], p))):
+        prim = [r for r in rows if r.path == "causal" and r.model == (models or [""])[0]]
+        for name, fn in (("eval_confusion.png", lambda p: plot_confusions(prim, p)),
+                         ("eval_react.png", lambda p: plot_react(prim, p))):
             if fn(out / name):
                 files[name] = str(out / name)
         traj = pick_trajectory(results)
