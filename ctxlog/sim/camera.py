@@ -110,7 +110,8 @@ class Renderer:
         t, half, w = sc.table_z, sc.receptacle_half, sc.receptacle_wall
         rx, ry = sc.receptacle_xy
         top = t + sc.receptacle_height
-        self.static = [  # (lo, hi, colours)
+        self.static = [  # (lo, hi): the receptacle's floor and four walls
+            (np.array([rx - half, ry - half, t]), np.array([rx + half, ry + half, t + w])),
             (np.array([rx - half - w, ry - half - w, t]), np.array([rx + half + w, ry - half, top])),
             (np.array([rx - half - w, ry + half, t]), np.array([rx + half + w, ry + half + w, top])),
             (np.array([rx - half - w, ry - half, t]), np.array([rx - half, ry + half, top])),
@@ -217,14 +218,20 @@ class Renderer:
         self._shadow(img, block)
         eye = np.asarray(self.cam.eye)
         half = 0.5 * self.scene.block_size
-        solids = [(lo, hi, RECEPTACLE_BGR) for lo, hi in self.static]
-        solids.append((*self.obstacle, OBSTACLE_BGR))
-        solids.append((block - half, block + half, BLOCK_BGR))
-        solids.sort(key=lambda s: -float(np.linalg.norm(0.5 * (s[0] + s[1]) - eye)))
-        in_rec = bool(self.scene.in_receptacle_xy(block[:2])[0])
-        if in_rec:  # inside the receptacle: draw the block before the walls nearest the camera
-            blk = solids.pop(next(i for i, s in enumerate(solids) if s[2] is BLOCK_BGR))
-            solids.insert(2, blk)
+        floor, far, near, side0, side1 = [(lo, hi, RECEPTACLE_BGR) for lo, hi in self.static]
+        blk = (block - half, block + half, BLOCK_BGR)
+
+        def dist(s: tuple[np.ndarray, np.ndarray, np.ndarray]) -> float:
+            return -float(np.linalg.norm(0.5 * (s[0] + s[1]) - eye))
+
+        if bool(self.scene.in_receptacle_xy(block[:2])[0]) and block[2] < floor[1][2] + self.scene.receptacle_height:
+            # inside the receptacle: floor, far and side walls, block, near wall
+            groups = [[floor, far, side0, side1, blk, near], [(*self.obstacle, OBSTACLE_BGR)]]
+            groups.sort(key=lambda g: dist(g[0]))
+            solids = [s for g in groups for s in g]
+        else:
+            solids = sorted([far, near, side0, side1, (*self.obstacle, OBSTACLE_BGR), blk], key=dist)
+            solids.insert(0, floor)
         for lo, hi, col in solids:
             self._box(img, lo, hi, col)
         tools = [(self.arms[0], *left), (self.arms[1], *right)]

@@ -78,7 +78,8 @@ def write_mcap(res: SimResult, path: str | os.PathLike[str], *, jpeg_quality: in
                 w.write_events(Topic.TRUTH_FAULT,
                                [(f.start_ns, f.end_ns, f.meta) for f in res.faults],
                                metadata={"source": "ctxlog.sim"})
-            fmeta = {"fps": f"{VIDEO_FPS:g}", "width": str(res.width), "height": str(res.height)}
+            fmeta = {"fps": f"{VIDEO_FPS:g}", "width": str(res.width), "height": str(res.height),
+                     "jpeg_quality": str(jpeg_quality), "camera": "ctxlog.sim.camera (pinhole)"}
             for t, img in res.frames():
                 w.add_frame(CAMERA_TOPIC, t, encode_jpeg(img, jpeg_quality), frame_id=CAMERA,
                             metadata=fmeta)

@@ -41,7 +41,7 @@ DEMOS = [SampleSpec(f"S{s}_T{k}", s, k, 1000 * s + k, raw=(s, k) in ((1, 1), (5,
          for s in range(1, 6) for k in (1, 2)]
 FAULTS = [
     SampleSpec("F1_grasper_open", 1, 2, 9101, base="S1_T2",
-               fault={"type": "grasper_open", "subtask": 4, "at": 0.12, "duration_s": 0.8,
+               fault={"type": "grasper_open", "subtask": 3, "at": 0.5, "duration_s": 0.8,
                       "magnitude": 0.9, "ramp_s": 0.03}),
     SampleSpec("F2_grasper_closed_drop", 5, 2, 9102, base="S5_T2",
                fault={"type": "grasper_closed", "subtask": 5, "at": 0.0, "duration_s": None,

@@ -103,8 +103,23 @@ def _landing(scene: Scene, p0: np.ndarray, v0: np.ndarray) -> tuple[float, np.nd
         tf = (vz + np.sqrt(max(vz * vz + 2 * G * max(dz, 0.0), 0.0))) / G
         xy = p0[:2] + v0[:2] * tf
         if on(xy):
+            if name == "table":  # a block that hits a rim or an edge tips off to the outside
+                xy = _push_out(xy, np.asarray(scene.receptacle_xy),
+                               scene.receptacle_half + scene.receptacle_wall + half)
+                xy = _push_out(xy, np.asarray(scene.obstacle_xy), scene.obstacle_half + half)
             return float(tf), np.r_[xy, top + half], name
     raise AssertionError("unreachable: the table catches everything")
+
+
+def _push_out(xy: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
+    """Move a point inside the square ``|xy - centre| < reach`` to just outside its nearest side."""
+    d = xy - centre
+    if (np.abs(d) >= reach).any():
+        return xy
+    k = int(np.argmax(np.abs(d)))
+    out = xy.copy()
+    out[k] = centre[k] + np.copysign(reach + 0.5e-3, d[k] if d[k] != 0 else 1.0)
+    return out
 
 
 def simulate(left: Kinematics, scene: Scene, *, subtask: np.ndarray | None = None,

@@ -111,3 +111,22 @@ def test_obstacle_collision() -> None:
     w = simulate(kin, sc)
     assert [(e.type, e.start_ns, e.end_ns) for e in w.events] == [
         ("collision_obstacle", int(kin.t_ns[400]), int(kin.t_ns[499]))]
+
+
+def test_block_hitting_the_receptacle_rim_tips_off_outside() -> None:
+    sc = Scene()
+    n = 3000
+    rx, ry = sc.receptacle_xy
+    rim = np.array([rx - sc.receptacle_half, ry, 0.05])  # right above the -x wall
+    b = sc.block0
+    t = np.arange(n) / 1000.0
+    pos = minjerk(t, np.array([0.0, 0.5, 1.5, 3.0]), np.array([b, b, rim, rim]))
+    g = np.where(t < 0.2, 1.3, GRASPER_CLOSED)
+    g[2000:] = 1.0
+    kin = Kinematics(t_ns=T0 + np.arange(n) * 1_000_000, position=pos, grasper_angle=g)
+    w = simulate(kin, sc)
+    drop = [e for e in w.events if e.type == "block_dropped_unintended"]
+    assert len(drop) == 1 and "block_in_receptacle" not in [e.type for e in w.events]
+    x_land = w.block_pos[-1, 0]
+    assert x_land < rx - sc.receptacle_half - sc.receptacle_wall - sc.block_size / 2
+    assert w.block_pos[-1, 2] == pytest.approx(sc.table_z + sc.block_size / 2)
