@@ -39,26 +39,26 @@ def test_block_centroid_matches_projection(demo: SimResult, demo_files: dict[str
     assert np.median(errors) < 2.0 and np.max(errors) < 4.0  # pixels at 320x240
 
 
-def test_released_block_visibly_falls(demo: SimResult) -> None:
+def test_released_block_visibly_falls(demo: SimResult, demo_files: dict[str, Path]) -> None:
     by_state = _frames_by_state(demo)
     falling = by_state[FALLING]
     assert len(falling) >= 2  # ~0.13 s fall at 30 fps
-    frames = dict(demo.frames())
-    ts = demo.frame_t_ns
+    with LogReader(demo_files["mcap"]) as r:
+        frames = list(r.frames("/camera/endoscope"))
     v = []
     for k in [falling[0] - 1, *falling, falling[-1] + 2]:
-        ys, xs = np.nonzero(block_mask(frames[int(ts[k])]))
+        ys, xs = np.nonzero(block_mask(frames[k].image()))
         v.append(ys.mean())
     assert v[-1] > v[0] + 3  # the block moved down in the image
 
 
-def test_nothing_else_is_block_coloured(demo: SimResult) -> None:
+def test_nothing_else_is_block_coloured(demo: SimResult, demo_files: dict[str, Path]) -> None:
     cam = Camera(demo.width, demo.height)
-    for k, (t, img) in enumerate(demo.frames()):
-        if k % 60:
-            continue
-        ys, xs = np.nonzero(block_mask(img))
-        u, v = cam.project(demo.world.block_at(np.array([t])))[0]
+    with LogReader(demo_files["mcap"]) as r:
+        frames = list(r.frames("/camera/endoscope"))
+    for f in frames[::30]:
+        ys, xs = np.nonzero(block_mask(f.image()))
+        u, v = cam.project(demo.world.block_at(np.array([f.t_ns])))[0]
         assert len(xs) > 0
         assert (np.hypot(xs - u, ys - v) < 20).all()
 
