@@ -230,7 +230,8 @@ class Index:
             "out_dir": result.get("out_dir"), "annotated": result.get("annotated"),
             "review": result.get("review"), "findings_json": result.get("findings_json"),
             "error_class": result.get("error_class"), "exit_code": result.get("exit_code"),
-            "error": result.get("error"),
+            "error": (f"{result['error']}\n{result['traceback']}" if result.get("traceback")
+                      else result.get("error")),
             "risk": f.get("risk"), "band": f.get("band") if f else "unknown",
             "n_subtasks": len(f.get("subtasks", [])) if f else None,
             "n_violations": f.get("n_violations"), "n_failures": f.get("n_failures"),
