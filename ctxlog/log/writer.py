@@ -64,11 +64,13 @@ class LogWriter:
         overwrite: replace an existing file (default: refuse).
         chunk_size: target uncompressed chunk size in bytes.
         compression: "zstd" (default), "lz4" or "none".
+        zstd_level: zstd level of the bulk (kinematics/scalar) chunks; 3 is fast, 19 is ~15%
+            smaller on 1 kHz kinematics (used for the shipped sample logs).
     """
 
     def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
                  chunk_size: int = 1 << 20, compression: str = "zstd",
-                 library: str | None = None) -> None:
+                 library: str | None = None, zstd_level: int = 3) -> None:
         self.path = Path(path)
         self.overwrite = overwrite
         self.chunk_size = int(chunk_size)
@@ -81,7 +83,7 @@ class LogWriter:
         self._channel_records: dict[int, Channel] = {}
         self._layouts: dict[str, KinLayout] = {}
         self._seq: dict[int, int] = {}
-        self._zstd = zstandard.ZstdCompressor(level=3)
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
 
     # -- lifecycle ---------------------------------------------------------------------------
 

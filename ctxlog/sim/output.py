@@ -60,11 +60,7 @@ def write_mcap(res: SimResult, path: str | os.PathLike[str], *, jpeg_quality: in
     kmeta = {"robot": ROBOT, "source_rate_hz": str(CONTROL_HZ),
              "source_units": json.dumps({"position": "um", "jpos": "deg", "grasp_d": "rad"})}
     try:
-        with LogWriter(path, overwrite=overwrite, chunk_size=4 << 20) as w:
-            if hasattr(w, "_zstd"):  # LogWriter has no level option; 1 kHz floats gain ~15% at 19
-                import zstandard
-
-                w._zstd = zstandard.ZstdCompressor(level=zstd_level)
+        with LogWriter(path, overwrite=overwrite, chunk_size=4 << 20, zstd_level=zstd_level) as w:
             w.write_kinematics(Topic.KIN_LEFT, res.left, {"arm": "left", **kmeta})
             w.write_kinematics(Topic.KIN_RIGHT, res.right, {"arm": "right", **kmeta})
             labels = keep_labels if keep_labels is not None else res.labels
