@@ -391,3 +391,31 @@ def test_one_audit_per_output_directory(archive, tmp_path):
         pass
     a.finish()
     assert Audit(arch, model, tmp_path / "out", log_fn=FN, validate_model=False).plan().skipped == 0
+
+
+def test_ros_bags_are_discovered_converted_and_audited(tmp_path):
+    pytest.importorskip("converters.rosbag")
+    bags = pytest.importorskip("tests.converters.test_rosbag")  # the converter's own bag writers
+    from rosbags.rosbag2 import StoragePlugin
+
+    arch = tmp_path / "archive"
+    (arch / "ros1").mkdir(parents=True)
+    bags.write_ros1(arch / "ros1" / "run.bag")
+    bags.write_ros2(arch / "ros2_sqlite")
+    bags.write_ros2(arch / "ros2_mcap", storage=StoragePlugin.MCAP)
+    model = model_file(tmp_path / "model.json")
+    out = tmp_path / "out"
+    s = _audit(arch, model, out)
+    st = _status(out)
+    assert s.sources == 3 and set(st) == {"ros1/run.bag", "ros2_sqlite", "ros2_mcap"}, st
+    assert all(v == ("done", None) for v in st.values()), st
+    with Index(out / "audit.sqlite", readonly=True) as ix:
+        rows = list(ix.rows("SELECT log, format, out_dir FROM v_logs"))
+    for r in rows:
+        assert r["format"] == "rosbag"
+        assert (Path(r["out_dir"]) / "converted.mcap").is_file()
+    # the bag folder's files are hashed together: touching one file's bytes redoes that bag only
+    db3 = next((arch / "ros2_sqlite").glob("*.db3"))
+    db3.write_bytes(db3.read_bytes() + b"\0")
+    s2 = _audit(arch, model, out)
+    assert s2.processed == 1
