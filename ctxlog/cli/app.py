@@ -19,6 +19,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
     add_completion=False,
+    rich_markup_mode="markdown",  # docstring paragraphs are re-wrapped to the terminal
 )
 
 # One module per command (ctxlog/cli/<name>.py), each with register(app); listed in help order.
