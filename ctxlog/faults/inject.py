@@ -70,7 +70,8 @@ def fault_record(spec: FaultSpec, win: ResolvedWindow) -> dict[str, str]:
     rec = {
         "type": spec.kind, "magnitude": repr(float(spec.magnitude)), "unit": UNITS[spec.kind],
         "target": repr(float(spec.magnitude)) if spec.kind == "grasper" else "",
-        "arm": spec.arm, "mode": spec.mode if spec.kind == "grasper" else "",
+        "arm": spec.arm, "mode": spec.mode if spec.kind != "scale" else "",
+        "ramp_s": f"{spec.ramp_s:g}" if spec.mode == "ramp" and spec.kind != "scale" else "",
         "direction": json.dumps(spec.unit_direction().round(6).tolist()) if spec.kind == "jump" else "",
         "subtask": "" if win.subtask_id is None else str(win.subtask_id),
         "subtask_name": win.subtask_name, "window": spec.window.describe(),

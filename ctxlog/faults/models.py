@@ -6,6 +6,9 @@ input arrays are never modified (each function returns a copy).
 
 * :func:`sudden_jump` -- a Cartesian offset ``magnitude * direction`` (m) on ``position`` and
   ``position_desired`` for the window's samples (the robot "jumps" and comes back at the end).
+  ``mode="ramp"`` gives the jump a rise time ``ramp_s`` (smoothstep in at the window start and
+  out at its end, both inside the window): a real arm follows a step in its commanded position
+  within its control bandwidth (tens of ms), it does not teleport.
 * :func:`grasper_force` -- the grasper angle forced to ``target`` rad (0.1 .. 1.4) as a step, or
   as a linear ramp from its value at the window start reaching the target after ``ramp_s``.
 * :func:`wrong_scale` -- position increments inside the window multiplied by ``factor`` (a wrong
@@ -72,7 +75,8 @@ class FaultSpec:
 
     ``magnitude`` means: jump -> metres; grasper -> target angle in rad; scale -> the factor.
     ``direction`` is the jump's unit vector (normalized here); None draws one from ``seed``.
-    ``mode`` is "step" or "ramp" (grasper); ``ramp_s`` the ramp length in s.
+    ``mode`` is "step" or "ramp" (grasper: linear ramp to the target; jump: smoothstep rise and
+    fall); ``ramp_s`` the ramp length in s.
     """
 
     kind: str
@@ -91,8 +95,10 @@ class FaultSpec:
             raise FaultSpecError(f"jump magnitude must be > 0 m, got {self.magnitude}")
         if self.kind == "grasper" and not GRASPER_RANGE[0] <= self.magnitude <= GRASPER_RANGE[1]:
             raise FaultSpecError(f"grasper target {self.magnitude} rad outside {GRASPER_RANGE} rad")
-        if self.kind == "grasper" and self.mode not in ("step", "ramp"):
-            raise FaultSpecError(f"grasper mode {self.mode!r}: expected step or ramp")
+        if self.kind in ("grasper", "jump") and self.mode not in ("step", "ramp"):
+            raise FaultSpecError(f"{self.kind} mode {self.mode!r}: expected step or ramp")
+        if self.mode == "ramp" and not self.ramp_s > 0:
+            raise FaultSpecError(f"ramp_s must be > 0 s, got {self.ramp_s}")
         if self.kind == "scale" and not self.magnitude > 0:
             raise FaultSpecError(f"scale factor must be > 0, got {self.magnitude}")
         w = self.window
@@ -197,14 +203,24 @@ def resolve_window(window: Window, kin: Kinematics, labels: Labels | None = None
 
 
 def sudden_jump(kin: Kinematics, win: ResolvedWindow, magnitude_m: float,
-                direction: np.ndarray) -> Kinematics:
-    """Add ``magnitude_m * direction`` (m) to position and position_desired inside the window."""
+                direction: np.ndarray, rise_s: float = 0.0) -> Kinematics:
+    """Add ``magnitude_m * direction`` (m) to position and position_desired inside the window;
+    with ``rise_s > 0`` the offset rises and falls with a smoothstep of that length (inside the
+    window, so samples outside it are untouched)."""
     out = kin.copy()
     m = win.mask(out.t_ns)
     off = float(magnitude_m) * np.asarray(direction, float).reshape(3)
-    out.position[m] += off  # type: ignore[index]
+    w = np.ones(int(m.sum()))
+    if rise_s > 0:
+        t = out.t_ns[m]
+        r = rise_s * 1e9
+        up = np.clip((t - win.start_ns) / r, 0.0, 1.0)
+        down = np.clip((win.end_ns - 1 - t) / r, 0.0, 1.0)
+        w = np.minimum(up, down)
+        w = w * w * (3.0 - 2.0 * w)
+    out.position[m] += w[:, None] * off  # type: ignore[index]
     if out.position_desired is not None:
-        out.position_desired[m] += off
+        out.position_desired[m] += w[:, None] * off
     return out
 
 
@@ -249,7 +265,8 @@ def apply_fault(kin: Kinematics, spec: FaultSpec, labels: Labels | None = None
     spec.validate()
     win = resolve_window(spec.window, kin, labels)
     if spec.kind == "jump":
-        return sudden_jump(kin, win, spec.magnitude, spec.unit_direction()), win
+        rise = spec.ramp_s if spec.mode == "ramp" else 0.0
+        return sudden_jump(kin, win, spec.magnitude, spec.unit_direction(), rise), win
     if spec.kind == "grasper":
         return grasper_force(kin, win, spec.magnitude, spec.mode, spec.ramp_s), win
     return wrong_scale(kin, win, spec.magnitude), win

@@ -103,3 +103,17 @@ def test_spec_validation_roundtrip_and_seeded_direction():
     kin = make_kin()
     out, win = apply_fault(kin, FaultSpec("grasper", 0.8, Window(subtask=3)), labels(kin.t_ns))
     assert (out.grasper_angle[140:] == 0.8).all() and (out.grasper_angle[:140] == 1.57).all()
+
+
+def test_jump_with_rise_time_stays_inside_the_window():
+    kin = make_kin()
+    win = resolve_window(Window(start_s=0.5, duration_s=0.5), kin)  # samples 50..99
+    out = sudden_jump(kin, win, 0.02, np.array([0.0, 1.0, 0.0]), rise_s=0.1)
+    d = out.position[:, 1] - kin.position[:, 1]
+    assert (d[:50] == 0).all() and (d[100:] == 0).all()
+    assert d[50] == 0.0 and d[55] == pytest.approx(0.01)  # half way up the smoothstep
+    assert np.allclose(d[60:89], 0.02) and 0 < d[95] < 0.02
+    assert (np.diff(d[50:61]) > 0).all()
+    spec = FaultSpec("jump", 0.02, Window(start_s=0.5, duration_s=0.5), mode="ramp", ramp_s=0.1,
+                     direction=(0.0, 1.0, 0.0))
+    np.testing.assert_array_equal(apply_fault(kin, spec)[0].position, out.position)
