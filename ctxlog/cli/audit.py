@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from ..errors import EXIT_FINDINGS, InputError
+from ..errors import EXIT_FINDINGS, EXIT_USAGE, InputError
 from .output import console, err_console, handle_errors, progress
 
 
@@ -48,28 +48,22 @@ def audit(
 ) -> None:
     """Audit every log in ARCHIVE: which logs show unsafe motion, where, and how much warning.
 
-    Finds MCAP files, Raven CSV + video sets, ROS1/ROS2 bags and JIGSAWS trials; converts each
-    one if needed, annotates it with MODEL (subtasks, violations of the per-subtask bounds,
-    vision failures, time to react), checks its data quality (gaps, clocks, video sync,
-    truncation, converter repairs) and writes a report ranking the logs by risk.
+    Finds MCAP files, Raven CSV + video sets, ROS1/ROS2 bags and JIGSAWS trials; converts each one if needed, annotates it with MODEL (subtasks, violations of the per-subtask bounds, vision failures, time to react), checks its data quality (gaps, clocks, video sync, truncation, converter repairs) and writes OUT/report.html (+ .md, .csv) ranking the logs by risk.
 
-    The index (OUT/audit.sqlite) is keyed by the sha256 of each log's content, the model's
-    sha256, the ctxlog version and the options: running again skips what is done, and an audit
-    that was killed resumes where it stopped. A log that cannot be audited is recorded with its
-    error and the audit goes on.
+    The index OUT/audit.sqlite is keyed by the sha256 of each log's content, the model's sha256, the ctxlog version and the options: running again skips what is done, and an audit that was killed resumes where it stopped. A log that cannot be audited is recorded with its error and the audit goes on.
 
-    Exit codes: 0 the audit ran (findings or not), 6 findings with --fail-on-findings,
-    2 usage, 3 unreadable model or archive, 5 output folder not writable.
+    Exit codes: 0 the audit ran (findings or not), 6 findings with --fail-on-findings, 2 usage, 3 unreadable model or archive, 5 output folder not writable.
     """
     from ..audit import Audit, AuditOptions, Index
 
     if query:
         _query(Index(out / "audit.sqlite", readonly=True), query, as_json)
         return
-    if archive is None:
-        raise typer.BadParameter("ARCHIVE is required (or use --query)", param_hint="ARCHIVE")
-    if model is None:
-        raise typer.BadParameter("--model is required to audit", param_hint="--model")
+    if archive is None or model is None:
+        err_console.print("[bold red]usage error:[/] " + ("ARCHIVE is required (or use --query NAME)"
+                          if archive is None else "--model MODEL.json is required to audit "
+                          "(write one with `ctxlog learn`)"), highlight=False)
+        raise typer.Exit(EXIT_USAGE)
     opts = AuditOptions(margin=margin, vision=vision, recover=recover, review=review)
     a = Audit(archive, model, out, options=opts, workers=workers or None, scheduler=scheduler,
               retry_errors=retry_errors, force=force)

@@ -419,3 +419,18 @@ def test_ros_bags_are_discovered_converted_and_audited(tmp_path):
     db3.write_bytes(db3.read_bytes() + b"\0")
     s2 = _audit(arch, model, out)
     assert s2.processed == 1
+
+
+def test_cli_usage_and_input_errors(tmp_path):
+    from typer.testing import CliRunner
+
+    from ctxlog.cli.app import app
+
+    cli = CliRunner()
+    assert cli.invoke(app, ["audit", str(tmp_path)]).exit_code == 2  # no --model
+    assert cli.invoke(app, ["audit", "-m", "m.json"]).exit_code == 2  # no archive
+    model = model_file(tmp_path / "model.json")
+    r = cli.invoke(app, ["audit", str(tmp_path / "nope"), "-m", str(model), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 3
+    r = cli.invoke(app, ["audit", "--query", "v_risky_logs", "-o", str(tmp_path / "none")])
+    assert r.exit_code == 5
