@@ -282,7 +282,7 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
     strikes: dict[str, int] = {}
     pool: ProcessPoolExecutor | None = None
     inflight: dict[Future[Result], Task] = {}
-    exhausted = False
+    exhausted = rebuild = False
     try:
         while True:
             if pool is None:
@@ -300,8 +300,16 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
                         break
                 else:
                     break
-                inflight[pool.submit(fn, task)] = task
+                try:
+                    inflight[pool.submit(fn, task)] = task
+                except BrokenProcessPool:  # a worker died since the last wait: rebuild first
+                    suspects.appendleft(task)
+                    rebuild = True
+                    break
             if not inflight:
+                if rebuild:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    pool, rebuild = None, False
                 if exhausted and not suspects:
                     return
                 continue
@@ -327,7 +335,7 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
                     suspects.append(task)
                     inflight.pop(fut)
                 pool.shutdown(wait=True, cancel_futures=True)
-                pool = None
+                pool, rebuild = None, False
     finally:
         if pool is not None:
             procs = list(getattr(pool, "_processes", {}).values())
