@@ -7,6 +7,7 @@ The output is a copy of the input (chunks copied as compressed bytes) minus any 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -15,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import __version__
 from ..errors import InputError, ModelError
 from ..log import Labels, LogWriter, Topic, rewrite
 from .features import Track, load_track, runs
@@ -139,11 +141,16 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         ids = {"offline": seg.predict(track), "causal": seg.predict_causal(track)}
     except ModelError as err:
         raise InputError(f"{in_path}: {err}") from err
-    tol = float(model.params.get("tolerance_ms", 300.0))
+    cal_tol = model.calibration.get("tolerance_ms")
+    if isinstance(cal_tol, dict):
+        tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
+    else:
+        t_par = model.params.get("tolerance_ms")
+        tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
     seq = model.reference.get("sequence") or [None]
     viols: list[Violation] = []
     for p, s in ids.items():
-        viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tol,
+        viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tols[p],
                                    first=seq[0], last=seq[-1], path=p)
     viols.sort(key=lambda v: (v.start_ns, v.path))
     if vision:
@@ -159,7 +166,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     bounds_doc["path"] = "offline"
     bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
     model_json = model.dumps()
-    sha = model.sha256
+    sha = hashlib.sha256(model_json.encode()).hexdigest()
     method = seg.name
 
     def add(w: LogWriter) -> None:
@@ -174,7 +181,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
                        metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                                   "persistence_ms": f"{pers:g}",
-                                  "tolerance_ms": f"{tol:g}"})
+                                  "tolerance_ms": json.dumps(tols)})
         w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
                                                for v in viols])
         if va is not None:
@@ -193,10 +200,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
             "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
             "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
-            "tolerance_ms": f"{tol:g}", "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
+            "tolerance_ms": json.dumps(tols), "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
             "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
             "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
-            "ctxlog_version": model.to_json()["ctxlog_version"]})
+            "ctxlog_version": __version__})
 
     rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite)
     auto = isinstance(k, dict)

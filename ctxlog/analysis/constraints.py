@@ -1,9 +1,13 @@
 """Per-subtask safety constraints: min, max, mean and sd of each monitored kinematic parameter.
 
 For subtask ``s`` and parameter ``p`` (per arm) the envelope applied with a margin of ``k`` sd is
-``[min - k sd, max + k sd]``: both bounds move outward by the same amount (unlike the study,
-whose lower bound was scaled by the same factor as the upper one). The study compared k = 0 and
-k = 1; any k >= 0 can be chosen at monitoring time.
+``[min - k sd_lo, max + k sd_hi]``: both bounds move outward (unlike the study, whose lower bound
+was scaled by the same factor as the upper one). ``sd_lo = max(sd, sd_min)`` and
+``sd_hi = max(sd, sd_max)``, where ``sd`` is the pooled sample sd of the subtask's samples and
+``sd_min`` / ``sd_max`` the sd over demonstrations of their own minimum / maximum in the subtask:
+a parameter that is nearly constant within each demonstration but differs between them (an idle
+arm's grasper) gets a margin scaled by how much demonstrations differ, not by its tiny sample sd.
+The study compared k = 0 and k = 1; any k >= 0 can be chosen at monitoring time.
 
 Monitored parameters are pluggable: :data:`PARAMETERS` maps a name to (unit, extractor), the
 extractor taking a :class:`~ctxlog.log.Kinematics` and returning float64[n] or None when the
@@ -110,8 +114,16 @@ class SubtaskConstraints:
                     x = x[np.isfinite(x)]
                     if len(x) == 0:
                         continue
+                    # per-demonstration extremes: their spread is how far a new demonstration's
+                    # extreme may plausibly lie beyond the pooled one
+                    ext = [(float(v[m].min()), float(v[m].max())) for v, y in zip(vals, labels, strict=True)
+                           if (m := (np.asarray(y) == s) & np.isfinite(v)).any()]  # type: ignore[arg-type]
+                    mins, maxs = np.array([e[0] for e in ext]), np.array([e[1] for e in ext])
+                    sd = float(x.std())
                     per[str(s)] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
-                                   "sd": float(x.std()), "n": len(x)}
+                                   "sd": sd, "n": len(x), "demos": len(ext),
+                                   "sd_min": float(mins.std()) if len(ext) > 1 else 0.0,
+                                   "sd_max": float(maxs.std()) if len(ext) > 1 else 0.0}
                 stats.append({"arm": arm, "parameter": p, "unit": PARAMETERS[p][0], "stats": per})
         if not stats:
             raise ModelError(f"none of the monitored parameters {list(self.parameters)} is present on "
@@ -135,7 +147,8 @@ class SubtaskConstraints:
         out = []
         for e in self.stats_:
             k = margin_for(margin_sd, e["arm"], e["parameter"])
-            b = {s: (st["min"] - k * st["sd"], st["max"] + k * st["sd"]) for s, st in e["stats"].items()}
+            b = {s: (st["min"] - k * max(st["sd"], st.get("sd_min", 0.0)),
+                     st["max"] + k * max(st["sd"], st.get("sd_max", 0.0))) for s, st in e["stats"].items()}
             out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "margin_sd": k,
                         "bounds": b})
         return out

@@ -157,14 +157,16 @@ def arm_signals(kin: Kinematics, idx: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def frame_features(track: Track, frame_rate_hz: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = ()
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Causal per-frame features of a track.
 
     Returns (idx, X): native sample index of each frame (int64[m]) and float64[m, d] features:
     per arm the raw signals (position m, grasper rad, joints rad, orientation quaternion), their
     velocities over 1 and 5 frames (per s), trailing means of the speeds over 0.5 s and 2 s, the
     trailing min/max of the grasper over 1 s; and across arms the tool-tip separation (m), the
-    elapsed time (s) and the cumulative path length of each arm (m).
+    elapsed time (s) and the cumulative path length of each arm (m). ``exclude`` drops signal
+    groups ("grasper", "joints", "orientation", "position") or single joints ("joint:6").
     """
     idx = track.frame_index(frame_rate_hz)
     dt = (idx[1] - idx[0]) / track.rate_hz if len(idx) > 1 and track.rate_hz > 0 else 1 / frame_rate_hz
@@ -175,7 +177,11 @@ def frame_features(track: Track, frame_rate_hz: float = 30.0) -> tuple[np.ndarra
         kin = track.arms.get(arm)
         if kin is None:
             continue
-        sig = arm_signals(kin, idx)
+        sig = {k: v for k, v in arm_signals(kin, idx).items() if k not in exclude}
+        drop_j = [int(e.split(":")[1]) for e in exclude if e.startswith("joint:")]
+        if "joints" in sig and drop_j:
+            keep = [j for j in range(sig["joints"].shape[1]) if j not in drop_j]
+            sig["joints"] = sig["joints"][:, keep]
         for name, v in sig.items():
             cols.append(v)
             if name in ("position", "grasper", "joints"):
@@ -229,6 +235,25 @@ def runs(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     starts = np.r_[0, ch]
     ends = np.r_[ch, len(ids)]
     return starts, ends, ids[starts]
+
+
+def grasper_joints(tracks: list[Track], threshold: float = 0.95) -> list[int]:
+    """Joint indices that move with the grasper angle (|correlation| > ``threshold`` on every
+    track), e.g. the two jaw joints of a Raven II arm."""
+    out: set[int] | None = None
+    for t in tracks:
+        for kin in t.arms.values():
+            if kin.joint_positions is None or kin.grasper_angle is None or np.std(kin.grasper_angle) < 1e-9:
+                continue
+            J = kin.joint_positions
+            g = kin.grasper_angle - kin.grasper_angle.mean()
+            Jc = J - J.mean(axis=0)
+            den = np.sqrt((Jc**2).sum(axis=0) * (g**2).sum())
+            with np.errstate(invalid="ignore", divide="ignore"):
+                r = np.abs((Jc * g[:, None]).sum(axis=0) / den)
+            hit = {int(j) for j in np.flatnonzero(np.nan_to_num(r) > threshold)}
+            out = hit if out is None else out & hit
+    return sorted(out or [])
 
 
 def json_dumps(doc: object) -> str:

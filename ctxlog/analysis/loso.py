@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .features import Track, load_track
+from .features import Track, grasper_joints, load_track
 from .segment import make_segmenter, scores, transition_errors_s
 
 
@@ -53,11 +53,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("logs", nargs="+", type=Path, help="labelled canonical logs (.mcap)")
     ap.add_argument("--methods", default="hmm,paper", help="comma-separated segmentation methods")
+    ap.add_argument("--exclude", default="", help="signals the hmm segmenter ignores, e.g. grasper "
+                    "(jaw joints that mirror the grasper are dropped with it, as `ctxlog learn` does)")
+    ap.add_argument("--paper-max-iter", type=int, default=None, help="variational EM iterations of paper")
     ap.add_argument("--json", action="store_true", help="print the full result as JSON")
     a = ap.parse_args(argv)
     tracks = [load_track(p) for p in a.logs]
     tracks = [t for t in tracks if t.labels is not None]
-    out = [loso(tracks, m) for m in a.methods.split(",")]
+    excl = [x for x in a.exclude.split(",") if x]
+    if "grasper" in excl:
+        excl += [f"joint:{j}" for j in grasper_joints(tracks)]
+    params = {"hmm": {"exclude": excl} if excl else {},
+              "paper": {"max_iter": a.paper_max_iter} if a.paper_max_iter else {}}
+    out = [loso(tracks, m, params.get(m)) for m in a.methods.split(",")]
     if a.json:
         print(json.dumps(out, indent=1))
     else:

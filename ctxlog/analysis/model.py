@@ -36,7 +36,7 @@ import numpy as np
 from .. import __version__
 from ..errors import ModelError, OutputError
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
-from .features import Track, load_track, sha256_file
+from .features import Track, grasper_joints, load_track, sha256_file
 from .segment import (
     DEFAULT_METHOD,
     Segmenter,
@@ -44,6 +44,7 @@ from .segment import (
     reference_transitions,
     segment_overlap,
     segmenter_from_json,
+    transition_errors_s,
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
@@ -158,13 +159,17 @@ def _labelled(tracks: list[Track]) -> list[Track]:
 
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
-              tolerance_ms: float = DEFAULT_TOLERANCE_MS, safety: float = 1.5,
+              tolerance_ms: float | None = None, safety: float = 1.5,
               on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
     Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
     at which that parameter raised no alarm on any held-out log (either path). ``--margin auto``
     applies these; a uniform ``--margin K`` applies K to every parameter.
+
+    ``tolerance_ms`` None calibrates the boundary tolerance per path from the held-out logs'
+    boundary errors (nearest predicted boundary to each true one): their median (offline) or 90th
+    percentile (causal, which lags) + 50 ms, within [100, 1500] ms.
     """
     n = len(tracks)
     margins = sorted(float(m) for m in margins)
@@ -174,6 +179,8 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
     par_alarm: dict[tuple[str, str], np.ndarray] = {}
     overlaps = []
+    folds: list[tuple[Track, SubtaskConstraints, list[int], dict[str, np.ndarray]]] = []
+    errs: dict[str, list[float]] = {"offline": [], "causal": []}
     subjects = [t.subject for t in tracks]
     by_subject = len(set(subjects)) >= 3
     for i in range(n):
@@ -192,15 +199,25 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         for e in cons.stats_:
             for p in ("offline", "causal"):
                 par_alarm.setdefault((p, f"{e['arm']}.{e['parameter']}"), np.zeros((n, len(margins)), bool))
+        folds.append((held, cons, seq, preds))
+        for p in ("offline", "causal"):
+            errs[p] += transition_errors_s(preds[p], labels[i], held.t_ns)
+        if on_progress:
+            on_progress(Path(held.path).name)
+    if tolerance_ms is None:
+        q = {"offline": 50, "causal": 90}  # the causal path lags: its boundary error has a long tail
+        tol = {p: float(np.clip(np.percentile(e, q[p]) * 1e3 + 50, 100, 1500)) if e else DEFAULT_TOLERANCE_MS
+               for p, e in errs.items()}
+    else:
+        tol = {"offline": float(tolerance_ms), "causal": float(tolerance_ms)}
+    for i, (held, cons, seq, preds) in enumerate(folds):
         for p, ids in preds.items():
             for k, m in enumerate(margins):
                 vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
-                                       tolerance_ms=tolerance_ms, first=seq[0], last=seq[-1], path=p)
+                                       tolerance_ms=tol[p], first=seq[0], last=seq[-1], path=p)
                 alarms[p][i, k] = bool(vs)
                 for v in vs:
                     par_alarm[(p, f"{v.arm}.{v.parameter}")][i, k] = True
-        if on_progress:
-            on_progress(Path(held.path).name)
     rate = {p: a.mean(axis=0).tolist() for p, a in alarms.items()}
     rate["any"] = (alarms["offline"] | alarms["causal"]).mean(axis=0).tolist()
     ok = [m for m, r in zip(margins, rate["any"], strict=True) if r == 0]
@@ -220,7 +237,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         note += f"; still alarming at the largest margin: {', '.join(stuck)}"
     return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(uniform),
             "uniform_margin_free_of_alarms": bool(ok), "per_parameter": per,
-            "per_parameter_false_alarm_rate": per_rate, "safety": safety,
+            "per_parameter_false_alarm_rate": per_rate, "safety": safety, "tolerance_ms": tol,
             "folds": "leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
             "held_out_logs": [Path(t.path).name for t in tracks],
             "loo_overlap": float(np.nanmean(overlaps)), "note": note}
@@ -228,7 +245,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
 
 def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METHOD,
           margins: Sequence[float] = DEFAULT_MARGINS, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
-          tolerance_ms: float = DEFAULT_TOLERANCE_MS,
+          tolerance_ms: float | None = None,
           parameters: Sequence[str] = DEFAULT_PARAMETERS, vision: bool = True,
           segmenter_params: dict[str, Any] | None = None,
           on_progress: Callable[[str], None] | None = None) -> ContextModel:
@@ -239,14 +256,23 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         method: segmentation method (``hmm`` default, ``paper``).
         margins: margin grid (sd) measured by the leave-one-out calibration.
         persistence_ms: minimum violation duration.
-        tolerance_ms: boundary tolerance (see :mod:`ctxlog.analysis.violations`).
+        tolerance_ms: boundary tolerance (see :mod:`ctxlog.analysis.violations`); None calibrates
+            it per path from the held-out boundary errors.
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
+        segmenter_params: parameters of the segmenter; for ``hmm`` the default is
+            ``{"exclude": ["grasper"]}`` (pass ``{"exclude": []}`` to segment on every signal).
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
     seg_params = dict(segmenter_params or {})
+    if method == "hmm":
+        # the monitor's segmenter does not read the grasper: a grasper fault must not re-segment the
+        # log around itself (opening the jaws mid-carry would otherwise be decoded as "dropping")
+        seg_params.setdefault("exclude", ["grasper"])
     tracks = [load_track(p) for p in paths]
+    if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
+        seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]
     lab = _labelled(tracks)
     labels = [t.labels for t in lab]  # type: ignore[misc]
     seg = make_segmenter(method, **seg_params).fit(lab, labels)
@@ -266,7 +292,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
     params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
               "persistence_ms": float(persistence_ms),
-              "tolerance_ms": float(tolerance_ms), "parameters": list(parameters), "vision": bool(vision)}
+              "tolerance_ms": None if tolerance_ms is None else float(tolerance_ms), "parameters": list(parameters), "vision": bool(vision)}
     prov = {"inputs": inputs, "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "subjects": sorted({t.subject for t in lab})}
     return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov)

@@ -213,6 +213,7 @@ class HSMMSegmenter(Segmenter):
         shrinkage: LDA covariance shrinkage (a float in [0, 1], or "auto" = Ledoit-Wolf).
         cov_reg: ridge added to the per-label covariances in LDA space.
         transition_floor: probability given to label transitions never seen in training.
+        exclude: signal groups left out of the features ("grasper", "joints", ...).
     """
 
     name = "hmm"
@@ -221,13 +222,14 @@ class HSMMSegmenter(Segmenter):
 
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
-                 transition_floor: float = 1e-4) -> None:
+                 transition_floor: float = 1e-4, exclude: list[str] | None = None) -> None:
         self.frame_rate_hz = frame_rate_hz
         self.emission_weight = emission_weight
         self.max_substates = max_substates
         self.shrinkage = shrinkage
         self.cov_reg = cov_reg
         self.transition_floor = transition_floor
+        self.exclude = exclude
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -239,7 +241,7 @@ class HSMMSegmenter(Segmenter):
                              f"{len(labels)} label arrays")
         Xs, ys = [], []
         for tr, y in zip(tracks, labels, strict=True):
-            idx, X = frame_features(tr, self.frame_rate_hz)
+            idx, X = frame_features(tr, self.frame_rate_hz, tuple(self.exclude or ()))
             Xs.append(X)
             ys.append(np.asarray(y)[idx])
         d = {X.shape[1] for X in Xs}
@@ -308,7 +310,7 @@ class HSMMSegmenter(Segmenter):
     def frame_loglik(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """(frame sample indices, log-likelihood float[m, S] per label), tempered."""
         self._check_fitted()
-        idx, X = frame_features(track, self.frame_rate_hz)
+        idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()))
         if X.shape[1] != self.feat_mean_.shape[0]:
             raise ModelError(f"{track.path}: {X.shape[1]} kinematic features, the model was trained on "
                              f"{self.feat_mean_.shape[0]} (different arms or fields)")

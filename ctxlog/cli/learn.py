@@ -39,6 +39,10 @@ def learn(
                                 "margin is the smallest with no false alarm."),
     persistence_ms: float = typer.Option(10.0, "--persistence-ms", help="Minimum violation duration (ms)."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
+    exclude: str = typer.Option("grasper", "--segment-exclude",
+                                help="Signals the hmm segmenter ignores (comma-separated: grasper, joints, "
+                                "orientation; '' for none). Default grasper, so a grasper fault cannot "
+                                "re-segment the log around itself."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
 ) -> None:
@@ -63,7 +67,9 @@ def learn(
         if not p.is_file():
             raise InputError(f"{p}: no such log file")
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
-    model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision)
+    seg_params = {"exclude": [x.strip() for x in exclude.split(",") if x.strip()]} if method == "hmm" else {}
+    model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
+                        segmenter_params=seg_params)
     model.save(output, overwrite=force)
     cal = model.calibration
     if as_json:

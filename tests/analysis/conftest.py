@@ -19,7 +19,7 @@ FAILURE_TYPES = ("block_dropped_unintended", "drop_failed", "collision_table", "
 
 
 def _sample_dir(default: Path) -> Path:
-    return Path(os.environ.get("CTXLOG_SAMPLE_LOGS", default))
+    return Path(os.environ.get("CTXLOG_SAMPLE_LOGS") or default)
 
 
 @pytest.fixture(scope="session")
