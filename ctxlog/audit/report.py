@@ -33,7 +33,7 @@ PLOTS = {
 BAND_COLOURS = {"high": "#c0392b", "medium": "#e67e22", "low": "#f1c40f", "none": "#27ae60",
                 "unknown": "#7f8c8d"}
 CSV_COLUMNS = ["rank", "log", "format", "status", "band", "risk", "n_failures", "n_violations",
-               "min_ttr_s", "n_quality", "quality_kinds", "duration_s", "error_class", "exit_code",
+               "min_ttr_s", "where", "n_quality", "quality_kinds", "duration_s", "error_class", "exit_code",
                "error", "annotated", "review", "findings_json", "input_hash"]
 
 
@@ -188,7 +188,7 @@ body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px;c
 h1{font-size:22px;margin-bottom:4px} h2{font-size:18px;margin-top:28px;border-bottom:1px solid #ddd}
 h3{font-size:15px;margin:18px 0 6px} .meta{color:#555;font-size:13px}
 table{border-collapse:collapse;font-size:13px;margin:6px 0} th,td{border:1px solid #ddd;padding:3px 7px}
-th{background:#f4f4f4;text-align:left} td.n{text-align:right;font-variant-numeric:tabular-nums}
+th{background:#f4f4f4;text-align:left} td.n{text-align:right;font-variant-numeric:tabular-nums} td.o{white-space:nowrap}
 .band{display:inline-block;padding:1px 8px;border-radius:9px;color:#fff;font-size:12px;font-weight:600}
 .cards{display:flex;gap:12px;flex-wrap:wrap;margin:12px 0}
 .card{border:1px solid #ddd;border-radius:6px;padding:8px 14px;min-width:110px}
@@ -228,11 +228,27 @@ def _rel(path: str | None, out: Path) -> str | None:
 
 def _links(lg: dict[str, Any], out: Path) -> str:
     parts = []
-    for label, col in (("annotated MCAP", "annotated"), (".rrd", "review"), ("findings.json", "findings_json")):
+    for label, col in (("MCAP", "annotated"), (".rrd", "review"), ("JSON", "findings_json")):
         rel = _rel(lg.get(col), out)
         if rel:
             parts.append(f'<a href="{_e(rel)}">{label}</a>')
     return " · ".join(parts) or "–"
+
+
+def where(p: dict[str, list[dict[str, Any]]]) -> str:
+    """Where to look in a log: its first violation (arm, parameter, subtask, time) and its
+    first failure (type, time), as plain text."""
+    parts = []
+    vio = [v for v in p["violations"] if v["path"] != "causal"] or p["violations"]
+    if vio:
+        v = min(vio, key=lambda v: v["first_s"] if v["first_s"] is not None else 1e18)
+        more = len({(x["subtask"], x["parameter"], x["arm"]) for x in vio}) - 1
+        parts.append(f"{v['arm']} {v['parameter']} {v['bound']} in '{v['subtask']}' at "
+                     f"{v['first_s']:.2f} s" + (f" (+{more} more)" if more > 0 else ""))
+    if p["failures"]:
+        f = p["failures"][0]
+        parts.append(f"{f['type']} at {f['t_s']:.2f} s")
+    return "; ".join(parts)
 
 
 def _warning(lg: dict[str, Any]) -> str:
@@ -255,6 +271,12 @@ def _vision_note(lg: dict[str, Any]) -> str:
     if v.get("ran"):
         return f' · vision: {_e(v.get("frames_analysed", "?"))} frames of {_e(v.get("camera", ""))} analysed'
     return f' · <b>vision not run</b>: {_e(v.get("reason", "no video"))} (failures cannot be seen)'
+
+
+def _md_warning(lg: dict[str, Any]) -> str:
+    if lg["min_ttr_s"] is not None:
+        return _num(lg["min_ttr_s"])
+    return "**none**" if (lg["n_failures"] or 0) > 0 else "–"
 
 
 def _anchor(lg: dict[str, Any]) -> str:
@@ -318,21 +340,22 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
 
     h.append('<h2 id="ranking">Logs ranked by risk</h2>')
     h.append('<table><tr><th>#</th><th>log</th><th>risk</th><th></th><th>failures</th><th>violations</th>'
-             '<th>shortest warning (s)</th><th>data quality</th><th>outputs</th></tr>')
+             '<th>shortest warning (s)</th><th>where (first violation; first failure, s from log start)'
+             '</th><th>data quality</th><th>outputs (annotated MCAP, Rerun review, findings)</th></tr>')
     for i, lg in enumerate(logs, 1):
         q = per[lg["key"]]["quality"]
         kinds = sorted({x["kind"] for x in q})
         if lg["status"] == "error":
             h.append(f'<tr><td class="n">{i}</td><td><a href="#{_anchor(lg)}">{_e(lg["log"])}</a></td>'
                      f'<td class="n">–</td><td>{_band("unknown")}</td>'
-                     f'<td colspan="4" class="err">not audited: {_e(lg["error_class"])} '
+                     f'<td colspan="5" class="err">not audited: {_e(lg["error_class"])} '
                      f'(exit code {_e(lg["exit_code"])})</td><td>–</td></tr>')
             continue
         h.append(f'<tr><td class="n">{i}</td><td><a href="#{_anchor(lg)}">{_e(lg["log"])}</a></td>'
                  f'<td class="n">{_num(lg["risk"], 1)}</td><td>{_band(lg["band"])}</td>'
                  f'<td class="n">{_num(lg["n_failures"])}</td><td class="n">{_num(lg["n_violations"])}</td>'
-                 f'<td class="n">{_warning(lg)}</td>'
-                 f'<td>{_e(", ".join(kinds)) or "ok"}</td><td>{_links(lg, out)}</td></tr>')
+                 f'<td class="n">{_warning(lg)}</td><td class="small">{_e(where(per[lg["key"]])) or "–"}</td>'
+                 f'<td>{_e(", ".join(kinds)) or "ok"}</td><td class="o">{_links(lg, out)}</td></tr>')
     h.append('</table>')
 
     h.append('<h2 id="plots">Plots</h2><div class="plots">')
@@ -432,16 +455,16 @@ def render_markdown(data: dict[str, Any], out: Path) -> str:
     errs = [lg for lg in logs if lg["status"] == "error"]
     if errs:
         m.append(f"- {len(errs)} log(s) could not be audited (see below).")
-    m += ["", "| # | log | risk | band | failures | violations | shortest warning (s) | data quality | annotated |",
-          "|---:|---|---:|---|---:|---:|---:|---|---|"]
+    m += ["", "| # | log | risk | band | failures | violations | shortest warning (s) | where | data quality | annotated |",
+          "|---:|---|---:|---|---:|---:|---:|---|---|---|"]
     for i, lg in enumerate(logs, 1):
         kinds = ", ".join(sorted({q["kind"] for q in per[lg["key"]]["quality"]})) or "ok"
         if lg["status"] == "error":
-            m.append(f"| {i} | {lg['log']} | – | unknown | – | – | – | not audited: {lg['error_class']} | – |")
+            m.append(f"| {i} | {lg['log']} | – | unknown | – | – | – | – | not audited: {lg['error_class']} | – |")
             continue
         rel = _rel(lg.get("annotated"), out)
         m.append(f"| {i} | {lg['log']} | {_num(lg['risk'], 1)} | {lg['band']} | {_num(lg['n_failures'])} | "
-                 f"{_num(lg['n_violations'])} | {_num(lg['min_ttr_s'])} | {kinds} | "
+                 f"{_num(lg['n_violations'])} | {_md_warning(lg)} | {where(per[lg['key']]) or '–'} | {kinds} | "
                  f"{f'[mcap]({rel})' if rel else '–'} |")
     if errs:
         m += ["", "## Logs that could not be audited", ""]
@@ -457,7 +480,7 @@ def render_csv(data: dict[str, Any]) -> str:
     w.writeheader()
     for i, lg in enumerate(data["logs"], 1):
         kinds = ";".join(sorted({q["kind"] for q in data["per"][lg["key"]]["quality"]}))
-        w.writerow({**lg, "rank": i, "quality_kinds": kinds})
+        w.writerow({**lg, "rank": i, "quality_kinds": kinds, "where": where(data["per"][lg["key"]])})
     return buf.getvalue()
 
 
