@@ -1,7 +1,8 @@
 """Failure detection from video alone.
 
 Two detectors, both on frames decoded at reduced size (libjpeg scaled decoding,
-``cv2.IMREAD_REDUCED_COLOR_4`` by default) in a small thread pool (OpenCV releases the GIL):
+``cv2.IMREAD_REDUCED_COLOR_2/4/8`` chosen so the image is ~80 px wide) in a small thread pool
+(OpenCV releases the GIL):
 
 ``ssim``
     Structural similarity between each analysed frame and the previous one, Gaussian-weighted as
@@ -116,14 +117,29 @@ def _process(data: bytes, flag: int) -> tuple[np.ndarray, tuple[float, float, fl
     return grey, (np.nan, np.nan, 0.0)
 
 
-def analyse_video(path: str, camera: str, *, reduce: int = 4, stride: int = 1, threads: int = 2,
+def auto_reduce(width_px: int, min_width_px: int = 80) -> int:
+    """Largest libjpeg reduction (1, 2, 4, 8) keeping the analysed image >= ``min_width_px`` wide."""
+    for r in (8, 4, 2):
+        if width_px // r >= min_width_px:
+            return r
+    return 1
+
+
+def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: int = 1, threads: int = 2,
                   ) -> VideoAnalysis:
-    """SSIM series and block track of one camera channel (every ``stride``-th frame)."""
+    """SSIM series and block track of one camera channel (every ``stride``-th frame).
+
+    ``reduce`` None picks the libjpeg reduction that keeps the analysed image about 80 px wide
+    (640x480 -> 1/8, 192x144 -> 1/2), so thresholds learned on one resolution carry over.
+    """
     import cv2
 
-    flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
     with LogReader(path) as r:
         frames = [(f.t_ns, f.data) for f in r.frames(camera)]
+    if reduce is None:
+        first = cv2.imdecode(np.frombuffer(frames[0][1], np.uint8), cv2.IMREAD_GRAYSCALE) if frames else None
+        reduce = auto_reduce(first.shape[1]) if first is not None else 4
+    flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
     total = len(frames)
     frames = frames[::max(1, stride)]
     t = np.array([f[0] for f in frames], np.int64)
@@ -290,5 +306,18 @@ def medoid_reference(tracks: list[np.ndarray]) -> tuple[np.ndarray, float]:
     return tracks[best], thr
 
 
-__all__ = ["Failure", "VideoAnalysis", "analyse_video", "dtw_deviation", "dtw_failures", "dtw_path",
-           "medoid_reference", "resample_track", "robust_z", "ssim", "ssim_failures", "ssim_peak"]
+__all__ = [
+    "Failure",
+    "VideoAnalysis",
+    "analyse_video",
+    "auto_reduce",
+    "dtw_deviation",
+    "dtw_failures",
+    "dtw_path",
+    "medoid_reference",
+    "resample_track",
+    "robust_z",
+    "ssim",
+    "ssim_failures",
+    "ssim_peak",
+]
