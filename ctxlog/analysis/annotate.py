@@ -192,7 +192,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                        metadata={"vision": json.dumps(vinfo.get("ran", False))})
         w.write_logs("/ctxlog/failure_log", [(f.time_ns, "ERROR", f.message(), "ctxlog.vision") for f in fails])
         w.write_events("/ctxlog/time_to_react",
-                       [(r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions])
+                       sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
+                              key=lambda e: e[0]))
         w.add_attachment("ctxlog.bounds.json", "application/json",
                          json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
         w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
