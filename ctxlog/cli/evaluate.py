@@ -31,7 +31,8 @@ def _say(msg: str) -> None:
 def evaluate(
     sample_logs: Path = typer.Option(None, "--sample-logs", help="Directory of fault-free demos "
                                      "(S*_T*.mcap): segmentation LOSO + the study campaign + tables."),
-    campaign_dir: Path = typer.Option(None, "--campaign", help="Report on an existing campaign directory."),
+    campaign_dir: Path = typer.Option(None, "--campaign", help="Report on an existing campaign directory "
+                                      "(with --sample-logs: segmentation of those demos, no new campaign)."),
     grid: Path = typer.Option(None, "--grid", help=f"Campaign grid for --sample-logs (default {REPO_GRID.name} "
                               "in docs/)."),
     logs: list[Path] = typer.Option(None, "--log", help="Labelled logs for the segmentation evaluation."),
@@ -63,7 +64,10 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     seg_logs: list[Path] = list(logs or [])
     results = []
-    if sample_logs is not None:
+    if sample_logs is not None and campaign_dir is not None:  # segmentation of the demos + a finished campaign
+        seg_logs = seg_logs or sorted(sample_logs.glob("S*_T*.mcap"))
+        results = load_results(campaign_dir)
+    elif sample_logs is not None:
         demos = sorted(sample_logs.glob("S*_T*.mcap"))
         if not demos:
             raise EvaluateUsageError(f"{sample_logs}: no fault-free demonstrations S*_T*.mcap")

@@ -62,3 +62,16 @@ def test_write_report(tmp_path: Path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "eval_react.png").exists()
     assert not list(tmp_path.glob("*.part*"))
+
+
+def test_tables_per_model():
+    res = []
+    for r in RESULTS:
+        r = dict(r)
+        strict = {"0": {"violations": {}, "vision_failures": []}}  # a second model that never alarms
+        r["by_model"] = {"all": r["margins"], "loso": strict}
+        res.append(r)
+    rows = detection_tables(res, model="loso")
+    sim0 = next(x for x in rows if (x.scenario, x.margin, x.truth) == ("block drop", "0", "sim"))
+    assert sim0.model == "loso" and (sim0.table.tp, sim0.table.fp, sim0.table.fn, sim0.table.tn) == (0, 0, 2, 2)
+    assert next(x for x in detection_tables(res) if x.scenario == "block drop").model == "all"
