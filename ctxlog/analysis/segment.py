@@ -214,6 +214,8 @@ class HSMMSegmenter(Segmenter):
         cov_reg: ridge added to the per-label covariances in LDA space.
         transition_floor: probability given to label transitions never seen in training.
         exclude: signal groups left out of the features ("grasper", "joints", ...).
+        end_floor: probability of starting / ending a log with a label no demonstration started /
+            ended with (offline decoding only; tiny values make the task's first and last label hard).
     """
 
     name = "hmm"
@@ -222,7 +224,8 @@ class HSMMSegmenter(Segmenter):
 
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
-                 transition_floor: float = 1e-4, exclude: list[str] | None = None) -> None:
+                 transition_floor: float = 1e-4, exclude: list[str] | None = None,
+                 end_floor: float = 1e-4) -> None:
         self.frame_rate_hz = frame_rate_hz
         self.emission_weight = emission_weight
         self.max_substates = max_substates
@@ -230,6 +233,7 @@ class HSMMSegmenter(Segmenter):
         self.cov_reg = cov_reg
         self.transition_floor = transition_floor
         self.exclude = exclude
+        self.end_floor = end_floor
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -343,9 +347,10 @@ class HSMMSegmenter(Segmenter):
                 else:
                     A[i, off] += q * T[s]
         st = np.zeros(N)
-        st[off] = (self.start_ + floor) / (self.start_ + floor).sum()
-        en = np.full(N, floor)
-        en[off + m - 1] = (self.end_ + floor) / (self.end_ + floor).sum()
+        ef = self.end_floor
+        st[off] = (self.start_ + ef) / (self.start_ + ef).sum()
+        en = np.full(N, ef)
+        en[off + m - 1] = (self.end_ + ef) / (self.end_ + ef).sum()
         with np.errstate(divide="ignore"):
             return np.log(A), np.log(st), np.log(en), lab
 

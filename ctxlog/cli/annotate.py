@@ -21,8 +21,9 @@ def annotate(
     log: Path = typer.Argument(..., help="Canonical log to analyse (.mcap); never modified.", show_default=False),
     model: Path = typer.Option(..., "--model", "-m", help="Model file written by `ctxlog learn`."),
     output: Path = typer.Option(..., "--output", "-o", help="Annotated copy to write (.mcap)."),
-    margin: str = typer.Option("auto", "--margin", help="Margin in sd (e.g. 0, 1) or 'auto' for the "
-                               "model's calibrated default."),
+    margin: str = typer.Option("auto", "--margin", help="Margin in sd applied to every parameter (e.g. 0 "
+                               "or 1, the study's settings) or 'auto' for the model's calibrated "
+                               "per-path, per-parameter margins."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Skip the video detectors."),
     reference: Path | None = typer.Option(None, "--reference", help="Fault-free log of the same task whose "
                                           "block track is the DTW reference (default: the model's)."),

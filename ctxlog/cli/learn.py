@@ -35,8 +35,9 @@ def learn(
     method: str = typer.Option("hmm", "--method", help="Segmentation method: hmm (hidden semi-Markov, "
                                "default) or paper (the study's DP-GMM baseline)."),
     margins: str = typer.Option("0,0.5,1,1.5,2,3,4,5,6,8,10,15,20,30", "--margins",
-                                help="Margins (sd) measured by the leave-one-out calibration; the default "
-                                "margin is the smallest with no false alarm."),
+                                help="Margins (sd) measured by the held-out calibration; `annotate --margin "
+                                "auto` then uses, per path and parameter, 1.5 x the smallest alarm-free "
+                                "margin + 0.5."),
     persistence_ms: float = typer.Option(10.0, "--persistence-ms", help="Minimum violation duration (ms)."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
     exclude: str = typer.Option("grasper", "--segment-exclude",
@@ -48,10 +49,12 @@ def learn(
 ) -> None:
     """Learn from fault-free demonstrations: the task's subtasks, a segmentation model, reference
     transitions, per-subtask min/max/mean/sd of each monitored parameter (x, y, z, grasper per
-    arm) and a default margin calibrated by leaving each demonstration out in turn.
+    arm) and default margins calibrated by leaving each demonstration out in turn (with its
+    subject when there are >= 3 subjects).
 
     Prints the false-alarm rate measured at each margin (fraction of held-out fault-free logs
-    with at least one violation, offline / causal path); it is stored in the model too.
+    with at least one violation, offline / causal path), the per-parameter default margins and
+    the boundary tolerance; all are stored in the model too.
     """
     from ..analysis import learn as learn_model
     from ..analysis.segment import METHODS
