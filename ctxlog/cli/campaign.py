@@ -17,10 +17,25 @@ def register(app: typer.Typer) -> None:
     app.command("campaign")(campaign)
 
 
+def parse_learn(items: list[str] | None) -> dict[str, Any]:
+    """``--learn tolerance_ms=200`` -> {"tolerance_ms": 200} (values parsed as JSON when they can be)."""
+    out: dict[str, Any] = {}
+    for it in items or []:
+        key, sep, val = it.partition("=")
+        if not sep or not key:
+            raise CampaignError(f"--learn {it!r}: expected KEY=VALUE, e.g. tolerance_ms=200")
+        try:
+            out[key.strip()] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key.strip()] = val
+    return out
+
+
 def config_from_options(grid: Path | None, logs: list[Path] | None, kind: str | None,
                         magnitudes: list[float] | None, subtasks: list[str] | None,
                         durations: list[float] | None, seeds: list[int] | None,
-                        margins: list[str] | None, model: str | None, no_vision: bool) -> CampaignConfig:
+                        margins: list[str] | None, model: str | None, no_vision: bool,
+                        learn: list[str] | None = None) -> CampaignConfig:
     """A grid from a TOML file, from options, or a TOML file with options overriding it."""
     over: dict[str, Any] = {}
     if seeds:
@@ -31,6 +46,8 @@ def config_from_options(grid: Path | None, logs: list[Path] | None, kind: str | 
         over["model"] = model if model == "loso" else str(Path(model).resolve())
     if no_vision:
         over["vision"] = False
+    if learn:
+        over["learn"] = parse_learn(learn)
     if logs:
         over["logs"] = [str(p.resolve()) for p in logs]
     if grid is not None:
@@ -62,6 +79,8 @@ def campaign(
                               "subject) or a model file from `ctxlog learn`."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Skip vision failure detection."),
     inject_only: bool = typer.Option(False, "--inject-only", help="Only inject (and replay); no annotation."),
+    learn: list[str] = typer.Option(None, "--learn", help="Option of `ctxlog learn` for the learned models, "
+                                    "KEY=VALUE (repeat), e.g. tolerance_ms=200."),
     limit: int = typer.Option(None, "--limit", help="Execute at most this many pending runs."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Redo runs that ended in an error."),
     dry_run: bool = typer.Option(False, "--dry-run", help="List the runs and exit."),
@@ -74,7 +93,7 @@ def campaign(
     resumes and a repeated command does no work. Then: ctxlog evaluate --campaign OUT.
     """
     cfg = config_from_options(grid, logs, kind, magnitudes, subtasks, durations, seeds, margins,
-                              model, no_vision)
+                              model, no_vision, learn)
     if inject_only:
         cfg.margins = []
     if dry_run:

@@ -42,6 +42,8 @@ def evaluate(
     tol: float = typer.Option(1.0, "--tol", help="Transition-matching tolerance in s (transition Jaccard)."),
     workers: int = typer.Option(2, "--workers", "-j", help="Campaign worker processes."),
     no_segmentation: bool = typer.Option(False, "--no-segmentation", help="Skip the segmentation part."),
+    learn: list[str] = typer.Option(None, "--learn", help="With --sample-logs: option of `ctxlog learn` for "
+                                    "the campaign's models, KEY=VALUE (repeat), e.g. tolerance_ms=200."),
     as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
 ) -> None:
     """Reproduce the study's tables.
@@ -75,7 +77,12 @@ def evaluate(
         g = grid or REPO_GRID
         if not g.is_file():
             raise EvaluateUsageError(f"campaign grid {g} not found (pass --grid)")
-        cfg = CampaignConfig.from_toml(g, {"logs": [str(p.resolve()) for p in demos]})
+        from .campaign import parse_learn
+
+        over = {"logs": [str(p.resolve()) for p in demos]}
+        if learn:
+            over["learn"] = parse_learn(learn)  # type: ignore[assignment]
+        cfg = CampaignConfig.from_toml(g, over)
         show = not (STATE["quiet"] or not sys.stderr.isatty())
         from rich.progress import (
             BarColumn,

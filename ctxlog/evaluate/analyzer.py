@@ -40,11 +40,12 @@ def failure_type(ev: dict[str, Any] | None) -> str:
     return str(ev.get("type", ""))
 
 
-def learn_to(paths: list[Path], dst: Path, vision: bool = True) -> Path:
-    """Learn a model on fault-free ``paths`` (``ctxlog learn``) and write it to ``dst`` (JSON)."""
+def learn_to(paths: list[Path], dst: Path, vision: bool = True, **options: Any) -> Path:
+    """Learn a model on fault-free ``paths`` (``ctxlog learn``; ``options`` are its keyword
+    arguments, e.g. ``tolerance_ms``) and write it to ``dst`` (JSON)."""
     from ..analysis.model import learn
 
-    learn([str(p) for p in paths], vision=vision).save(dst, overwrite=True)
+    learn([str(p) for p in paths], vision=vision, **options).save(dst, overwrite=True)
     return dst
 
 

@@ -129,6 +129,7 @@ class CampaignConfig:
     vision: bool = True
     train_logs: list[Path] = field(default_factory=list)  # fault-free logs to learn from (default: logs)
     per_scenario: int | None = None  # keep this many (log x fault) runs per scenario (hash order)
+    learn: dict[str, Any] = field(default_factory=dict)  # options of `ctxlog learn` for learned models
 
     @staticmethod
     def from_toml(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None) -> CampaignConfig:
@@ -171,7 +172,8 @@ class CampaignConfig:
             compare_models=[_model_path(str(m), base) for m in c.get("compare_models", [])],
             controls=bool(c.get("controls", True)),
             vision=bool(c.get("vision", True)), train_logs=train,
-            per_scenario=int(c["per_scenario"]) if c.get("per_scenario") else None)
+            per_scenario=int(c["per_scenario"]) if c.get("per_scenario") else None,
+            learn=dict(c.get("learn", {})))
 
 
 def _model_path(model: str, base: Path) -> str:
@@ -270,13 +272,16 @@ def prepare_models(kind: str, cfg: CampaignConfig, out: Path, subjects: dict[Pat
     for s, fold in folds.items():
         if not fold:
             raise CampaignError(f"leave-one-subject-out: no training logs without subject {s}")
-        key = hashlib.sha256(json.dumps([*sorted(shas[p] for p in fold), __version__]).encode())
+        key_doc: list[Any] = [*sorted(shas[p] for p in fold), __version__]
+        if cfg.learn:
+            key_doc.append(cfg.learn)
+        key = hashlib.sha256(json.dumps(key_doc, sort_keys=True).encode())
         dst = mdir / (f"loso-{s}-{key.hexdigest()[:12]}.json" if kind == "loso" else f"all-{key.hexdigest()[:12]}.json")
         if not dst.exists():
             if on_progress:
                 on_progress(f"learning model {'without subject ' + s if kind == 'loso' else 'on all demos'} "
                             f"({len(fold)} logs)")
-            analyzer.learn_to(fold, dst)
+            analyzer.learn_to(fold, dst, **cfg.learn)
         models[s] = dst
     if kind == "all":
         return {s: models["*"] for s in set(subjects.values())}
