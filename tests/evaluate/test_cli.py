@@ -51,3 +51,15 @@ def test_campaign_and_evaluate_cli(small_logs: list[Path], tmp_path: Path):
     assert (tmp_path / "ev" / "results.md").exists()
     r = runner.invoke(app, ["evaluate", "--out", str(tmp_path / "ev2")])
     assert r.exit_code == EXIT_INPUT and "nothing to evaluate" in r.output
+
+
+def test_parse_learn_options():
+    import pytest
+
+    from ctxlog.cli.campaign import parse_learn
+    from ctxlog.evaluate.campaign import CampaignError
+
+    assert parse_learn(["tolerance_ms=200", "method=paper", "vision=false"]) == {
+        "tolerance_ms": 200, "method": "paper", "vision": False}
+    with pytest.raises(CampaignError, match="KEY=VALUE"):
+        parse_learn(["tolerance_ms"])
