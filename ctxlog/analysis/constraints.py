@@ -3,7 +3,7 @@
 For subtask ``s`` and parameter ``p`` (per arm) the envelope applied with a margin of ``k`` sd is
 ``[min - k sd_lo, max + k sd_hi]``: both bounds move outward (unlike the study, whose lower bound
 was scaled by the same factor as the upper one). ``sd_lo = max(sd, sd_min)`` and
-``sd_hi = max(sd, sd_max)``, where ``sd`` is the pooled sample sd of the subtask's samples and
+``sd_hi = max(sd, sd_max)`` (both at least ``sd_floor``, 0.2 % of the parameter's range), where ``sd`` is the pooled sample sd of the subtask's samples and
 ``sd_min`` / ``sd_max`` the sd over demonstrations of their own minimum / maximum in the subtask:
 a parameter that is nearly constant within each demonstration but differs between them (an idle
 arm's grasper) gets a margin scaled by how much demonstrations differ, not by its tiny sample sd.
@@ -77,6 +77,10 @@ class SubtaskConstraints:
     Args:
         parameters: names of monitored parameters (keys of :data:`PARAMETERS`).
         arms: arms to monitor.
+        sd_floor_frac: the sd used for margins is at least this fraction of the parameter's whole
+            range over the task (all subtasks), so a subtask in which demonstrations hold a value
+            perfectly still (the closed grasper) gets a tolerance of the order of the sensor's
+            quantisation and the source's rounding instead of zero width (0.002 = 0.2 % of range).
 
     Learned state: ``subtasks_`` (label ids), ``names_``, ``stats_`` (list of
     ``{"arm", "parameter", "unit", "stats": {subtask id: {"min", "max", "mean", "sd", "n"}}}``).
@@ -85,12 +89,15 @@ class SubtaskConstraints:
     _state: ClassVar[tuple[str, ...]] = ("subtasks_", "names_", "stats_")
 
     def __init__(self, parameters: tuple[str, ...] | list[str] = DEFAULT_PARAMETERS,
-                 arms: tuple[str, ...] | list[str] = ("left", "right")) -> None:
+                 arms: tuple[str, ...] | list[str] = ("left", "right"),
+                 sd_floor_frac: float = 0.002) -> None:
         self.parameters = parameters
         self.arms = arms
+        self.sd_floor_frac = sd_floor_frac
 
     def get_params(self) -> dict[str, Any]:
-        return {"parameters": list(self.parameters), "arms": list(self.arms)}
+        return {"parameters": list(self.parameters), "arms": list(self.arms),
+                "sd_floor_frac": self.sd_floor_frac}
 
     def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> SubtaskConstraints:
         """Statistics per subtask over every sample of ``tracks`` labelled with it."""
@@ -108,6 +115,8 @@ class SubtaskConstraints:
                 if any(v is None for v in vals):
                     continue
                 v_all = np.concatenate(vals)  # type: ignore[arg-type]
+                fin = v_all[np.isfinite(v_all)]
+                floor = float(self.sd_floor_frac * (fin.max() - fin.min())) if len(fin) else 0.0
                 per: dict[str, dict[str, float]] = {}
                 for s in subtasks:
                     x = v_all[ys == s]
@@ -123,7 +132,8 @@ class SubtaskConstraints:
                     per[str(s)] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
                                    "sd": sd, "n": len(x), "demos": len(ext),
                                    "sd_min": float(mins.std()) if len(ext) > 1 else 0.0,
-                                   "sd_max": float(maxs.std()) if len(ext) > 1 else 0.0}
+                                   "sd_max": float(maxs.std()) if len(ext) > 1 else 0.0,
+                                   "sd_floor": floor}
                 stats.append({"arm": arm, "parameter": p, "unit": PARAMETERS[p][0], "stats": per})
         if not stats:
             raise ModelError(f"none of the monitored parameters {list(self.parameters)} is present on "
@@ -147,8 +157,9 @@ class SubtaskConstraints:
         out = []
         for e in self.stats_:
             k = margin_for(margin_sd, e["arm"], e["parameter"])
-            b = {s: (st["min"] - k * max(st["sd"], st.get("sd_min", 0.0)),
-                     st["max"] + k * max(st["sd"], st.get("sd_max", 0.0))) for s, st in e["stats"].items()}
+            b = {s: (st["min"] - k * max(st["sd"], st.get("sd_min", 0.0), st.get("sd_floor", 0.0)),
+                     st["max"] + k * max(st["sd"], st.get("sd_max", 0.0), st.get("sd_floor", 0.0)))
+                 for s, st in e["stats"].items()}
             out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "margin_sd": k,
                         "bounds": b})
         return out

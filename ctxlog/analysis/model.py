@@ -228,7 +228,10 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         r = a.mean(axis=0)
         per_rate[p][key] = r.tolist()
         free = [m for m, x in zip(margins, r, strict=True) if x == 0]
-        k_free = float(free[0] if free else margins[-1])
+        # Where no margin of the grid is alarm-free, widening stops helping at the first margin
+        # with the lowest rate: the remaining alarms come from context (boundary) errors, which a
+        # wider envelope would only trade for missed faults.
+        k_free = float(free[0] if free else margins[int(np.argmin(r))])
         per[p][key] = float(round(safety * k_free + (0.5 if safety > 1 else 0.0), 3))
     stuck = sorted({f"{k} ({p})" for p, d in per_rate.items() for k, r in d.items() if r[-1] > 0})
     note = ("each demonstration held out" + (" with its subject" if by_subject else "")

@@ -31,8 +31,12 @@ def test_bounds_move_outward_by_k_sd(model) -> None:  # type: ignore[no-untyped-
         for s, (lo, hi) in e0["bounds"].items():
             x = st["stats"][s]
             assert (lo, hi) == (x["min"], x["max"])
-            assert e1["bounds"][s][0] == pytest.approx(lo - max(x["sd"], x["sd_min"]))
-            assert e1["bounds"][s][1] == pytest.approx(hi + max(x["sd"], x["sd_max"]))
+            assert e1["bounds"][s][0] == pytest.approx(lo - max(x["sd"], x["sd_min"], x["sd_floor"]))
+            assert e1["bounds"][s][1] == pytest.approx(hi + max(x["sd"], x["sd_max"], x["sd_floor"]))
+        # the floor is 0.2 % of the parameter's range over the whole task
+        lo_all = min(x["min"] for x in st["stats"].values())
+        hi_all = max(x["max"] for x in st["stats"].values())
+        assert next(iter(st["stats"].values()))["sd_floor"] == pytest.approx(0.002 * (hi_all - lo_all))
 
 
 def test_persistence_filter_and_run_length_events() -> None:
