@@ -154,16 +154,37 @@ def row_ranges(rows: np.ndarray) -> str:
 
 def orthonormality_error(R: np.ndarray) -> np.ndarray:
     """max |R R^T - I| per matrix (float64[n]); also invariant to transposition."""
-    r0, r1, r2 = R[:, 0], R[:, 1], R[:, 2]
-    err = np.abs((r0 * r0).sum(1) - 1.0)
+    m = [[R[:, i, j] for j in range(3)] for i in range(3)]
+    return _ortho_err_cols(m)
+
+
+def _ortho_err_cols(m: list[list[np.ndarray]]) -> np.ndarray:
+    """max |R R^T - I| from the 9 element columns m[i][j] (float64[n] each), no (n, 3, 3) temps."""
+    r0, r1, r2 = m
+
+    def dot(a: list[np.ndarray], b: list[np.ndarray]) -> np.ndarray:
+        s = a[0] * b[0]
+        s += a[1] * b[1]
+        s += a[2] * b[2]
+        return s
+
+    err = np.abs(dot(r0, r0) - 1.0)
     for a, b, one in ((r1, r1, 1.0), (r2, r2, 1.0), (r0, r1, 0.0), (r0, r2, 0.0), (r1, r2, 0.0)):
-        np.maximum(err, np.abs((a * b).sum(1) - one), out=err)
+        d = dot(a, b)
+        if one:
+            d -= one
+        np.maximum(err, np.abs(d, out=d), out=err)
     return err
 
 
 def determinants(R: np.ndarray) -> np.ndarray:
     """det of each 3x3 matrix: r0 . (r1 x r2), vectorized."""
-    return (R[:, 0] * np.cross(R[:, 1], R[:, 2])).sum(1)
+    return _det_cols([[R[:, i, j] for j in range(3)] for i in range(3)])
+
+
+def _det_cols(m: list[list[np.ndarray]]) -> np.ndarray:
+    (a, b, c), (d, e, f), (g, h, i) = m
+    return a * (e * i - f * h) + b * (f * g - d * i) + c * (d * h - e * g)
 
 
 def quaternions_from_rotations(R: np.ndarray) -> np.ndarray:
@@ -172,29 +193,37 @@ def quaternions_from_rotations(R: np.ndarray) -> np.ndarray:
     Shepperd's method, vectorized (no per-matrix Python work); for exact rotations it equals
     scipy's ``Rotation.from_matrix(R).as_quat()`` up to sign.
     """
-    m = R
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    k = np.argmax(np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1), axis=1)
-    q = np.empty((len(m), 4))
-    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
-    s01, s02, s12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    return _quat_cols([[R[:, i, j] for j in range(3)] for i in range(3)])
+
+
+def _quat_cols(m: list[list[np.ndarray]]) -> np.ndarray:
+    """Shepperd's method on the 9 element columns m[i][j] (float64[n] each) -> float[n, 4]."""
+    m00, m11, m22 = m[0][0], m[1][1], m[2][2]
+    n = len(m00)
+    tr = m00 + m11 + m22
+    d21, d02, d10 = m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1]
     with np.errstate(invalid="ignore", divide="ignore"):
-        for case, diag in enumerate((tr, m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
-                                     m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2],
-                                     m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1])):
-            sel = k == case
-            if not sel.any():
-                continue
-            r = np.sqrt(np.maximum(1.0 + diag[sel], 1e-300)) * 2.0  # r = 4 * (largest component)
-            a, b, c = d21[sel] / r, d02[sel] / r, d10[sel] / r
-            if case == 0:
-                q[sel] = np.column_stack([a, b, c, r / 4])
-            elif case == 1:
-                q[sel] = np.column_stack([r / 4, s01[sel] / r, s02[sel] / r, a])
-            elif case == 2:
-                q[sel] = np.column_stack([s01[sel] / r, r / 4, s12[sel] / r, b])
-            else:
-                q[sel] = np.column_stack([s02[sel] / r, s12[sel] / r, r / 4, c])
+        if ((tr >= m00) & (tr >= m11) & (tr >= m22)).all():  # the trace is largest everywhere
+            r = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0  # r = 4 * w
+            q = np.column_stack([d21 / r, d02 / r, d10 / r, r / 4])
+        else:
+            k = np.argmax(np.stack([tr, m00, m11, m22], axis=1), axis=1)
+            q = np.empty((n, 4))
+            s01, s02, s12 = m[0][1] + m[1][0], m[0][2] + m[2][0], m[1][2] + m[2][1]
+            for case, diag in enumerate((tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11)):
+                sel = k == case
+                if not sel.any():
+                    continue
+                r = np.sqrt(np.maximum(1.0 + diag[sel], 1e-300)) * 2.0  # r = 4 * (largest component)
+                a, b, c = d21[sel] / r, d02[sel] / r, d10[sel] / r
+                if case == 0:
+                    q[sel] = np.column_stack([a, b, c, r / 4])
+                elif case == 1:
+                    q[sel] = np.column_stack([r / 4, s01[sel] / r, s02[sel] / r, a])
+                elif case == 2:
+                    q[sel] = np.column_stack([s01[sel] / r, r / 4, s12[sel] / r, b])
+                else:
+                    q[sel] = np.column_stack([s02[sel] / r, s12[sel] / r, r / 4, c])
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0] *= -1.0
     return q
@@ -207,29 +236,39 @@ def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.n
     Orthonormality (|R R^T - I| < 0.05 and det > 0) is the same for both orders (R^T is
     orthonormal iff R is), so it cannot pick the order; it flags corrupt rows. Rows slightly off
     (> 1e-4) are projected onto the nearest rotation (SVD) first; NaN rows give NaN.
+
+    Works on the 9 element columns (contiguous when ``flat9`` is column-major, e.g. a transposed
+    (9, n) block), so the common case (all rows finite and orthonormal) makes no per-row copies.
     """
-    R = np.asarray(flat9, np.float64).reshape(-1, 3, 3)
+    f = np.asarray(flat9, np.float64).reshape(-1, 9)
+    n = f.shape[0]
+    cols = f.T  # (9, n); rows contiguous when f is column-major
+    if order == "col":
+        m = [[cols[3 * j + i] for j in range(3)] for i in range(3)]
+    else:
+        m = [[cols[3 * i + j] for j in range(3)] for i in range(3)]
+    q = np.full((n, 4), np.nan)
+    with np.errstate(invalid="ignore"):
+        finite = np.isfinite(cols).all(axis=0)
+        err = _ortho_err_cols(m)
+        det = _det_cols(m)
+        bad = ~finite | (err > 0.05) | (det <= 0)
+        nondeg = np.abs(det) > 1e-9
+        off = finite & (err > 1e-4) & nondeg
+        ok = finite & nondeg
+    if ok.all() and not off.any():
+        return _quat_cols(m), bad
+    R = f.reshape(-1, 3, 3)
     if order == "col":
         R = R.transpose(0, 2, 1)
-    n = R.shape[0]
-    q = np.full((n, 4), np.nan)
-    finite = np.isfinite(R).all(axis=(1, 2))
-    bad = ~finite
-    idx = np.flatnonzero(finite)
-    if len(idx):
-        Rf = R[idx]
-        err = orthonormality_error(Rf)
-        det = determinants(Rf)
-        bad[idx[(err > 0.05) | (det <= 0)]] = True
-        off = (err > 1e-4) & (np.abs(det) > 1e-9)
-        if off.any():  # project onto SO(3)
-            u, _, vt = np.linalg.svd(Rf[off])
-            dd = np.sign(np.linalg.det(u @ vt))
-            u[:, :, 2] *= dd[:, None]
-            Rf = Rf.copy()
-            Rf[off] = u @ vt
-        ok = np.abs(det) > 1e-9
-        q[idx[ok]] = quaternions_from_rotations(Rf[ok])
+    if off.any():  # project onto SO(3)
+        u, _, vt = np.linalg.svd(R[off])
+        dd = np.sign(np.linalg.det(u @ vt))
+        u[:, :, 2] *= dd[:, None]
+        R = R.copy()
+        R[off] = u @ vt
+    if ok.any():
+        q[ok] = quaternions_from_rotations(R[ok])
     return q, bad
 
 

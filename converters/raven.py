@@ -283,7 +283,7 @@ class _Stream:
         used = lay.used
         self.pos = {c: k for k, c in enumerate(used)}
         self.carry_t = np.zeros(0, np.int64)
-        self.carry_v = np.zeros((0, len(used)))
+        self.carry_v = np.zeros((len(used), 0))  # column-major: one row per used column
         self.last_raw: int | None = None
         self.last_written: int | None = None
         self.rows_in = 0
@@ -309,17 +309,19 @@ class _Stream:
             self.dropped[reason] = self.dropped.get(reason, 0) + n
 
     def feed(self, t: np.ndarray, t_valid: np.ndarray, v: np.ndarray, final: bool = False) -> None:
+        """One block: ``t`` int64[n] ns, ``t_valid`` bool[n], ``v`` float64[used columns, n]
+        (column-major, source units)."""
         n = len(t)
         row0 = self.rows_in
         self.rows_in += n
         # rows with a missing time or a NaN / empty / non-numeric cell in a used column
-        bad = ~t_valid | np.isnan(v).any(axis=1)  # the time column slot holds 0.0
+        bad = ~t_valid | np.isnan(v).any(axis=0)  # the time column slot holds 0.0
         if bad.any():
             idx = np.flatnonzero(bad)
             self.n_nan += len(idx)
             for i in idx[:MAX_LISTED - len(self.nan_at)] if len(self.nan_at) < MAX_LISTED else []:
                 self.nan_at.append(f"t={int(t[i])}" if t_valid[i] else f"data row {row0 + i + 1}")
-            t, v = t[~bad], v[~bad]
+            t, v = t[~bad], v[:, ~bad]
         if len(t):
             d = np.diff(np.r_[t[:1] if self.last_raw is None else self.last_raw, t])
             back = np.flatnonzero(d < 0)
@@ -328,38 +330,38 @@ class _Stream:
             self.last_raw = int(t[-1])
         # runlevel filter (E-stop/init rows are not surgical motion)
         if self.runlevels is not None and "runlevel" in self.lay.scalars:
-            rl = v[:, self.pos[self.lay.scalars["runlevel"]]]
+            rl = v[self.pos[self.lay.scalars["runlevel"]]]
             keep = np.isin(rl, list(self.runlevels))
             if not keep.all():
                 self._drop(f"runlevel not in {sorted(self.runlevels)}", int((~keep).sum()))
-                t, v = t[keep], v[keep]
+                t, v = t[keep], v[:, keep]
         if len(self.carry_t):
             t = np.r_[self.carry_t, t]
-            v = np.concatenate([self.carry_v, v])
+            v = np.concatenate([self.carry_v, v], axis=1)
         if len(t) > 1 and (np.diff(t) < 0).any():
             order = np.argsort(t, kind="stable")
-            t, v = t[order], v[order]
+            t, v = t[order], v[:, order]
         if self.last_written is not None:
             late = t < self.last_written
             if late.any():
                 self.n_late += int(late.sum())
                 self.late.extend(t[late][:MAX_LISTED].tolist())
-                t, v = t[~late], v[~late]
+                t, v = t[~late], v[:, ~late]
         prev = np.r_[np.int64(-1) if self.last_written is None else self.last_written, t[:-1]]
         dup = t == prev
         if dup.any():
             self.n_dup += int(dup.sum())
             self.duplicates.extend(t[dup][:MAX_LISTED].tolist())
-            t, v = t[~dup], v[~dup]
+            t, v = t[~dup], v[:, ~dup]
         if not final and len(t) > REORDER_WINDOW:
             cut = len(t) - REORDER_WINDOW
-            self.carry_t, self.carry_v = t[cut:], v[cut:]
-            t, v = t[:cut], v[:cut]
+            self.carry_t, self.carry_v = t[cut:], v[:, cut:]
+            t, v = t[:cut], v[:, :cut]
         elif not final:
             self.carry_t, self.carry_v = t, v
             return
         else:
-            self.carry_t, self.carry_v = t[:0], v[:0]
+            self.carry_t, self.carry_v = t[:0], v[:, :0]
         if len(t):
             self._write(t, v)
 
@@ -367,13 +369,16 @@ class _Stream:
         n = len(t)
         arrays = {}
         for f, m in self.lay.arrays.items():
-            if len(m) == ARRAY_WIDTH[f]:  # every element present: one gather
-                arrays[f] = v[:, [self.pos[m[e]] for e in range(ARRAY_WIDTH[f])]]
+            # float[n, width] views of the column-major block (columns contiguous): no row copies
+            w = ARRAY_WIDTH[f]
+            idx = [self.pos[m[e]] for e in range(w)] if len(m) == w else []
+            if idx and idx == list(range(idx[0], idx[0] + w)):  # adjacent columns: a view
+                arrays[f] = v[idx[0]:idx[0] + w].T
                 continue
-            a = np.full((n, ARRAY_WIDTH[f]), np.nan)
+            a = np.full((w, n), np.nan) if not idx else np.empty((w, n))
             for e, c in m.items():
-                a[:, e] = v[:, self.pos[c]]
-            arrays[f] = a
+                a[e] = v[self.pos[c]]
+            arrays[f] = a.T
         kins, bad = arm_kinematics(t, arrays, self.present, ori_order=self.ori_order,
                                    notes=self.notes if not self.written else None)
         if not self.written:
@@ -388,7 +393,7 @@ class _Stream:
                 self.bad_ori[arm] += int(b.sum())
                 self.bad_ori_at[arm].extend(t[b][:MAX_LISTED].tolist())
         if "seg_label" in self.lay.scalars:
-            ids = v[:, self.pos[self.lay.scalars["seg_label"]]].astype(np.int64)
+            ids = v[self.pos[self.lay.scalars["seg_label"]]].astype(np.int64)
             prev = np.r_[np.int64(-999) if self.last_label is None else self.last_label, ids[:-1]]
             ch = ids != prev
             self.label_t.append(t[ch])
@@ -622,18 +627,23 @@ def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], blo
 
 def _batch_arrays(batch: Any, tname: str, data_names: list[str]
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One Arrow record batch -> (t int64, t valid, float64[n, used columns]); runs in the parse
-    thread. The time column's slot in the matrix holds 0.0."""
+    """One Arrow record batch -> (t int64[n], t valid bool[n], float64[used columns, n]); runs
+    in the parse thread. Column-major, so each column is one contiguous copy (null -> NaN). The
+    time column's slot in the matrix holds 0.0."""
     names = batch.schema.names
     tcol = batch.column(names.index(tname))
-    t_valid = ~np.asarray(tcol.is_null().to_numpy(zero_copy_only=False), bool)
-    t = np.asarray(tcol.fill_null(0).to_numpy(zero_copy_only=False), np.int64)
-    v = np.empty((batch.num_rows, len(data_names)))
+    if tcol.null_count:
+        t_valid = ~np.asarray(tcol.is_null().to_numpy(zero_copy_only=False), bool)
+        t = np.asarray(tcol.fill_null(0).to_numpy(zero_copy_only=False), np.int64)
+    else:
+        t_valid = np.ones(batch.num_rows, bool)
+        t = np.asarray(tcol.to_numpy(zero_copy_only=False), np.int64)
+    v = np.empty((len(data_names), batch.num_rows))
     for k, nm in enumerate(data_names):
         if nm == tname:
-            v[:, k] = 0.0
+            v[k] = 0.0
         else:
-            v[:, k] = batch.column(names.index(nm)).to_numpy(zero_copy_only=False)
+            v[k] = batch.column(names.index(nm)).to_numpy(zero_copy_only=False)
     return t, t_valid, v
 
 
@@ -642,11 +652,11 @@ def _feed(st: _Stream, buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> 
         st.feed(*buf[0])
         return
     st.feed(np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
-            np.concatenate([b[2] for b in buf]))
+            np.concatenate([b[2] for b in buf], axis=1))
 
 
 def _feed_final(st: _Stream, ncols: int) -> None:
-    st.feed(np.zeros(0, np.int64), np.zeros(0, bool), np.zeros((0, ncols)), final=True)
+    st.feed(np.zeros(0, np.int64), np.zeros(0, bool), np.zeros((ncols, 0)), final=True)
 
 
 def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, repairs: Repairs,
