@@ -13,6 +13,7 @@ one ``ParseFromString`` per sample. Messages written by other tools still decode
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -230,6 +231,9 @@ def _varint(n: int) -> bytes:
             return bytes(out)
 
 
+_RECORD_DTYPES: dict[tuple[tuple[str, ...], int], np.dtype] = {}
+
+
 @dataclass(frozen=True)
 class KinLayout:
     """Byte layout of every message on one kinematics channel.
@@ -288,26 +292,58 @@ class KinLayout:
         return KinLayout(fields, n_joints, np.frombuffer(bytes(buf), np.uint8).copy(), slots,
                          np.array(const, dtype=bool))
 
+    def record_dtype(self) -> np.dtype:
+        """A structured dtype over one message (itemsize ``length``): one ``<f8`` field per
+        double slot (a ``(k,)`` sub-array when the k doubles are contiguous, as packed joints)
+        and ``timestamp_ns`` as ``<i8``; the constant bytes lie between the fields."""
+        key = (self.fields, self.n_joints)
+        dt = _RECORD_DTYPES.get(key)
+        if dt is None:
+            names, formats, offsets = ["timestamp_ns"], ["<i8"], [self.slots["timestamp_ns"][0]]
+            for name in self.fields:
+                offs = self.slots[name]
+                if len(offs) > 1 and all(b - a == 8 for a, b in itertools.pairwise(offs)):
+                    names.append(name)
+                    formats.append(("<f8", (len(offs),)))
+                    offsets.append(offs[0])
+                    continue
+                for i, off in enumerate(offs):
+                    names.append(f"{name}.{i}")
+                    formats.append("<f8")
+                    offsets.append(off)
+            dt = np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                           "itemsize": self.length})
+            _RECORD_DTYPES[key] = dt
+        return dt
+
     def encode(self, kin: Kinematics) -> np.ndarray:
         """All messages of ``kin`` as a uint8[n, length] array (row i = message i)."""
         n = len(kin)
         out = np.empty((n, self.length), np.uint8)
         out[:] = self.template
-        out[:, self.slots["timestamp_ns"][0]:self.slots["timestamp_ns"][0] + 8] = (
-            kin.t_ns.astype("<i8").view(np.uint8).reshape(n, 8))
+        self.encode_into(kin, out)
+        return out
+
+    def encode_into(self, kin: Kinematics, out: np.ndarray) -> None:
+        """Write the variable bytes of ``kin``'s messages into ``out`` (uint8[n, length], rows
+        already holding :attr:`template`), one strided field copy per double slot."""
+        n = len(kin)
+        dt = self.record_dtype()
+        rec = out.view(dt).reshape(n)
+        rec["timestamp_ns"] = kin.t_ns
         for name in self.fields:
             v = getattr(kin, name)
             if v is None:
                 raise ValueError(f"layout expects field {name!r}, which is missing")
-            cols = np.ascontiguousarray(v, dtype="<f8").reshape(n, -1)
+            cols = np.asarray(v, dtype=np.float64).reshape(n, -1)
             offs = self.slots[name]
             if cols.shape[1] != len(offs):
                 raise ValueError(f"{name}: {cols.shape[1]} values per sample, layout expects {len(offs)}")
-            b = cols.view(np.uint8).reshape(n, len(offs), 8)
-            # The doubles of one field are 8 bytes apart after their 1-byte tags, or contiguous.
-            for i, off in enumerate(offs):
-                out[:, off:off + 8] = b[:, i]
-        return out
+            if name in dt.names:
+                rec[name] = cols if len(offs) > 1 else cols[:, 0]
+            else:
+                for i in range(len(offs)):
+                    rec[f"{name}.{i}"] = cols[:, i]
 
     def decode(self, rows: np.ndarray, t_ns: np.ndarray | None = None) -> Kinematics:
         """Decode uint8[n, length] rows (validated with :meth:`matches`) into arrays."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import threading
 import time
 import zlib
 from collections.abc import Iterable, Mapping
@@ -48,6 +49,16 @@ from .schemas import (
 
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _FOXGLOVE = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}
+
+
+def _msg_header(record_len: int) -> np.dtype:
+    """Structured view of one Message record's 31-byte head (opcode, length, channel id,
+    sequence, log/publish time) within a ``record_len``-byte record."""
+    return np.dtype({"names": ["op", "len", "cid", "seq", "log", "pub"],
+                     "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
+                     "offsets": [0, 1, 9, 11, 15, 23], "itemsize": record_len})
+
+
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
 
 
@@ -84,6 +95,10 @@ class LogWriter:
         self._layouts: dict[str, KinLayout] = {}
         self._seq: dict[int, int] = {}
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)
+        self._zstd_level = zstd_level
+        self._threads = max(1, min(2, os.cpu_count() or 1))  # bulk-chunk compression threads
+        self._executor: Any = None
+        self._tls = threading.local()
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -107,6 +122,7 @@ class LogWriter:
         """Finish the MCAP (summary, footer), fsync and rename into place."""
         if self._w is None:
             raise LogWriteError(f"{self.path}: writer is not open")
+        self._shutdown_pool()
         self._w.finish()
         self._fh.flush()
         os.fsync(self._fh.fileno())
@@ -117,6 +133,7 @@ class LogWriter:
 
     def abort(self) -> None:
         """Drop the partial output."""
+        self._shutdown_pool()
         if self._w is not None:
             self._fh.close()
             self._w = None
@@ -214,25 +231,42 @@ class LogWriter:
         cid = self._channels[topic]
         n, length = rows.shape
         per_chunk = max(1, self.chunk_size // (31 + length))
-        for s in range(0, n, per_chunk):
-            self._bulk_chunk(cid, t_ns[s:s + per_chunk], rows[s:s + per_chunk])
+        spans = [(s, min(n, s + per_chunk)) for s in range(0, n, per_chunk)]
+        if len(spans) > 1 and self.compression == "zstd" and self._threads > 1:
+            # zstd releases the GIL: compress this call's chunks on the pool (one single-threaded
+            # compressor per thread, so every chunk's bytes equal a serial run's), write in order.
+            payloads = [self._bulk_payload(cid, t_ns[s:e], rows[s:e]) for s, e in spans]
+            datas = self._pool().map(self._compress_zstd, [p[0] for p in payloads])
+            for (s, e), (payload, offsets), data in zip(spans, payloads, datas, strict=True):
+                self._bulk_emit(cid, t_ns[s:e], payload, offsets, "zstd", data)
+            return
+        for s, e in spans:
+            self._bulk_chunk(cid, t_ns[s:e], rows[s:e])
 
-    def _bulk_chunk(self, cid: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
-        w = self.writer
-        w.flush()  # close the chunk in progress so records stay in file order
+    def _pool(self) -> Any:
+        if self._executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor = ThreadPoolExecutor(self._threads, thread_name_prefix="ctxlog-zstd")
+        return self._executor
+
+    def _compress_zstd(self, payload: np.ndarray) -> bytes:
+        z = getattr(self._tls, "zstd", None)
+        if z is None:
+            z = self._tls.zstd = zstandard.ZstdCompressor(level=self._zstd_level)
+        return z.compress(payload)
+
+    def _shutdown_pool(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def _bulk_payload(self, cid: int, t_ns: np.ndarray, rows: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """The uncompressed chunk records (schema + channel, then one Message record per row) in
+        one uint8 buffer, and each message's offset in it."""
         n, length = rows.shape
-        rec = np.empty((n, 31 + length), np.uint8)
-        rec[:, 0] = _OP_MESSAGE
-        rec[:, 1:9] = np.full(n, 22 + length, "<u8").view(np.uint8).reshape(n, 8)
-        rec[:, 9:11] = np.full(n, cid, "<u2").view(np.uint8).reshape(n, 2)
-        seq0 = self._seq[cid]
-        seq = (np.arange(seq0, seq0 + n, dtype=np.int64) & 0xFFFFFFFF).astype("<u4")
-        self._seq[cid] = seq0 + n
-        rec[:, 11:15] = seq.view(np.uint8).reshape(n, 4)
-        tb = np.ascontiguousarray(t_ns, "<u8").view(np.uint8).reshape(n, 8)
-        rec[:, 15:23] = tb
-        rec[:, 23:31] = tb
-        rec[:, 31:] = rows
+        rl = 31 + length
         # Each bulk chunk repeats its schema and channel records, so it stands alone for
         # streaming readers and for `ctxlog recover`.
         rb = RecordBuilder()
@@ -241,17 +275,44 @@ class LogWriter:
             self._schema_records[ch.schema_id].write(rb)
         ch.write(rb)
         head = rb.end()
-        payload = head + rec.tobytes()
-        offsets = len(head) + np.arange(n, dtype=np.uint64) * np.uint64(31 + length)
-        t_start, t_end = int(t_ns.min()), int(t_ns.max())
+        hl = len(head)
+        payload = np.empty(hl + n * rl, np.uint8)
+        payload[:hl] = np.frombuffer(head, np.uint8)
+        rec = payload[hl:].reshape(n, rl)
+        if n:
+            hdr = rec.view(_msg_header(rl)).reshape(n)
+            hdr["op"] = _OP_MESSAGE
+            hdr["len"] = 22 + length
+            hdr["cid"] = cid
+            seq0 = self._seq[cid]
+            hdr["seq"] = (np.arange(seq0, seq0 + n, dtype=np.int64) & 0xFFFFFFFF).astype("<u4")
+            tu = np.asarray(t_ns, np.int64).astype("<u8")
+            hdr["log"] = tu
+            hdr["pub"] = tu
+            rec[:, 31:] = rows
+        self._seq[cid] = self._seq[cid] + n
+        offsets = hl + np.arange(n, dtype=np.uint64) * np.uint64(rl)
+        return payload, offsets
+
+    def _bulk_chunk(self, cid: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        payload, offsets = self._bulk_payload(cid, t_ns, rows)
         if self.compression == "zstd":
             comp_name, data = "zstd", self._zstd.compress(payload)
         elif self.compression == "lz4":
             import lz4.frame
 
-            comp_name, data = "lz4", lz4.frame.compress(payload)
+            comp_name, data = "lz4", lz4.frame.compress(payload.tobytes())
         else:
-            comp_name, data = "", payload
+            comp_name, data = "", payload.tobytes()
+        self._bulk_emit(cid, t_ns, payload, offsets, comp_name, data)
+
+    def _bulk_emit(self, cid: int, t_ns: np.ndarray, payload: np.ndarray, offsets: np.ndarray,
+                   comp_name: str, data: bytes) -> None:
+        """Append one chunk (compressed ``data`` of ``payload``) with its message index."""
+        w = self.writer
+        w.flush()  # close the chunk in progress so records stay in file order
+        n = len(offsets)
+        t_start, t_end = int(t_ns.min()), int(t_ns.max())
         cb = comp_name.encode()
         body = struct.pack("<QQQI", t_start, t_end, len(payload), zlib.crc32(payload))
         body += struct.pack("<I", len(cb)) + cb + struct.pack("<Q", len(data))
