@@ -8,8 +8,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import warnings
 from collections.abc import Iterable, Mapping
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -107,11 +109,30 @@ def file_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     return {"path": str(p), "sha256": h.hexdigest(), "bytes": p.stat().st_size}
 
 
-def source_files(paths: Iterable[str | os.PathLike[str]]) -> list[dict[str, Any]]:
+def hash_in_background(path: str | os.PathLike[str]) -> Future[dict[str, Any]]:
+    """Start :func:`file_info` of ``path`` in a daemon thread and return its future: sha256
+    releases the GIL on 1 MiB blocks, so hashing overlaps a conversion reading the same file.
+    Hand the future to :func:`write_provenance` (``file_infos``)."""
+    fut: Future[dict[str, Any]] = Future()
+
+    def run() -> None:
+        try:
+            fut.set_result(file_info(path))
+        except BaseException as err:  # re-raised by .result()
+            fut.set_exception(err)
+
+    threading.Thread(target=run, name="ctxlog-sha256", daemon=True).start()
+    return fut
+
+
+def source_files(paths: Iterable[str | os.PathLike[str]],
+                 known: Mapping[str, Future[dict[str, Any]]] | None = None) -> list[dict[str, Any]]:
     out = []
     for p in paths:
         p = Path(p)
-        if p.is_dir():
+        if known and str(p) in known:
+            out.append(known[str(p)].result())
+        elif p.is_dir():
             out.extend(file_info(q) for q in sorted(p.rglob("*")) if q.is_file())
         else:
             out.append(file_info(p))
@@ -120,10 +141,13 @@ def source_files(paths: Iterable[str | os.PathLike[str]]) -> list[dict[str, Any]
 
 def write_provenance(w: LogWriter, source_format: str, sources: Iterable[str | os.PathLike[str]],
                      *, converter: str, original_units: Mapping[str, str],
-                     original_rates_hz: Mapping[str, float], **extra: Any) -> None:
-    """The ``ctxlog.provenance`` metadata record (docs/log-format.md)."""
+                     original_rates_hz: Mapping[str, float],
+                     file_infos: Mapping[str, Future[dict[str, Any]]] | None = None,
+                     **extra: Any) -> None:
+    """The ``ctxlog.provenance`` metadata record (docs/log-format.md). ``file_infos``: sources
+    already being hashed (:func:`hash_in_background`), by ``str(path)``."""
     rec: dict[str, Any] = {
-        "source_format": source_format, "source_files": source_files(sources),
+        "source_format": source_format, "source_files": source_files(sources, file_infos),
         "original_units": dict(original_units), "original_rates_hz": dict(original_rates_hz),
         "converter": f"converters.{converter}/{CONVERTER_VERSION}", "ctxlog_version": __version__}
     rec.update({k: v for k, v in extra.items() if v is not None})

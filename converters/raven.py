@@ -34,6 +34,7 @@ from .common import (
     MAX_LISTED,
     ConversionReport,
     Repairs,
+    hash_in_background,
     listed,
     matrices_to_quaternions,
     mean_rate,
@@ -516,6 +517,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     lay = layout(src, names, time_source)
     _check_stamps(src, lay)
     _sniff_summary(src, lay)
+    sha = {str(src): hash_in_background(src)}  # overlaps the parse
     null_extra: list[str] = []
     bad_cells: list[str] = []
     for attempt in (0, 1):
@@ -541,7 +543,7 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
                         f"{src}: no rows left to convert ({st.rows_in} data rows read; dropped: "
                         + (", ".join(f"{v} {k}" for k, v in st.dropped.items()) or "none") + ")")
                 report = _finish(w, src, dst, lay, st, repairs, runlevels, video, frame_times,
-                                 video_start_ns, video_fps, camera, jpeg_quality)
+                                 video_start_ns, video_fps, camera, jpeg_quality, sha)
             return report
         except pa.ArrowInvalid as err:
             found, tokens = _locate_bad_cells(src, lay)
@@ -635,15 +637,16 @@ def _batch_arrays(batch: Any, tname: str, data_names: list[str]
     if tcol.null_count:
         t_valid = ~np.asarray(tcol.is_null().to_numpy(zero_copy_only=False), bool)
         t = np.asarray(tcol.fill_null(0).to_numpy(zero_copy_only=False), np.int64)
-    else:
+    else:  # np.asarray is a zero-copy view (to_numpy(zero_copy_only=False) costs ~0.4 ms a call)
         t_valid = np.ones(batch.num_rows, bool)
-        t = np.asarray(tcol.to_numpy(zero_copy_only=False), np.int64)
+        t = np.array(np.asarray(tcol), np.int64)
     v = np.empty((len(data_names), batch.num_rows))
     for k, nm in enumerate(data_names):
         if nm == tname:
             v[k] = 0.0
-        else:
-            v[k] = batch.column(names.index(nm)).to_numpy(zero_copy_only=False)
+            continue
+        col = batch.column(names.index(nm))
+        v[k] = np.asarray(col) if not col.null_count else col.to_numpy(zero_copy_only=False)
     return t, t_valid, v
 
 
@@ -661,7 +664,7 @@ def _feed_final(st: _Stream, ncols: int) -> None:
 
 def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, repairs: Repairs,
             runlevels: Any, video: Any, frame_times: Any, video_start_ns: Any, video_fps: Any,
-            camera: str, jpeg_quality: int) -> ConversionReport:
+            camera: str, jpeg_quality: int, sha: Any = None) -> ConversionReport:
     rate = st.written / max((st.last_written - st.first_t) / 1e9, 1e-9) if st.written > 1 else 0.0
     report = ConversionReport("raven-csv", [str(src)], str(dst), start_ns=st.first_t or 0,
                               end_ns=st.last_written or 0)
@@ -693,7 +696,7 @@ def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, re
     report.dropped = st.dropped
     report.repairs = repairs.items
     write_provenance(w, "raven-csv", sources, converter="raven", original_units=ORIGINAL_UNITS,
-                     original_rates_hz={"kinematics": round(rate, 3)}, robot="raven2",
+                     original_rates_hz={"kinematics": round(rate, 3)}, file_infos=sha, robot="raven2",
                      time_source=lay.time_name, csv_variant=lay.variant,
                      runlevels_kept=None if runlevels is None else list(runlevels),
                      rows_read=st.rows_in, rows_written=st.written, dropped=st.dropped,

@@ -236,9 +236,9 @@ class LogWriter:
             # zstd releases the GIL: compress this call's chunks on the pool (one single-threaded
             # compressor per thread, so every chunk's bytes equal a serial run's), write in order.
             payloads = [self._bulk_payload(cid, t_ns[s:e], rows[s:e]) for s, e in spans]
-            datas = self._pool().map(self._compress_zstd, [p[0] for p in payloads])
-            for (s, e), (payload, offsets), data in zip(spans, payloads, datas, strict=True):
-                self._bulk_emit(cid, t_ns[s:e], payload, offsets, "zstd", data)
+            done = self._pool().map(self._compress_zstd, [p[0] for p in payloads])
+            for (s, e), (payload, offsets), (data, crc) in zip(spans, payloads, done, strict=True):
+                self._bulk_emit(cid, t_ns[s:e], payload, offsets, "zstd", data, crc)
             return
         for s, e in spans:
             self._bulk_chunk(cid, t_ns[s:e], rows[s:e])
@@ -250,11 +250,12 @@ class LogWriter:
             self._executor = ThreadPoolExecutor(self._threads, thread_name_prefix="ctxlog-zstd")
         return self._executor
 
-    def _compress_zstd(self, payload: np.ndarray) -> bytes:
+    def _compress_zstd(self, payload: np.ndarray) -> tuple[bytes, int]:
+        """(zstd frame, crc32) of one chunk payload, on a pool thread (both release the GIL)."""
         z = getattr(self._tls, "zstd", None)
         if z is None:
             z = self._tls.zstd = zstandard.ZstdCompressor(level=self._zstd_level)
-        return z.compress(payload)
+        return z.compress(payload), zlib.crc32(payload)
 
     def _shutdown_pool(self) -> None:
         if self._executor is not None:
@@ -307,14 +308,16 @@ class LogWriter:
         self._bulk_emit(cid, t_ns, payload, offsets, comp_name, data)
 
     def _bulk_emit(self, cid: int, t_ns: np.ndarray, payload: np.ndarray, offsets: np.ndarray,
-                   comp_name: str, data: bytes) -> None:
+                   comp_name: str, data: bytes, crc: int | None = None) -> None:
         """Append one chunk (compressed ``data`` of ``payload``) with its message index."""
         w = self.writer
         w.flush()  # close the chunk in progress so records stay in file order
         n = len(offsets)
         t_start, t_end = int(t_ns.min()), int(t_ns.max())
         cb = comp_name.encode()
-        body = struct.pack("<QQQI", t_start, t_end, len(payload), zlib.crc32(payload))
+        if crc is None:
+            crc = zlib.crc32(payload)
+        body = struct.pack("<QQQI", t_start, t_end, len(payload), crc)
         body += struct.pack("<I", len(cb)) + cb + struct.pack("<Q", len(data))
         chunk_rec = struct.pack("<BQ", _OP_CHUNK, len(body) + len(data)) + body
         stream = w._Writer__stream  # type: ignore[attr-defined]
