@@ -51,6 +51,9 @@ _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _FOXGLOVE = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}
 
 
+_MAX_PENDING = 8  # bulk chunks (~1 MiB each) compressing at once, bounds memory
+
+
 def _msg_header(record_len: int) -> np.dtype:
     """Structured view of one Message record's 31-byte head (opcode, length, channel id,
     sequence, log/publish time) within a ``record_len``-byte record."""
@@ -99,6 +102,7 @@ class LogWriter:
         self._threads = max(1, min(2, os.cpu_count() or 1))  # bulk-chunk compression threads
         self._executor: Any = None
         self._tls = threading.local()
+        self._pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, Any]] = []
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -122,6 +126,7 @@ class LogWriter:
         """Finish the MCAP (summary, footer), fsync and rename into place."""
         if self._w is None:
             raise LogWriteError(f"{self.path}: writer is not open")
+        self._drain()
         self._shutdown_pool()
         self._w.finish()
         self._fh.flush()
@@ -155,6 +160,7 @@ class LogWriter:
     def writer(self) -> Writer:
         if self._w is None:
             raise LogWriteError(f"{self.path}: writer is not open (use `with LogWriter(...)`)")
+        self._drain()  # bulk chunks still compressing go first: records stay in call order
         return self._w
 
     # -- registration ------------------------------------------------------------------------
@@ -232,16 +238,32 @@ class LogWriter:
         n, length = rows.shape
         per_chunk = max(1, self.chunk_size // (31 + length))
         spans = [(s, min(n, s + per_chunk)) for s in range(0, n, per_chunk)]
-        if len(spans) > 1 and self.compression == "zstd" and self._threads > 1:
-            # zstd releases the GIL: compress this call's chunks on the pool (one single-threaded
-            # compressor per thread, so every chunk's bytes equal a serial run's), write in order.
-            payloads = [self._bulk_payload(cid, t_ns[s:e], rows[s:e]) for s, e in spans]
-            done = self._pool().map(self._compress_zstd, [p[0] for p in payloads])
-            for (s, e), (payload, offsets), (data, crc) in zip(spans, payloads, done, strict=True):
-                self._bulk_emit(cid, t_ns[s:e], payload, offsets, "zstd", data, crc)
+        if self.compression == "zstd" and self._threads > 1:
+            # zstd and crc32 release the GIL: chunks are compressed on the pool (one
+            # single-threaded compressor per thread, so every chunk's bytes equal a serial run's)
+            # while the caller goes on; they are written in submission order, at the latest
+            # before any other record (see `writer` and close()), so the file is unchanged.
+            for s, e in spans:
+                payload, offsets = self._bulk_payload(cid, t_ns[s:e], rows[s:e])
+                fut = self._pool().submit(self._compress_zstd, payload)
+                self._pending.append((cid, np.array(t_ns[s:e]), payload, offsets, fut))
+                while self._pending and (len(self._pending) > _MAX_PENDING
+                                         or self._pending[0][4].done()):
+                    self._emit_pending()
             return
+        self._drain()
         for s, e in spans:
             self._bulk_chunk(cid, t_ns[s:e], rows[s:e])
+
+    def _emit_pending(self) -> None:
+        cid, t, payload, offsets, fut = self._pending.pop(0)
+        data, crc = fut.result()
+        self._bulk_emit(cid, t, payload, offsets, "zstd", data, crc)
+
+    def _drain(self) -> None:
+        """Write every chunk still being compressed, in order."""
+        while self._pending:
+            self._emit_pending()
 
     def _pool(self) -> Any:
         if self._executor is None:
@@ -258,6 +280,7 @@ class LogWriter:
         return z.compress(payload), zlib.crc32(payload)
 
     def _shutdown_pool(self) -> None:
+        self._pending.clear()
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
@@ -310,7 +333,9 @@ class LogWriter:
     def _bulk_emit(self, cid: int, t_ns: np.ndarray, payload: np.ndarray, offsets: np.ndarray,
                    comp_name: str, data: bytes, crc: int | None = None) -> None:
         """Append one chunk (compressed ``data`` of ``payload``) with its message index."""
-        w = self.writer
+        w = self._w
+        if w is None:
+            raise LogWriteError(f"{self.path}: writer is not open (use `with LogWriter(...)`)")
         w.flush()  # close the chunk in progress so records stay in file order
         n = len(offsets)
         t_start, t_end = int(t_ns.min()), int(t_ns.max())
