@@ -324,25 +324,32 @@ class KinLayout:
         self.encode_into(kin, out)
         return out
 
-    def encode_into(self, kin: Kinematics, out: np.ndarray) -> None:
-        """Write the variable bytes of ``kin``'s messages into ``out`` (uint8[n, length], rows
-        already holding :attr:`template`), one strided field copy per double slot."""
-        n = len(kin)
-        dt = self.record_dtype()
-        rec = out.view(dt).reshape(n)
-        rec["timestamp_ns"] = kin.t_ns
+    def check(self, kin: Kinematics) -> None:
+        """Raise ValueError unless ``kin`` carries every field of this layout at its width."""
         for name in self.fields:
             v = getattr(kin, name)
             if v is None:
                 raise ValueError(f"layout expects field {name!r}, which is missing")
-            cols = np.asarray(v, dtype=np.float64).reshape(n, -1)
-            offs = self.slots[name]
-            if cols.shape[1] != len(offs):
-                raise ValueError(f"{name}: {cols.shape[1]} values per sample, layout expects {len(offs)}")
+            width = int(np.prod(v.shape[1:])) if v.ndim > 1 else 1
+            if width != len(self.slots[name]):
+                raise ValueError(f"{name}: {width} values per sample, layout expects "
+                                 f"{len(self.slots[name])}")
+
+    def encode_into(self, kin: Kinematics, out: np.ndarray, start: int = 0) -> None:
+        """Write the variable bytes of samples ``start .. start + len(out)`` of ``kin`` into
+        ``out`` (uint8[m, length], rows already holding :attr:`template`), one strided field copy
+        per double slot."""
+        self.check(kin)
+        n = out.shape[0]
+        rec = out.view(self.record_dtype()).reshape(n)
+        dt = rec.dtype
+        rec["timestamp_ns"] = kin.t_ns[start:start + n]
+        for name in self.fields:
+            cols = np.asarray(getattr(kin, name), dtype=np.float64)[start:start + n].reshape(n, -1)
             if name in dt.names:
-                rec[name] = cols if len(offs) > 1 else cols[:, 0]
+                rec[name] = cols if len(self.slots[name]) > 1 else cols[:, 0]
             else:
-                for i in range(len(offs)):
+                for i in range(len(self.slots[name])):
                     rec[f"{name}.{i}"] = cols[:, i]
 
     def decode(self, rows: np.ndarray, t_ns: np.ndarray | None = None) -> Kinematics:

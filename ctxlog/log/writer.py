@@ -51,6 +51,23 @@ _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _FOXGLOVE = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}
 
 
+class _KinRows:
+    """Samples ``start:stop`` of ``kin`` standing in for their encoded uint8[n, L] rows: the
+    bytes are written by :meth:`fill` into the chunk buffer, saving a copy."""
+
+    def __init__(self, layout: KinLayout, kin: Kinematics, start: int, stop: int) -> None:
+        self.layout, self.kin, self.start, self.stop = layout, kin, start, stop
+        self.shape = (stop - start, layout.length)
+
+    def __getitem__(self, sl: slice) -> _KinRows:
+        a, b, _ = sl.indices(self.shape[0])
+        return _KinRows(self.layout, self.kin, self.start + a, self.start + b)
+
+    def fill(self, out: np.ndarray) -> None:
+        out[:] = self.layout.template
+        self.layout.encode_into(self.kin, out, self.start)
+
+
 _MAX_PENDING = 8  # bulk chunks (~1 MiB each) compressing at once, bounds memory
 
 
@@ -221,7 +238,9 @@ class LogWriter:
         elif kin.present != layout.fields or kin.n_joints != layout.n_joints:
             raise LogWriteError(f"{topic}: block carries {kin.present} with {kin.n_joints} joints, "
                                 f"channel was opened with {layout.fields} / {layout.n_joints}")
-        self.write_fixed(topic, kin.t_ns, layout.encode(kin))
+        layout.check(kin)  # before any chunk is written
+        # encoded straight into each chunk's payload buffer (no intermediate uint8[n, L] array)
+        self.write_fixed(topic, kin.t_ns, _KinRows(layout, kin, 0, len(kin)))  # type: ignore[arg-type]
 
     def write_scalars(self, topic: str, t_ns: np.ndarray, values: np.ndarray,
                       metadata: Mapping[str, str] | None = None) -> None:
@@ -313,7 +332,10 @@ class LogWriter:
             tu = np.asarray(t_ns, np.int64).astype("<u8")
             hdr["log"] = tu
             hdr["pub"] = tu
-            rec[:, 31:] = rows
+            if isinstance(rows, _KinRows):
+                rows.fill(rec[:, 31:])
+            else:
+                rec[:, 31:] = rows
         self._seq[cid] = self._seq[cid] + n
         offsets = hl + np.arange(n, dtype=np.uint64) * np.uint64(rl)
         return payload, offsets
