@@ -223,31 +223,28 @@ def quaternions_from_rotations(R: np.ndarray) -> np.ndarray:
 def _quat_cols(m: list[list[np.ndarray]]) -> np.ndarray:
     """Shepperd's method on the 9 element columns m[i][j] (float64[n] each) -> float[n, 4]."""
     m00, m11, m22 = m[0][0], m[1][1], m[2][2]
-    n = len(m00)
     tr = m00 + m11 + m22
     d21, d02, d10 = m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1]
     with np.errstate(invalid="ignore", divide="ignore"):
-        if ((tr >= m00) & (tr >= m11) & (tr >= m22)).all():  # the trace is largest everywhere
+        k0 = (tr >= m00) & (tr >= m11) & (tr >= m22)
+        if k0.all():  # the trace is largest everywhere
             r = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0  # r = 4 * w
             q = np.column_stack([d21 / r, d02 / r, d10 / r, r / 4])
-        else:
-            k = np.argmax(np.stack([tr, m00, m11, m22], axis=1), axis=1)
-            q = np.empty((n, 4))
+        else:  # every case on every row (cheaper than gathers), then pick per row: the same
+            # numbers as argmax([tr, m00, m11, m22]) with its first-maximum tie rule
+            k1 = ~k0 & (m00 >= m11) & (m00 >= m22)
+            k2 = ~k0 & ~k1 & (m11 >= m22)
             s01, s02, s12 = m[0][1] + m[1][0], m[0][2] + m[2][0], m[1][2] + m[2][1]
-            for case, diag in enumerate((tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11)):
-                sel = k == case
-                if not sel.any():
-                    continue
-                r = np.sqrt(np.maximum(1.0 + diag[sel], 1e-300)) * 2.0  # r = 4 * (largest component)
-                a, b, c = d21[sel] / r, d02[sel] / r, d10[sel] / r
-                if case == 0:
-                    q[sel] = np.column_stack([a, b, c, r / 4])
-                elif case == 1:
-                    q[sel] = np.column_stack([r / 4, s01[sel] / r, s02[sel] / r, a])
-                elif case == 2:
-                    q[sel] = np.column_stack([s01[sel] / r, r / 4, s12[sel] / r, b])
-                else:
-                    q[sel] = np.column_stack([s02[sel] / r, s12[sel] / r, r / 4, c])
+            r0 = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0  # r = 4 * (largest component)
+            r1 = np.sqrt(np.maximum(1.0 + (m00 - m11 - m22), 1e-300)) * 2.0
+            r2 = np.sqrt(np.maximum(1.0 + (m11 - m00 - m22), 1e-300)) * 2.0
+            r3 = np.sqrt(np.maximum(1.0 + (m22 - m00 - m11), 1e-300)) * 2.0
+            w = np.where
+            q = np.column_stack([
+                w(k0, d21 / r0, w(k1, r1 / 4, w(k2, s01 / r2, s02 / r3))),
+                w(k0, d02 / r0, w(k1, s01 / r1, w(k2, r2 / 4, s12 / r3))),
+                w(k0, d10 / r0, w(k1, s02 / r1, w(k2, s12 / r2, r3 / 4))),
+                w(k0, r0 / 4, w(k1, d21 / r1, w(k2, d02 / r2, d10 / r3)))])
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0] *= -1.0
     return q
