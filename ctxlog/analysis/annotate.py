@@ -148,10 +148,20 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         t_par = model.params.get("tolerance_ms")
         tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
     seq = model.reference.get("sequence") or [None]
+    # models calibrated with per-transition windows use them with the subtasks' edge envelopes;
+    # older model files keep the former rule (the neighbour's whole envelope within tolerance_ms)
+    wins = model.calibration.get("transition_windows")
+    edges = "boundary_rule" in model.calibration
+    rule = model.calibration.get("boundary_rule", "whole neighbour envelope, fixed window")
+    dur = model.calibration.get("subtask_duration_s") or {}
+    d_min = {int(k): float(v["min"]) for k, v in dur.items() if isinstance(v, dict)} or None
     viols: list[Violation] = []
     for p, s in ids.items():
         viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tols[p],
-                                   first=seq[0], last=seq[-1], path=p)
+                                   first=seq[0], last=seq[-1], path=p, edges=edges,
+                                   windows=(wins or {}).get(p) if isinstance(wins, dict) else None,
+                                   sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
+                                   min_duration_s=d_min)
     viols.sort(key=lambda v: (v.start_ns, v.path))
     if vision:
         fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
@@ -181,7 +191,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
                        metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                                   "persistence_ms": f"{pers:g}",
-                                  "tolerance_ms": json.dumps(tols)})
+                                  "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
         w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
                                                for v in viols])
         if va is not None:
@@ -201,7 +211,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
             "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
             "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
-            "tolerance_ms": json.dumps(tols), "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
+            "tolerance_ms": json.dumps(tols), "boundary_rule": rule, "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
             "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
             "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
             "ctxlog_version": __version__})

@@ -26,6 +26,35 @@ from ..log import Kinematics
 from .features import UNLABELLED, Track
 
 FORMAT = 1
+# Lengths (s) of the head / tail of a subtask whose own envelopes are learned: near a predicted
+# boundary a -> b the samples the segmenter may have mislabelled are the *end* of a or the *start*
+# of b, so only that part's envelope is borrowed (see ctxlog.analysis.violations).
+EDGE_WINDOWS_S = (0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+
+
+def _edge_stats(vals: list[np.ndarray], labels: list[np.ndarray], tracks: list[Track], s: int) -> np.ndarray:
+    """[2, len(EDGE_WINDOWS_S), 3]: (min, max, sd) of the samples in the first (row 0) / last
+    (row 1) ``w`` s of every run of label ``s`` over the demonstrations, per window ``w`` of
+    :data:`EDGE_WINDOWS_S` (NaN where no finite sample)."""
+    from .features import runs
+
+    W = len(EDGE_WINDOWS_S)
+    pools: list[list[list[np.ndarray]]] = [[[] for _ in range(W)] for _ in range(2)]
+    for v, y, t in zip(vals, labels, tracks, strict=True):
+        st, en, lab = runs(np.asarray(y))
+        for a, b in zip(st[lab == s], en[lab == s], strict=True):
+            x, tt = v[a:b], t.t_ns[a:b]
+            fin = np.isfinite(x)
+            for i, w in enumerate(EDGE_WINDOWS_S):
+                pools[0][i].append(x[(tt < tt[0] + w * 1e9) & fin])
+                pools[1][i].append(x[(tt > tt[-1] - w * 1e9) & fin])
+    out = np.full((2, W, 3), np.nan)
+    for j in range(2):
+        for i in range(W):
+            x = np.concatenate(pools[j][i]) if pools[j][i] else np.zeros(0)
+            if len(x):
+                out[j, i] = (x.min(), x.max(), x.std())
+    return out
 
 
 def _pos(i: int) -> Callable[[Kinematics], np.ndarray | None]:
@@ -129,11 +158,16 @@ class SubtaskConstraints:
                            if (m := (np.asarray(y) == s) & np.isfinite(v)).any()]  # type: ignore[arg-type]
                     mins, maxs = np.array([e[0] for e in ext]), np.array([e[1] for e in ext])
                     sd = float(x.std())
+                    edge = _edge_stats(vals, labels, tracks, s)  # type: ignore[arg-type]
+                    whole = np.array([x.min(), x.max(), sd])
+                    edge = np.where(np.isfinite(edge), edge, whole)  # windows no demonstration reaches
                     per[str(s)] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
                                    "sd": sd, "n": len(x), "demos": len(ext),
                                    "sd_min": float(mins.std()) if len(ext) > 1 else 0.0,
                                    "sd_max": float(maxs.std()) if len(ext) > 1 else 0.0,
-                                   "sd_floor": floor}
+                                   "sd_floor": floor,
+                                   # [[min, max, sd] per EDGE_WINDOWS_S] of the subtask's first / last w s
+                                   "head": edge[0].round(9).tolist(), "tail": edge[1].round(9).tolist()}
                 stats.append({"arm": arm, "parameter": p, "unit": PARAMETERS[p][0], "stats": per})
         if not stats:
             raise ModelError(f"none of the monitored parameters {list(self.parameters)} is present on "
@@ -162,6 +196,33 @@ class SubtaskConstraints:
                  for s, st in e["stats"].items()}
             out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "margin_sd": k,
                         "bounds": b})
+        return out
+
+    def edge_bounds(self, margin_sd: float | dict[str, float], side: str, window_s: float
+                    ) -> list[dict[str, tuple[float, float]]]:
+        """Per (arm, parameter), in the order of :meth:`bounds`: ``{subtask id: (lower, upper)}``
+        of the subtask's first (``side="head"``) or last (``"tail"``) ``window_s`` seconds (the
+        smallest learned window covering it; the whole subtask beyond the longest, or for models
+        learned without edge statistics): ``[min - k sd_e, max + k sd_e]`` with ``sd_e`` the sd
+        of the samples in that edge (at least ``sd_floor``)."""
+        self._check()
+        i = int(np.searchsorted(EDGE_WINDOWS_S, window_s - 1e-9))
+        out = []
+        for e, whole in zip(self.stats_, self.bounds(margin_sd), strict=True):
+            k = margin_for(margin_sd, e["arm"], e["parameter"])
+            b: dict[str, tuple[float, float]] = {}
+            for s, st in e["stats"].items():
+                edge = st.get(side)
+                if edge is None or i >= len(edge) or len(edge) != len(EDGE_WINDOWS_S) \
+                        or not np.all(np.isfinite(edge[i])):
+                    b[s] = whole["bounds"][s]
+                    continue
+                # the edge's own spread: the whole subtask's sd (the grasper closing during
+                # "Grabbing") would widen a closed-jaw tail by the whole closing motion
+                lo, hi = edge[i][0], edge[i][1]
+                sd_e = edge[i][2] if len(edge[i]) > 2 else st["sd"]
+                b[s] = (lo - k * max(sd_e, st.get("sd_floor", 0.0)), hi + k * max(sd_e, st.get("sd_floor", 0.0)))
+            out.append(b)
         return out
 
     def bounds_doc(self, margin_sd: float | dict[str, float]) -> dict[str, Any]:
@@ -196,4 +257,4 @@ class SubtaskConstraints:
         return c
 
 
-__all__ = ["DEFAULT_PARAMETERS", "PARAMETERS", "SubtaskConstraints", "margin_for", "parameter_values", "register_parameter"]
+__all__ = ["DEFAULT_PARAMETERS", "EDGE_WINDOWS_S", "PARAMETERS", "SubtaskConstraints", "margin_for", "parameter_values", "register_parameter"]

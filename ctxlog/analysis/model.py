@@ -18,6 +18,12 @@ margin of the grid; the false-alarm rate of a margin is the fraction of held-out
 with at least one violation (stored per path, and per parameter). ``--margin auto`` (the
 default) applies, per path and ``arm.parameter``, ``1.5 x`` the smallest alarm-free margin
 ``+ 0.5`` sd; ``default_margin_sd`` is the smallest *uniform* margin free of false alarms.
+
+The calibration also stores the boundary rule's inputs (``boundary_rule``,
+``transition_windows`` per path, ``subtask_duration_s``; see :mod:`ctxlog.analysis.violations`).
+The false-alarm rates are measured with windows computed without the held-out subject's own
+boundary errors (nested), the stored windows use every fold. Model files without these keys
+(earlier versions) load and are applied with the former fixed-tolerance rule.
 """
 
 from __future__ import annotations
@@ -41,9 +47,11 @@ from .segment import (
     DEFAULT_METHOD,
     Segmenter,
     make_segmenter,
+    median_durations_s,
     reference_transitions,
     segment_overlap,
     segmenter_from_json,
+    signed_transition_errors_s,
     transition_errors_s,
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
@@ -159,7 +167,7 @@ def _labelled(tracks: list[Track]) -> list[Track]:
 
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
-              tolerance_ms: float | None = None, safety: float = 1.5,
+              tolerance_ms: float | None = None, safety: float = 1.5, cap_frac: float = 0.5,
               on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
@@ -181,6 +189,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     overlaps = []
     folds: list[tuple[Track, SubtaskConstraints, list[int], dict[str, np.ndarray]]] = []
     errs: dict[str, list[float]] = {"offline": [], "causal": []}
+    signed: dict[str, list[dict[str, list[float]]]] = {"offline": [], "causal": []}
     subjects = [t.subject for t in tracks]
     by_subject = len(set(subjects)) >= 3
     for i in range(n):
@@ -202,6 +211,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         folds.append((held, cons, seq, preds))
         for p in ("offline", "causal"):
             errs[p] += transition_errors_s(preds[p], labels[i], held.t_ns)
+            signed[p].append(signed_transition_errors_s(preds[p], labels[i], held.t_ns))
         if on_progress:
             on_progress(Path(held.path).name)
     if tolerance_ms is None:
@@ -210,11 +220,26 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
                for p, e in errs.items()}
     else:
         tol = {"offline": float(tolerance_ms), "causal": float(tolerance_ms)}
+    durations = median_durations_s(labels, [t.t_ns for t in tracks])
+    d_min = median_durations_s(labels, [t.t_ns for t in tracks], "min")
+    d_max = median_durations_s(labels, [t.t_ns for t in tracks], "max")
+    fixed = tolerance_ms is not None
+    windows = {p: {} if fixed else transition_windows(signed[p], durations, default_ms=tol[p], cap_frac=cap_frac,
+                                                         sequence=reference_transitions(labels)["sequence"],
+                                                         max_durations_s=d_max)
+               for p in ("offline", "causal")}
     for i, (held, cons, seq, preds) in enumerate(folds):
+        # nested: the held-out log's windows come from the other subjects' boundary errors only,
+        # so the false-alarm rates below are not fitted to the log they are measured on
+        others = [j for j in range(n) if j != i and not (by_subject and subjects[j] == subjects[i])]
         for p, ids in preds.items():
+            w_i = {} if fixed else transition_windows([signed[p][j] for j in others], durations,
+                                                      default_ms=tol[p], cap_frac=cap_frac, sequence=seq,
+                                                      max_durations_s=d_max)
             for k, m in enumerate(margins):
                 vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
-                                       tolerance_ms=tol[p], first=seq[0], last=seq[-1], path=p)
+                                       tolerance_ms=tol[p], first=seq[0], last=seq[-1], path=p, windows=w_i,
+                                       sequence=None if fixed else seq, min_duration_s=None if fixed else d_min)
                 alarms[p][i, k] = bool(vs)
                 for v in vs:
                     par_alarm[(p, f"{v.arm}.{v.parameter}")][i, k] = True
@@ -241,9 +266,56 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(uniform),
             "uniform_margin_free_of_alarms": bool(ok), "per_parameter": per,
             "per_parameter_false_alarm_rate": per_rate, "safety": safety, "tolerance_ms": tol,
+            "boundary_rule": "edge envelopes, per-transition windows" if not fixed
+            else "edge envelopes, fixed window",
+            "transition_windows": windows,
+            "subtask_duration_s": {str(k): {"median": v, "min": d_min[k], "max": d_max[k]} for k, v in durations.items()},
+            "window_cap_frac": cap_frac,
             "folds": "leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
             "held_out_logs": [Path(t.path).name for t in tracks],
             "loo_overlap": float(np.nanmean(overlaps)), "note": note}
+
+
+def transition_windows(errors: Sequence[dict[str, list[float]]], durations_s: dict[int, float], *,
+                       default_ms: float, pad_ms: float = 50.0, cap_frac: float = 0.5, z: float = 3.0,
+                       sequence: Sequence[int] | None = None, max_durations_s: dict[int, float] | None = None
+                       ) -> dict[str, dict[str, Any]]:
+    """Per transition ``"a->b"``, how far the segmenter's boundary may fall from the truth, from
+    its signed errors on held-out logs (``errors``: one :func:`signed_transition_errors_s` map
+    per log): ``late_ms`` (predicted after the truth) = max(largest delay seen, mean + z sd) +
+    ``pad_ms``, ``early_ms`` likewise for advances; each at most ``cap_frac`` x the median
+    duration of the subtask the window lies in (``a`` for late, ``b`` for early), so a short
+    subtask is never swallowed by its neighbour. Transitions never matched use ``default_ms``.
+
+    A transition that jumps over subtasks of the task's ``sequence`` (``4 -> 6`` over
+    "Dropping") lists them in ``skipped`` and widens both windows by their median durations: the
+    segmenter missed them, so their whole envelopes apply there (see ``context_bounds``)."""
+    pooled: dict[str, list[float]] = {}
+    for e in errors:
+        for k, v in e.items():
+            pooled.setdefault(k, []).extend(v)
+    out: dict[str, dict[str, Any]] = {}
+    keys = set(pooled) | {f"{a}->{b}" for a in durations_s for b in durations_s if a != b}
+    seq = [int(x) for x in (sequence or [])]
+    for key in sorted(keys):
+        a, b = (int(x) for x in key.split("->"))
+        v = np.asarray(pooled.get(key, []), float)
+        if len(v):
+            mu, sd = float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+            late = max(v.max(), mu + z * sd, 0.0) * 1e3 + pad_ms
+            early = max(-v.min(), -(mu - z * sd), 0.0) * 1e3 + pad_ms
+        else:
+            late = early = default_ms
+        skipped = seq[seq.index(a) + 1:seq.index(b)] if a in seq and b in seq and seq.index(b) > seq.index(a) + 1 \
+            else []
+        extra = 1e3 * sum((max_durations_s or durations_s).get(c, 0.0) for c in skipped)
+        cap_a = cap_frac * durations_s.get(a, np.inf) * 1e3
+        cap_b = cap_frac * durations_s.get(b, np.inf) * 1e3
+        out[key] = {"late_ms": round(float(min(late + extra, cap_a + extra)), 1),
+                    "early_ms": round(float(min(early + extra, cap_b + extra)), 1), "n": len(v)}
+        if skipped:
+            out[key]["skipped"] = skipped
+    return out
 
 
 def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METHOD,
@@ -330,4 +402,5 @@ def learn_vision(tracks: list[Track], rate_hz: float = 10.0) -> dict[str, Any] |
             "ssim_fault_free_max": {"z": z_max, "dissimilarity": d_max}, "logs": used}
 
 
-__all__ = ["DEFAULT_MARGINS", "ContextModel", "calibrate", "learn", "learn_vision", "load_model"]
+__all__ = ["DEFAULT_MARGINS", "ContextModel", "calibrate", "learn", "learn_vision", "load_model",
+           "transition_windows"]

@@ -84,6 +84,38 @@ def transition_errors_s(pred: np.ndarray, gt: np.ndarray, t_ns: np.ndarray) -> l
     return (d / 1e9).tolist()
 
 
+def signed_transition_errors_s(pred: np.ndarray, gt: np.ndarray, t_ns: np.ndarray) -> dict[str, list[float]]:
+    """Per ground-truth transition ``"a->b"``: predicted minus true boundary time (s) of the
+    nearest predicted ``a -> b`` boundary (> 0: the segmenter was late). A transition the
+    prediction never makes is left out (a miss, not an error of known size)."""
+    out: dict[str, list[float]] = {}
+    gb = np.flatnonzero(gt[1:] != gt[:-1]) + 1
+    pb = np.flatnonzero(pred[1:] != pred[:-1]) + 1
+    for k in gb:
+        a, b = int(gt[k - 1]), int(gt[k])
+        if UNLABELLED in (a, b):
+            continue
+        m = pb[(pred[pb - 1] == a) & (pred[pb] == b)]
+        if len(m):
+            d = (t_ns[m] - t_ns[k]) / 1e9
+            out.setdefault(f"{a}->{b}", []).append(float(d[np.argmin(np.abs(d))]))
+    return out
+
+
+def median_durations_s(labels: list[np.ndarray], t_ns: list[np.ndarray], stat: str = "median"
+                       ) -> dict[int, float]:
+    """Median (``stat="min"`` / ``"max"``: shortest / longest) duration (s) of each label's runs
+    over the demonstrations."""
+    d: dict[int, list[float]] = {}
+    for y, t in zip(labels, t_ns, strict=True):
+        st, en, v = runs(np.asarray(y))
+        for a, b, c in zip(st, en, v, strict=True):
+            if c != UNLABELLED:
+                d.setdefault(int(c), []).append((t[b - 1] - t[a]) / 1e9)
+    f = {"median": np.median, "min": np.min, "max": np.max}[stat]
+    return {c: float(f(x)) for c, x in d.items()}
+
+
 def scores(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     return {"overlap": segment_overlap(pred, gt), "accuracy": frame_accuracy(pred, gt),
             "iou": mean_iou(pred, gt)}
@@ -387,6 +419,46 @@ class HSMMSegmenter(Segmenter):
             out[t] = int(np.argmax(alpha @ onehot))
         return out
 
+    def _posterior(self, ll: np.ndarray, causal: bool) -> np.ndarray:
+        """Label marginals float[m, S] per frame: filtered p(label_t | frames <= t) when
+        ``causal`` (forward recursion only), smoothed p(label_t | all frames) otherwise."""
+        logA, logs, loge, lab = self._expanded()
+        A = np.exp(logA)
+        B = np.exp(ll[:, lab] - ll.max(axis=1, keepdims=True))
+        Tn, N = B.shape
+        S = len(self.states_)
+        onehot = np.zeros((N, S))
+        onehot[np.arange(N), lab] = 1
+        alphas = np.empty((Tn, N))
+        alpha = np.exp(logs) * B[0]
+        for t in range(Tn):
+            if t:
+                alpha = (alpha @ A) * B[t]
+            tot = alpha.sum()
+            alpha = alpha / tot if tot > 0 else np.full(N, 1 / N)
+            alphas[t] = alpha
+        if causal:
+            return alphas @ onehot
+        post = np.empty((Tn, N))
+        beta = np.exp(loge - loge.max())
+        for t in range(Tn - 1, -1, -1):
+            g = alphas[t] * beta
+            tot = g.sum()
+            post[t] = g / tot if tot > 0 else np.full(N, 1 / N)
+            beta = A @ (B[t] * beta)
+            tb = beta.sum()
+            beta = beta / tb if tb > 0 else np.full(N, 1 / N)
+        return post @ onehot
+
+    def posterior(self, track: Track, causal: bool) -> np.ndarray:
+        """Per native sample, the probability of each label (columns in ``states_`` order):
+        the forward-filtered marginal (past samples only, held from the last decoded frame) when
+        ``causal``, the forward-backward smoothed marginal of the nearest frame otherwise."""
+        idx, ll = self.frame_loglik(track)
+        P = self._posterior(ll, causal)
+        j = expand_to_samples(idx, np.arange(len(idx)), len(track), causal=causal)
+        return P[j]
+
     def predict(self, track: Track) -> np.ndarray:
         idx, ll = self.frame_loglik(track)
         return expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False)
@@ -511,6 +583,21 @@ def segmenter_from_json(doc: dict[str, Any]) -> Segmenter:
     return cls.from_json(doc)
 
 
-__all__ = ["DEFAULT_METHOD", "METHODS", "HSMMSegmenter", "PaperSegmenter", "Segmenter", "frame_accuracy",
-           "label_sequence", "make_segmenter", "mean_iou", "reference_transitions", "scores",
-           "segment_overlap", "segmenter_from_json", "transition_errors_s"]
+__all__ = [
+    "DEFAULT_METHOD",
+    "METHODS",
+    "HSMMSegmenter",
+    "PaperSegmenter",
+    "Segmenter",
+    "frame_accuracy",
+    "label_sequence",
+    "make_segmenter",
+    "mean_iou",
+    "median_durations_s",
+    "reference_transitions",
+    "scores",
+    "segment_overlap",
+    "segmenter_from_json",
+    "signed_transition_errors_s",
+    "transition_errors_s",
+]

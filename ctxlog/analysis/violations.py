@@ -5,13 +5,22 @@ of the subtask in force (offline or causal segmentation), lasting at least ``per
 (default 10 ms, i.e. 10 samples at 1 kHz; the study used ~1000 samples). Runs are found by
 run-length encoding of boolean masks with numpy; nothing loops over samples.
 
-Boundary tolerance: a segmentation boundary is uncertain by a few hundred ms (the study reports
-jitter up to 76 frames), so within ``tolerance_ms`` of a boundary between subtasks ``a`` and
-``b`` a sample may lie in the union of the two envelopes. The log start (end) counts as a
-boundary with the task's first (last) subtask when the segmentation starts (ends) elsewhere.
-On the causal path this means a live monitor confirms an alarm ``tolerance_ms`` after it
-starts (an alarm is withdrawn if a subtask change arrives within that time); the reported start
-of a violation is still the first violating sample.
+Boundary rule (models from ``ctxlog learn``, :func:`context_bounds`): a predicted boundary is
+uncertain, but only by as much as the segmenter was seen to err *at that transition* on held-out
+demonstrations, and a mislabelled sample can only be the *end* of the previous subtask or the
+*start* of the next one. So near a predicted ``a -> b`` boundary a sample may also lie in the
+envelope of the last (first) few hundred ms of ``a`` (``b``), learned per subtask
+(``SubtaskConstraints.edge_bounds``), within per-transition windows calibrated from the signed
+held-out boundary errors (``model.transition_windows``). A transition that skips subtasks accepts
+their whole envelopes; a predicted run longer than the shortest demonstration of its subtask
+accepts the next subtask's start (overstay). On the causal path nothing that needs a later
+sample is used (no window before a boundary that has not happened yet, no log end), so a live
+monitor's alarm stands when it is raised. The log start (end) counts as a boundary with the
+task's first (last) subtask when the segmentation starts (ends) elsewhere.
+
+Former rule (``edges=False``, model files without ``boundary_rule`` in their calibration):
+within ``tolerance_ms`` of any boundary a sample may lie anywhere in the union of the two
+subtasks' whole envelopes.
 """
 
 from __future__ import annotations
@@ -21,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .constraints import SubtaskConstraints, parameter_values
+from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, parameter_values
 from .features import Track, runs
 
 DEFAULT_PERSISTENCE_MS = 10.0
@@ -109,26 +118,158 @@ def neighbour_subtask(t_ns: np.ndarray, ids: np.ndarray, tolerance_ms: float,
     return np.where(dist <= tolerance_ms * 1e6, other, ids)
 
 
+def transition_key(a: int, b: int) -> str:
+    """Key of the transition ``a -> b`` in a windows map (``"2->3"``)."""
+    return f"{int(a)}->{int(b)}"
+
+
+def _edge_tables(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], side: str,
+                 keys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per (arm, parameter): (lower, upper) float[len(EDGE_WINDOWS_S) + 1, len(keys)]: row i is the
+    envelope of the subtask's first / last EDGE_WINDOWS_S[i] s, the last row the whole subtask."""
+    whole = constraints.bounds(margin_sd)
+    per_w = [constraints.edge_bounds(margin_sd, side, w) for w in EDGE_WINDOWS_S]
+    out = []
+    for pi, wb in enumerate(whole):
+        lo = np.full((len(EDGE_WINDOWS_S) + 1, len(keys)), np.nan)
+        hi = lo.copy()
+        for j, s in enumerate(keys):
+            if str(int(s)) not in wb["bounds"]:
+                continue
+            for i in range(len(EDGE_WINDOWS_S)):
+                lo[i, j], hi[i, j] = per_w[i][pi][str(int(s))]
+            lo[-1, j], hi[-1, j] = wb["bounds"][str(int(s))]
+        out.append((lo, hi))
+    return out
+
+
+def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
+                   margin_sd: float | dict[str, float], *, windows: dict[str, dict[str, float]] | None = None,
+                   default_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None, last: int | None = None,
+                   sequence: list[int] | None = None,
+                   min_duration_s: dict[int, float] | None = None, causal: bool = False
+                   ) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
+    """Per (arm, parameter): (entry, lower[n], upper[n]) accepted at each sample, given the
+    predicted subtask ids and what the segmenter is known to get wrong (see the module docstring).
+
+    Near a predicted boundary ``a -> b`` at time ``tb``:
+
+    - ``windows["a->b"]["late_ms"]`` L (how late the segmenter was seen to be): a sample predicted
+      ``a`` at ``d = tb - t < L`` may be truly in ``b``, at most ``L - d`` after ``b`` began, so the
+      envelope of ``b``'s first ``L - d`` seconds is accepted too;
+    - ``windows["a->b"]["early_ms"]`` E: a sample predicted ``b`` at ``d = t - tb < E`` may be the
+      last ``E - d`` seconds of ``a``: that tail's envelope is accepted.
+
+    ``causal=True`` (the live path) drops what needs the future: the late windows (a boundary
+    after the sample) and the log's end; the overstay rule below covers a lagging segmenter
+    instead, from the time elapsed since the current run began. Every accepted envelope then
+    depends on past samples only, so an alarm stands the moment it is raised.
+
+    A transition listed with ``"skipped"`` subtasks (the prediction jumped over them) accepts
+    their whole envelopes in both windows too.
+
+    Transitions missing from ``windows`` use ``default_ms`` on both sides (``windows=None``: every
+    transition does, i.e. a fixed tolerance). The log's start (end) is a boundary from the task's
+    ``first`` (into its ``last``) subtask when the segmentation starts (ends) elsewhere.
+
+    Overstay (``sequence`` and ``min_duration_s`` given): once a predicted run of ``a`` has
+    lasted ``e`` longer than the shortest demonstrated ``a``, the segmenter may be lagging: the
+    next subtask's first ``e`` seconds (and, beyond its shortest duration, the one after) are
+    accepted too. Uses only the time since the run began, so it is causal.
+
+    """
+    ids = np.asarray(subtask_ids, np.int64)
+    n = len(ids)
+    base = sample_bounds(constraints, margin_sd, ids)
+    if n == 0:
+        return base
+    keys = np.array(sorted(int(s) for s in constraints.subtasks_), np.int64)
+    pos = {int(s): j for j, s in enumerate(keys)}
+    out = [(b, lo.copy(), hi.copy()) for b, lo, hi in base]
+    W = np.asarray(EDGE_WINDOWS_S) * 1e9
+    bi = np.flatnonzero(ids[1:] != ids[:-1]) + 1
+    st = np.r_[0, bi]  # predicted runs
+    en = np.r_[bi, n]
+    bnds = [(int(ids[k - 1]), int(ids[k]), k, int(st[r]), int(en[r + 1])) for r, k in enumerate(bi)]
+    if first is not None and int(ids[0]) != first:
+        bnds.append((int(first), int(ids[0]), 0, 0, int(en[0])))
+    if last is not None and int(ids[-1]) != last and not causal:
+        bnds.append((int(ids[-1]), int(last), n, int(st[-1]), n))
+    heads = _edge_tables(constraints, margin_sd, "head", keys)
+    tails = _edge_tables(constraints, margin_sd, "tail", keys)
+    for a, b, k, r0, r1 in bnds:
+        w = (windows or {}).get(transition_key(a, b), {})
+        tb = t_ns[k] if k < n else t_ns[-1] + 1
+        # causal: a sample cannot know of a boundary that comes after it (no late window)
+        for win_ms, lo_i, hi_i, tabs, s in ((0.0 if causal else w.get("late_ms", default_ms), r0, k, heads, b),
+                                            (w.get("early_ms", default_ms), k, r1, tails, a)):
+            if win_ms <= 0 or s not in pos or hi_i <= lo_i:
+                continue
+            d = np.abs(t_ns[lo_i:hi_i] - tb).astype(float)
+            sel = d < win_ms * 1e6
+            if not sel.any():
+                continue
+            j = np.flatnonzero(sel) + lo_i
+            row = np.searchsorted(W, win_ms * 1e6 - d[sel])  # smallest window covering L - d
+            for (_, lo, hi), (tlo, thi) in zip(out, tabs, strict=True):
+                lo[j] = np.fmin(lo[j], tlo[row, pos[s]])
+                hi[j] = np.fmax(hi[j], thi[row, pos[s]])
+                for c in w.get("skipped", ()):  # subtasks the prediction jumped over: whole envelopes
+                    if int(c) in pos:
+                        lo[j] = np.fmin(lo[j], tlo[-1, pos[int(c)]])
+                        hi[j] = np.fmax(hi[j], thi[-1, pos[int(c)]])
+    if sequence and min_duration_s:
+        # overstay: a predicted run of ``a`` that has lasted e > the shortest demonstrated ``a``
+        # means the next subtasks of the sequence may have begun up to e - min(a) ago (causal:
+        # only the time elapsed since the run began is used)
+        seq = [int(x) for x in sequence]
+        for r0, r1 in zip(st, en, strict=True):
+            a = int(ids[r0])
+            if a not in seq:
+                continue
+            e = (t_ns[r0:r1] - t_ns[r0]).astype(float) - min_duration_s.get(a, np.inf) * 1e9
+            for nxt in seq[seq.index(a) + 1:]:
+                sel = e > 0
+                if not sel.any() or nxt not in pos:
+                    break
+                j = np.flatnonzero(sel) + r0
+                row = np.searchsorted(W, e[sel])
+                for (_, lo, hi), (tlo, thi) in zip(out, heads, strict=True):
+                    lo[j] = np.fmin(lo[j], tlo[row, pos[nxt]])
+                    hi[j] = np.fmax(hi[j], thi[row, pos[nxt]])
+                e = e - min_duration_s.get(nxt, np.inf) * 1e9
+    return out
+
+
 def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
                       margin_sd: float | dict[str, float], *, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
                       tolerance_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None,
-                      last: int | None = None, path: str = "offline") -> list[Violation]:
+                      last: int | None = None, path: str = "offline",
+                      windows: dict[str, dict[str, float]] | None = None, edges: bool = True,
+                      sequence: list[int] | None = None, min_duration_s: dict[int, float] | None = None) -> list[Violation]:
     """Violations of ``track`` given its per-sample subtask ids, sorted by start time.
 
     ``first`` / ``last``: the task's first and last subtask (for the boundary tolerance at
-    the log's ends).
+    the log's ends). ``windows`` / ``tolerance_ms`` / ``sequence`` / ``min_duration_s``: which neighbouring envelopes
+    are accepted near predicted boundaries (:func:`context_bounds`). ``edges=False`` is the former
+    rule (within ``tolerance_ms`` of a boundary, the neighbour's *whole* envelope), kept for old
+    model files.
     """
     subtask_ids = np.asarray(subtask_ids, np.int64)
     t = track.t_ns
     dt = int(np.median(np.diff(t))) if len(t) > 1 else 0
     min_ns = persistence_ms * 1e6
     out: list[Violation] = []
-    alt = neighbour_subtask(t, subtask_ids, tolerance_ms, first, last)
-    alt_bounds = sample_bounds(constraints, margin_sd, alt)
-    for (b, lo, hi), (_, lo2, hi2) in zip(sample_bounds(constraints, margin_sd, subtask_ids), alt_bounds,
-                                          strict=True):
-        lo = np.fmin(lo, lo2)
-        hi = np.fmax(hi, hi2)
+    if edges:
+        env = context_bounds(t, subtask_ids, constraints, margin_sd, windows=windows, default_ms=tolerance_ms,
+                             first=first, last=last, sequence=sequence,
+                             min_duration_s=min_duration_s, causal=path == "causal")
+    else:
+        alt = neighbour_subtask(t, subtask_ids, tolerance_ms, first, last)
+        env = [(b, np.fmin(lo, lo2), np.fmax(hi, hi2)) for (b, lo, hi), (_, lo2, hi2) in
+               zip(sample_bounds(constraints, margin_sd, subtask_ids), sample_bounds(constraints, margin_sd, alt),
+                   strict=True)]
+    for b, lo, hi in env:
         v = parameter_values(track, b["arm"], b["parameter"])
         if v is None:
             continue
@@ -163,4 +304,4 @@ def summarize(violations: list[Violation]) -> dict[str, dict[str, int]]:
     return {"by_subtask": by_sub, "by_parameter": by_par}
 
 
-__all__ = ["DEFAULT_PERSISTENCE_MS", "DEFAULT_TOLERANCE_MS", "Violation", "detect_violations", "neighbour_subtask", "sample_bounds", "summarize"]
+__all__ = ["DEFAULT_PERSISTENCE_MS", "DEFAULT_TOLERANCE_MS", "Violation", "context_bounds", "detect_violations", "neighbour_subtask", "sample_bounds", "summarize", "transition_key"]

@@ -71,9 +71,9 @@ def _first_violation_vs_failure(model, log: Path, out: Path, margin):  # type: i
 
 
 def test_violation_precedes_the_dropped_block(model, sample_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """F1: the grasper opens while carrying; at the default (calibrated) margin the offline path
-    raises a grasper violation before the block drops; the causal path (which confirms alarms
-    near its lagging boundaries) raises it within 50 ms of the drop."""
+    """F1: the grasper opens while carrying, 0.1 s after the causal "Grabbing -> Moving up"
+    boundary; at the default (calibrated) margin both paths raise a grasper violation before the
+    block drops (only the last part of "Grabbing" is accepted near that boundary)."""
     log = sample_logs / "F1_grasper_open.mcap"
     if not log.exists():
         pytest.skip(f"{log} not generated")
@@ -81,7 +81,7 @@ def test_violation_precedes_the_dropped_block(model, sample_logs, tmp_path) -> N
     t_drop = min(ns for t, ns in fails)
     assert first is not None and fault[0] - 1e6 <= first < t_drop
     assert min(v.start_ns for v in s.violations if v.path == "offline") < t_drop
-    assert min(v.start_ns for v in s.violations if v.path == "causal") < t_drop + 50e6
+    assert min(v.start_ns for v in s.violations if v.path == "causal") < t_drop
     assert {v.parameter for v in s.violations if v.start_ns < t_drop + 50e6} == {"grasper"}
 
 
