@@ -239,7 +239,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
             for k, m in enumerate(margins):
                 vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
                                        tolerance_ms=tol[p], first=seq[0], last=seq[-1], path=p, windows=w_i,
-                                       sequence=None if fixed else seq, min_duration_s=None if fixed else d_min)
+                                       sequence=seq, min_duration_s=d_min)
                 alarms[p][i, k] = bool(vs)
                 for v in vs:
                     par_alarm[(p, f"{v.arm}.{v.parameter}")][i, k] = True
