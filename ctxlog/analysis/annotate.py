@@ -175,7 +175,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     causal_doc = model.constraints.bounds_doc(margins["causal"])
     bounds_doc["path"] = "offline"
     bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
-    model_json = model.dumps()
+    model_json = model.dumps(indent=None)  # compact: the indented encoder is pure Python
     sha = hashlib.sha256(model_json.encode()).hexdigest()
     method = seg.name
 

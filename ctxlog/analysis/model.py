@@ -96,15 +96,18 @@ class ContextModel:
                           "calibration": self.calibration, "vision": self.vision},
                 "provenance": self.provenance}
 
-    def dumps(self) -> str:
+    def dumps(self, indent: int | None = 1) -> str:
+        """The model file's JSON; ``indent=None`` gives the compact form (C encoder, ~10x faster)."""
         try:
-            return json.dumps(self.to_json(), indent=1, allow_nan=False)
+            return json.dumps(self.to_json(), indent=indent, allow_nan=False,
+                              separators=None if indent is not None else (",", ":"))
         except ValueError as err:
             raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
 
     @property
     def sha256(self) -> str:
-        return hashlib.sha256(self.dumps().encode()).hexdigest()
+        """sha256 of the model's compact JSON (independent of the file's indentation)."""
+        return hashlib.sha256(self.dumps(indent=None).encode()).hexdigest()
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write atomically (``path.part`` then rename)."""
