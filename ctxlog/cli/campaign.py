@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import typer
 
 from ..evaluate.campaign import CampaignConfig, CampaignError, run_campaign
-from .output import STATE, console, err_console, handle_errors
+from .output import STATE, console, err_console, handle_errors, progress_bar
 
 
 def register(app: typer.Typer) -> None:
@@ -105,18 +104,7 @@ def campaign(
                        f"{json.dumps(r.fault['window'] if r.fault else None)}")
         typer.echo(f"{len(runs)} runs")
         return
-    show = not (STATE["quiet"] or not sys.stderr.isatty())
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=err_console, transient=True, disable=not show) as bar:
-        task = bar.add_task("campaign", total=None)
+    with progress_bar("campaign") as (bar, task, show):
 
         def on_progress(msg: str) -> None:
             bar.update(task, description=msg)

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import typer
 
 from ..errors import InputError
-from .output import STATE, console, err_console, handle_errors
+from .output import STATE, console, err_console, handle_errors, progress_bar
 
 REPO_GRID = Path(__file__).resolve().parents[2] / "docs" / "campaign_study.toml"
 
@@ -83,18 +82,7 @@ def evaluate(
         if learn:
             over["learn"] = parse_learn(learn)  # type: ignore[assignment]
         cfg = CampaignConfig.from_toml(g, over)
-        show = not (STATE["quiet"] or not sys.stderr.isatty())
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeRemainingColumn(), console=err_console, transient=True, disable=not show) as bar:
-            task = bar.add_task("campaign", total=None)
+        with progress_bar("campaign") as (bar, task, show):
             summ = run_campaign(cfg, out / "campaign", workers=workers,
                                 on_progress=lambda m: (bar.update(task, description=m), None if show else _say(m)),
                                 on_start=lambda n: bar.update(task, total=n, description="runs"),

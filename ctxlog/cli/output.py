@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import traceback
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from functools import wraps
 from typing import Any, TypeVar
 
@@ -48,10 +49,23 @@ def handle_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def progress_shown() -> bool:
+    """Progress bars go to stderr, only when it is a terminal and --quiet was not given."""
+    return not (STATE["quiet"] or not sys.stderr.isatty())
+
+
+@contextmanager
+def progress_bar(description: str, total: int | None = None) -> Iterator[tuple[Progress, Any, bool]]:
+    """A rich progress bar for work reported by callbacks: yields (bar, task id, shown)."""
+    show = progress_shown()
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), console=err_console, transient=True, disable=not show) as bar:
+        yield bar, bar.add_task(description, total=total), show
+
+
 def progress(items: Iterable[T], total: int | None = None, description: str = "") -> Iterator[T]:
     """A progress bar on stderr (hidden with --quiet or when stderr is not a terminal)."""
-    disable = STATE["quiet"] or not sys.stderr.isatty()
-    if disable:
+    if not progress_shown():
         yield from items
         return
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
