@@ -13,7 +13,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from mcap.records import ChunkIndex
 
 from .reader import LogReader
 from .writer import LogWriter
@@ -71,7 +70,6 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
         identity_s = all(k == v for k, v in sid_map.items())
         fh = r.fh
         mw = w.writer
-        stream = mw._Writer__stream  # type: ignore[attr-defined]
         for ci in s.chunk_indexes:
             cids = set(ci.message_index_offsets)
             same_ids = identity_s and all(cid_map.get(c) == c for c in cids - dropped)
@@ -85,32 +83,11 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                 lens = np.ascontiguousarray(buf[offs[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
                 raw_ok = not (_inline_channel_ids(data, offs, lens.astype(np.int64)) & dropped)
             if raw_ok:
-                mw.flush()
                 fh.seek(ci.chunk_start_offset)
                 chunk_bytes = fh.read(ci.chunk_length)
-                mi_start = min(ci.message_index_offsets.values())
-                fh.seek(mi_start)
+                fh.seek(min(ci.message_index_offsets.values()))
                 mi_bytes = fh.read(ci.message_index_length)
-                new_start = stream.tell()
-                stream.write(chunk_bytes)
-                new_mi = stream.tell()
-                stream.write(mi_bytes)
-                mw._Writer__chunk_indices.append(ChunkIndex(  # type: ignore[attr-defined]
-                    message_start_time=ci.message_start_time, message_end_time=ci.message_end_time,
-                    chunk_start_offset=new_start, chunk_length=ci.chunk_length,
-                    message_index_offsets={c: new_mi + (o - mi_start)
-                                           for c, o in ci.message_index_offsets.items()},
-                    message_index_length=ci.message_index_length, compression=ci.compression,
-                    compressed_size=ci.compressed_size, uncompressed_size=ci.uncompressed_size))
-                st = mw._Writer__statistics  # type: ignore[attr-defined]
-                n_total = sum(len(t) for t, _ in idx.values())
-                st.message_start_time = (ci.message_start_time if st.message_count == 0
-                                         else min(st.message_start_time, ci.message_start_time))
-                st.message_end_time = max(st.message_end_time, ci.message_end_time)
-                st.message_count += n_total
-                for c, (t, _) in idx.items():
-                    st.channel_message_counts[c] += len(t)
-                st.chunk_count += 1
+                w.append_raw_chunk(ci, chunk_bytes, mi_bytes, {c: len(t) for c, (t, _) in idx.items()})
                 stats["chunks_copied"] += 1
                 continue
             data = data if data is not None else r._chunk_data(ci)

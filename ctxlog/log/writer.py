@@ -379,16 +379,44 @@ class LogWriter:
         mi_start = stream.tell()
         stream.write(struct.pack("<BQ", _OP_MESSAGE_INDEX, len(idx_body)) + idx_body)
         mi_len = stream.tell() - mi_start
-        w._Writer__chunk_indices.append(ChunkIndex(  # type: ignore[attr-defined]
+        self._account_chunk(ChunkIndex(
             message_start_time=t_start, message_end_time=t_end, chunk_start_offset=chunk_start,
             chunk_length=chunk_len, message_index_offsets={cid: mi_start},
             message_index_length=mi_len, compression=comp_name, compressed_size=len(data),
-            uncompressed_size=len(payload)))
-        st = w._Writer__statistics  # type: ignore[attr-defined]
-        st.message_start_time = t_start if st.message_count == 0 else min(st.message_start_time, t_start)
-        st.message_end_time = max(st.message_end_time, t_end)
-        st.message_count += n
-        st.channel_message_counts[cid] += n
+            uncompressed_size=len(payload)), {cid: n})
+
+    def append_raw_chunk(self, ci: ChunkIndex, chunk_record: bytes, index_records: bytes,
+                         counts: Mapping[int, int]) -> None:
+        """Append a chunk record and its message-index records copied verbatim from another
+        MCAP (``ci`` is its index there; ``counts`` messages per channel id). The channel ids
+        inside must be this file's; offsets are re-based to where the bytes land here."""
+        w = self.writer  # writes any pending bulk chunk first
+        w.flush()
+        stream = w._Writer__stream  # type: ignore[attr-defined]
+        start = stream.tell()
+        stream.write(chunk_record)
+        mi_new = stream.tell()
+        stream.write(index_records)
+        mi_old = min(ci.message_index_offsets.values())
+        self._account_chunk(ChunkIndex(
+            message_start_time=ci.message_start_time, message_end_time=ci.message_end_time,
+            chunk_start_offset=start, chunk_length=ci.chunk_length,
+            message_index_offsets={c: mi_new + (o - mi_old) for c, o in ci.message_index_offsets.items()},
+            message_index_length=ci.message_index_length, compression=ci.compression,
+            compressed_size=ci.compressed_size, uncompressed_size=ci.uncompressed_size), counts)
+
+    def _account_chunk(self, ci: ChunkIndex, counts: Mapping[int, int]) -> None:
+        """Record a chunk written straight to the stream in mcap's summary state (index and
+        statistics), as mcap 1.6's own chunk writer does."""
+        w = self._w
+        w._Writer__chunk_indices.append(ci)  # type: ignore[union-attr]
+        st = w._Writer__statistics  # type: ignore[union-attr]
+        st.message_start_time = (ci.message_start_time if st.message_count == 0
+                                 else min(st.message_start_time, ci.message_start_time))
+        st.message_end_time = max(st.message_end_time, ci.message_end_time)
+        st.message_count += sum(counts.values())
+        for c, k in counts.items():
+            st.channel_message_counts[c] += k
         st.chunk_count += 1
 
     # -- per-message channels ----------------------------------------------------------------
