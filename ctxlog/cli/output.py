@@ -68,9 +68,7 @@ def progress(items: Iterable[T], total: int | None = None, description: str = ""
     if not progress_shown():
         yield from items
         return
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=err_console, transient=True) as bar:
-        task = bar.add_task(description, total=total)
+    with progress_bar(description, total) as (bar, task, _):
         for it in items:
             yield it
             bar.advance(task)
