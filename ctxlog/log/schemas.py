@@ -476,12 +476,10 @@ def kinematics_from_messages(msgs: list[Any], t_ns: np.ndarray) -> Kinematics:
 
 
 def _has(m: Any, spec: FieldSpec) -> bool:
-    if spec.kind in ("vector3", "quaternion"):
-        return bool(m.HasField(spec.name))
     if spec.kind == "repeated":
         return len(getattr(m, spec.name)) > 0
-    return bool(m.HasField(spec.name)) if spec.name in {f.name for f in m.DESCRIPTOR.fields
-                                                         if f.has_presence} else True
+    # message fields have presence; a proto3 double without it counts as present (0.0)
+    return bool(m.HasField(spec.name)) if m.DESCRIPTOR.fields_by_name[spec.name].has_presence else True
 
 
 # --------------------------------------------------------------------------------------------
