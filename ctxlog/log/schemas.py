@@ -299,7 +299,8 @@ class KinLayout:
         key = (self.fields, self.n_joints)
         dt = _RECORD_DTYPES.get(key)
         if dt is None:
-            names, formats, offsets = ["timestamp_ns"], ["<i8"], [self.slots["timestamp_ns"][0]]
+            names, offsets = ["timestamp_ns"], [self.slots["timestamp_ns"][0]]
+            formats: list[Any] = ["<i8"]
             for name in self.fields:
                 offs = self.slots[name]
                 if len(offs) > 1 and all(b - a == 8 for a, b in itertools.pairwise(offs)):
@@ -346,7 +347,7 @@ class KinLayout:
         rec["timestamp_ns"] = kin.t_ns[start:start + n]
         for name in self.fields:
             cols = np.asarray(getattr(kin, name), dtype=np.float64)[start:start + n].reshape(n, -1)
-            if name in dt.names:
+            if name in (dt.names or ()):
                 rec[name] = cols if len(self.slots[name]) > 1 else cols[:, 0]
             else:
                 for i in range(len(self.slots[name])):

@@ -296,7 +296,7 @@ class LogWriter:
         z = getattr(self._tls, "zstd", None)
         if z is None:
             z = self._tls.zstd = zstandard.ZstdCompressor(level=self._zstd_level)
-        return z.compress(payload), zlib.crc32(payload)
+        return z.compress(payload.data), zlib.crc32(payload.data)
 
     def _shutdown_pool(self) -> None:
         self._pending.clear()
@@ -343,7 +343,7 @@ class LogWriter:
     def _bulk_chunk(self, cid: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
         payload, offsets = self._bulk_payload(cid, t_ns, rows)
         if self.compression == "zstd":
-            comp_name, data = "zstd", self._zstd.compress(payload)
+            comp_name, data = "zstd", self._zstd.compress(payload.data)
         elif self.compression == "lz4":
             import lz4.frame
 
@@ -363,7 +363,7 @@ class LogWriter:
         t_start, t_end = int(t_ns.min()), int(t_ns.max())
         cb = comp_name.encode()
         if crc is None:
-            crc = zlib.crc32(payload)
+            crc = zlib.crc32(payload.data)
         body = struct.pack("<QQQI", t_start, t_end, len(payload), crc)
         body += struct.pack("<I", len(cb)) + cb + struct.pack("<Q", len(data))
         chunk_rec = struct.pack("<BQ", _OP_CHUNK, len(body) + len(data)) + body
