@@ -66,11 +66,49 @@ def _joint(i: int) -> Callable[[Kinematics], np.ndarray | None]:
         else k.joint_positions[:, i]
 
 
+SPEED_WINDOW_S = 0.01
+
+
+def tool_velocity(k: Kinematics, window_s: float = SPEED_WINDOW_S) -> np.ndarray | None:
+    """Cartesian tool velocity (m/s, float[n, 3]), a causal backward difference over
+    ``window_s``: at sample i, (p[i] - p[i - w]) / (t[i] - t[i - w]) with w the samples in
+    ``window_s`` (at least 1); the first w samples repeat sample w. A window of a few samples
+    keeps the sensor's quantisation out of it while a sudden jump shows within the window."""
+    if k.position is None or len(k.t_ns) < 2:
+        return None
+    dt = float(np.median(np.diff(k.t_ns))) / 1e9
+    w = max(1, round(window_s / dt)) if dt > 0 else 1
+    j = np.maximum(np.arange(len(k.t_ns)) - w, 0)
+    span = ((k.t_ns - k.t_ns[j]) / 1e9)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(span > 0, (k.position - k.position[j]) / np.where(span > 0, span, 1.0), 0.0)
+    if len(v) > w:
+        v[:w] = v[w]
+    return v
+
+
+def tool_speed(k: Kinematics) -> np.ndarray | None:
+    """|velocity| (m/s) of :func:`tool_velocity`."""
+    v = tool_velocity(k)
+    return None if v is None else np.linalg.norm(v, axis=1)
+
+
+def _vel(i: int) -> Callable[[Kinematics], np.ndarray | None]:
+    def f(k: Kinematics) -> np.ndarray | None:
+        v = tool_velocity(k)
+        return None if v is None else v[:, i]
+    return f
+
+
 PARAMETERS: dict[str, tuple[str, Callable[[Kinematics], np.ndarray | None]]] = {
     "x": ("m", _pos(0)),
     "y": ("m", _pos(1)),
     "z": ("m", _pos(2)),
     "grasper": ("rad", lambda k: k.grasper_angle),
+    "speed": ("m/s", tool_speed),
+    "vx": ("m/s", _vel(0)),
+    "vy": ("m/s", _vel(1)),
+    "vz": ("m/s", _vel(2)),
     **{f"j{i}": ("rad", _joint(i)) for i in range(8)},
 }
 DEFAULT_PARAMETERS = ("x", "y", "z", "grasper")

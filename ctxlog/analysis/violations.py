@@ -25,7 +25,7 @@ subtasks' whole envelopes.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -54,6 +54,11 @@ class Violation:
     path: str  # "offline" | "causal"
     start_ns: int
     end_ns: int
+    # How far beyond the bound the violation went, as it unfolded: (t_ns, excess in ``unit``)
+    # each time the running maximum of |value - limit| grew by one step (STEP_BY_UNIT); the
+    # first entry is the first violating sample. What a live monitor knew at each time, so a
+    # failure-risk model (ctxlog.analysis.risk) can grade the violation causally.
+    steps: list[tuple[int, float]] = field(default_factory=list, repr=False, compare=False)
 
     @property
     def duration_s(self) -> float:
@@ -72,8 +77,30 @@ class Violation:
                 f"{self.limit:.4g} during '{self.subtask_name}' ({self.path}, {self.duration_s * 1e3:.0f} ms, "
                 f"margin {self.margin_sd:g} sd)")
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+    @property
+    def key(self) -> str:
+        """``arm parameter bound`` (e.g. ``left grasper upper``): what the violation is of."""
+        return f"{self.arm} {self.parameter} {self.bound}"
+
+    def to_dict(self, steps: bool = False) -> dict[str, Any]:
+        d = asdict(self)
+        if not steps:
+            d.pop("steps")
+        return d
+
+
+# Resolution of Violation.steps per unit: a new step when the excess grew by this much.
+STEP_BY_UNIT = {"m": 1e-4, "rad": 1e-3}
+_STEP_DEFAULT = 1e-4
+
+
+def excess_steps(t_ns: np.ndarray, excess: np.ndarray, step: float) -> list[tuple[int, float]]:
+    """(t, running max) where the running maximum of ``excess`` (>= 0) first reaches each new
+    multiple of ``step``, plus the first sample."""
+    rm = np.maximum.accumulate(excess)
+    q = np.floor(rm / step)
+    keep = np.flatnonzero(np.r_[True, q[1:] > q[:-1]])
+    return [(int(t_ns[i]), float(rm[i])) for i in keep]
 
 
 def sample_bounds(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], subtask_ids: np.ndarray
@@ -275,9 +302,11 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
             continue
         with np.errstate(invalid="ignore"):
             masks = (("lower", v < lo, lo, np.minimum), ("upper", v > hi, hi, np.maximum))
+        step = STEP_BY_UNIT.get(b["unit"], _STEP_DEFAULT)
         for bound, mask, lim, red in masks:
             if not mask.any():
                 continue
+            exc = (lim - v) if bound == "lower" else (v - lim)
             key = np.where(mask, subtask_ids, _NONE)
             st, en, val = runs(key)
             ext = red.reduceat(v, st)
@@ -288,7 +317,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
             for a, e, s, x in zip(st[keep], en[keep], val[keep], ext[keep], strict=True):
                 out.append(Violation(b["parameter"], b["arm"], int(s), constraints.names_.get(int(s), str(s)),
                                      bound, float(lim[a]), float(x), b["unit"], float(b["margin_sd"]), path,
-                                     int(t[a]), int(t[e - 1])))
+                                     int(t[a]), int(t[e - 1]), excess_steps(t[a:e], exc[a:e], step)))
     out.sort(key=lambda x: (x.start_ns, x.arm, x.parameter))
     return out
 
@@ -304,4 +333,4 @@ def summarize(violations: list[Violation]) -> dict[str, dict[str, int]]:
     return {"by_subtask": by_sub, "by_parameter": by_par}
 
 
-__all__ = ["DEFAULT_PERSISTENCE_MS", "DEFAULT_TOLERANCE_MS", "Violation", "context_bounds", "detect_violations", "neighbour_subtask", "sample_bounds", "summarize", "transition_key"]
+__all__ = ["DEFAULT_PERSISTENCE_MS", "DEFAULT_TOLERANCE_MS", "STEP_BY_UNIT", "Violation", "context_bounds", "detect_violations", "excess_steps", "neighbour_subtask", "sample_bounds", "summarize", "transition_key"]

@@ -91,7 +91,21 @@ def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dic
                              "confidence": float(f.confidence)} for f in s.failures],
         "time_to_react": [r.to_dict() for r in s.reactions],
         "start_ns": int(s.start_ns), "end_ns": int(s.end_ns),
+        # the live monitor's violations as they unfolded, for the failure-risk model
+        "causal_violations": [v.to_dict(steps=True) for v in s.violations if v.path == "causal"][:2000],
     }
+
+
+def violations_of(summary: dict[str, Any]) -> list[Any]:
+    """The causal violations kept in an :func:`annotate` summary, as ``Violation`` objects."""
+    from ..analysis.violations import Violation
+
+    out = []
+    for d in summary.get("causal_violations") or []:
+        d = dict(d)
+        d["steps"] = [(int(a), float(b)) for a, b in d.get("steps", [])]
+        out.append(Violation(**d))
+    return out
 
 
 def read_annotation(path: Path) -> dict[str, Any]:

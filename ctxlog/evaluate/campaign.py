@@ -65,7 +65,7 @@ from ..faults import FaultSpec, Window, inject
 from ..log import LogReader, Topic
 from . import analyzer
 
-CAMPAIGN_FORMAT = 1
+CAMPAIGN_FORMAT = 2  # 2: summaries keep the causal violations with their steps (risk model)
 
 
 class CampaignError(InputError):

@@ -76,9 +76,11 @@ def models_of(results: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
-             path: str = "causal", model: str | None = None) -> list[Outcome]:
+             path: str = "causal", model: str | None = None,
+             alarms: dict[str, int | None] | None = None) -> list[Outcome]:
     """One :class:`Outcome` per successful run for ``margin`` and truth source (and model:
-    None = the campaign's primary model)."""
+    None = the campaign's primary model). ``alarms`` (run id -> time, ns): score these alarms
+    (the failure-risk model's) instead of the first violation; runs without one are skipped."""
     out = []
     for r in results:
         ms = _margins(r, model)
@@ -93,6 +95,13 @@ def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
             fail, ftype = _vision_first(m)
         onset = r["window"]["start_ns"] if r.get("window") else None
         after = None
+        if alarms is not None:
+            if r["run_id"] not in alarms:
+                continue
+            a = alarms[r["run_id"]]
+            after = a if a is not None and onset is not None and a >= onset else None
+            out.append(Outcome(r["run_id"], r["scenario"], fail, a, ftype, onset, after))
+            continue
         if onset is not None and path in m.get("violations", {}):
             ts = [t for t in m["violations"][path].get("times_ns", []) if t >= onset]
             after = min(ts) if ts else None
@@ -117,8 +126,14 @@ def margins_of(results: Sequence[dict[str, Any]]) -> list[str]:
     return seen
 
 
+RISK_PATH = "causal, risk-graded"
+
+
 def detection_tables(results: Sequence[dict[str, Any]], truths: Sequence[str] = ("sim", "vision"),
-                     paths: Sequence[str] = ("causal",), model: str | None = None) -> list[TableRow]:
+                     paths: Sequence[str] = ("causal",), model: str | None = None,
+                     risk: dict[str, Any] | None = None) -> list[TableRow]:
+    """Rows per scenario x margin x truth x path; ``risk`` (margin -> RiskCV of this model) adds
+    rows with path :data:`RISK_PATH` scoring the failure-risk model's cross-validated alarms."""
     rows = []
     name = model or (models_of(results) or [""])[0]
     for sc in scenarios_of(results):
@@ -129,7 +144,16 @@ def detection_tables(results: Sequence[dict[str, Any]], truths: Sequence[str] = 
                     oc = outcomes(rs, m, tr, p, model)
                     if oc:
                         rows.append(TableRow(sc, m, tr, p, confusion(oc), name))
+                if risk and m in risk:
+                    oc = outcomes(rs, m, tr, "causal", model, alarms=risk[m].alarms)
+                    if oc:
+                        rows.append(TableRow(sc, m, tr, RISK_PATH, confusion(oc), name))
     return rows
+
+
+def has_steps(results: Sequence[dict[str, Any]]) -> bool:
+    """Whether the campaign's summaries carry the causal violations the risk model needs."""
+    return any("causal_violations" in m for r in results for m in (r.get("margins") or {}).values())
 
 
 def vision_scores(results: Sequence[dict[str, Any]]) -> dict[str, VisionScore]:
@@ -384,10 +408,23 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
                  paths: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
     """results.md, detection.csv, segmentation.json, evaluation.json and eval_*.png into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    from . import risk as risk_eval
+
     models = models_of(results) if results else []
-    rows = detection_tables(results, paths=paths) if results else []
+    cvs: dict[str, dict[str, Any]] = {}
+    risk_files: dict[str, str] = {}
+    if results and has_steps(results):
+        for i, mname in enumerate(models or [""]):
+            key = None if i == 0 else mname
+            cvs[mname or "model"] = {m: risk_eval.cross_validate(results, m, key) for m in margins_of(results)}
+            for m in margins_of(results):
+                fr = risk_eval.fit_final(results, m, key)
+                dst = out / f"risk-{mname or 'model'}-m{m}.json"
+                fr.save(dst)
+                risk_files[f"{mname or 'model'} {m}"] = str(dst)
+    rows = detection_tables(results, paths=paths, risk=cvs.get(models[0] if models else "model")) if results else []
     for extra in models[1:]:
-        rows += detection_tables(results, paths=paths, model=extra)
+        rows += detection_tables(results, paths=paths, model=extra, risk=cvs.get(extra))
     vis = vision_scores(results) if results else {}
     files: dict[str, str] = {}
     md = ["# ctxlog evaluation\n"]
@@ -413,6 +450,20 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
             sel = [r for r in rows if r.model == mname]
             md += [f"\n### Model: {mname or 'model'}\n", "Causal monitor (what a live monitor sees):\n",
                    markdown_tables([r for r in sel if r.path == "causal"])]
+            if any(r.path == RISK_PATH for r in sel):
+                md += ["\nRisk-graded causal monitor: an alarm only when a failure-risk rule holds "
+                       "(ctxlog.analysis.risk; rules fitted on the other subjects' runs, leave one "
+                       "subject out):\n", markdown_tables([r for r in sel if r.path == RISK_PATH])]
+                final = {k.split(" ", 1)[1]: v for k, v in risk_files.items()
+                         if k.split(" ", 1)[0] == (mname or "model")}
+                if final:
+                    md += ["\nRules fitted on all runs (the files for `ctxlog annotate --risk`):\n"]
+                    for m, f in final.items():
+                        from ..analysis.risk import FailureRisk
+
+                        rules = FailureRisk.load(f).to_dict()["rules_text"]
+                        md.append(f"- {margin_label(m)} (`{Path(f).name}`): " + ("; ".join(rules) or "no rule"))
+                    md.append("")
             if any(r.path == "offline" for r in sel):
                 md += ["\nOffline segmentation (whole-log decoding):\n",
                        markdown_tables([r for r in sel if r.path == "offline"], with_study=False)]
@@ -427,7 +478,9 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
         traj = pick_trajectory(results)
         if traj is not None and plot_trajectory(traj, out / "eval_trajectory.png"):
             files["eval_trajectory.png"] = str(out / "eval_trajectory.png")
+    files.update({f"risk {k}": v for k, v in risk_files.items()})
     doc = {"detection": [r.to_dict() for r in rows], "vision": {k: v.to_dict() for k, v in vis.items()},
+           "risk_cv": {mn: {m: cv.to_dict() for m, cv in per.items()} for mn, per in cvs.items()},
            "segmentation": [r.to_dict() for r in seg], "files": files}
     write_text_atomic(out / "evaluation.json", json.dumps(doc, indent=1, default=str))
     write_text_atomic(out / "results.md", "\n".join(md))

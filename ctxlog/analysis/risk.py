@@ -1,0 +1,296 @@
+"""Failure risk: which violations lead to a failure, learned from fault-injection outcomes.
+
+A context-specific envelope says that a sample is *unusual* for its subtask, not that it is
+*dangerous*: a grasper loosened to 0.3 rad while carrying is far outside every demonstration
+(they hold the block at 0.11 rad) yet the block stays in the jaws; a 2 cm jump of the tool high
+above the table does no harm. Counting every violation as a predicted failure (the study's rule)
+therefore turns real, harmless deviations into false alarms.
+
+:class:`FailureRisk` grades violations by *how far* beyond the bound they went. Its features,
+for one log at time ``t``, are per ``arm parameter bound`` (e.g. ``left grasper upper``) the
+largest excess beyond the bound (in the parameter's unit, m or rad) reached by any violation up
+to ``t`` (0 if none): what a live monitor knows at ``t`` (:attr:`Violation.steps`). The model is
+a shallow decision tree (scikit-learn) with **monotone** constraints, so a larger excess never
+lowers the risk; fitted on runs labelled failure / no failure (a fault-injection campaign, the
+simulator's truth), with failure runs described only by what happened *strictly before* their
+failure. The tree's failure leaves are kept as rules, "``left grasper upper >= 0.36 rad``"
+(conjunctions), which is the whole learned state: readable, JSON-serializable, and evaluated
+causally. An alarm is raised at the first time a rule holds, and stands (features only grow).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ModelError
+from .violations import Violation
+
+RISK_FORMAT = 1
+
+
+@dataclass
+class RiskAlarm:
+    """When the risk model first predicted a failure, and which rule fired (times ns)."""
+
+    t_ns: int
+    failure: str  # the failure type the rule predicts
+    rule: str
+    violations: list[Violation]  # the violations whose excess made the rule hold
+
+    def metadata(self) -> dict[str, str]:
+        return {"failure": self.failure, "rule": self.rule, "keys": ",".join(sorted({v.key for v in self.violations})),
+                "subtask_name": self.violations[0].subtask_name if self.violations else "",
+                "path": self.violations[0].path if self.violations else ""}
+
+
+def risk_key(v: Violation, context: bool) -> str:
+    """Feature name of a violation: ``arm parameter bound``, with ``in <subtask>`` if ``context``."""
+    return f"{v.key} in {v.subtask_name}" if context else v.key
+
+
+def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | None, context: bool = False
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Violation]]:
+    """All steps of ``violations`` (of ``path``) on ``keys``: times, key index, excess, source."""
+    col = {k: i for i, k in enumerate(keys)}
+    ts: list[int] = []
+    ks: list[int] = []
+    xs: list[float] = []
+    src: list[Violation] = []
+    for v in violations:
+        key = risk_key(v, context)
+        if (path is not None and v.path != path) or key not in col:
+            continue
+        steps = v.steps or [(v.start_ns, abs(v.extreme - v.limit))]
+        ts += [s[0] for s in steps]
+        xs += [s[1] for s in steps]
+        ks += [col[key]] * len(steps)
+        src += [v] * len(steps)
+    t = np.asarray(ts, np.int64)
+    order = np.argsort(t, kind="stable")
+    return t[order], np.asarray(ks, np.int64)[order], np.asarray(xs, float)[order], [src[i] for i in order]
+
+
+def excess_features(violations: Sequence[Violation], keys: Sequence[str], *, until_ns: int | None = None,
+                    path: str | None = "causal", context: bool = False) -> np.ndarray:
+    """Largest excess beyond the bound per key over the steps before ``until_ns`` (exclusive;
+    None = all), 0 where a key was not violated. float[len(keys)], in each key's unit."""
+    t, k, x, _ = _steps(violations, keys, path, context)
+    out = np.zeros(len(keys))
+    sel = t < until_ns if until_ns is not None else np.ones(len(t), bool)
+    np.maximum.at(out, k[sel], x[sel])
+    return out
+
+
+class FailureRisk:
+    """Which violations predict a failure (a monotone decision tree, kept as rules).
+
+    Args:
+        max_depth: depth of the tree (2: rules of at most two conditions).
+        min_samples_leaf: smallest number of runs behind a leaf.
+        path: which violations to read ("causal": the live monitor's, "offline", or None: both).
+        unit_margin: a learned threshold is placed this fraction of the way from the largest
+            harmless excess to the smallest failing one (0.5 = midway, as the tree does).
+
+    Learned state: ``keys_`` (feature names, ``arm parameter bound``), ``units_``, ``rules_``
+    (list of ``(failure type, conditions)``, the conditions a list of ``(key, threshold)``
+    meaning excess >= threshold, all of which must hold), ``n_runs_`` and ``n_failures_`` seen in :meth:`fit`.
+    """
+
+    def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, path: str | None = "causal",
+                 unit_margin: float = 0.5, context: bool = False, failure_weight: float = 1.0) -> None:
+        self.context = context
+        self.failure_weight = failure_weight
+        self.max_depth = max_depth
+        self.min_samples_leaf = min_samples_leaf
+        self.path = path
+        self.unit_margin = unit_margin
+
+    # -- learning ------------------------------------------------------------------------
+    def fit(self, runs: Sequence[Sequence[Violation]], failure_ns: Sequence[int | None],
+            failure_type: Sequence[str] | None = None, keys: Sequence[str] | None = None,
+            units: dict[str, str] | None = None) -> FailureRisk:
+        """Fit on runs (each the violations of one log) and their first failure time (None: the
+        run ended without failure). Failure runs are described by their violations strictly
+        before the failure, so a rule never learns from what the failure itself caused.
+
+        ``failure_type`` (one per run, "" for none): one tree per type, fitted on that type's
+        failures against the runs without failure, so that each rule says which failure it
+        predicts (a grasper that opens predicts a drop, a tool that dives a collision)."""
+        from sklearn.tree import DecisionTreeClassifier
+
+        if len(runs) != len(failure_ns):
+            raise ModelError(f"{len(runs)} runs but {len(failure_ns)} outcomes")
+        types = [("failure" if f is not None else "") for f in failure_ns] if failure_type is None else \
+            [(str(t) or "failure") if f is not None else "" for f, t in zip(failure_ns, failure_type, strict=True)]
+        if keys is None:
+            keys = sorted({risk_key(v, self.context) for r in runs for v in r
+                           if self.path is None or v.path == self.path})
+        self.keys_ = list(keys)
+        self.units_ = dict(units or {})
+        for r in runs:
+            for v in r:
+                self.units_.setdefault(risk_key(v, self.context), v.unit)
+        y_any = np.array([f is not None for f in failure_ns], bool)
+        self.n_runs_, self.n_failures_ = len(y_any), int(y_any.sum())
+        self.rules_: list[tuple[str, list[tuple[str, float]]]] = []
+        if not self.keys_ or not y_any.any():
+            return self
+        X = np.stack([excess_features(r, self.keys_, until_ns=f, path=self.path, context=self.context)
+                      for r, f in zip(runs, failure_ns, strict=True)])
+        for ft in sorted({t for t in types if t}):
+            sel = np.array([t in ("", ft) for t in types], bool)
+            y = np.array([t == ft for t in types], bool)[sel]
+            if y.all():  # no harmless run to learn from: any violation predicts this failure
+                self.rules_ += [(ft, [(k, 0.0)]) for k in self.keys_]
+                continue
+            # balanced classes, then a missed failure weighs failure_weight times a false alarm
+            w_pos = self.failure_weight * (len(y) - y.sum()) / y.sum()
+            tree = DecisionTreeClassifier(max_depth=self.max_depth, min_samples_leaf=self.min_samples_leaf,
+                                          class_weight={False: 1.0, True: float(w_pos)}, monotonic_cst=[1] * len(self.keys_),
+                                          random_state=0).fit(X[sel], y)
+            self.rules_ += [(ft, r) for r in self._rules(tree, X[sel])]
+        return self
+
+    def _rules(self, tree: Any, X: np.ndarray) -> list[list[tuple[str, float]]]:
+        """Failure leaves of ``tree`` as conjunctions of lower thresholds. Under the monotone
+        constraint a failure leaf's upper (<=) conditions can be dropped without changing the
+        union of failure regions. Thresholds are re-placed between the training values on
+        either side (``unit_margin``) and rounded to the features' step resolution."""
+        t = tree.tree_
+        cls = [bool(c) for c in tree.classes_]
+        pos = cls.index(True)
+        rules: list[list[tuple[str, float]]] = []
+
+        def walk(node: int, conds: list[tuple[int, float]]) -> None:
+            if t.children_left[node] == -1:
+                if int(np.argmax(t.value[node][0])) == pos:
+                    rules.append(list(conds))
+                return
+            f, thr = int(t.feature[node]), float(t.threshold[node])
+            walk(int(t.children_left[node]), conds)
+            walk(int(t.children_right[node]), [*conds, (f, thr)])
+
+        walk(0, [])
+        out = []
+        for conds in rules:
+            rule = []
+            for f, thr in conds:
+                below, above = X[X[:, f] <= thr, f], X[X[:, f] > thr, f]
+                lo = float(below.max()) if below.size else 0.0
+                hi = float(above.min()) if above.size else thr
+                rule.append((self.keys_[f], lo + self.unit_margin * (hi - lo)))
+            if rule:  # a failure root (no split): the tree found nothing that separates
+                out.append(rule)
+        # a rule implied by another (same keys, higher thresholds) adds nothing
+        uniq = []
+        for r in out:
+            if not any(o is not r and set(dict(o)) <= set(dict(r)) and all(dict(r)[k] >= v for k, v in o)
+                       for o in out):
+                uniq.append(r)
+        return uniq
+
+    # -- prediction ----------------------------------------------------------------------
+    def _check(self) -> None:
+        if not hasattr(self, "rules_"):
+            raise ModelError("FailureRisk is not fitted (call fit() or load a risk model)")
+
+    def predict(self, runs: Sequence[Sequence[Violation]]) -> np.ndarray:
+        """bool[len(runs)]: will the run fail (did any rule hold at some time)."""
+        return np.array([self.alarm(r) is not None for r in runs], bool)
+
+    def alarm(self, violations: Sequence[Violation]) -> RiskAlarm | None:
+        """The first time a rule holds on the causal features of ``violations``, or None."""
+        self._check()
+        if not self.rules_:
+            return None
+        t, k, x, src = _steps(violations, self.keys_, self.path, self.context)
+        if len(t) == 0:
+            return None
+        # features at each step: running maximum per key (the monitor's knowledge at that time)
+        m = np.zeros((len(t), len(self.keys_)))
+        m[np.arange(len(t)), k] = x
+        m = np.maximum.accumulate(m, axis=0)
+        col = {kk: i for i, kk in enumerate(self.keys_)}
+        best: tuple[int, int] | None = None
+        for ri, (_, rule) in enumerate(self.rules_):
+            ok = np.ones(len(t), bool)
+            for key, thr in rule:
+                ok &= m[:, col[key]] >= thr
+            i = int(np.argmax(ok)) if ok.any() else -1
+            if i >= 0 and (best is None or t[i] < t[best[0]]):
+                best = (i, ri)
+        if best is None:
+            return None
+        i, ri = best
+        ftype, rule = self.rules_[ri]
+        keys = {key for key, _ in rule}
+        seen: dict[int, Violation] = {}
+        for v in src[: i + 1]:
+            if risk_key(v, self.context) in keys:
+                seen.setdefault(id(v), v)
+        why = list(seen.values())
+        return RiskAlarm(int(t[i]), ftype, self.describe(rule), why)
+
+    def describe(self, rule: Sequence[tuple[str, float]]) -> str:
+        return " and ".join(f"{k} excess >= {thr:.4g} {self.units_.get(k, '')}".rstrip() for k, thr in rule)
+
+    # -- serialization -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        self._check()
+        return {"format": RISK_FORMAT, "kind": "ctxlog.FailureRisk",
+                "params": {"max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf,
+                           "path": self.path, "unit_margin": self.unit_margin, "context": self.context,
+                           "failure_weight": self.failure_weight},
+                "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
+                "n_failures": self.n_failures_,
+                "rules": [{"failure": ft, "all": [{"key": k, "excess_ge": thr} for k, thr in r]}
+                          for ft, r in self.rules_],
+                "rules_text": [f"{ft}: {self.describe(r)}" for ft, r in self.rules_]}
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any], where: str = "risk model") -> FailureRisk:
+        if doc.get("kind") != "ctxlog.FailureRisk" or doc.get("format") != RISK_FORMAT:
+            raise ModelError(f"{where}: not a ctxlog failure-risk model (kind {doc.get('kind')!r}, "
+                             f"format {doc.get('format')!r}; expected ctxlog.FailureRisk format {RISK_FORMAT})")
+        try:
+            r = cls(**doc["params"])
+            r.keys_ = [str(k) for k in doc["keys"]]
+            r.units_ = {str(k): str(v) for k, v in doc.get("units", {}).items()}
+            r.n_runs_, r.n_failures_ = int(doc["n_runs"]), int(doc["n_failures"])
+            r.rules_ = [(str(rule["failure"]), [(str(c["key"]), float(c["excess_ge"])) for c in rule["all"]])
+                        for rule in doc["rules"]]
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"{where}: malformed failure-risk model: {err!r}") from None
+        unknown = {k for _, rule in r.rules_ for k, _ in rule} - set(r.keys_)
+        if unknown:
+            raise ModelError(f"{where}: rules name unknown keys {sorted(unknown)}")
+        return r
+
+    def save(self, path: str | Path) -> Path:
+        import os
+
+        path = Path(path)
+        part = path.with_name(path.name + ".part")
+        part.write_text(json.dumps(self.to_dict(), indent=1))
+        os.replace(part, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> FailureRisk:
+        path = Path(path)
+        try:
+            doc = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ModelError(f"{path}: no such risk model file") from None
+        except json.JSONDecodeError as err:
+            raise ModelError(f"{path}: not JSON (line {err.lineno}: {err.msg})") from None
+        return cls.from_dict(doc, where=str(path))
+
+
+__all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features"]

@@ -1,0 +1,87 @@
+"""The failure-risk model (ctxlog.analysis.risk) on a campaign: fitted and scored without leakage.
+
+A :class:`~ctxlog.analysis.risk.FailureRisk` learns from runs' outcomes which violations lead to
+a failure. Scoring it on the runs it was fitted on would be circular, so the campaign's runs are
+split **by subject** (the surgeon whose demonstration the fault was injected into): for each
+subject, a risk model is fitted on the runs of the other subjects (all scenarios and the
+fault-free controls, simulator truth with failure types) and raises the alarms of the held-out
+subject's runs. The alarm times replace "first violation" in the study's tables
+(:func:`ctxlog.evaluate.report.outcomes`), so the rows compare like with like.
+
+:func:`fit_final` fits one model on every run, the file to give ``ctxlog annotate --risk``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from . import analyzer
+
+DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, "path": "causal"}
+
+
+def _usable(results: Sequence[dict[str, Any]], margin: str, model: str | None) -> list[dict[str, Any]]:
+    out = []
+    for r in results:
+        ms = (r.get("margins") or {}) if model is None else ((r.get("by_model") or {}).get(model) or {})
+        if r.get("error") or margin not in ms or not r["truth"]["available"]:
+            continue
+        out.append(r)
+    return out
+
+
+def _summary(r: dict[str, Any], margin: str, model: str | None) -> dict[str, Any]:
+    ms = (r.get("margins") or {}) if model is None else (r.get("by_model") or {}).get(model) or {}
+    return ms[margin]
+
+
+def _fit(runs: Sequence[dict[str, Any]], margin: str, model: str | None, params: dict[str, Any]) -> Any:
+    from ..analysis.risk import FailureRisk
+
+    return FailureRisk(**params).fit([analyzer.violations_of(_summary(r, margin, model)) for r in runs],
+                                     [r["truth"]["t_ns"] for r in runs], [r["truth"]["type"] for r in runs])
+
+
+@dataclass
+class RiskCV:
+    """Cross-validated alarms of one (model, margin): run id -> alarm time (ns) or None."""
+
+    margin: str
+    model: str | None
+    alarms: dict[str, int | None]
+    failure: dict[str, str]  # run id -> failure type the alarm predicted ("" if none)
+    rules: dict[str, list[str]] = field(default_factory=dict)  # held-out subject -> rules used
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"margin": self.margin, "model": self.model, "alarms": self.alarms, "failure": self.failure,
+                "rules": self.rules}
+
+
+def cross_validate(results: Sequence[dict[str, Any]], margin: str, model: str | None = None,
+                   params: dict[str, Any] | None = None) -> RiskCV:
+    """Leave-one-subject-out alarms of the failure-risk model for ``margin`` (and campaign model)."""
+    params = {**DEFAULT_PARAMS, **(params or {})}
+    runs = _usable(results, margin, model)
+    subjects = sorted({str(r["subject"]) for r in runs})
+    cv = RiskCV(margin, model, {}, {})
+    for s in subjects:
+        train = [r for r in runs if str(r["subject"]) != s]
+        test = [r for r in runs if str(r["subject"]) == s]
+        fr = _fit(train, margin, model, params)
+        cv.rules[s] = fr.to_dict()["rules_text"]
+        for r in test:
+            a = fr.alarm(analyzer.violations_of(_summary(r, margin, model)))
+            cv.alarms[r["run_id"]] = None if a is None else a.t_ns
+            cv.failure[r["run_id"]] = "" if a is None else a.failure
+    return cv
+
+
+def fit_final(results: Sequence[dict[str, Any]], margin: str, model: str | None = None,
+              params: dict[str, Any] | None = None) -> Any:
+    """One failure-risk model fitted on every usable run of ``margin``."""
+    return _fit(_usable(results, margin, model), margin, model, {**DEFAULT_PARAMS, **(params or {})})
+
+
+__all__ = ["DEFAULT_PARAMS", "RiskCV", "cross_validate", "fit_final"]

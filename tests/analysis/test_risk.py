@@ -1,0 +1,141 @@
+"""The failure-risk model on hand-built violations with known answers, and its parameters."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ctxlog.analysis.constraints import parameter_values, tool_speed, tool_velocity
+from ctxlog.analysis.features import Track
+from ctxlog.analysis.risk import FailureRisk, excess_features
+from ctxlog.analysis.violations import Violation, excess_steps
+from ctxlog.errors import ModelError
+from ctxlog.log import Kinematics
+
+MS = 1_000_000
+
+
+def viol(param: str, bound: str, start_ms: int, excess: list[float], limit: float = 0.12,
+         unit: str = "rad", subtask: str = "Moving up", path: str = "causal") -> Violation:
+    """A violation whose excess grows through ``excess``, one value per ms from ``start_ms``."""
+    steps = excess_steps(np.arange(len(excess), dtype=np.int64) * MS + start_ms * MS, np.asarray(excess),
+                         1e-3 if unit == "rad" else 1e-4)
+    ext = limit + max(excess) if bound == "upper" else limit - max(excess)
+    return Violation(param, "left", 3, subtask, bound, limit, ext, unit, 0.0, path, start_ms * MS,
+                     (start_ms + len(excess) - 1) * MS, steps)
+
+
+def ramp(to: float, n: int = 100) -> list[float]:
+    return list(np.linspace(0.0, to, n))
+
+
+# Loosened grips that hold the block (excess up to 0.2 / 0.33 rad) and grips that open until it
+# slips at 0.38 rad of excess (the run fails at the sample where the ramp reaches it).
+HARMLESS = [[viol("grasper", "upper", 1000, ramp(x))] for x in (0.2, 0.25, 0.33, 0.3)]
+DROPS = [[viol("grasper", "upper", 2000, ramp(x))] for x in (0.8, 1.0, 1.2)]
+
+
+def drop_time(x: float, start_ms: int = 2000) -> int:
+    e = np.linspace(0.0, x, 100)
+    return (start_ms + int(np.argmax(e >= 0.38))) * MS
+
+
+def test_excess_steps_are_the_running_maximum():
+    t = np.arange(6, dtype=np.int64) * MS
+    s = excess_steps(t, np.array([0.0, 0.0015, 0.001, 0.0031, 0.0032, 0.0049]), 1e-3)
+    # a step each time the running maximum enters a new multiple of 1 mrad (0.001 and 0.0032 do not)
+    assert s == [(0, 0.0), (1 * MS, 0.0015), (3 * MS, 0.0031), (5 * MS, 0.0049)]
+
+
+def test_features_see_only_the_past():
+    run = DROPS[0]
+    f_all = excess_features(run, ["left grasper upper"])
+    f_before = excess_features(run, ["left grasper upper"], until_ns=drop_time(0.8))
+    assert f_all[0] == pytest.approx(0.8)
+    assert 0.36 < f_before[0] < 0.38  # what the monitor knew just before the block slipped
+    assert excess_features(run, ["left z lower"])[0] == 0.0
+    assert excess_features(run, ["left grasper upper"], path="offline")[0] == 0.0
+
+
+def test_learns_a_threshold_between_harmless_and_failing_grips():
+    runs = HARMLESS + DROPS
+    fails = [None] * len(HARMLESS) + [drop_time(x) for x in (0.8, 1.0, 1.2)]
+    fr = FailureRisk().fit(runs, fails, ["" for _ in HARMLESS] + ["block_dropped_unintended"] * 3)
+    assert len(fr.rules_) == 1
+    ftype, [(key, thr)] = fr.rules_[0]
+    assert ftype == "block_dropped_unintended" and key == "left grasper upper"
+    assert 0.33 < thr < 0.37
+    assert not fr.predict(HARMLESS).any() and fr.predict(DROPS).all()
+    for run, x in zip(DROPS, (0.8, 1.0, 1.2), strict=True):
+        a = fr.alarm(run)
+        assert a is not None and a.t_ns < drop_time(x) and a.failure == "block_dropped_unintended"
+        assert a.violations == run and "left grasper upper excess >=" in a.rule
+
+
+def test_one_rule_per_failure_type():
+    dives = [[viol("z", "lower", 500, ramp(0.004), limit=0.02, unit="m", subtask="Grabbing the block")]
+             for _ in range(3)]
+    skims = [[viol("z", "lower", 500, ramp(0.0005), limit=0.02, unit="m", subtask="Grabbing the block")]
+             for _ in range(3)]
+    runs = HARMLESS + DROPS + dives + skims
+    fails = [None] * 4 + [drop_time(x) for x in (0.8, 1.0, 1.2)] + [510 * MS + 60 * MS] * 3 + [None] * 3
+    types = [""] * 4 + ["block_dropped_unintended"] * 3 + ["collision_table"] * 3 + [""] * 3
+    fr = FailureRisk().fit(runs, fails, types)
+    by_type = {ft: rule for ft, rule in fr.rules_}
+    assert set(by_type) == {"block_dropped_unintended", "collision_table"}
+    assert by_type["collision_table"][0][0] == "left z lower"
+    assert fr.alarm(dives[0]).failure == "collision_table"
+    assert fr.alarm(skims[0]) is None and fr.alarm(HARMLESS[0]) is None
+
+
+def test_what_happens_after_the_failure_is_not_learned():
+    # the violation starts after the failure: the rule cannot come from it
+    late = [[viol("grasper", "upper", 3000, ramp(1.0))] for _ in range(3)]
+    fr = FailureRisk().fit(HARMLESS + late, [None] * 4 + [2500 * MS] * 3)
+    assert fr.rules_ == [] and not fr.predict(late).any()
+
+
+def test_round_trip_and_errors(tmp_path: Path):
+    fr = FailureRisk().fit(HARMLESS + DROPS, [None] * 4 + [drop_time(x) for x in (0.8, 1.0, 1.2)])
+    p = fr.save(tmp_path / "risk.json")
+    doc = json.loads(p.read_text())
+    assert doc["kind"] == "ctxlog.FailureRisk" and doc["rules_text"][0].startswith("failure: left grasper upper")
+    back = FailureRisk.load(p)
+    assert back.rules_ == fr.rules_ and back.keys_ == fr.keys_
+    assert [back.alarm(r).t_ns for r in DROPS] == [fr.alarm(r).t_ns for r in DROPS]
+    assert not list(tmp_path.glob("*.part"))
+    with pytest.raises(ModelError, match="not fitted"):
+        FailureRisk().alarm(DROPS[0])
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"kind": "ctxlog.Model"}')
+    with pytest.raises(ModelError, match=r"bad\.json: not a ctxlog failure-risk model"):
+        FailureRisk.load(bad)
+    bad.write_text("{")
+    with pytest.raises(ModelError, match=r"bad\.json: not JSON \(line 1"):
+        FailureRisk.load(bad)
+    doc["rules"][0]["all"][0]["key"] = "left q upper"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match="unknown keys"):
+        FailureRisk.load(bad)
+
+
+def test_tool_velocity_is_causal_and_in_metres_per_second():
+    n = 200
+    t = np.arange(n, dtype=np.int64) * MS  # 1 kHz
+    pos = np.zeros((n, 3))
+    pos[:, 0] = 0.05 * np.arange(n) / 1000.0  # 5 cm/s along x
+    pos[150:, 2] -= 0.01  # a 1 cm drop at sample 150
+    k = Kinematics(t_ns=t, position=pos)
+    v = tool_velocity(k)
+    assert v is not None and v.shape == (n, 3)
+    assert np.allclose(v[20:150, 0], 0.05) and np.allclose(v[20:150, 2], 0.0)
+    assert v[150, 2] == pytest.approx(-0.01 / 0.01)  # the whole drop inside the 10 ms window
+    pos2 = pos.copy()
+    pos2[160:] += 1.0  # the future does not change the past
+    assert np.array_equal(tool_velocity(Kinematics(t_ns=t, position=pos2))[:160], v[:160])
+    assert np.allclose(tool_speed(k)[20:150], 0.05)
+    tr = Track(path="x", t_ns=t, arms={"left": k})
+    assert np.array_equal(parameter_values(tr, "left", "vz"), v[:, 2])
