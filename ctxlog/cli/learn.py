@@ -44,6 +44,10 @@ def learn(
                                 help="Signals the hmm segmenter ignores (comma-separated: grasper, joints, "
                                 "orientation; '' for none). Default grasper, so a grasper fault cannot "
                                 "re-segment the log around itself."),
+    parameters: str = typer.Option("x,y,z,grasper", "--parameters",
+                                   help="Monitored parameters per arm (comma-separated): x, y, z (m), "
+                                   "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), "
+                                   "j0..j7 (joint positions)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
 ) -> None:
@@ -62,6 +66,12 @@ def learn(
     if method not in METHODS:
         raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
     grid = _margins(margins)
+    from ..analysis.constraints import PARAMETERS
+
+    params = [x.strip() for x in parameters.split(",") if x.strip()]
+    unknown = [x for x in params if x not in PARAMETERS]
+    if not params or unknown:
+        raise InputError(f"--parameters: unknown {unknown or parameters!r}; known: {', '.join(PARAMETERS)}")
     if output.exists() and not force:
         from ..errors import OutputError
 
@@ -72,7 +82,7 @@ def learn(
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
     seg_params = {"exclude": [x.strip() for x in exclude.split(",") if x.strip()]} if method == "hmm" else {}
     model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
-                        segmenter_params=seg_params)
+                        segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)
     cal = model.calibration
     if as_json:

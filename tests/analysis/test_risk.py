@@ -139,3 +139,24 @@ def test_tool_velocity_is_causal_and_in_metres_per_second():
     assert np.allclose(tool_speed(k)[20:150], 0.05)
     tr = Track(path="x", t_ns=t, arms={"left": k})
     assert np.array_equal(parameter_values(tr, "left", "vz"), v[:, 2])
+
+
+def test_learn_cli_monitors_chosen_parameters(fault_free_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from typer.testing import CliRunner
+
+    from ctxlog.analysis.model import load_model
+    from ctxlog.cli.app import app
+
+    runner = CliRunner()
+    mp = tmp_path / "m.json"
+    res = runner.invoke(app, ["learn", *map(str, fault_free_logs[:3]), "-o", str(mp), "--margins", "0,1",
+                              "--no-vision", "--parameters", "z,vz"])
+    assert res.exit_code == 0, res.output
+    stats = load_model(mp).constraints.stats_
+    assert sorted({(e["parameter"], e["unit"]) for e in stats}) == [("vz", "m/s"), ("z", "m")]
+    vz = next(e for e in stats if e["parameter"] == "vz" and e["arm"] == "left")["stats"]
+    # the demonstrations move at a few cm/s: the learned vertical-speed envelopes say so
+    assert all(-0.5 < s["min"] < 0 < s["max"] < 0.5 for s in vz.values())
+    res = runner.invoke(app, ["learn", *map(str, fault_free_logs[:3]), "-o", str(tmp_path / "n.json"),
+                              "--parameters", "z,warp"])
+    assert res.exit_code != 0 and "--parameters: unknown ['warp']" in res.output
