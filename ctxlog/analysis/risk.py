@@ -97,6 +97,11 @@ class FailureRisk:
         unit_margin: a learned threshold is placed this fraction of the way from the largest
             harmless excess to the smallest failing one (0.5 = midway, as the tree does).
 
+    The excess is measured against a context model's envelopes at one margin, so a risk model
+    is only valid with them: ``context_`` records the margin and the sha256 of the context
+    model(s) (:meth:`ContextModel.sha256`) its runs were annotated with, and :meth:`check_context`
+    refuses others.
+
     Learned state: ``keys_`` (feature names, ``arm parameter bound``), ``units_``, ``rules_``
     (list of ``(failure type, conditions)``, the conditions a list of ``(key, threshold)``
     meaning excess >= threshold, all of which must hold), ``n_runs_`` and ``n_failures_`` seen in :meth:`fit`.
@@ -114,7 +119,7 @@ class FailureRisk:
     # -- learning ------------------------------------------------------------------------
     def fit(self, runs: Sequence[Sequence[Violation]], failure_ns: Sequence[int | None],
             failure_type: Sequence[str] | None = None, keys: Sequence[str] | None = None,
-            units: dict[str, str] | None = None) -> FailureRisk:
+            units: dict[str, str] | None = None, context: dict[str, Any] | None = None) -> FailureRisk:
         """Fit on runs (each the violations of one log) and their first failure time (None: the
         run ended without failure). Failure runs are described by their violations strictly
         before the failure, so a rule never learns from what the failure itself caused.
@@ -136,6 +141,7 @@ class FailureRisk:
         for r in runs:
             for v in r:
                 self.units_.setdefault(risk_key(v, self.context), v.unit)
+        self.context_ = dict(context or {})
         y_any = np.array([f is not None for f in failure_ns], bool)
         self.n_runs_, self.n_failures_ = len(y_any), int(y_any.sum())
         self.rules_: list[tuple[str, list[tuple[str, float]]]] = []
@@ -196,6 +202,19 @@ class FailureRisk:
         return uniq
 
     # -- prediction ----------------------------------------------------------------------
+    def check_context(self, model_sha256: str, margin: str, where: str = "risk model") -> None:
+        """Raise ModelError unless this risk model was fitted on violations of the context model
+        ``model_sha256`` at ``margin`` (nothing is checked for what ``context_`` does not record)."""
+        self._check()
+        shas = self.context_.get("model_sha256") or []
+        if shas and model_sha256 not in shas:
+            raise ModelError(f"{where}: fitted on violations of context model(s) {', '.join(s[:12] for s in shas)}, "
+                             f"not {model_sha256[:12]}: its thresholds are excesses beyond those models' "
+                             "bounds (annotate with the campaign's model)")
+        m = self.context_.get("margin")
+        if m is not None and str(m) != str(margin):
+            raise ModelError(f"{where}: fitted at margin {m!r}, not {margin!r}: annotate with --margin {m}")
+
     def _check(self) -> None:
         if not hasattr(self, "rules_"):
             raise ModelError("FailureRisk is not fitted (call fit() or load a risk model)")
@@ -247,7 +266,7 @@ class FailureRisk:
                 "params": {"max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf,
                            "path": self.path, "unit_margin": self.unit_margin, "context": self.context,
                            "failure_weight": self.failure_weight},
-                "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
+                "context": self.context_, "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
                 "n_failures": self.n_failures_,
                 "rules": [{"failure": ft, "all": [{"key": k, "excess_ge": thr} for k, thr in r]}
                           for ft, r in self.rules_],
@@ -261,6 +280,7 @@ class FailureRisk:
         try:
             r = cls(**doc["params"])
             r.keys_ = [str(k) for k in doc["keys"]]
+            r.context_ = dict(doc.get("context") or {})
             r.units_ = {str(k): str(v) for k, v in doc.get("units", {}).items()}
             r.n_runs_, r.n_failures_ = int(doc["n_runs"]), int(doc["n_failures"])
             r.rules_ = [(str(rule["failure"]), [(str(c["key"]), float(c["excess_ge"])) for c in rule["all"]])

@@ -78,10 +78,28 @@ def cross_validate(results: Sequence[dict[str, Any]], margin: str, model: str | 
     return cv
 
 
+def _model_shas(runs: Sequence[dict[str, Any]], model: str | None) -> list[str]:
+    """Content hashes (ContextModel.sha256) of the context models the runs were annotated with."""
+    paths = sorted({r.get("model", "") if model is None else (r.get("extra_models") or {}).get(model, "")
+                    for r in runs} - {""})
+    out = []
+    for p in paths:
+        try:
+            out.append(analyzer.load(p).sha256())
+        except Exception:  # a model file that moved: the risk model then records no hash
+            continue
+    return out
+
+
 def fit_final(results: Sequence[dict[str, Any]], margin: str, model: str | None = None,
               params: dict[str, Any] | None = None) -> Any:
-    """One failure-risk model fitted on every usable run of ``margin``."""
-    return _fit(_usable(results, margin, model), margin, model, {**DEFAULT_PARAMS, **(params or {})})
+    """One failure-risk model fitted on every usable run of ``margin``, bound to the context
+    model(s) and the margin the runs were annotated with."""
+    runs = _usable(results, margin, model)
+    fr = _fit(runs, margin, model, {**DEFAULT_PARAMS, **(params or {})})
+    fr.context_ = {"margin": margin, "model_sha256": _model_shas(runs, model), "runs": len(runs),
+                   "scenarios": sorted({str(r["scenario"]) for r in runs})}
+    return fr
 
 
 __all__ = ["DEFAULT_PARAMS", "RiskCV", "cross_validate", "fit_final"]

@@ -160,3 +160,14 @@ def test_learn_cli_monitors_chosen_parameters(fault_free_logs, tmp_path) -> None
     res = runner.invoke(app, ["learn", *map(str, fault_free_logs[:3]), "-o", str(tmp_path / "n.json"),
                               "--parameters", "z,warp"])
     assert res.exit_code != 0 and "--parameters: unknown ['warp']" in res.output
+
+
+def test_a_risk_model_is_bound_to_its_context_model_and_margin(tmp_path: Path):
+    fr = FailureRisk().fit(HARMLESS + DROPS, [None] * 4 + [drop_time(x) for x in (0.8, 1.0, 1.2)],
+                           context={"margin": "0", "model_sha256": ["ab" * 32]})
+    back = FailureRisk.load(fr.save(tmp_path / "r.json"))
+    back.check_context("ab" * 32, "0")
+    with pytest.raises(ModelError, match="not cdcdcdcdcdcd"):
+        back.check_context("cd" * 32, "0")
+    with pytest.raises(ModelError, match="fitted at margin '0', not '1': annotate with --margin 0"):
+        back.check_context("ab" * 32, "1")
