@@ -100,12 +100,29 @@ def _vel(i: int) -> Callable[[Kinematics], np.ndarray | None]:
     return f
 
 
+def grasper_rate(k: Kinematics, window_s: float = SPEED_WINDOW_S) -> np.ndarray | None:
+    """Grasper opening rate (rad/s, > 0 opening), the causal backward difference of
+    :func:`tool_velocity` applied to the grasper angle."""
+    if k.grasper_angle is None or len(k.t_ns) < 2:
+        return None
+    dt = float(np.median(np.diff(k.t_ns))) / 1e9
+    w = max(1, round(window_s / dt)) if dt > 0 else 1
+    j = np.maximum(np.arange(len(k.t_ns)) - w, 0)
+    span = (k.t_ns - k.t_ns[j]) / 1e9
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(span > 0, (k.grasper_angle - k.grasper_angle[j]) / np.where(span > 0, span, 1.0), 0.0)
+    if len(r) > w:
+        r[:w] = r[w]
+    return r
+
+
 PARAMETERS: dict[str, tuple[str, Callable[[Kinematics], np.ndarray | None]]] = {
     "x": ("m", _pos(0)),
     "y": ("m", _pos(1)),
     "z": ("m", _pos(2)),
     "grasper": ("rad", lambda k: k.grasper_angle),
     "speed": ("m/s", tool_speed),
+    "grasper_rate": ("rad/s", grasper_rate),
     "vx": ("m/s", _vel(0)),
     "vy": ("m/s", _vel(1)),
     "vz": ("m/s", _vel(2)),

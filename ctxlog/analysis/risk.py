@@ -44,9 +44,27 @@ class RiskAlarm:
     violations: list[Violation]  # the violations whose excess made the rule hold
 
     def metadata(self) -> dict[str, str]:
+        """Event key/values (all strings), as written to ``/ctxlog/risk_alarms``."""
         return {"failure": self.failure, "rule": self.rule, "keys": ",".join(sorted({v.key for v in self.violations})),
-                "subtask_name": self.violations[0].subtask_name if self.violations else "",
-                "path": self.violations[0].path if self.violations else ""}
+                "subtask_name": self.violations[-1].subtask_name if self.violations else "",
+                "path": self.violations[-1].path if self.violations else "",
+                "first_violation_ns": str(min(v.start_ns for v in self.violations)) if self.violations else ""}
+
+    def message(self) -> str:
+        where = f" during '{self.violations[-1].subtask_name}'" if self.violations else ""
+        return f"predicted failure: {self.failure}{where} ({self.rule})"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t_ns": self.t_ns, **self.metadata()}
+
+
+def margin_key(margin: float | str | dict[str, Any] | None) -> str:
+    """The campaign's name of an annotate margin: a number of sd as ``"0"``, ``"1"``, ...; the
+    model's calibrated margins (None, "auto", "calibrated" or a per-parameter map) as
+    ``"calibrated"``."""
+    if margin is None or isinstance(margin, dict) or margin in ("auto", "calibrated"):
+        return "calibrated"
+    return f"{float(margin):g}"
 
 
 def risk_key(v: Violation, context: bool) -> str:
@@ -96,6 +114,10 @@ class FailureRisk:
         path: which violations to read ("causal": the live monitor's, "offline", or None: both).
         unit_margin: a learned threshold is placed this fraction of the way from the largest
             harmless excess to the smallest failing one (0.5 = midway, as the tree does).
+        context: features per ``arm parameter bound in <subtask>`` instead of per
+            ``arm parameter bound`` (more features: needs larger campaigns).
+        failure_weight: a missed failure weighs this many times a false alarm (after balancing).
+        others_negative: each failure type's tree counts the other types' runs as negatives.
 
     The excess is measured against a context model's envelopes at one margin, so a risk model
     is only valid with them: ``context_`` records the margin and the sha256 of the context
@@ -108,7 +130,9 @@ class FailureRisk:
     """
 
     def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, path: str | None = "causal",
-                 unit_margin: float = 0.5, context: bool = False, failure_weight: float = 1.0) -> None:
+                 unit_margin: float = 0.5, context: bool = False, failure_weight: float = 1.0,
+                 others_negative: bool = True) -> None:
+        self.others_negative = others_negative
         self.context = context
         self.failure_weight = failure_weight
         self.max_depth = max_depth
@@ -125,8 +149,9 @@ class FailureRisk:
         before the failure, so a rule never learns from what the failure itself caused.
 
         ``failure_type`` (one per run, "" for none): one tree per type, fitted on that type's
-        failures against the runs without failure, so that each rule says which failure it
-        predicts (a grasper that opens predicts a drop, a tool that dives a collision)."""
+        failures against every other run (``others_negative``; else against the runs without
+        failure only), so that each rule says which failure it predicts (a grasper that opens
+        predicts a drop, a tool that dives a collision) and does not fire on another's pattern."""
         from sklearn.tree import DecisionTreeClassifier
 
         if len(runs) != len(failure_ns):
@@ -150,7 +175,7 @@ class FailureRisk:
         X = np.stack([excess_features(r, self.keys_, until_ns=f, path=self.path, context=self.context)
                       for r, f in zip(runs, failure_ns, strict=True)])
         for ft in sorted({t for t in types if t}):
-            sel = np.array([t in ("", ft) for t in types], bool)
+            sel = np.ones(len(types), bool) if self.others_negative else np.array([t in ("", ft) for t in types], bool)
             y = np.array([t == ft for t in types], bool)[sel]
             if y.all():  # no harmless run to learn from: any violation predicts this failure
                 self.rules_ += [(ft, [(k, 0.0)]) for k in self.keys_]
@@ -265,7 +290,7 @@ class FailureRisk:
         return {"format": RISK_FORMAT, "kind": "ctxlog.FailureRisk",
                 "params": {"max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf,
                            "path": self.path, "unit_margin": self.unit_margin, "context": self.context,
-                           "failure_weight": self.failure_weight},
+                           "failure_weight": self.failure_weight, "others_negative": self.others_negative},
                 "context": self.context_, "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
                 "n_failures": self.n_failures_,
                 "rules": [{"failure": ft, "all": [{"key": k, "excess_ge": thr} for k, thr in r]}
@@ -313,4 +338,4 @@ class FailureRisk:
         return cls.from_dict(doc, where=str(path))
 
 
-__all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features"]
+__all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features", "margin_key"]

@@ -46,7 +46,8 @@ def learn(
                                 "re-segment the log around itself."),
     parameters: str = typer.Option("x,y,z,grasper", "--parameters",
                                    help="Monitored parameters per arm (comma-separated): x, y, z (m), "
-                                   "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), "
+                                   "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), grasper_rate "
+                                   "(rad/s), "
                                    "j0..j7 (joint positions)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ctxlog.analysis.constraints import parameter_values, tool_speed, tool_velocity
+from ctxlog.analysis.constraints import grasper_rate, parameter_values, tool_speed, tool_velocity
 from ctxlog.analysis.features import Track
 from ctxlog.analysis.risk import FailureRisk, excess_features
 from ctxlog.analysis.violations import Violation, excess_steps
@@ -139,6 +139,10 @@ def test_tool_velocity_is_causal_and_in_metres_per_second():
     assert np.allclose(tool_speed(k)[20:150], 0.05)
     tr = Track(path="x", t_ns=t, arms={"left": k})
     assert np.array_equal(parameter_values(tr, "left", "vz"), v[:, 2])
+    g = np.full(n, 0.114)
+    g[100:] += 0.9 * np.minimum(np.arange(n - 100), 300) / 300.0  # opens at 3 rad/s from sample 100
+    rate = grasper_rate(Kinematics(t_ns=t, position=pos, grasper_angle=g))
+    assert np.allclose(rate[20:100], 0.0) and np.allclose(rate[110:], 3.0)
 
 
 def test_learn_cli_monitors_chosen_parameters(fault_free_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
