@@ -10,6 +10,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,12 +21,27 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, ModelError
-from ..log import Labels, LogWriter, Topic, rewrite
+from ..log import Labels, LogReader, LogWriter, Topic, rewrite
 from .features import Track, load_track, runs
 from .model import ContextModel, load_model
 from .react import Reaction, times_to_react
 from .violations import Violation, detect_violations, summarize
-from .vision import Failure, analyse_video, dtw_failures, resample_track, ssim_failures
+from .vision import (
+    Failure,
+    VideoAnalysis,
+    analyse_video,
+    analyse_video_async,
+    can_fork_worker,
+    dtw_failures,
+    resample_track,
+    reset_worker_pool,
+    ssim_failures,
+)
+
+# A log with at least this many frames has its video analysed in a worker process beside the
+# kinematic pipeline (forking costs ~7 ms; below this the serial path is as fast)
+PARALLEL_MIN_FRAMES = 60
+VISION_MODES = ("full", "coarse")
 
 
 @dataclass
@@ -80,21 +98,59 @@ def resolve_margin(model: ContextModel, margin: float | str | None, path: str = 
     return k
 
 
+def _worker_result(pending: Future[VideoAnalysis] | None) -> VideoAnalysis | None:
+    """The worker's analysis; None (analyse here) when there is none or the worker died."""
+    if pending is None:
+        return None
+    try:
+        return pending.result()
+    except BrokenProcessPool:
+        reset_worker_pool()
+        return None
+
+
+def _vision_camera(cameras: list[str], model: ContextModel) -> str | None:
+    if not cameras:
+        return None
+    vm = model.vision or {}
+    return vm.get("camera") if vm.get("camera") in cameras else cameras[0]
+
+
+def _vision_kwargs(model: ContextModel, stride: int, mode: str) -> dict[str, Any]:
+    if mode not in VISION_MODES:
+        raise ModelError(f"vision mode must be one of {VISION_MODES}, got {mode!r}")
+    vm = model.vision or {}
+    if mode == "full":
+        return {"stride": stride}
+    return {"mode": "coarse", "rate_hz": float(vm.get("rate_hz", 10.0)),
+            "ssim_thresholds": (float(vm.get("ssim_z", 12.0)), float(vm.get("ssim_min_drop", 0.05)))}
+
+
 def run_vision(in_path: str, track: Track, model: ContextModel, reference: str | None,
-               *, stride: int = 1) -> tuple[list[Failure], dict[str, Any], Any]:
-    """Vision failures of the log's first camera (SSIM always, DTW when a reference exists)."""
-    if not track.cameras:
+               *, stride: int = 1, mode: str = "full", analysis: VideoAnalysis | None = None
+               ) -> tuple[list[Failure], dict[str, Any], Any]:
+    """Vision failures of the log's first camera (SSIM always, DTW when a reference exists).
+
+    ``mode`` "full" analyses every ``stride``-th frame, "coarse" the coarse-to-fine subset
+    (:func:`ctxlog.analysis.vision.analyse_video`); ``analysis`` is an already computed
+    :class:`VideoAnalysis` of that camera (e.g. from a worker process)."""
+    cam = _vision_camera(track.cameras, model)
+    if cam is None:
         return [], {"ran": False, "reason": "the log has no /camera/ channel"}, None
     vm = model.vision or {}
-    cam = vm.get("camera") if vm.get("camera") in track.cameras else track.cameras[0]
-    va = analyse_video(in_path, cam, stride=stride)
+    va = analysis if analysis is not None else analyse_video(in_path, cam, **_vision_kwargs(model, stride, mode))
     info: dict[str, Any] = {"ran": True, "camera": cam, "frames": va.frames_total,
-                            "frames_analysed": len(va.t_ns), "stride": stride}
+                            "frames_analysed": len(va.t_ns), "stride": stride if mode == "full" else 1,
+                            "mode": mode}
+    if mode == "coarse":
+        info["frame_selection"] = ("coarse to fine: the frames the block track reads at rate_hz, plus every "
+                                   "frame of the gaps where the block is hidden or the coarse 1 - SSIM is high")
     fails = ssim_failures(va, z_threshold=float(vm.get("ssim_z", 12.0)),
                           min_drop=float(vm.get("ssim_min_drop", 0.05)))
     ref_track, thr = None, float(vm.get("dtw_threshold") or 0.0)
     if reference is not None:
-        ref_va = analyse_video(reference, cam, stride=stride)
+        ref_va = analyse_video(reference, cam, **({"stride": stride} if mode == "full" else
+                                                  {"mode": "coarse", "rate_hz": float(vm.get("rate_hz", 10.0))}))
         ref_track = resample_track(ref_va, float(vm.get("rate_hz", 10.0)))
         info["reference"] = str(reference)
     elif vm.get("reference_track"):
@@ -115,7 +171,8 @@ def run_vision(in_path: str, track: Track, model: ContextModel, reference: str |
 def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
                  model: ContextModel | str | os.PathLike[str], *, margin: float | str | None = None,
                  vision: bool = True, overwrite: bool = False, reference: str | os.PathLike[str] | None = None,
-                 persistence_ms: float | None = None, vision_stride: int = 1) -> AnnotationSummary:
+                 persistence_ms: float | None = None, vision_stride: int = 1, vision_mode: str = "full",
+                 vision_workers: int | None = None) -> AnnotationSummary:
     """Analyse ``in_path`` with ``model`` and write the annotated copy to ``out_path``.
 
     Args:
@@ -123,7 +180,13 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         vision: run the video detectors (logs without video are annotated without them).
         reference: a fault-free log of the same task whose block track replaces the model's.
         persistence_ms: minimum violation duration (default: the model's).
-        vision_stride: analyse every n-th video frame.
+        vision_stride: analyse every n-th video frame (``vision_mode="full"``).
+        vision_mode: "full" (every ``vision_stride``-th frame) or "coarse" (coarse to fine: the
+            frames the block track reads plus full-rate gaps where needed; same DTW track, see
+            :func:`ctxlog.analysis.vision.analyse_video`).
+        vision_workers: 1 analyses the video in a worker process while the kinematics are
+            processed here, 0 runs it here afterwards; None (default) uses the worker for logs
+            with at least ``PARALLEL_MIN_FRAMES`` frames where a worker can be forked.
     """
     in_path, out_path = Path(in_path), Path(out_path)
     if not isinstance(model, ContextModel):
@@ -132,94 +195,145 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         from ..errors import OutputError
 
         raise OutputError(f"{out_path}: exists (pass --force / overwrite=True to replace it)")
-    track = load_track(in_path)
-    margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
-    k = margins["offline"]
-    pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
-    seg = model.segmenter
-    try:
-        ids = {"offline": seg.predict(track), "causal": seg.predict_causal(track)}
-    except ModelError as err:
-        raise InputError(f"{in_path}: {err}") from err
-    cal_tol = model.calibration.get("tolerance_ms")
-    if isinstance(cal_tol, dict):
-        tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
-    else:
-        t_par = model.params.get("tolerance_ms")
-        tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
-    seq = model.reference.get("sequence") or [None]
-    # models calibrated with per-transition windows use them with the subtasks' edge envelopes;
-    # older model files keep the former rule (the neighbour's whole envelope within tolerance_ms)
-    wins = model.calibration.get("transition_windows")
-    edges = "boundary_rule" in model.calibration
-    rule = model.calibration.get("boundary_rule", "whole neighbour envelope, fixed window")
-    dur = model.calibration.get("subtask_duration_s") or {}
-    d_min = {int(k): float(v["min"]) for k, v in dur.items() if isinstance(v, dict)} or None
-    viols: list[Violation] = []
-    for p, s in ids.items():
-        viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tols[p],
-                                   first=seq[0], last=seq[-1], path=p, edges=edges,
-                                   windows=(wins or {}).get(p) if isinstance(wins, dict) else None,
-                                   sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
-                                   min_duration_s=d_min)
-    viols.sort(key=lambda v: (v.start_ns, v.path))
+    pending = None
     if vision:
-        fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
-                                      stride=vision_stride)
-    else:
-        fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
-    reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
-    names = {-1: "unlabelled", **model.subtasks}
-    spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
-    bounds_doc = model.constraints.bounds_doc(k)  # the offline path's bounds (the contract's keys)
-    causal_doc = model.constraints.bounds_doc(margins["causal"])
-    bounds_doc["path"] = "offline"
-    bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
-    model_json = model.dumps(indent=None)  # compact: the indented encoder is pure Python
-    sha = hashlib.sha256(model_json.encode()).hexdigest()
-    method = seg.name
+        kw = _vision_kwargs(model, vision_stride, vision_mode)
+        with LogReader(in_path) as r:
+            cam = _vision_camera(r.camera_topics(), model)
+            n_frames = len(r.message_times(cam)) if cam is not None else 0
+        use_worker = (vision_workers if vision_workers is not None
+                      else int(n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker()))
+        if cam is not None and use_worker:
+            pending = analyse_video_async(str(in_path), cam, **kw)
+    # the copy-through of the input's chunks (I/O) runs on a thread meanwhile; the analysis
+    # channels are written as soon as they are known, kinematic ones first (same record order as
+    # a serial run); an error here discards the partial output
+    kin_ready: Future[Callable[[LogWriter], None]] = Future()
+    vis_ready: Future[Callable[[LogWriter], None]] = Future()
 
     def add(w: LogWriter) -> None:
-        end_ns = int(track.t_ns[-1]) + 1
-        for p, topic in (("offline", "/ctxlog/subtask"), ("causal", "/ctxlog/subtask_causal")):
-            w.write_labels(topic, Labels.from_samples(track.t_ns, ids[p], names, end_ns=end_ns),
-                           kind=model.label_kind, metadata={"path": p, "method": method})
-        w.write_events("/ctxlog/subtask_spans",
-                       [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
-                        for s in sorted(spans["offline"] + spans["causal"], key=lambda x: x["start_ns"])],
-                       metadata={"method": method})
-        w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
-                       metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
-                                  "persistence_ms": f"{pers:g}",
-                                  "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
-        w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
-                                               for v in viols])
-        if va is not None:
-            cam = va.camera.rsplit("/", 1)[-1]
-            w.write_scalars(f"/ctxlog/ssim/{cam}", va.t_ns, va.ssim,
-                            {"unit": "1", "camera": va.camera, "stride": str(vinfo.get("stride", 1))})
-        w.write_events("/ctxlog/failures", [(f.time_ns, f.end_ns, f.metadata()) for f in fails],
-                       metadata={"vision": json.dumps(vinfo.get("ran", False))})
-        w.write_logs("/ctxlog/failure_log", [(f.time_ns, "ERROR", f.message(), "ctxlog.vision") for f in fails])
-        w.write_events("/ctxlog/time_to_react",
-                       sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
-                              key=lambda e: e[0]))
-        w.add_attachment("ctxlog.bounds.json", "application/json",
-                         json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
-        w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
-        w.add_metadata("ctxlog.annotation", {
-            "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
-            "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
-            "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
-            "tolerance_ms": json.dumps(tols), "boundary_rule": rule, "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
-            "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
-            "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
-            "ctxlog_version": __version__})
+        kin_ready.result()(w)
+        vis_ready.result()(w)
 
-    rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite)
-    auto = isinstance(k, dict)
-    return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols, fails, reactions, vinfo,
-                             int(track.t_ns[0]), int(track.t_ns[-1]))
+    copier = ThreadPoolExecutor(1, thread_name_prefix="ctxlog-annotate-copy")
+    copy = copier.submit(rewrite, in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX),
+                         add=add, overwrite=overwrite)
+
+    def analyse() -> AnnotationSummary:
+        track = load_track(in_path)
+        margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
+        k = margins["offline"]
+        pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
+        seg = model.segmenter
+        try:
+            off_ids, causal_ids = seg.predict_both(track)
+            ids = {"offline": off_ids, "causal": causal_ids}
+        except ModelError as err:
+            raise InputError(f"{in_path}: {err}") from err
+        cal_tol = model.calibration.get("tolerance_ms")
+        if isinstance(cal_tol, dict):
+            tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
+        else:
+            t_par = model.params.get("tolerance_ms")
+            tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
+        seq = model.reference.get("sequence") or [None]
+        # models calibrated with per-transition windows use them with the subtasks' edge envelopes;
+        # older model files keep the former rule (the neighbour's whole envelope within tolerance_ms)
+        wins = model.calibration.get("transition_windows")
+        edges = "boundary_rule" in model.calibration
+        rule = model.calibration.get("boundary_rule", "whole neighbour envelope, fixed window")
+        dur = model.calibration.get("subtask_duration_s") or {}
+        d_min = {int(k): float(v["min"]) for k, v in dur.items() if isinstance(v, dict)} or None
+        viols: list[Violation] = []
+        for p, s in ids.items():
+            viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tols[p],
+                                       first=seq[0], last=seq[-1], path=p, edges=edges,
+                                       windows=(wins or {}).get(p) if isinstance(wins, dict) else None,
+                                       sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
+                                       min_duration_s=d_min)
+        viols.sort(key=lambda v: (v.start_ns, v.path))
+        names = {-1: "unlabelled", **model.subtasks}
+        spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
+        bounds_doc = model.constraints.bounds_doc(k)  # the offline path's bounds (the contract's keys)
+        causal_doc = model.constraints.bounds_doc(margins["causal"])
+        bounds_doc["path"] = "offline"
+        bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
+        model_json = model.dumps(indent=None)  # compact: the indented encoder is pure Python
+        sha = hashlib.sha256(model_json.encode()).hexdigest()
+        method = seg.name
+
+        def add_kinematic(w: LogWriter) -> None:
+            end_ns = int(track.t_ns[-1]) + 1
+            for p, topic in (("offline", "/ctxlog/subtask"), ("causal", "/ctxlog/subtask_causal")):
+                w.write_labels(topic, Labels.from_samples(track.t_ns, ids[p], names, end_ns=end_ns),
+                               kind=model.label_kind, metadata={"path": p, "method": method})
+            w.write_events("/ctxlog/subtask_spans",
+                           [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
+                            for s in sorted(spans["offline"] + spans["causal"], key=lambda x: x["start_ns"])],
+                           metadata={"method": method})
+            w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
+                           metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
+                                      "persistence_ms": f"{pers:g}",
+                                      "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
+            w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
+                                                   for v in viols])
+
+        kin_ready.set_result(add_kinematic)  # written while the video analysis finishes
+        if vision:
+            fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
+                                          stride=vision_stride, mode=vision_mode,
+                                          analysis=_worker_result(pending))
+            vinfo["worker"] = pending is not None
+        else:
+            fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
+        reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
+
+        def add_vision(w: LogWriter) -> None:
+            if va is not None:
+                cam = va.camera.rsplit("/", 1)[-1]
+                meta = {"unit": "1", "camera": va.camera, "stride": str(vinfo.get("stride", 1))}
+                if va.mode == "coarse":  # which frames carry a value, and with which frame it was computed
+                    meta.update({"mode": "coarse", "frames_analysed": str(len(va.t_ns)),
+                                 "frames_total": str(va.frames_total),
+                                 "pairs": "SSIM with the previous analysed frame: the previous video frame inside "
+                                          "refined gaps, the previous coarse frame (~1 / rate_hz earlier) elsewhere"})
+                w.write_scalars(f"/ctxlog/ssim/{cam}", va.t_ns, va.ssim, meta)
+            w.write_events("/ctxlog/failures", [(f.time_ns, f.end_ns, f.metadata()) for f in fails],
+                           metadata={"vision": json.dumps(vinfo.get("ran", False))})
+            w.write_logs("/ctxlog/failure_log", [(f.time_ns, "ERROR", f.message(), "ctxlog.vision") for f in fails])
+            w.write_events("/ctxlog/time_to_react",
+                           sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
+                                  key=lambda e: e[0]))
+            w.add_attachment("ctxlog.bounds.json", "application/json",
+                             json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
+            w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
+            w.add_metadata("ctxlog.annotation", {
+                "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
+                "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
+                "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
+                "tolerance_ms": json.dumps(tols), "boundary_rule": rule, "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
+                "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
+                "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
+                "ctxlog_version": __version__})
+
+        vis_ready.set_result(add_vision)
+        auto = isinstance(k, dict)
+        return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols, fails, reactions, vinfo,
+                                 int(track.t_ns[0]), int(track.t_ns[-1]))
+
+    try:
+        summary = analyse()
+    except BaseException as err:
+        for f in (kin_ready, vis_ready):
+            if not f.done():
+                f.set_exception(err)
+        copier.shutdown(wait=True)
+        raise
+    try:
+        copy.result()
+    finally:
+        copier.shutdown(wait=True)
+    return summary
 
 
 __all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision"]

@@ -191,6 +191,12 @@ class Segmenter:
     def predict_causal(self, track: Track) -> np.ndarray:
         return self.predict(track)
 
+    def predict_both(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
+        """(offline, causal) ids, sharing what both decodings need. Without a causal mode the
+        causal ids are the offline ones (computed once)."""
+        off = self.predict(track)
+        return off, (self.predict_causal(track) if self.causal_supported else off)
+
     def to_json(self) -> dict[str, Any]:
         self._check_fitted()
         return {"format": FORMAT, "kind": type(self).__name__, "method": self.name,
@@ -466,6 +472,12 @@ class HSMMSegmenter(Segmenter):
     def predict_causal(self, track: Track) -> np.ndarray:
         idx, ll = self.frame_loglik(track)
         return expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True)
+
+    def predict_both(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
+        """``(predict(track), predict_causal(track))`` from one feature / emission pass."""
+        idx, ll = self.frame_loglik(track)
+        return (expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False),
+                expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True))
 
 
 # --------------------------------------------------------------------------------------------

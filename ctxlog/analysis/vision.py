@@ -26,13 +26,23 @@ kinematic timeline. Confidences are in [0, 1].
 from __future__ import annotations
 
 import itertools
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing
+import sys
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from ..log import LogReader
+
+# Coarse-to-fine SSIM: a gap between two coarse frames is analysed at full rate where the coarse
+# pair's 1 - SSIM exceeds this fraction of the smallest value the detector flags. On the 14 sample
+# videos (192x144 and the 640x480 re-render) one step's 1 - SSIM inside a gap reached at most
+# 1.39 x the coarse pair's (median 0.97), so 0.6 leaves a factor 1.2 on top of that.
+REFINE_RATIO = 0.6
 
 REDUCE_FLAGS = {1: "IMREAD_COLOR", 2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4",
                 8: "IMREAD_REDUCED_COLOR_8"}
@@ -72,6 +82,16 @@ class VideoAnalysis:
     ssim: np.ndarray
     block: np.ndarray  # float[m, 3]: cx, cy (0..1), visible (0/1); cx, cy held when not visible
     frames_total: int
+    frame_index: np.ndarray | None = None  # int[m]: index of each analysed frame in the video
+    ssim_baseline: np.ndarray | None = None  # coarse mode: the dissimilarities the robust z is based on
+    mode: str = "full"
+
+    @property
+    def consecutive(self) -> np.ndarray:
+        """bool[m]: the SSIM at this frame is with the video's previous frame (not across a gap)."""
+        if self.frame_index is None:
+            return np.r_[False, np.ones(max(len(self.t_ns) - 1, 0), bool)]
+        return np.r_[False, np.diff(self.frame_index) == 1]
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,15 +104,27 @@ def _gauss(img: np.ndarray) -> np.ndarray:
     return cv2.GaussianBlur(img, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)
 
 
+def _moments(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(image, local mean, its square, local variance) of one image: the per-image half of SSIM,
+    computed once per frame when a frame takes part in two pairs."""
+    mu = _gauss(a)
+    mu2 = mu * mu
+    return a, mu, mu2, _gauss(a * a) - mu2
+
+
+def _ssim_moments(ma: tuple[np.ndarray, ...], mb: tuple[np.ndarray, ...], data_range: float = 255.0) -> float:
+    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
+    a, mu_a, mu2_a, va = ma
+    b, mu_b, mu2_b, vb = mb
+    cov = _gauss(a * b) - mu_a * mu_b
+    num = (2 * mu_a * mu_b + c1) * (2 * cov + c2)
+    den = (mu2_a + mu2_b + c1) * (va + vb + c2)
+    return float(np.mean(num / den))
+
+
 def ssim(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
     """Mean Gaussian-weighted SSIM of two float32 grey images (Wang et al. 2004)."""
-    c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    mu_a, mu_b = _gauss(a), _gauss(b)
-    aa, bb, ab = _gauss(a * a), _gauss(b * b), _gauss(a * b)
-    va, vb, cov = aa - mu_a * mu_a, bb - mu_b * mu_b, ab - mu_a * mu_b
-    num = (2 * mu_a * mu_b + c1) * (2 * cov + c2)
-    den = (mu_a * mu_a + mu_b * mu_b + c1) * (va + vb + c2)
-    return float(np.mean(num / den))
+    return _ssim_moments(_moments(a), _moments(b), data_range)
 
 
 def _process(data: bytes, flag: int) -> tuple[np.ndarray, tuple[float, float, float]]:
@@ -125,15 +157,85 @@ def auto_reduce(width_px: int, min_width_px: int = 80) -> int:
     return 1
 
 
+def track_frames(t_ns: np.ndarray, rate_hz: float = 10.0) -> np.ndarray:
+    """Indices of the frames :func:`resample_track` reads at ``rate_hz`` (the first frame at or
+    after each grid time), plus the first and the last frame: the coarse pass of ``mode="coarse"``."""
+    n = len(t_ns)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    tt = np.arange(t_ns[0], t_ns[-1] + 1, int(1e9 / rate_hz))
+    j = np.clip(np.searchsorted(t_ns, tt), 0, n - 1)
+    return np.unique(np.r_[0, j, n - 1]).astype(np.int64)
+
+
+class _Frames:
+    """Decoded frames of one camera, computed on demand (``threads`` decoders), with the SSIM
+    of any pair of decoded frames cached per frame index."""
+
+    def __init__(self, data: list[bytes], flag: int, pool: ThreadPoolExecutor | None) -> None:
+        self.data, self.flag, self.pool = data, flag, pool
+        self.grey: dict[int, tuple[np.ndarray, ...]] = {}  # _moments of the grey image
+        self.block: dict[int, tuple[float, float, float]] = {}
+
+    def _one(self, i: int) -> tuple[tuple[np.ndarray, ...], tuple[float, float, float]]:
+        g, b = _process(self.data[i], self.flag)
+        return _moments(g), b
+
+    def decode(self, idx: list[int]) -> None:
+        todo = [int(i) for i in idx if int(i) not in self.grey]
+        res = list(self.pool.map(self._one, todo)) if self.pool is not None and len(todo) > 1 \
+            else [self._one(i) for i in todo]
+        for i, (g, b) in zip(todo, res, strict=True):
+            self.grey[i], self.block[i] = g, b
+
+    def ssim_pairs(self, pairs: list[tuple[int, int]]) -> list[float]:
+        def one(ab: tuple[int, int]) -> float:
+            a, b = self.grey[ab[0]], self.grey[ab[1]]
+            return _ssim_moments(a, b) if a[0].shape == b[0].shape else 0.0
+
+        return list(self.pool.map(one, pairs)) if self.pool is not None and len(pairs) > 1 else [one(p) for p in pairs]
+
+    def chain(self, idx: np.ndarray, keep: Callable[[int, np.ndarray], bool] | None = None,
+              block: int = 256) -> np.ndarray:
+        """SSIM of each consecutive pair of the frames ``idx`` (float[len(idx) - 1]), decoded
+        ``block`` at a time; a frame's image is dropped once both its pairs are known unless
+        ``keep(position in idx, SSIMs so far)`` (memory stays bounded on long videos)."""
+        out = np.zeros(max(len(idx) - 1, 0))
+        for s in range(0, len(idx), block):
+            e = min(s + block, len(idx))
+            self.decode(idx[s:e].tolist())
+            lo = max(s - 1, 0)
+            out[lo:e - 1] = self.ssim_pairs(list(itertools.pairwise(idx[lo:e].tolist())))
+            for j in range(lo, e - 1 if e < len(idx) else e):
+                if keep is None or not keep(j, out):
+                    self.grey.pop(int(idx[j]), None)
+        return out
+
+
 def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: int = 1, threads: int = 2,
-                  ) -> VideoAnalysis:
-    """SSIM series and block track of one camera channel (every ``stride``-th frame).
+                  mode: str = "full", rate_hz: float = 10.0,
+                  ssim_thresholds: tuple[float, float] | None = None) -> VideoAnalysis:
+    """SSIM series and block track of one camera channel.
+
+    ``mode="full"``: every ``stride``-th frame. ``mode="coarse"`` (coarse to fine): first the
+    frames the 10 Hz block track reads (:func:`track_frames`, so the DTW detector sees exactly
+    the full-rate track), with SSIM between consecutive coarse frames; then every frame of a gap
+    between two coarse frames is analysed too where (i) the later coarse frame does not show the
+    block (so the held centroid is the one the full-rate track holds) or precedes the first
+    coarse frame that shows it, or (ii) given ``ssim_thresholds = (z_threshold, min_drop)`` of
+    :func:`ssim_failures`, the coarse dissimilarity ``1 - SSIM`` exceeds ``REFINE_RATIO`` times
+    the smallest dissimilarity that detector would flag (a possible sudden scene change, located
+    at full rate). ``frame_index``
+    records which frames were analysed; ``ssim_baseline`` keeps the coarse dissimilarities, the
+    baseline of the SSIM detector's robust z in this mode.
 
     ``reduce`` None picks the libjpeg reduction that keeps the analysed image about 80 px wide
     (640x480 -> 1/8, 192x144 -> 1/2), so thresholds learned on one resolution carry over.
     """
     import cv2
 
+    if mode not in ("full", "coarse"):
+        raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
     with LogReader(path) as r:
         frames = [(f.t_ns, f.data) for f in r.frames(camera)]
     if reduce is None:
@@ -141,17 +243,135 @@ def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: 
         reduce = auto_reduce(first.shape[1]) if first is not None else 4
     flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
     total = len(frames)
-    frames = frames[::max(1, stride)]
-    t = np.array([f[0] for f in frames], np.int64)
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        res = list(pool.map(lambda fd: _process(fd[1], flag), frames, chunksize=16))
-        greys = [g for g, _ in res]
-        pairs = list(itertools.pairwise(greys))
-        s = list(pool.map(lambda ab: ssim(*ab) if ab[0].shape == ab[1].shape else 0.0, pairs, chunksize=16))
-    ss = np.r_[1.0, np.asarray(s, float)] if len(t) else np.zeros(0)
-    block = np.array([b for _, b in res], float).reshape(-1, 3)
+    t_all = np.array([f[0] for f in frames], np.int64)
+    data = [f[1] for f in frames]
+    pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
+    try:
+        fr = _Frames(data, flag, pool)
+        if mode == "full":
+            idx = np.arange(0, total, max(1, stride), dtype=np.int64)
+            ss = np.r_[1.0, fr.chain(idx)] if len(idx) else np.zeros(0)
+            baseline = None
+        else:
+            idx, ss, baseline = _coarse_to_fine(fr, t_all, rate_hz, ssim_thresholds)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    block = np.array([fr.block[int(i)] for i in idx], float).reshape(-1, 3)
     block = _fill(block)
-    return VideoAnalysis(camera, t, ss, block, total)
+    return VideoAnalysis(camera, t_all[idx], ss, block, total, idx, baseline, mode)
+
+
+def _coarse_to_fine(fr: _Frames, t_all: np.ndarray, rate_hz: float, thresholds: tuple[float, float] | None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c = track_frames(t_all, rate_hz)
+    if len(c) == 0:
+        return c, np.zeros(0), np.zeros(0)
+    # the gap after coarse frame k (frames c[k] + 1 .. c[k + 1] - 1) is analysed at full rate when
+    # the block is hidden at c[k + 1] or not seen yet (the full-rate track holds a frame in the gap),
+    # or when the coarse 1 - SSIM of (c[k], c[k + 1]) could hide a step the SSIM detector flags
+    floor = REFINE_RATIO * thresholds[1] if thresholds is not None else np.inf  # refinement >= this
+
+    first_vis = [len(c)]  # first coarse position showing the block, among those checked so far
+
+    def may_refine(k: int, s: np.ndarray) -> bool:  # gap after coarse frame k (a superset of the final rule)
+        return (k + 1 < len(c) and c[k + 1] - c[k] > 1
+                and (1.0 - s[k] > floor or fr.block[int(c[k + 1])][2] <= 0 or first_vis[0] >= k + 1))
+
+    def keep(j: int, s: np.ndarray) -> bool:  # frame c[j] ends gap j - 1 and starts gap j (called in order)
+        for q in (j, j + 1):
+            if q < len(c) and q < first_vis[0] and fr.block[int(c[q])][2] > 0:
+                first_vis[0] = q
+        return (j > 0 and may_refine(j - 1, s)) or may_refine(j, s)
+
+    coarse = fr.chain(c, keep)
+    dc = 1.0 - coarse
+    vis = np.array([fr.block[int(i)][2] > 0 for i in c])
+    need = ~vis[1:]  # the later frame hides the block: the full-rate track holds a frame in the gap
+    if vis.any():
+        need[: int(np.argmax(vis))] = True  # up to the first coarse frame showing it: the first sighting
+    else:
+        need[:] = True
+    if thresholds is not None and len(dc):
+        # the detector flags d > min_drop with (d - median) / (1.4826 MAD) > z over the coarse baseline
+        med = float(np.median(dc))
+        mad = max(float(np.median(np.abs(dc - med))) * 1.4826, 1e-4)
+        need |= dc > REFINE_RATIO * max(thresholds[1], med + thresholds[0] * mad)
+    need &= np.diff(c) > 1
+    fine: dict[int, np.ndarray] = {}
+    extra: list[int] = []
+    for k in np.flatnonzero(need).tolist():
+        g = np.arange(int(c[k]), int(c[k + 1]) + 1)
+        fine[k] = fr.chain(g, keep=lambda j, _s, n=len(g) - 1: j in (0, n))  # the coarse ends stay
+        extra += g[1:-1].tolist()
+    idx = np.unique(np.r_[c, np.asarray(extra, np.int64)]).astype(np.int64)
+    ss = [1.0]
+    for k in range(len(c) - 1):
+        ss += fine[k].tolist() if k in fine else [float(coarse[k])]
+    return idx, np.asarray(ss, float), dc
+
+
+# --------------------------------------------------------------------------------------------
+# A vision worker process (runs beside the kinematic pipeline of ``annotate``)
+
+_POOL: ProcessPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def can_fork_worker() -> bool:
+    """True where the vision worker process is used: Linux, and only from a top-level process
+    (inside a worker of a process pool, e.g. an evaluate campaign's, the cores are already busy
+    and such workers leave with ``os._exit``, without shutting pools down)."""
+    return sys.platform.startswith("linux") and multiprocessing.parent_process() is None
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: leave as soon as the process that forked this one is gone."""
+    import os
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="ctxlog-vision-parent-watch", daemon=True).start()
+
+
+def _worker_pool() -> ProcessPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            # fork: the worker starts in milliseconds with the modules already imported (spawn /
+            # forkserver would re-import numpy, OpenCV and ctxlog: ~0.3 s); kept for later calls
+            import os
+
+            _POOL = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
+                                        initializer=_exit_with_parent, initargs=(os.getpid(),))
+        return _POOL
+
+
+def reset_worker_pool() -> None:
+    """Forget the worker process (after it died); the next call forks a new one."""
+    global _POOL
+    with _POOL_LOCK:
+        pool, _POOL = _POOL, None
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def analyse_video_async(path: str, camera: str, **kw: object) -> Future[VideoAnalysis]:
+    """:func:`analyse_video` in a worker process (one decoding thread there); the result comes
+    back as a Future. Falls back to a finished Future computed here when no worker can run."""
+    kw.setdefault("threads", 1)
+    if can_fork_worker():
+        try:
+            return _worker_pool().submit(analyse_video, path, camera, **kw)  # type: ignore[arg-type]
+        except (RuntimeError, OSError):  # broken / shut-down pool: start afresh next time, run here
+            reset_worker_pool()
+    f: Future[VideoAnalysis] = Future()
+    f.set_result(analyse_video(path, camera, **kw))  # type: ignore[arg-type]
+    return f
 
 
 def _fill(block: np.ndarray) -> np.ndarray:
@@ -175,9 +395,11 @@ def _fill(block: np.ndarray) -> np.ndarray:
 # Detectors
 
 
-def robust_z(x: np.ndarray) -> np.ndarray:
-    med = np.median(x)
-    mad = np.median(np.abs(x - med)) * 1.4826
+def robust_z(x: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+    """(x - median) / (1.4826 MAD), median and MAD of ``ref`` (default: of ``x`` itself)."""
+    r = x if ref is None or len(ref) == 0 else ref
+    med = np.median(r)
+    mad = np.median(np.abs(r - med)) * 1.4826
     return (x - med) / max(mad, 1e-4)
 
 
@@ -193,12 +415,19 @@ def ssim_failures(va: VideoAnalysis, *, z_threshold: float = 12.0, min_drop: flo
                   merge_s: float = 1.0) -> list[Failure]:
     """Sharp SSIM drops against the log's own baseline: robust z of ``1 - SSIM`` above
     ``z_threshold`` and ``1 - SSIM`` above ``min_drop`` (both learned from fault-free videos
-    by ``ctxlog learn``: 1.1 x the largest values seen there)."""
+    by ``ctxlog learn``: 1.1 x the largest values seen there).
+
+    Coarse-to-fine analyses (``va.mode == "coarse"``): the median / MAD are those of the coarse
+    pairs' dissimilarities (``va.ssim_baseline``, frames ~0.1 s apart), and only SSIMs between
+    consecutive video frames (the refined gaps) can flag a failure."""
     if len(va.ssim) < 10:
         return []
     d = 1.0 - va.ssim
-    z = robust_z(d)
+    coarse = va.mode == "coarse"
+    z = robust_z(d, va.ssim_baseline if coarse else None)
     hit = (z > z_threshold) & (d > min_drop)
+    if coarse:
+        hit &= va.consecutive
     hit[0] = False
     out: list[Failure] = []
     idx = np.flatnonzero(hit)
@@ -310,14 +539,18 @@ __all__ = [
     "Failure",
     "VideoAnalysis",
     "analyse_video",
+    "analyse_video_async",
     "auto_reduce",
+    "can_fork_worker",
     "dtw_deviation",
     "dtw_failures",
     "dtw_path",
     "medoid_reference",
     "resample_track",
+    "reset_worker_pool",
     "robust_z",
     "ssim",
     "ssim_failures",
     "ssim_peak",
+    "track_frames",
 ]

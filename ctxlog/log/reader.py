@@ -327,7 +327,13 @@ class LogReader:
             lengths = np.ascontiguousarray(buf[lidx]).view("<u8").reshape(-1)
             if (lengths == lengths[0]).all():
                 dl = int(lengths[0]) - 22
-                rows = buf[(off + 31)[:, None] + np.arange(dl)]
+                rec = int(lengths[0]) + 9
+                if len(off) > 1 and off[-1] - off[0] == rec * (len(off) - 1) and (np.diff(off) == rec).all():
+                    # back-to-back records (what LogWriter writes): a strided view, no gather
+                    rows = np.lib.stride_tricks.as_strided(buf[int(off[0]) + 31:], (len(off), dl), (rec, 1),
+                                                           writeable=False)
+                else:
+                    rows = buf[(off + 31)[:, None] + np.arange(dl)]
                 yield t, rows, None
             else:
                 raws = [bytes(buf[o + 31:o + 31 + int(n) - 22]) for o, n in zip(off, lengths, strict=True)]
