@@ -1,19 +1,22 @@
 """Benchmark: the whole `annotate` step (read, segment offline + causal, violations, vision, write).
 
-    python bench/annotate.py [--log sample_logs/S1_T1.mcap] [--repeat 3]
+    python bench/annotate.py [--log sample_logs/S1_T1.mcap] [--repeat 7]
 
 Builds a 640x480 / 30 fps version of a 1 kHz sample log (the sample set stores 192x144 frames:
 each frame is decoded, upscaled with cv2.resize and re-encoded as JPEG quality 90, the rest of
 the log is copied), learns a model from the fault-free sample logs, and times
 ``annotate_log`` with the default segmenter (``hmm``) and with the study's baseline (``paper``)
-in the same run. Prints samples/s, frames/s, real-time factor (log duration / wall time) and the
-ratio hmm / paper. Target: >= 200x real time on 2 cores.
+in the same run: video analysed at full rate here after the kinematics (the baseline) or in a
+worker process beside them, coarse to fine, every third frame, or not at all. Prints median
+wall time (best; first call), samples/s, frames/s, real-time factor (log duration / wall
+time), the ratio to the baseline and hmm / paper. Target: >= 200x real time on 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import tempfile
 import time
@@ -47,21 +50,25 @@ def build_640(src: Path, dst: Path, camera: str = "/camera/endoscope") -> int:
     return len(frames)
 
 
-def time_it(fn, repeat: int) -> float:  # type: ignore[no-untyped-def]
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return float(best)
+# (label, segmenter, annotate_log keyword arguments); the first row is the baseline
+RUNS = (
+    ("hmm   full, serial (baseline)", "hmm", {"vision_workers": 0}),
+    ("hmm   full, worker", "hmm", {"vision_workers": 1}),
+    ("hmm   coarse, serial", "hmm", {"vision_mode": "coarse", "vision_workers": 0}),
+    ("hmm   coarse, worker", "hmm", {"vision_mode": "coarse", "vision_workers": 1}),
+    ("hmm   stride 3, worker", "hmm", {"vision_stride": 3, "vision_workers": 1}),
+    ("hmm   vision off", "hmm", {"vision": False}),
+    ("paper full, serial", "paper", {"vision_workers": 0}),
+    ("paper coarse, worker", "paper", {"vision_mode": "coarse", "vision_workers": 1}),
+    ("paper vision off", "paper", {"vision": False}),
+)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--log", type=Path, default=REPO / "sample_logs" / "S1_T1.mcap")
     ap.add_argument("--train", type=Path, default=REPO / "sample_logs")
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--vision-stride", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=7)
     a = ap.parse_args()
     train = sorted(a.train.glob("S*_T*.mcap"))
     if not train:
@@ -74,28 +81,42 @@ def main() -> int:
         dur = (tr.t_ns[-1] - tr.t_ns[0]) / 1e9
         n = len(tr)
         print(f"log: {a.log.name} re-rendered 640x480: {n} samples/arm at {tr.rate_hz:.0f} Hz, {n_frames} frames, "
-              f"{dur:.2f} s, {big.stat().st_size / 1e6:.1f} MB")
+              f"{dur:.2f} s, {big.stat().st_size / 1e6:.1f} MB; {os.cpu_count()} cores, "
+              f"load average {os.getloadavg()[0]:.2f}")
         t0 = time.perf_counter()
         model = learn(train)
         print(f"learn (hmm, {len(train)} logs, leave-one-out calibration, video reference): "
               f"{time.perf_counter() - t0:.1f} s")
         paper = dataclasses.replace(model, segmenter=PaperSegmenter().fit(
             [load_track(p) for p in train], [load_track(p).labels for p in train]))
-        rows = {}
-        for name, m in (("hmm", model), ("paper", paper)):
-            for vision in (True, False):
-                out = Path(td) / f"out_{name}_{vision}.mcap"
-                w = time_it(lambda m=m, vision=vision, out=out: annotate_log(
-                    big, out, m, vision=vision, overwrite=True, vision_stride=a.vision_stride), a.repeat)
-                rows[(name, vision)] = w
-                print(f"annotate {name:5s} vision={'on ' if vision else 'off'}: {w:.3f} s  "
-                      f"{2 * n / w:,.0f} samples/s (both arms)  "
-                      + (f"{n_frames / w:,.0f} frames/s  " if vision else "")
-                      + f"{dur / w:.0f}x real time")
-        r = rows[("paper", True)] / rows[("hmm", True)]
-        print(f"ratio: hmm annotate is {r:.2f}x the speed of paper annotate (vision on, same run); "
-              f"target >= 200x real time: {'met' if dur / rows[('hmm', True)] >= 200 else 'NOT met'} "
-              f"({dur / rows[('hmm', True)]:.0f}x)")
+        models = {"hmm": model, "paper": paper}
+        out = Path(td) / "out.mcap"
+        calls = [lambda seg=seg, kw=kw: annotate_log(big, out, models[seg], overwrite=True, **kw) for _, seg, kw in RUNS]
+        times: list[list[float]] = [[] for _ in RUNS]
+        # round robin (every configuration once per round) so that drifting machine load
+        # affects all rows alike; the first round's worker call forks the worker process
+        for _ in range(a.repeat):
+            for i, call in enumerate(calls):
+                t0 = time.perf_counter()
+                call()
+                times[i].append(time.perf_counter() - t0)
+        print(f"annotate_log, {a.repeat} rounds over all rows: median wall (best; first round)")
+        rows: dict[str, float] = {}
+        for (label, _, _), call, ts in zip(RUNS, calls, times, strict=True):
+            med, best, first = float(np.median(ts)), min(ts), ts[0]
+            fa = call().vision.get("frames_analysed")
+            rows[label] = med
+            print(f"  {label:30s} {med * 1e3:6.1f} ms ({best * 1e3:5.1f}; {first * 1e3:5.1f})  "
+                  f"{2 * n / med:>9,.0f} samples/s  "
+                  + (f"{n_frames / med:>6,.0f} frames/s ({fa} analysed)  " if fa else " " * 29)
+                  + f"{dur / med:4.0f}x real time  {rows[RUNS[0][0]] / med:4.2f}x baseline")
+        best_label = min((r for r in rows if "off" not in r and r.startswith("hmm")), key=rows.get)
+        r_full = rows["paper full, serial"] / rows[RUNS[0][0]]
+        r_fast = rows["paper coarse, worker"] / rows["hmm   coarse, worker"]
+        print(f"hmm / paper: {r_full:.2f}x (full, serial), {r_fast:.2f}x (coarse, worker), same run")
+        x = dur / rows[best_label]
+        print(f"fastest with video: {best_label.strip()} {x:.0f}x real time; target >= 200x: "
+              f"{'met' if x >= 200 else 'NOT met'}; load average now {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -11,7 +11,7 @@ import hashlib
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -205,21 +205,9 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                       else int(n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker()))
         if cam is not None and use_worker:
             pending = analyse_video_async(str(in_path), cam, **kw)
-    # the copy-through of the input's chunks (I/O) runs on a thread meanwhile; the analysis
-    # channels are written as soon as they are known, kinematic ones first (same record order as
-    # a serial run); an error here discards the partial output
-    kin_ready: Future[Callable[[LogWriter], None]] = Future()
-    vis_ready: Future[Callable[[LogWriter], None]] = Future()
-
-    def add(w: LogWriter) -> None:
-        kin_ready.result()(w)
-        vis_ready.result()(w)
-
-    copier = ThreadPoolExecutor(1, thread_name_prefix="ctxlog-annotate-copy")
-    copy = copier.submit(rewrite, in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX),
-                         add=add, overwrite=overwrite)
-
-    def analyse() -> AnnotationSummary:
+    # the kinematic analysis, then the copy-through of the input, run here while the worker (if
+    # any) analyses the video; its results are written last
+    def analyse() -> tuple[Callable[[LogWriter], None], Callable[[], AnnotationSummary]]:
         track = load_track(in_path)
         margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
         k = margins["offline"]
@@ -278,17 +266,18 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
                                                    for v in viols])
 
-        kin_ready.set_result(add_kinematic)  # written while the video analysis finishes
-        if vision:
-            fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
-                                          stride=vision_stride, mode=vision_mode,
-                                          analysis=_worker_result(pending))
-            vinfo["worker"] = pending is not None
-        else:
-            fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
-        reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
-
         def add_vision(w: LogWriter) -> None:
+            # after the chunk copy: the worker has had the copy's time too
+            if vision:
+                fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
+                                              stride=vision_stride, mode=vision_mode,
+                                              analysis=_worker_result(pending))
+                vinfo["worker"] = pending is not None
+            else:
+                fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
+            reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
+
+            res.update(fails=fails, vinfo=vinfo, reactions=reactions)
             if va is not None:
                 cam = va.camera.rsplit("/", 1)[-1]
                 meta = {"unit": "1", "camera": va.camera, "stride": str(vinfo.get("stride", 1))}
@@ -316,24 +305,21 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                 "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
                 "ctxlog_version": __version__})
 
-        vis_ready.set_result(add_vision)
-        auto = isinstance(k, dict)
-        return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols, fails, reactions, vinfo,
-                                 int(track.t_ns[0]), int(track.t_ns[-1]))
+        def add(w: LogWriter) -> None:
+            add_kinematic(w)
+            add_vision(w)
 
-    try:
-        summary = analyse()
-    except BaseException as err:
-        for f in (kin_ready, vis_ready):
-            if not f.done():
-                f.set_exception(err)
-        copier.shutdown(wait=True)
-        raise
-    try:
-        copy.result()
-    finally:
-        copier.shutdown(wait=True)
-    return summary
+        def summary() -> AnnotationSummary:
+            auto = isinstance(k, dict)
+            return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols,
+                                     res["fails"], res["reactions"], res["vinfo"], int(track.t_ns[0]), int(track.t_ns[-1]))
+
+        return add, summary
+
+    res: dict[str, Any] = {}  # the vision results, known once add() has run
+    add, summary = analyse()
+    rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite)
+    return summary()
 
 
 __all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision"]

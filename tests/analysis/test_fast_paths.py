@@ -154,3 +154,41 @@ def test_coarse_block_track_holds_what_the_full_rate_track_holds(tmp_path, hidde
         fast = analyse_video(str(log), CAM, mode="coarse", ssim_thresholds=th)
         assert np.array_equal(resample_track(full), resample_track(fast))
         assert np.array_equal(full.block[fast.frame_index], fast.block)
+
+
+def test_vision_worker_leaves_with_its_parent(sample_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A process that exits without shutting its pools down (``os._exit``, as pool workers do)
+    leaves no vision worker behind; inside a pool worker none is forked at all."""
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "leave.py"
+    script.write_text(
+        "import os, sys\n"
+        "from ctxlog.analysis import vision as V\n"
+        f"V.analyse_video_async({str(sample_logs / 'S1_T1.mcap')!r}, {CAM!r}, mode='coarse').result()\n"
+        "print(next(iter(V._POOL._processes)), flush=True)\n"
+        "os._exit(0)\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=True)
+    pid = int(out.stdout.split()[0])
+
+    def alive() -> bool:
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                return "\nState:\tZ" not in f.read()
+        except FileNotFoundError:
+            return False
+
+    for _ in range(100):
+        if not alive():
+            break
+        time.sleep(0.1)
+    assert not alive()
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ctxlog.analysis.vision import can_fork_worker
+
+    assert can_fork_worker() == sys.platform.startswith("linux")
+    with ProcessPoolExecutor(1) as ex:
+        assert ex.submit(can_fork_worker).result() is False
