@@ -302,7 +302,11 @@ def _coarse_to_fine(fr: _Frames, t_all: np.ndarray, rate_hz: float, thresholds: 
     extra: list[int] = []
     for k in np.flatnonzero(need).tolist():
         g = np.arange(int(c[k]), int(c[k + 1]) + 1)
-        fine[k] = fr.chain(g, keep=lambda j, _s, n=len(g) - 1: j in (0, n))  # the coarse ends stay
+
+        def ends(j: int, _s: np.ndarray, last: int = len(g) - 1) -> bool:  # the coarse frames stay
+            return j in (0, last)
+
+        fine[k] = fr.chain(g, keep=ends)
         extra += g[1:-1].tolist()
     idx = np.unique(np.r_[c, np.asarray(extra, np.int64)]).astype(np.int64)
     ss = [1.0]
