@@ -17,7 +17,8 @@ events and monitor series also on ``frame`` = index of the latest video frame):
 - ``/monitor/violation/<path>``: 0/1 step; ``/monitor/failure``: points at 1;
   ``/monitor/time_to_react/<i>``: 0.5 over [first violation, failure] with the seconds in its name;
   ``/monitor/ssim/<camera>``.
-- ``/events/{violations,failures,time_to_react,truth,fault}``: TextLog (WARN / ERROR / INFO).
+- ``/events/{violations,failures,risk,time_to_react,truth,fault}``: TextLog (WARN / ERROR / INFO);
+  ``risk`` holds the failure-risk alarms (``ctxlog annotate --risk``) with the rule that fired.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ SUBTASK_CAUSAL_TOPIC = "/ctxlog/subtask_causal"
 VIOLATIONS_TOPIC = "/ctxlog/violations"
 FAILURES_TOPIC = "/ctxlog/failures"
 TTR_TOPIC = "/ctxlog/time_to_react"
+RISK_TOPIC = "/ctxlog/risk_alarms"
 SSIM_PREFIX = "/ctxlog/ssim/"
 PATIENT_ARMS = ("left", "right")  # shown in the default blueprint; others (masters) are hidden
 FRAME_BATCH = 512  # video frames per send_columns call (bounds memory on long logs)
@@ -97,6 +99,8 @@ class ReviewSummary:
     failures: int = 0
     first_failure_s: float | None = None
     time_to_react_s: list[float] = field(default_factory=list)
+    risk_alarms: int = 0  # /ctxlog/risk_alarms events (predicted failures)
+    first_risk_alarm_s: float | None = None
     rows: dict[str, int] = field(default_factory=dict)  # entity path -> rows sent
     warnings: list[str] = field(default_factory=list)
     elapsed_s: float = 0.0
@@ -305,7 +309,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     arms = [t.rsplit("/", 1)[-1] for t in kin_topics]
     layout.cameras = [f"{CAMERA_ROOT}/{c.rsplit('/', 1)[-1]}" for c in cameras] if video else []
     layout.has_lanes = bool(lanes)
-    ev_topics = [t for t in (VIOLATIONS_TOPIC, FAILURES_TOPIC, TTR_TOPIC) if r.has(t)]
+    ev_topics = [t for t in (VIOLATIONS_TOPIC, FAILURES_TOPIC, TTR_TOPIC, RISK_TOPIC) if r.has(t)]
     ssim_topics = r.topics_with_schema("ctxlog.Scalar", SSIM_PREFIX)
     layout.has_monitor = bool(ev_topics or ssim_topics)
     for s in specs:
@@ -316,6 +320,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     violations = r.events(VIOLATIONS_TOPIC) if r.has(VIOLATIONS_TOPIC) else []
     failures = r.events(FAILURES_TOPIC) if r.has(FAILURES_TOPIC) else []
     reacts = r.events(TTR_TOPIC) if r.has(TTR_TOPIC) else []
+    alarms = r.events(RISK_TOPIC) if r.has(RISK_TOPIC) else []
     if reacts:
         first = min(reacts, key=lambda e: e.start_ns)
         layout.time_selection_s = (_s(first.start_ns, t0), _s(first.end_ns, t0))
@@ -447,6 +452,19 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         snd.scalars(f"{MONITOR_ROOT}/failure", ft, np.ones(len(ft)), style)
         summary.failures = len(failures)
         summary.first_failure_s = _s(int(ft[0]), t0)
+
+    # Failure-risk alarms (ctxlog annotate --risk): the predicted failure, as an error and a marker.
+    if alarms:
+        entries = [(a.start_ns, "PREDICTED FAILURE: {f} ({rule}) during {sub}".format(
+            f=a.metadata.get("failure", "?"), rule=a.metadata.get("rule", "?"),
+            sub=a.metadata.get("subtask_name", "?")), "ERROR") for a in alarms]
+        snd.text(f"{EVENTS_ROOT}/risk", entries)
+        at = np.sort(np.array([a.start_ns for a in alarms], np.int64))
+        style = rr.SeriesPoints(names="predicted failure", colors=[(255, 90, 0)], markers="up",
+                                marker_sizes=10.0)
+        snd.scalars(f"{MONITOR_ROOT}/risk_alarm", at, np.full(len(at), 0.75), style)
+        summary.risk_alarms = len(alarms)
+        summary.first_risk_alarm_s = _s(int(at[0]), t0)
 
     # Time to react: a span at 0.5 from the first violation to the failure, and its value.
     entries = []

@@ -25,6 +25,7 @@ from ..log import Labels, LogReader, LogWriter, Topic, rewrite
 from .features import Track, load_track, runs
 from .model import ContextModel, load_model
 from .react import Reaction, times_to_react
+from .risk import FailureRisk, margin_key
 from .violations import Violation, detect_violations, summarize
 from .vision import (
     Failure,
@@ -172,7 +173,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                  model: ContextModel | str | os.PathLike[str], *, margin: float | str | None = None,
                  vision: bool = True, overwrite: bool = False, reference: str | os.PathLike[str] | None = None,
                  persistence_ms: float | None = None, vision_stride: int = 1, vision_mode: str = "full",
-                 vision_workers: int | None = None) -> AnnotationSummary:
+                 vision_workers: int | None = None,
+                 risk: FailureRisk | str | os.PathLike[str] | None = None) -> AnnotationSummary:
     """Analyse ``in_path`` with ``model`` and write the annotated copy to ``out_path``.
 
     Args:
@@ -187,10 +189,19 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         vision_workers: 1 analyses the video in a worker process while the kinematics are
             processed here, 0 runs it here afterwards; None (default) uses the worker for logs
             with at least ``PARALLEL_MIN_FRAMES`` frames where a worker can be forked.
+        risk: a failure-risk model (:class:`~ctxlog.analysis.risk.FailureRisk` or its JSON file,
+            written by ``ctxlog evaluate``) fitted on violations of this ``model`` at this
+            ``margin``: its first alarm on the causal violations (the predicted failure, the rule
+            that fired) goes to ``/ctxlog/risk_alarms`` and ``/ctxlog/risk_log``.
     """
     in_path, out_path = Path(in_path), Path(out_path)
     if not isinstance(model, ContextModel):
         model = load_model(model)
+    risk_model = None
+    if risk is not None:
+        risk_model = risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
+        risk_model.check_context(model.sha256, margin_key(margin),
+                                 where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
     if out_path.exists() and not overwrite:
         from ..errors import OutputError
 
@@ -240,6 +251,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                        sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
                                        min_duration_s=d_min)
         viols.sort(key=lambda v: (v.start_ns, v.path))
+        alarm = risk_model.alarm(viols) if risk_model is not None else None
         names = {-1: "unlabelled", **model.subtasks}
         spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
         bounds_doc = model.constraints.bounds_doc(k)  # the offline path's bounds (the contract's keys)
@@ -265,6 +277,13 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                       "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
             w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
                                                    for v in viols])
+            if risk_model is not None:
+                rdoc = risk_model.to_dict()
+                w.write_events("/ctxlog/risk_alarms", [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
+                               metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(risk_model.path),
+                                         "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode())
+                                         .hexdigest()})
+                w.write_logs("/ctxlog/risk_log", [(alarm.t_ns, "ERROR", alarm.message(), "ctxlog.risk")] if alarm else [])
 
         def add_vision(w: LogWriter) -> None:
             # after the chunk copy: the worker has had the copy's time too
@@ -303,6 +322,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                 "tolerance_ms": json.dumps(tols), "boundary_rule": rule, "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
                 "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
                 "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
+                "risk": json.dumps(None if risk_model is None else {"alarm": alarm.to_dict() if alarm else None,
+                                                                   "rules": risk_model.to_dict()["rules_text"]}),
                 "ctxlog_version": __version__})
 
         def add(w: LogWriter) -> None:
@@ -311,8 +332,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
 
         def summary() -> AnnotationSummary:
             auto = isinstance(k, dict)
+            extra = {} if risk_model is None else {"risk_alarm": alarm.to_dict() if alarm else None}
             return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols,
-                                     res["fails"], res["reactions"], res["vinfo"], int(track.t_ns[0]), int(track.t_ns[-1]))
+                                     res["fails"], res["reactions"], res["vinfo"], int(track.t_ns[0]), int(track.t_ns[-1]),
+                                     extra)
 
         return add, summary
 

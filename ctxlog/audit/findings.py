@@ -10,6 +10,7 @@ Risk score (documented in docs/audit.md)::
          + min(20, violations)                      # offline-path violation events
          + sum over failures of warning(failure)     # short warning is worse
          + sum of data-quality penalties             # 1 per problem, 3 for truncation
+         + 5 * predicted failures                    # failure-risk alarms (annotate --risk)
 
     warning(f) = 5                                  if no violation preceded the failure
                = 5 * max(0, 1 - ttr_s / 2.0)        otherwise (ttr = time to react, s)
@@ -31,6 +32,7 @@ VIOLATION_CAP = 20.0
 NO_WARNING_POINTS = 5.0
 TTR_REFERENCE_S = 2.0
 QUALITY_POINTS = {"truncated": 3.0}
+PREDICTED_POINTS = 5.0
 QUALITY_DEFAULT_POINTS = 1.0
 BANDS = ((10.0, "high"), (3.0, "medium"), (1e-9, "low"))
 
@@ -53,6 +55,7 @@ class Findings:
     failures: list[dict[str, Any]] = field(default_factory=list)    # {t_s, type, method, confidence}
     time_to_react: list[dict[str, Any]] = field(default_factory=list)  # {seconds, failure_type, parameter, path, t_s}
     quality: list[dict[str, Any]] = field(default_factory=list)     # {kind, topic, detail}
+    predicted: list[dict[str, Any]] = field(default_factory=list)   # risk alarms: {t_s, failure, rule, subtask}
     annotation: dict[str, Any] = field(default_factory=dict)        # AnnotationSummary.to_dict(), if any
     outputs: dict[str, str] = field(default_factory=dict)           # annotated, review, findings (paths)
 
@@ -84,6 +87,7 @@ class Findings:
                 r += NO_WARNING_POINTS * max(0.0, 1.0 - ttr / TTR_REFERENCE_S)
         for q in self.quality:
             r += QUALITY_POINTS.get(q["kind"], QUALITY_DEFAULT_POINTS)
+        r += PREDICTED_POINTS * len(self.predicted)
         return round(r, 3)
 
     def to_dict(self) -> dict[str, Any]:
@@ -242,6 +246,11 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                                    "type": m.get("type", "failure"), "method": m.get("method", ""),
                                    "confidence": _f(m.get("confidence"))})
             f.failures = merge_failures(f.failures)
+        if r.has("/ctxlog/risk_alarms"):
+            for ev in r.events("/ctxlog/risk_alarms"):
+                m = ev.metadata
+                f.predicted.append({"t_s": round((ev.start_ns - t0) / 1e9, 6), "failure": m.get("failure", ""),
+                                    "rule": m.get("rule", ""), "subtask": m.get("subtask_name", "")})
         if r.has("/ctxlog/time_to_react"):
             for ev in r.events("/ctxlog/time_to_react"):
                 m = ev.metadata

@@ -26,7 +26,7 @@ import traceback
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -57,10 +57,23 @@ class AuditOptions:
     vision: bool = True  # run vision-based failure detection
     recover: bool = False  # salvage truncated MCAP files instead of reporting them
     review: bool = False  # also export a Rerun .rrd per log
+    risk: str | None = None  # failure-risk model (JSON from `ctxlog evaluate`): predicted failures
+    risk_sha256: str = ""  # its content hash (part of the key; set by with_risk)
 
     def key_json(self) -> str:
-        return json.dumps({"margin": self.margin, "vision": self.vision, "recover": self.recover},
-                          sort_keys=True)
+        d: dict[str, Any] = {"margin": self.margin, "vision": self.vision, "recover": self.recover}
+        if self.risk:
+            d["risk"] = self.risk_sha256
+        return json.dumps(d, sort_keys=True)
+
+    def with_risk(self, path: str | os.PathLike[str] | None) -> AuditOptions:
+        """These options with the failure-risk model ``path`` (checked to load)."""
+        if path is None:
+            return self
+        from ctxlog.analysis.risk import FailureRisk
+
+        FailureRisk.load(path)  # a bad file fails here, before any log is processed
+        return replace(self, risk=str(Path(path).resolve()), risk_sha256=sha256_file(Path(path)).hexdigest())
 
 
 def result_key(input_hash: str, model_hash: str, options: AuditOptions,
@@ -183,8 +196,9 @@ def default_annotate(src: Path, dst: Path, task: Task) -> Any:
     from ctxlog.analysis import annotate_log
 
     opts = task["options"]
+    extra = {"risk": opts["risk"]} if opts.get("risk") else {}
     return annotate_log(src, dst, _model(task), margin=opts.get("margin"),
-                        vision=opts.get("vision", True), overwrite=True)
+                        vision=opts.get("vision", True), overwrite=True, **extra)
 
 
 def default_export(src: Path, dst: Path, task: Task) -> Any:

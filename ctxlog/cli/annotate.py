@@ -28,13 +28,21 @@ def annotate(
     reference: Path | None = typer.Option(None, "--reference", help="Fault-free log of the same task whose "
                                           "block track is the DTW reference (default: the model's)."),
     vision_stride: int = typer.Option(1, "--vision-stride", min=1, help="Analyse every n-th video frame."),
+    vision_mode: str = typer.Option("full", "--vision-mode", help="full: every (--vision-stride) frame; "
+                                    "coarse: the frames the 10 Hz block track reads plus every frame where "
+                                    "the block is hidden or the picture changes sharply (same DTW track, "
+                                    "SSIM approximated; about 2x faster, see docs/analysis.md)."),
+    risk: Path | None = typer.Option(None, "--risk", help="Failure-risk model (risk-<model>-m<margin>.json "
+                                     "from `ctxlog evaluate`) fitted with this MODEL and --margin: predict "
+                                     "which violations lead to a failure (/ctxlog/risk_alarms)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Annotate LOG: subtasks (offline and causal segmentation), context-specific violations,
     vision failures (SSIM drops, block-trajectory DTW deviation) and time to react, written as
     the /ctxlog/ channels of docs/log-format.md into OUTPUT (earlier /ctxlog/ channels are
-    replaced), with the bounds and the model attached.
+    replaced), with the bounds and the model attached. With --risk, a failure-risk model grades
+    the causal violations: the first time one of its rules holds is a predicted failure.
     """
     from ..analysis import annotate_log, load_model
 
@@ -42,9 +50,11 @@ def annotate(
         raise InputError(f"{log}: no such log file")
     if reference is not None and not reference.is_file():
         raise InputError(f"--reference {reference}: no such log file")
+    if vision_mode not in ("full", "coarse"):
+        raise InputError(f"--vision-mode: expected full or coarse, got {vision_mode!r}")
     m = load_model(model)
     s = annotate_log(log, output, m, margin=margin, vision=not no_vision, overwrite=force,
-                     reference=reference, vision_stride=vision_stride)
+                     reference=reference, vision_stride=vision_stride, vision_mode=vision_mode, risk=risk)
     if as_json:
         typer.echo(json.dumps(s.to_dict(), indent=1))
         return
@@ -76,6 +86,11 @@ def annotate(
     console.print(f"failures: {len(s.failures)}")
     for f in s.failures:
         console.print(f"  {rel(f.time_ns)} s  {f.type} ({f.method}, confidence {f.confidence:.2f})  {fmt_ns(f.time_ns)} UTC")
+    if risk is not None:
+        a = s.extra.get("risk_alarm")
+        console.print("risk: " + (f"[bold red]predicted failure[/] {a['failure']} at {rel(a['t_ns']).strip()} s "
+                                  f"during '{a['subtask_name']}' ({a['rule']})" if a else "no failure predicted"),
+                      highlight=False)
     for r in s.reactions:
         console.print(f"  time to react ({r.path}): {r.seconds:.3f} s  from {r.violation.arm} "
                       f"{r.violation.parameter} violation at {rel(r.violation.start_ns).strip()} s "

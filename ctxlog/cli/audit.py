@@ -35,6 +35,10 @@ def audit(
     margin: float = typer.Option(None, "--margin", help="Constraint margin in standard deviations "
                                  "(default: the model's)."),
     vision: bool = typer.Option(True, "--vision/--no-vision", help="Detect failures in the video."),
+    risk: Path = typer.Option(None, "--risk", help="Failure-risk model (risk-<model>-m<margin>.json written "
+                              "by `ctxlog evaluate`): also predict failures from the violations; each "
+                              "predicted failure adds 5 to a log's risk. Needs the MODEL and --margin the "
+                              "risk model was fitted with."),
     retry_errors: bool = typer.Option(False, "--retry-errors", help="Redo logs that failed because "
                                       "of their content (internal errors and crashes are always retried)."),
     force: bool = typer.Option(False, "--force", help="Redo every log, ignoring the index."),
@@ -64,7 +68,7 @@ def audit(
                           if archive is None else "--model MODEL.json is required to audit "
                           "(write one with `ctxlog learn`)"), highlight=False)
         raise typer.Exit(EXIT_USAGE)
-    opts = AuditOptions(margin=margin, vision=vision, recover=recover, review=review)
+    opts = AuditOptions(margin=margin, vision=vision, recover=recover, review=review).with_risk(risk)
     a = Audit(archive, model, out, options=opts, workers=workers or None, scheduler=scheduler,
               retry_errors=retry_errors, force=force)
     plan = a.plan()

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..errors import CtxlogError
 from . import analyzer
 
 DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, "path": "causal"}
@@ -85,8 +86,8 @@ def _model_shas(runs: Sequence[dict[str, Any]], model: str | None) -> list[str]:
     out = []
     for p in paths:
         try:
-            out.append(analyzer.load(p).sha256())
-        except Exception:  # a model file that moved: the risk model then records no hash
+            out.append(analyzer.load(p).sha256)
+        except CtxlogError:  # a model file that moved or is unreadable: the risk model records no hash
             continue
     return out
 

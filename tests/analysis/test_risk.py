@@ -175,3 +175,74 @@ def test_a_risk_model_is_bound_to_its_context_model_and_margin(tmp_path: Path):
         back.check_context("cd" * 32, "0")
     with pytest.raises(ModelError, match="fitted at margin '0', not '1': annotate with --margin 0"):
         back.check_context("ab" * 32, "1")
+
+
+@pytest.mark.slow
+def test_annotate_with_a_risk_model_tells_a_drop_from_a_loosened_grip(model, fault_free_logs, faulty_logs,
+                                                                      tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Real chain on the sample logs: a grasper opened far enough to drop the block (F1) and one
+    loosened to 0.3 rad that holds it (injected and replayed here) both violate the envelopes; a
+    risk model fitted on their outcomes alarms on the first, before the block falls, not the second."""
+    from ctxlog.analysis.annotate import annotate_log
+    from ctxlog.faults import FaultSpec, Window, inject
+    from ctxlog.log import LogReader
+    from viewers.review import export_review
+
+    from .conftest import truth_failures
+
+    f1 = next(p for p in faulty_logs if p.stem.startswith("F1"))
+    loose = tmp_path / "loose.mcap"
+    inject(fault_free_logs[2], loose, FaultSpec("grasper", 0.3, Window(subtask="Moving up", offset_frac=0.2,
+                                                                        duration_s=1.0), mode="ramp", ramp_s=0.3))
+    assert truth_failures(loose) == []  # the grip holds
+    drop_ns = min(t for typ, t in truth_failures(f1) if typ == "block_dropped_unintended")
+    runs, fails = [], []
+    for p, fail in ((f1, drop_ns), (loose, None), (fault_free_logs[0], None)):
+        s = annotate_log(p, tmp_path / f"{p.stem}.plain.mcap", model, margin=0.0, vision=False)
+        runs.append(s.violations)
+        fails.append(fail)
+    assert any(v.path == "causal" for v in runs[1])  # the plain monitor flags the harmless loosening
+    fr = FailureRisk(min_samples_leaf=1).fit(runs, fails, ["block_dropped_unintended", "", ""],
+                           context={"margin": "0", "model_sha256": [model.sha256]})
+    risk_file = fr.save(tmp_path / "risk.json")
+    out = tmp_path / "f1.risk.mcap"
+    s = annotate_log(f1, out, model, margin=0.0, vision=False, risk=risk_file)
+    assert s.extra["risk_alarm"]["failure"] == "block_dropped_unintended"
+    with LogReader(out) as r:
+        alarms = r.events("/ctxlog/risk_alarms")
+        logs = list(r.logs("/ctxlog/risk_log"))
+        meta = json.loads(r.metadata()["ctxlog.annotation"]["risk"])
+    assert len(alarms) == 1 and alarms[0].start_ns < drop_ns  # predicted before the block falls
+    assert alarms[0].metadata["rule"].startswith("left grasper upper excess >=")
+    assert len(logs) == 1 and "predicted failure: block_dropped_unintended" in logs[0].message
+    assert meta["alarm"]["t_ns"] == alarms[0].start_ns and meta["rules"] == fr.to_dict()["rules_text"]
+    s2 = annotate_log(loose, tmp_path / "loose.risk.mcap", model, margin=0.0, vision=False, risk=risk_file)
+    assert s2.extra["risk_alarm"] is None
+    with LogReader(tmp_path / "loose.risk.mcap") as r:
+        assert r.has("/ctxlog/risk_alarms") and r.events("/ctxlog/risk_alarms") == []
+    rv = export_review(out, tmp_path / "f1.rrd")
+    assert rv.risk_alarms == 1 and rv.first_risk_alarm_s is not None
+    with pytest.raises(ModelError, match="fitted at margin '0', not '1'"):
+        annotate_log(f1, tmp_path / "x.mcap", model, margin=1.0, vision=False, risk=risk_file)
+    assert not (tmp_path / "x.mcap").exists()
+    # the batch audit with the same risk model: the drop is a predicted failure, the loosening not
+    import shutil
+
+    from ctxlog.audit import AuditOptions, Index, run_audit
+
+    arch = tmp_path / "archive"
+    arch.mkdir()
+    shutil.copy(f1, arch / "F1.mcap")
+    shutil.copy(loose, arch / "loose.mcap")
+    model_file = tmp_path / "model.json"
+    model.save(model_file)
+    opts = AuditOptions(margin=0.0, vision=False).with_risk(risk_file)
+    run_audit(arch, model_file, tmp_path / "audit", options=opts, workers=1, report=False)
+    with Index(tmp_path / "audit" / "audit.sqlite", readonly=True) as ix:
+        rows = {Path(r["log"]).name: r for r in ix.rows("SELECT * FROM v_logs")}
+    found = {n: json.loads(Path(r["findings_json"]).read_text()) for n, r in rows.items()}
+    assert [p["failure"] for p in found["F1.mcap"]["predicted"]] == ["block_dropped_unintended"]
+    assert found["loose.mcap"]["predicted"] == []
+    assert rows["F1.mcap"]["risk"] > rows["loose.mcap"]["risk"]
+    with pytest.raises(ModelError):
+        AuditOptions().with_risk(tmp_path / "nope.json")
