@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, parameter_values
+from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, margin_for, parameter_values
 from .features import Track, runs
 
 DEFAULT_PERSISTENCE_MS = 10.0
@@ -150,24 +150,58 @@ def transition_key(a: int, b: int) -> str:
     return f"{int(a)}->{int(b)}"
 
 
+def _edge_arrays(constraints: SubtaskConstraints, side: str, keys: np.ndarray) -> dict[str, np.ndarray]:
+    """The statistics :func:`_edge_tables` needs as arrays (entry x window x subtask), margin-free,
+    built once per fitted constraints, side and keys (a model's statistics do not change)."""
+    cache = constraints.__dict__.setdefault("_edge_array_cache", {})
+    ck = (side, tuple(int(x) for x in keys))
+    if ck in cache:
+        return cache[ck]
+    nw, ns, npar = len(EDGE_WINDOWS_S), len(keys), len(constraints.stats_)
+    a = {n: np.full((npar, ns), np.nan) for n in ("min", "max", "sd_lo", "sd_hi")}
+    a.update({n: np.full((npar, nw, ns), np.nan) for n in ("elo", "ehi", "esd")})
+    for pi, e in enumerate(constraints.stats_):
+        for j, sub in enumerate(keys):
+            st = e["stats"].get(str(int(sub)))
+            if st is None:
+                continue
+            floor = st.get("sd_floor", 0.0)
+            a["min"][pi, j], a["max"][pi, j] = st["min"], st["max"]
+            a["sd_lo"][pi, j] = max(st["sd"], st.get("sd_min", 0.0), floor)
+            a["sd_hi"][pi, j] = max(st["sd"], st.get("sd_max", 0.0), floor)
+            edge = st.get(side)
+            if edge is None or len(edge) != nw:
+                continue
+            for i, r in enumerate(edge):
+                r = np.asarray(r, float)
+                if r.size >= 2 and np.all(np.isfinite(r)):
+                    # the edge's own spread: the whole subtask's sd (the grasper closing during
+                    # "Grabbing") would widen a closed-jaw tail by the whole closing motion
+                    a["elo"][pi, i, j], a["ehi"][pi, i, j] = r[0], r[1]
+                    a["esd"][pi, i, j] = max(r[2] if r.size > 2 else st["sd"], floor)
+    cache[ck] = a
+    return a
+
+
 def _edge_tables(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], side: str,
                  keys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per (arm, parameter): (lower, upper) float[len(EDGE_WINDOWS_S) + 1, len(keys)]: row i is the
-    envelope of the subtask's first / last EDGE_WINDOWS_S[i] s, the last row the whole subtask."""
-    whole = constraints.bounds(margin_sd)
-    per_w = [constraints.edge_bounds(margin_sd, side, w) for w in EDGE_WINDOWS_S]
-    out = []
-    for pi, wb in enumerate(whole):
-        lo = np.full((len(EDGE_WINDOWS_S) + 1, len(keys)), np.nan)
-        hi = lo.copy()
-        for j, s in enumerate(keys):
-            if str(int(s)) not in wb["bounds"]:
-                continue
-            for i in range(len(EDGE_WINDOWS_S)):
-                lo[i, j], hi[i, j] = per_w[i][pi][str(int(s))]
-            lo[-1, j], hi[-1, j] = wb["bounds"][str(int(s))]
-        out.append((lo, hi))
-    return out
+    envelope of the subtask's first / last EDGE_WINDOWS_S[i] s, the last row the whole subtask.
+
+    The same numbers as :meth:`SubtaskConstraints.edge_bounds` (for every window) and
+    :meth:`SubtaskConstraints.bounds` (last row): ``[min - k sd, max + k sd]``, a window without
+    edge statistics falling back to the whole subtask; vectorized over entries, windows and
+    subtasks."""
+    a = _edge_arrays(constraints, side, keys)
+    k = np.array([margin_for(margin_sd, e["arm"], e["parameter"]) for e in constraints.stats_])
+    wlo = a["min"] - k[:, None] * a["sd_lo"]
+    whi = a["max"] + k[:, None] * a["sd_hi"]
+    ok = np.isfinite(a["elo"])
+    lo = np.where(ok, a["elo"] - k[:, None, None] * a["esd"], wlo[:, None, :])
+    hi = np.where(ok, a["ehi"] + k[:, None, None] * a["esd"], whi[:, None, :])
+    lo = np.concatenate([lo, wlo[:, None, :]], axis=1)
+    hi = np.concatenate([hi, whi[:, None, :]], axis=1)
+    return [(lo[i], hi[i]) for i in range(len(k))]
 
 
 def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
