@@ -21,6 +21,7 @@ causally. An alarm is raised at the first time a rule holds, and stands (feature
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -317,9 +318,8 @@ class FailureRisk:
             raise ModelError(f"{where}: rules name unknown keys {sorted(unknown)}")
         return r
 
-    def save(self, path: str | Path) -> Path:
-        import os
-
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the JSON atomically (``path.part``, then rename)."""
         path = Path(path)
         part = path.with_name(path.name + ".part")
         part.write_text(json.dumps(self.to_dict(), indent=1))
@@ -327,7 +327,7 @@ class FailureRisk:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> FailureRisk:
+    def load(cls, path: str | os.PathLike[str]) -> FailureRisk:
         path = Path(path)
         try:
             doc = json.loads(path.read_text())
