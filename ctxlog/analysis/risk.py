@@ -193,11 +193,11 @@ class FailureRisk:
         """Failure leaves of ``tree`` as conjunctions of lower thresholds. Under the monotone
         constraint a failure leaf's upper (<=) conditions can be dropped without changing the
         union of failure regions. Thresholds are re-placed between the training values on
-        either side (``unit_margin``) and rounded to the features' step resolution."""
+        either side (``unit_margin``)."""
         t = tree.tree_
         cls = [bool(c) for c in tree.classes_]
         pos = cls.index(True)
-        rules: list[list[tuple[str, float]]] = []
+        rules: list[list[tuple[int, float]]] = []
 
         def walk(node: int, conds: list[tuple[int, float]]) -> None:
             if t.children_left[node] == -1:
@@ -209,15 +209,15 @@ class FailureRisk:
             walk(int(t.children_right[node]), [*conds, (f, thr)])
 
         walk(0, [])
-        out = []
+        out: list[list[tuple[str, float]]] = []
         for conds in rules:
-            rule = []
+            rule: list[tuple[str, float]] = []
             for f, thr in conds:
                 below, above = X[X[:, f] <= thr, f], X[X[:, f] > thr, f]
                 lo = float(below.max()) if below.size else 0.0
                 hi = float(above.min()) if above.size else thr
                 rule.append((self.keys_[f], lo + self.unit_margin * (hi - lo)))
-            if rule:  # a failure root (no split): the tree found nothing that separates
+            if rule and rule not in out:  # a failure root (no split): nothing separates
                 out.append(rule)
         # a rule implied by another (same keys, higher thresholds) adds nothing
         uniq = []
