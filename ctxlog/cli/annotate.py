@@ -32,7 +32,7 @@ def annotate(
                                     "coarse: the frames the 10 Hz block track reads plus every frame where "
                                     "the block is hidden or the picture changes sharply (same DTW track, "
                                     "SSIM approximated; about 2x faster, see docs/analysis.md)."),
-    risk: Path | None = typer.Option(None, "--risk", help="Failure-risk model (risk-<model>-m<margin>.json "
+    risk: Path | None = typer.Option(None, "--risk", help="Failure-risk model (risk-NAME-mMARGIN.json "
                                      "from `ctxlog evaluate`) fitted with this MODEL and --margin: predict "
                                      "which violations lead to a failure (/ctxlog/risk_alarms)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),

@@ -35,7 +35,7 @@ def audit(
     margin: float = typer.Option(None, "--margin", help="Constraint margin in standard deviations "
                                  "(default: the model's)."),
     vision: bool = typer.Option(True, "--vision/--no-vision", help="Detect failures in the video."),
-    risk: Path = typer.Option(None, "--risk", help="Failure-risk model (risk-<model>-m<margin>.json written "
+    risk: Path = typer.Option(None, "--risk", help="Failure-risk model (risk-NAME-mMARGIN.json written "
                               "by `ctxlog evaluate`): also predict failures from the violations; each "
                               "predicted failure adds 5 to a log's risk. Needs the MODEL and --margin the "
                               "risk model was fitted with."),
