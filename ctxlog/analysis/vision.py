@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..log import LogReader
 
 # Coarse-to-fine SSIM: a gap between two coarse frames is analysed at full rate where the coarse
@@ -168,23 +169,67 @@ def track_frames(t_ns: np.ndarray, rate_hz: float = 10.0) -> np.ndarray:
     return np.unique(np.r_[0, j, n - 1]).astype(np.int64)
 
 
+class _FrameSource:
+    """The JPEG bytes of one camera channel by frame index, read from the log span by span, so
+    that only the frames being analysed are in memory (a 30-min 640x480 video holds ~2.7 GB of
+    JPEG). A span is one time-window read (the chunk index skips the rest of the file); frames
+    are numbered in time order, as :meth:`LogReader.message_times` lists them."""
+
+    def __init__(self, reader: LogReader, camera: str) -> None:
+        self.r, self.camera = reader, camera
+        self.t = np.asarray(reader.message_times(camera), np.int64)
+        self._all: list[bytes] | None = None
+        if len(self.t) > 1 and np.any(np.diff(self.t) < 0):  # not in time order: index as read
+            frames = list(reader.frames(camera))
+            self.t = np.array([f.t_ns for f in frames], np.int64)
+            self._all = [f.data for f in frames]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def read(self, idx: list[int]) -> dict[int, bytes]:
+        """Bytes of the frames ``idx`` (one read of the span they cover)."""
+        if not idx:
+            return {}
+        if self._all is not None:
+            return {i: self._all[i] for i in idx}
+        want = set(idx)
+        lo, hi = min(idx), max(idx)
+        first = int(np.searchsorted(self.t, self.t[lo], "left"))  # equal stamps: the first of them
+        out: dict[int, bytes] = {}
+        for k, f in enumerate(self.r.frames(self.camera, int(self.t[lo]), int(self.t[hi]) + 1)):
+            i = first + k
+            if i in want:
+                out[i] = f.data
+            if i >= hi:
+                break
+        missing = want - out.keys()
+        if missing:
+            raise InputError(f"{self.r.path}: {self.camera}: frames {sorted(missing)[:5]} listed by the "
+                             "message index could not be read")
+        return out
+
+
 class _Frames:
     """Decoded frames of one camera, computed on demand (``threads`` decoders), with the SSIM
     of any pair of decoded frames cached per frame index."""
 
-    def __init__(self, data: list[bytes], flag: int, pool: ThreadPoolExecutor | None) -> None:
-        self.data, self.flag, self.pool = data, flag, pool
+    def __init__(self, source: _FrameSource, flag: int, pool: ThreadPoolExecutor | None) -> None:
+        self.source, self.flag, self.pool = source, flag, pool
         self.grey: dict[int, tuple[np.ndarray, ...]] = {}  # _moments of the grey image
         self.block: dict[int, tuple[float, float, float]] = {}
 
-    def _one(self, i: int) -> tuple[tuple[np.ndarray, ...], tuple[float, float, float]]:
-        g, b = _process(self.data[i], self.flag)
+    def _one(self, data: bytes) -> tuple[tuple[np.ndarray, ...], tuple[float, float, float]]:
+        g, b = _process(data, self.flag)
         return _moments(g), b
 
     def decode(self, idx: list[int]) -> None:
         todo = [int(i) for i in idx if int(i) not in self.grey]
-        res = list(self.pool.map(self._one, todo)) if self.pool is not None and len(todo) > 1 \
-            else [self._one(i) for i in todo]
+        blobs = self.source.read(todo)  # only these frames' bytes are held, and only until decoded
+        data = [blobs[i] for i in todo]
+        del blobs
+        res = list(self.pool.map(self._one, data)) if self.pool is not None and len(todo) > 1 \
+            else [self._one(d) for d in data]
         for i, (g, b) in zip(todo, res, strict=True):
             self.grey[i], self.block[i] = g, b
 
@@ -237,17 +282,21 @@ def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: 
     if mode not in ("full", "coarse"):
         raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
     with LogReader(path) as r:
-        frames = [(f.t_ns, f.data) for f in r.frames(camera)]
+        return _analyse(r, camera, cv2, reduce, stride, threads, mode, rate_hz, ssim_thresholds)
+
+
+def _analyse(r: LogReader, camera: str, cv2: Any, reduce: int | None, stride: int, threads: int, mode: str,
+             rate_hz: float, ssim_thresholds: tuple[float, float] | None) -> VideoAnalysis:
+    src = _FrameSource(r, camera)
+    total = len(src)
     if reduce is None:
-        first = cv2.imdecode(np.frombuffer(frames[0][1], np.uint8), cv2.IMREAD_GRAYSCALE) if frames else None
+        first = cv2.imdecode(np.frombuffer(src.read([0])[0], np.uint8), cv2.IMREAD_GRAYSCALE) if total else None
         reduce = auto_reduce(first.shape[1]) if first is not None else 4
     flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
-    total = len(frames)
-    t_all = np.array([f[0] for f in frames], np.int64)
-    data = [f[1] for f in frames]
+    t_all = src.t
     pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
     try:
-        fr = _Frames(data, flag, pool)
+        fr = _Frames(src, flag, pool)
         if mode == "full":
             idx = np.arange(0, total, max(1, stride), dtype=np.int64)
             ss = np.r_[1.0, fr.chain(idx)] if len(idx) else np.zeros(0)
