@@ -69,22 +69,31 @@ def _joint(i: int) -> Callable[[Kinematics], np.ndarray | None]:
 SPEED_WINDOW_S = 0.01
 
 
+def backward_rate(t_ns: np.ndarray, values: np.ndarray, window_s: float = SPEED_WINDOW_S) -> np.ndarray:
+    """Causal rate of change of ``values`` (float[n] or float[n, d]) per second: at sample i,
+    (x[i] - x[i - w]) / (t[i] - t[i - w]) with w the samples in ``window_s`` (at least 1); the
+    first w samples repeat sample w. A window of a few samples keeps the sensor's quantisation
+    out of it while a sudden jump shows within the window."""
+    values = np.asarray(values, float)
+    n = len(t_ns)
+    dt = float(np.median(np.diff(t_ns))) / 1e9 if n > 1 else 0.0
+    w = max(1, round(window_s / dt)) if dt > 0 else 1
+    j = np.maximum(np.arange(n) - w, 0)
+    span = (t_ns - t_ns[j]) / 1e9
+    if values.ndim == 2:
+        span = span[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(span > 0, (values - values[j]) / np.where(span > 0, span, 1.0), 0.0)
+    if n > w:
+        r[:w] = r[w]
+    return r
+
+
 def tool_velocity(k: Kinematics, window_s: float = SPEED_WINDOW_S) -> np.ndarray | None:
-    """Cartesian tool velocity (m/s, float[n, 3]), a causal backward difference over
-    ``window_s``: at sample i, (p[i] - p[i - w]) / (t[i] - t[i - w]) with w the samples in
-    ``window_s`` (at least 1); the first w samples repeat sample w. A window of a few samples
-    keeps the sensor's quantisation out of it while a sudden jump shows within the window."""
+    """Cartesian tool velocity (m/s, float[n, 3]), :func:`backward_rate` of the position."""
     if k.position is None or len(k.t_ns) < 2:
         return None
-    dt = float(np.median(np.diff(k.t_ns))) / 1e9
-    w = max(1, round(window_s / dt)) if dt > 0 else 1
-    j = np.maximum(np.arange(len(k.t_ns)) - w, 0)
-    span = ((k.t_ns - k.t_ns[j]) / 1e9)[:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        v = np.where(span > 0, (k.position - k.position[j]) / np.where(span > 0, span, 1.0), 0.0)
-    if len(v) > w:
-        v[:w] = v[w]
-    return v
+    return backward_rate(k.t_ns, k.position, window_s)
 
 
 def tool_speed(k: Kinematics) -> np.ndarray | None:
@@ -101,19 +110,10 @@ def _vel(i: int) -> Callable[[Kinematics], np.ndarray | None]:
 
 
 def grasper_rate(k: Kinematics, window_s: float = SPEED_WINDOW_S) -> np.ndarray | None:
-    """Grasper opening rate (rad/s, > 0 opening), the causal backward difference of
-    :func:`tool_velocity` applied to the grasper angle."""
+    """Grasper opening rate (rad/s, > 0 opening), :func:`backward_rate` of the grasper angle."""
     if k.grasper_angle is None or len(k.t_ns) < 2:
         return None
-    dt = float(np.median(np.diff(k.t_ns))) / 1e9
-    w = max(1, round(window_s / dt)) if dt > 0 else 1
-    j = np.maximum(np.arange(len(k.t_ns)) - w, 0)
-    span = (k.t_ns - k.t_ns[j]) / 1e9
-    with np.errstate(invalid="ignore", divide="ignore"):
-        r = np.where(span > 0, (k.grasper_angle - k.grasper_angle[j]) / np.where(span > 0, span, 1.0), 0.0)
-    if len(r) > w:
-        r[:w] = r[w]
-    return r
+    return backward_rate(k.t_ns, k.grasper_angle, window_s)
 
 
 PARAMETERS: dict[str, tuple[str, Callable[[Kinematics], np.ndarray | None]]] = {
