@@ -32,4 +32,15 @@ step "6. Audit the whole archive (SQLite index, risk-ranked HTML report)"
 step "   ... a second run over the unchanged archive only checks the index"
 time "$CTX" -q audit sample_logs --model "$OUT/model.json" --out "$OUT/audit" > /dev/null
 
+step "7. Fault injection: force the grasper open in 5 demos at 4 strengths (replayed in the simulator),"
+step "   learn which violations predict a failure, and let that risk model grade F1's violations"
+"$CTX" campaign docs/campaign_demo.toml --out "$OUT/campaign"
+"$CTX" evaluate --campaign "$OUT/campaign" --out "$OUT/eval" --no-segmentation > /dev/null
+echo "block drops at 1 sd, simulator truth (predicted | false alarm | missed | correct none):"
+grep -m2 "^| block drop | 1 sd | sim" "$OUT/eval/results.md" | cut -d'|' -f6-9 \
+  | paste -d' ' <(printf '  plain monitor:\n  risk-graded (leave one subject out):\n') -
+grep "risk-all-m1.json" "$OUT/eval/results.md"
+"$CTX" annotate sample_logs/F1_grasper_open.mcap --model "$(ls "$OUT"/campaign/models/all-*.json)" --margin 1 \
+  --risk "$OUT/eval/risk-all-m1.json" --no-vision -o "$OUT/F1_grasper_open.risk.mcap" | grep -E "^risk:|violations:"
+
 printf '\nDone. Open %s/audit/report.html, or the review with: rerun %s/F1_grasper_open.rrd\n' "$OUT" "$OUT"
