@@ -96,3 +96,17 @@ def test_campaign_records_errors_and_rejects_bad_grids(tmp_path: Path, small_log
     with pytest.raises(CampaignError, match="scenario"):
         CampaignConfig.from_dict({"campaign": {"logs": [str(small_logs[0])]},
                                   "scenario": [{"name": "x", "kind": "jump", "magnitude": 1, "bogus": 1}]})
+
+
+@pytest.mark.parametrize("name,runs", [("campaign_study.toml", 70), ("campaign_large.toml", 190),
+                                       ("campaign_demo.toml", 25)])
+def test_shipped_grids_expand(name: str, runs: int, sample_logs: Path, tmp_path: Path):
+    """The grids in docs/ (evaluate's default, the larger check, make demo's) parse and expand to
+    the documented number of runs over the sample logs (models are not learned: margins = [])."""
+    from ctxlog.evaluate.campaign import expand_runs
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / name
+    if not any(sample_logs.glob("S*_T*.mcap")):
+        pytest.skip(f"no sample logs in {sample_logs}")
+    cfg = CampaignConfig.from_toml(doc, overrides={"margins": []})
+    assert len(expand_runs(cfg, tmp_path)) == runs
