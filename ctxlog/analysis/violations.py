@@ -2,7 +2,9 @@
 
 A violation is a run of consecutive samples of one (arm, parameter) outside ``[lower, upper]``
 of the subtask in force (offline or causal segmentation), lasting at least ``persistence_ms``
-(default 10 ms, i.e. 10 samples at 1 kHz; the study used ~1000 samples). Runs are found by
+(default 10 ms, i.e. 10 samples at 1 kHz; the study used ~1000 samples). The persistence test is
+on the out-of-bounds run as a whole; a run that crosses a change of subtask is reported as one
+event per subtask, each starting where the signal was out of bounds in that subtask. Runs are found by
 run-length encoding of boolean masks with numpy; nothing loops over samples.
 
 Boundary rule (models from ``ctxlog learn``, :func:`context_bounds`): a predicted boundary is
@@ -341,14 +343,24 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
             if not mask.any():
                 continue
             exc = (lim - v) if bound == "lower" else (v - lim)
-            key = np.where(mask, subtask_ids, _NONE)
+            # persistence is a property of the signal: a run of consecutive out-of-bounds samples
+            # that lasts persistence_ms counts as a whole even where the subtask in force changes
+            # inside it (a dive that starts in "Grabbing" and is still out of bounds when the
+            # context switches is one violation from its first sample, reported per subtask)
+            ost, oen, oval = runs(mask)
+            ok = oval.astype(bool)
+            ost, oen = ost[ok], oen[ok]
+            long = (t[oen - 1] - t[ost] + dt) >= min_ns
+            edges = np.zeros(len(mask) + 1, np.int64)
+            np.add.at(edges, ost[long], 1)
+            np.add.at(edges, oen[long], -1)
+            lasting = np.cumsum(edges[:-1]) > 0
+            key = np.where(mask & lasting, subtask_ids, _NONE)
             st, en, val = runs(key)
             ext = red.reduceat(v, st)
             sel = val != _NONE
             st, en, val, ext = st[sel], en[sel], val[sel], ext[sel]
-            dur = t[en - 1] - t[st] + dt
-            keep = dur >= min_ns
-            for a, e, s, x in zip(st[keep], en[keep], val[keep], ext[keep], strict=True):
+            for a, e, s, x in zip(st, en, val, ext, strict=True):
                 out.append(Violation(b["parameter"], b["arm"], int(s), constraints.names_.get(int(s), str(s)),
                                      bound, float(lim[a]), float(x), b["unit"], float(b["margin_sd"]), path,
                                      int(t[a]), int(t[e - 1]), excess_steps(t[a:e], exc[a:e], step)))
