@@ -45,6 +45,10 @@ PARALLEL_MIN_FRAMES = 60
 VISION_MODES = ("full", "coarse")
 
 
+# The records an annotation writes; re-annotating replaces them (with the /ctxlog/ channels).
+ANNOTATION_RECORDS = frozenset({"ctxlog.bounds.json", "ctxlog.model.json", "ctxlog.annotation"})
+
+
 @dataclass
 class AnnotationSummary:
     """What ``annotate_log`` found (times ns, durations s)."""
@@ -341,7 +345,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
 
     res: dict[str, Any] = {}  # the vision results, known once add() has run
     add, summary = analyse()
-    rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite)
+    rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite,
+            drop_record=lambda name: name in ANNOTATION_RECORDS)
     return summary()
 
 

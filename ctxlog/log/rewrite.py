@@ -44,11 +44,13 @@ def _inline_channel_ids(data: bytes, msg_offsets: np.ndarray, msg_lengths: np.nd
 def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             drop: Callable[[str], bool] = lambda topic: False,
             add: Callable[[LogWriter], None] | None = None,
-            overwrite: bool = False) -> dict[str, int]:
+            overwrite: bool = False,
+            drop_record: Callable[[str], bool] = lambda name: False) -> dict[str, int]:
     """Write ``dst`` = ``src`` minus channels where ``drop(topic)``, plus what ``add`` writes.
 
-    Attachments and metadata are kept. Returns counts of chunks copied raw / re-packed.
-    ``src`` is never modified; ``dst`` appears atomically.
+    Attachments and metadata records are kept, except those whose name ``drop_record(name)``
+    (so that a re-annotation replaces its own records instead of stacking them). Returns counts
+    of chunks copied raw / re-packed. ``src`` is never modified; ``dst`` appears atomically.
     """
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
@@ -101,9 +103,11 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                     mw.add_message(new_c, log_t, data[off + 31:off + 9 + length], pub_t, seq)
                     stats["messages_repacked"] += 1
         for a in r.mcap.iter_attachments():
-            mw.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+            if not drop_record(a.name):
+                mw.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         for m in r.mcap.iter_metadata():
-            mw.add_metadata(m.name, m.metadata)
+            if not drop_record(m.name):
+                mw.add_metadata(m.name, m.metadata)
         # Channels registered above are known to LogWriter too, so `add` can write new ones.
         if add is not None:
             add(w)

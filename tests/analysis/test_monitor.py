@@ -177,6 +177,11 @@ def test_annotated_log_carries_the_contract_channels(model, faulty_logs, tmp_pat
     with LogReader(out2) as r:
         assert len(r.events("/ctxlog/violations")) == len(s.violations)
         assert r.channel("/ctxlog/subtask").count == LogReader(out).open().channel("/ctxlog/subtask").count
+        # ... and its records: one bounds / model attachment and one annotation record, the new ones
+        names = [a.name for a in r.mcap.iter_attachments()]
+        assert names.count("ctxlog.bounds.json") == 1 and names.count("ctxlog.model.json") == 1
+        assert [m.name for m in r.mcap.iter_metadata()].count("ctxlog.annotation") == 1
+        assert "ctxlog.provenance" in r.metadata()  # the input's own records are kept
 
 
 def test_model_file_round_trip_and_errors(model, tmp_path) -> None:  # type: ignore[no-untyped-def]
