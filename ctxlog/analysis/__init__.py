@@ -6,9 +6,12 @@ Public API (batch audit)::
     model = learn(paths)                        # ContextModel; model.save("model.json")
     model = load_model("model.json")
     summary = annotate_log("in.mcap", "out.mcap", model)   # AnnotationSummary; summary.to_dict()
+    risk = FailureRisk.load("eval_out/risk-all-m0.json")    # which violations predict a failure
+    summary = annotate_log("in.mcap", "out.mcap", model, margin=0, risk=risk)
 """
 
 from .annotate import AnnotationSummary, annotate_log
 from .model import ContextModel, learn, load_model
+from .risk import FailureRisk, RiskAlarm
 
-__all__ = ["AnnotationSummary", "ContextModel", "annotate_log", "learn", "load_model"]
+__all__ = ["AnnotationSummary", "ContextModel", "FailureRisk", "RiskAlarm", "annotate_log", "learn", "load_model"]
