@@ -17,6 +17,7 @@ from typing import Any
 from .findings import (
     FAILURE_POINTS,
     NO_WARNING_POINTS,
+    PREDICTED_POINTS,
     QUALITY_DEFAULT_POINTS,
     QUALITY_POINTS,
     TTR_REFERENCE_S,
@@ -273,6 +274,16 @@ def _vision_note(lg: dict[str, Any]) -> str:
     return f' · <b>vision not run</b>: {_e(v.get("reason", "no video"))} (failures cannot be seen)'
 
 
+def _predicted(lg: dict[str, Any]) -> list[dict[str, Any]]:
+    """The failure-risk model's predicted failures of a log (findings.json; audits with --risk)."""
+    try:
+        import json
+
+        return list(json.loads(Path(lg["findings_json"]).read_text()).get("predicted") or [])
+    except (OSError, TypeError, ValueError):
+        return []
+
+
 def _md_warning(lg: dict[str, Any]) -> str:
     if lg["min_ttr_s"] is not None:
         return _num(lg["min_ttr_s"])
@@ -379,8 +390,9 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
                  'only with <code>--retry-errors</code>.</p>')
 
     h.append('<h2 id="details">Per-log findings</h2>')
+    predicted = {lg["key"]: _predicted(lg) for lg in done}
     clean = [lg for lg in done if not (per[lg["key"]]["failures"] or per[lg["key"]]["violations"]
-                                       or per[lg["key"]]["quality"])]
+                                       or per[lg["key"]]["quality"] or predicted[lg["key"]])]
     for lg in done:
         if lg in clean:
             continue
@@ -390,6 +402,12 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
                  f'{_e(lg["format"])} · {_links(lg, out)}</span></h3>')
         subs = ", ".join(f'{_e(s["subtask"])} ×{s["count"]}' for s in p["subtasks"]) or "none found"
         h.append(f'<p class="small">Subtasks found: {subs}{_vision_note(lg)}</p>')
+        if predicted[lg["key"]]:
+            h.append('<table><tr><th>predicted failure at (s)</th><th>failure</th><th>rule (risk model)</th>'
+                     '<th>subtask</th></tr>' + "".join(
+                         f'<tr><td class="n">{_num(a.get("t_s"))}</td><td>{_e(a.get("failure", ""))}</td>'
+                         f'<td>{_e(a.get("rule", ""))}</td><td>{_e(a.get("subtask", ""))}</td></tr>'
+                         for a in predicted[lg["key"]]) + '</table>')
         if p["failures"]:
             h.append('<table><tr><th>failure at (s)</th><th>type</th><th>method</th><th>confidence</th>'
                      '</tr>' + "".join(
@@ -432,7 +450,8 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
     h.append(f'<p class="small">risk = {FAILURE_POINTS:g} × failures + min({VIOLATION_CAP:g}, violation events) '
              f'+ per failure: {NO_WARNING_POINTS:g} if no violation preceded it, else '
              f'{NO_WARNING_POINTS:g} × max(0, 1 − warning / {TTR_REFERENCE_S:g} s) '
-             f'+ per data-quality problem: {QUALITY_DEFAULT_POINTS:g} ({qp}). '
+             f'+ per data-quality problem: {QUALITY_DEFAULT_POINTS:g} ({qp}) '
+             f'+ per failure predicted by the risk model (audits with --risk): {PREDICTED_POINTS:g}. '
              f'Bands: high ≥ 10 (every log with a failure), medium ≥ 3, low &gt; 0, clean = 0.</p>')
     h.append('<p class="small">The index <code>audit.sqlite</code> next to this page holds every finding. '
              'Views: ' + ", ".join(f"<code>{_e(k)}</code> ({_e(v)})" for k, v in VIEWS.items()) +

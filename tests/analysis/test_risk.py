@@ -237,12 +237,14 @@ def test_annotate_with_a_risk_model_tells_a_drop_from_a_loosened_grip(model, fau
     model_file = tmp_path / "model.json"
     model.save(model_file)
     opts = AuditOptions(margin=0.0, vision=False).with_risk(risk_file)
-    run_audit(arch, model_file, tmp_path / "audit", options=opts, workers=1, report=False)
+    run_audit(arch, model_file, tmp_path / "audit", options=opts, workers=1)
     with Index(tmp_path / "audit" / "audit.sqlite", readonly=True) as ix:
         rows = {Path(r["log"]).name: r for r in ix.rows("SELECT * FROM v_logs")}
     found = {n: json.loads(Path(r["findings_json"]).read_text()) for n, r in rows.items()}
     assert [p["failure"] for p in found["F1.mcap"]["predicted"]] == ["block_dropped_unintended"]
     assert found["loose.mcap"]["predicted"] == []
     assert rows["F1.mcap"]["risk"] > rows["loose.mcap"]["risk"]
+    html = (tmp_path / "audit" / "report.html").read_text()
+    assert "predicted failure at (s)" in html and html.count("<td>block_dropped_unintended</td>") == 1
     with pytest.raises(ModelError):
         AuditOptions().with_risk(tmp_path / "nope.json")
