@@ -68,12 +68,12 @@ def margin_key(margin: float | str | dict[str, Any] | None) -> str:
     return f"{float(margin):g}"
 
 
-def risk_key(v: Violation, context: bool) -> str:
-    """Feature name of a violation: ``arm parameter bound``, with ``in <subtask>`` if ``context``."""
-    return f"{v.key} in {v.subtask_name}" if context else v.key
+def risk_key(v: Violation, per_subtask: bool) -> str:
+    """Feature name of a violation: ``arm parameter bound``, with ``in <subtask>`` if ``per_subtask``."""
+    return f"{v.key} in {v.subtask_name}" if per_subtask else v.key
 
 
-def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | None, context: bool = False
+def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | None, per_subtask: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Violation]]:
     """All steps of ``violations`` (of ``path``) on ``keys``: times, key index, excess, source."""
     col = {k: i for i, k in enumerate(keys)}
@@ -82,7 +82,7 @@ def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | Non
     xs: list[float] = []
     src: list[Violation] = []
     for v in violations:
-        key = risk_key(v, context)
+        key = risk_key(v, per_subtask)
         if (path is not None and v.path != path) or key not in col:
             continue
         steps = v.steps or [(v.start_ns, abs(v.extreme - v.limit))]
@@ -96,10 +96,10 @@ def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | Non
 
 
 def excess_features(violations: Sequence[Violation], keys: Sequence[str], *, until_ns: int | None = None,
-                    path: str | None = "causal", context: bool = False) -> np.ndarray:
+                    path: str | None = "causal", per_subtask: bool = False) -> np.ndarray:
     """Largest excess beyond the bound per key over the steps before ``until_ns`` (exclusive;
     None = all), 0 where a key was not violated. float[len(keys)], in each key's unit."""
-    t, k, x, _ = _steps(violations, keys, path, context)
+    t, k, x, _ = _steps(violations, keys, path, per_subtask)
     out = np.zeros(len(keys))
     sel = t < until_ns if until_ns is not None else np.ones(len(t), bool)
     np.maximum.at(out, k[sel], x[sel])
@@ -115,7 +115,7 @@ class FailureRisk:
         path: which violations to read ("causal": the live monitor's, "offline", or None: both).
         unit_margin: a learned threshold is placed this fraction of the way from the largest
             harmless excess to the smallest failing one (0.5 = midway, as the tree does).
-        context: features per ``arm parameter bound in <subtask>`` instead of per
+        per_subtask: features per ``arm parameter bound in <subtask>`` instead of per
             ``arm parameter bound`` (more features: needs larger campaigns).
         failure_weight: a missed failure weighs this many times a false alarm (after balancing).
         others_negative: each failure type's tree counts the other types' runs as negatives.
@@ -131,10 +131,10 @@ class FailureRisk:
     """
 
     def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, path: str | None = "causal",
-                 unit_margin: float = 0.5, context: bool = False, failure_weight: float = 1.0,
+                 unit_margin: float = 0.5, per_subtask: bool = False, failure_weight: float = 1.0,
                  others_negative: bool = True) -> None:
         self.others_negative = others_negative
-        self.context = context
+        self.per_subtask = per_subtask
         self.failure_weight = failure_weight
         self.max_depth = max_depth
         self.min_samples_leaf = min_samples_leaf
@@ -160,20 +160,20 @@ class FailureRisk:
         types = [("failure" if f is not None else "") for f in failure_ns] if failure_type is None else \
             [(str(t) or "failure") if f is not None else "" for f, t in zip(failure_ns, failure_type, strict=True)]
         if keys is None:
-            keys = sorted({risk_key(v, self.context) for r in runs for v in r
+            keys = sorted({risk_key(v, self.per_subtask) for r in runs for v in r
                            if self.path is None or v.path == self.path})
         self.keys_ = list(keys)
         self.units_ = dict(units or {})
         for r in runs:
             for v in r:
-                self.units_.setdefault(risk_key(v, self.context), v.unit)
+                self.units_.setdefault(risk_key(v, self.per_subtask), v.unit)
         self.context_ = dict(context or {})
         y_any = np.array([f is not None for f in failure_ns], bool)
         self.n_runs_, self.n_failures_ = len(y_any), int(y_any.sum())
         self.rules_: list[tuple[str, list[tuple[str, float]]]] = []
         if not self.keys_ or not y_any.any():
             return self
-        X = np.stack([excess_features(r, self.keys_, until_ns=f, path=self.path, context=self.context)
+        X = np.stack([excess_features(r, self.keys_, until_ns=f, path=self.path, per_subtask=self.per_subtask)
                       for r, f in zip(runs, failure_ns, strict=True)])
         for ft in sorted({t for t in types if t}):
             sel = np.ones(len(types), bool) if self.others_negative else np.array([t in ("", ft) for t in types], bool)
@@ -254,7 +254,7 @@ class FailureRisk:
         self._check()
         if not self.rules_:
             return None
-        t, k, x, src = _steps(violations, self.keys_, self.path, self.context)
+        t, k, x, src = _steps(violations, self.keys_, self.path, self.per_subtask)
         if len(t) == 0:
             return None
         # features at each step: running maximum per key (the monitor's knowledge at that time)
@@ -277,7 +277,7 @@ class FailureRisk:
         keys = {key for key, _ in rule}
         seen: dict[int, Violation] = {}
         for v in src[: i + 1]:
-            if risk_key(v, self.context) in keys:
+            if risk_key(v, self.per_subtask) in keys:
                 seen.setdefault(id(v), v)
         why = list(seen.values())
         return RiskAlarm(int(t[i]), ftype, self.describe(rule), why)
@@ -290,7 +290,7 @@ class FailureRisk:
         self._check()
         return {"format": RISK_FORMAT, "kind": "ctxlog.FailureRisk",
                 "params": {"max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf,
-                           "path": self.path, "unit_margin": self.unit_margin, "context": self.context,
+                           "path": self.path, "unit_margin": self.unit_margin, "per_subtask": self.per_subtask,
                            "failure_weight": self.failure_weight, "others_negative": self.others_negative},
                 "context": self.context_, "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
                 "n_failures": self.n_failures_,
@@ -304,7 +304,10 @@ class FailureRisk:
             raise ModelError(f"{where}: not a ctxlog failure-risk model (kind {doc.get('kind')!r}, "
                              f"format {doc.get('format')!r}; expected ctxlog.FailureRisk format {RISK_FORMAT})")
         try:
-            r = cls(**doc["params"])
+            params = dict(doc["params"])
+            if "context" in params:  # the per-subtask switch's name in the first risk files
+                params["per_subtask"] = params.pop("context")
+            r = cls(**params)
             r.keys_ = [str(k) for k in doc["keys"]]
             r.context_ = dict(doc.get("context") or {})
             r.units_ = {str(k): str(v) for k, v in doc.get("units", {}).items()}
