@@ -253,32 +253,46 @@ class SubtaskConstraints:
                         "bounds": b})
         return out
 
-    def edge_bounds(self, margin_sd: float | dict[str, float], side: str, window_s: float
-                    ) -> list[dict[str, tuple[float, float]]]:
-        """Per (arm, parameter), in the order of :meth:`bounds`: ``{subtask id: (lower, upper)}``
-        of the subtask's first (``side="head"``) or last (``"tail"``) ``window_s`` seconds (the
-        smallest learned window covering it; the whole subtask beyond the longest, or for models
-        learned without edge statistics): ``[min - k sd_e, max + k sd_e]`` with ``sd_e`` the sd
-        of the samples in that edge (at least ``sd_floor``)."""
+    def edge_tables(self, margin_sd: float | dict[str, float], side: str, keys: np.ndarray
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per (arm, parameter), in the order of :meth:`bounds`: (lower, upper), each
+        float[len(EDGE_WINDOWS_S) + 1, len(keys)]. Row i is the envelope of the subtask's first
+        (``side="head"``) or last (``"tail"``) ``EDGE_WINDOWS_S[i]`` seconds,
+        ``[min - k sd_e, max + k sd_e]`` with ``sd_e`` the sd of the samples in that edge (at
+        least ``sd_floor``); the last row, and a window without edge statistics, is the whole
+        subtask (:meth:`bounds`). NaN for subtasks in ``keys`` without statistics. The
+        margin-free edge statistics are gathered into arrays once per side and keys."""
         self._check()
-        i = int(np.searchsorted(EDGE_WINDOWS_S, window_s - 1e-9))
-        out = []
-        for e, whole in zip(self.stats_, self.bounds(margin_sd), strict=True):
-            k = margin_for(margin_sd, e["arm"], e["parameter"])
-            b: dict[str, tuple[float, float]] = {}
-            for s, st in e["stats"].items():
-                edge = st.get(side)
-                if edge is None or i >= len(edge) or len(edge) != len(EDGE_WINDOWS_S) \
-                        or not np.all(np.isfinite(edge[i])):
-                    b[s] = whole["bounds"][s]
-                    continue
-                # the edge's own spread: the whole subtask's sd (the grasper closing during
-                # "Grabbing") would widen a closed-jaw tail by the whole closing motion
-                lo, hi = edge[i][0], edge[i][1]
-                sd_e = edge[i][2] if len(edge[i]) > 2 else st["sd"]
-                b[s] = (lo - k * max(sd_e, st.get("sd_floor", 0.0)), hi + k * max(sd_e, st.get("sd_floor", 0.0)))
-            out.append(b)
-        return out
+        cache = self.__dict__.setdefault("_edge_arrays", {})
+        ck = (side, tuple(int(x) for x in keys))
+        if ck not in cache:
+            nw, npar = len(EDGE_WINDOWS_S), len(self.stats_)
+            elo, ehi, esd = (np.full((npar, nw, len(keys)), np.nan) for _ in range(3))
+            for pi, e in enumerate(self.stats_):
+                for j, sub in enumerate(keys):
+                    st = e["stats"].get(str(int(sub)))
+                    edge = None if st is None else st.get(side)
+                    if edge is None or len(edge) != nw:
+                        continue
+                    for i, r in enumerate(edge):
+                        r = np.asarray(r, float)
+                        if r.size >= 2 and np.all(np.isfinite(r)):
+                            # the edge's own spread: the whole subtask's sd (the grasper closing
+                            # during "Grabbing") would widen a closed-jaw tail by the whole motion
+                            elo[pi, i, j], ehi[pi, i, j] = r[0], r[1]
+                            esd[pi, i, j] = max(r[2] if r.size > 2 else st["sd"], st.get("sd_floor", 0.0))
+            cache[ck] = (elo, ehi, esd)
+        elo, ehi, esd = cache[ck]
+        k = np.array([margin_for(margin_sd, e["arm"], e["parameter"]) for e in self.stats_])[:, None, None]
+        whole = np.full((len(self.stats_), 2, len(keys)), np.nan)
+        for pi, b in enumerate(self.bounds(margin_sd)):
+            for j, sub in enumerate(keys):
+                if str(int(sub)) in b["bounds"]:
+                    whole[pi, :, j] = b["bounds"][str(int(sub))]
+        ok = np.isfinite(elo)
+        lo = np.concatenate([np.where(ok, elo - k * esd, whole[:, :1]), whole[:, :1]], axis=1)
+        hi = np.concatenate([np.where(ok, ehi + k * esd, whole[:, 1:]), whole[:, 1:]], axis=1)
+        return [(lo[i], hi[i]) for i in range(len(self.stats_))]
 
     def bounds_doc(self, margin_sd: float | dict[str, float]) -> dict[str, Any]:
         """The ``ctxlog.bounds.json`` attachment (docs/log-format.md). With per-parameter

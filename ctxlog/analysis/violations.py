@@ -12,7 +12,7 @@ uncertain, but only by as much as the segmenter was seen to err *at that transit
 demonstrations, and a mislabelled sample can only be the *end* of the previous subtask or the
 *start* of the next one. So near a predicted ``a -> b`` boundary a sample may also lie in the
 envelope of the last (first) few hundred ms of ``a`` (``b``), learned per subtask
-(``SubtaskConstraints.edge_bounds``), within per-transition windows calibrated from the signed
+(``SubtaskConstraints.edge_tables``), within per-transition windows calibrated from the signed
 held-out boundary errors (``model.transition_windows``). A transition that skips subtasks accepts
 their whole envelopes; a predicted run longer than the shortest demonstration of its subtask
 accepts the next subtask's start (overstay). On the causal path nothing that needs a later
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, margin_for, parameter_values
+from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, parameter_values
 from .features import Track, runs
 
 DEFAULT_PERSISTENCE_MS = 10.0
@@ -152,60 +152,6 @@ def transition_key(a: int, b: int) -> str:
     return f"{int(a)}->{int(b)}"
 
 
-def _edge_arrays(constraints: SubtaskConstraints, side: str, keys: np.ndarray) -> dict[str, np.ndarray]:
-    """The statistics :func:`_edge_tables` needs as arrays (entry x window x subtask), margin-free,
-    built once per fitted constraints, side and keys (a model's statistics do not change)."""
-    cache = constraints.__dict__.setdefault("_edge_array_cache", {})
-    ck = (side, tuple(int(x) for x in keys))
-    if ck in cache:
-        return cache[ck]
-    nw, ns, npar = len(EDGE_WINDOWS_S), len(keys), len(constraints.stats_)
-    a = {n: np.full((npar, ns), np.nan) for n in ("min", "max", "sd_lo", "sd_hi")}
-    a.update({n: np.full((npar, nw, ns), np.nan) for n in ("elo", "ehi", "esd")})
-    for pi, e in enumerate(constraints.stats_):
-        for j, sub in enumerate(keys):
-            st = e["stats"].get(str(int(sub)))
-            if st is None:
-                continue
-            floor = st.get("sd_floor", 0.0)
-            a["min"][pi, j], a["max"][pi, j] = st["min"], st["max"]
-            a["sd_lo"][pi, j] = max(st["sd"], st.get("sd_min", 0.0), floor)
-            a["sd_hi"][pi, j] = max(st["sd"], st.get("sd_max", 0.0), floor)
-            edge = st.get(side)
-            if edge is None or len(edge) != nw:
-                continue
-            for i, r in enumerate(edge):
-                r = np.asarray(r, float)
-                if r.size >= 2 and np.all(np.isfinite(r)):
-                    # the edge's own spread: the whole subtask's sd (the grasper closing during
-                    # "Grabbing") would widen a closed-jaw tail by the whole closing motion
-                    a["elo"][pi, i, j], a["ehi"][pi, i, j] = r[0], r[1]
-                    a["esd"][pi, i, j] = max(r[2] if r.size > 2 else st["sd"], floor)
-    cache[ck] = a
-    return a
-
-
-def _edge_tables(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], side: str,
-                 keys: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per (arm, parameter): (lower, upper) float[len(EDGE_WINDOWS_S) + 1, len(keys)]: row i is the
-    envelope of the subtask's first / last EDGE_WINDOWS_S[i] s, the last row the whole subtask.
-
-    The same numbers as :meth:`SubtaskConstraints.edge_bounds` (for every window) and
-    :meth:`SubtaskConstraints.bounds` (last row): ``[min - k sd, max + k sd]``, a window without
-    edge statistics falling back to the whole subtask; vectorized over entries, windows and
-    subtasks."""
-    a = _edge_arrays(constraints, side, keys)
-    k = np.array([margin_for(margin_sd, e["arm"], e["parameter"]) for e in constraints.stats_])
-    wlo = a["min"] - k[:, None] * a["sd_lo"]
-    whi = a["max"] + k[:, None] * a["sd_hi"]
-    ok = np.isfinite(a["elo"])
-    lo = np.where(ok, a["elo"] - k[:, None, None] * a["esd"], wlo[:, None, :])
-    hi = np.where(ok, a["ehi"] + k[:, None, None] * a["esd"], whi[:, None, :])
-    lo = np.concatenate([lo, wlo[:, None, :]], axis=1)
-    hi = np.concatenate([hi, whi[:, None, :]], axis=1)
-    return [(lo[i], hi[i]) for i in range(len(k))]
-
-
 def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
                    margin_sd: float | dict[str, float], *, windows: dict[str, dict[str, float]] | None = None,
                    default_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None, last: int | None = None,
@@ -258,8 +204,8 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
         bnds.append((int(first), int(ids[0]), 0, 0, int(en[0])))
     if last is not None and int(ids[-1]) != last and not causal:
         bnds.append((int(ids[-1]), int(last), n, int(st[-1]), n))
-    heads = _edge_tables(constraints, margin_sd, "head", keys)
-    tails = _edge_tables(constraints, margin_sd, "tail", keys)
+    heads = constraints.edge_tables(margin_sd, "head", keys)
+    tails = constraints.edge_tables(margin_sd, "tail", keys)
     for a, b, k, r0, r1 in bnds:
         w = (windows or {}).get(transition_key(a, b), {})
         tb = t_ns[k] if k < n else t_ns[-1] + 1
