@@ -59,7 +59,8 @@ def _vision_first(m: dict[str, Any]) -> tuple[int | None, str]:
     return int(first["t_ns"]), str(first.get("type", ""))
 
 
-def _margins(r: dict[str, Any], model: str | None) -> dict[str, Any]:
+def run_margins(r: dict[str, Any], model: str | None) -> dict[str, Any]:
+    """A run's annotate summaries per margin, for ``model`` (None: the campaign's primary)."""
     if model is None:
         return r.get("margins") or {}
     return (r.get("by_model") or {}).get(model) or {}
@@ -83,7 +84,7 @@ def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
     (the failure-risk model's) instead of the first violation; runs without one are skipped."""
     out = []
     for r in results:
-        ms = _margins(r, model)
+        ms = run_margins(r, model)
         if r.get("error") or margin not in ms:
             continue
         m = ms[margin]
@@ -412,16 +413,16 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
 
     models = models_of(results) if results else []
     cvs: dict[str, dict[str, Any]] = {}
-    risk_files: dict[str, str] = {}
+    finals: dict[str, dict[str, tuple[Path, Any]]] = {}  # model name -> margin -> (file, FailureRisk)
     if results and has_steps(results):
         for i, mname in enumerate(models or [""]):
             key = None if i == 0 else mname
-            cvs[mname or "model"] = {m: risk_eval.cross_validate(results, m, key) for m in margins_of(results)}
+            name = mname or "model"
+            cvs[name] = {m: risk_eval.cross_validate(results, m, key) for m in margins_of(results)}
+            finals[name] = {}
             for m in margins_of(results):
                 fr = risk_eval.fit_final(results, m, key)
-                dst = out / f"risk-{mname or 'model'}-m{m}.json"
-                fr.save(dst)
-                risk_files[f"{mname or 'model'} {m}"] = str(dst)
+                finals[name][m] = (fr.save(out / f"risk-{name}-m{m}.json"), fr)
     rows = detection_tables(results, paths=paths, risk=cvs.get(models[0] if models else "model")) if results else []
     for extra in models[1:]:
         rows += detection_tables(results, paths=paths, model=extra, risk=cvs.get(extra))
@@ -454,15 +455,12 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
                 md += ["\nRisk-graded causal monitor: an alarm only when a failure-risk rule holds "
                        "(ctxlog.analysis.risk; rules fitted on the other subjects' runs, leave one "
                        "subject out):\n", markdown_tables([r for r in sel if r.path == RISK_PATH])]
-                final = {k.split(" ", 1)[1]: v for k, v in risk_files.items()
-                         if k.split(" ", 1)[0] == (mname or "model")}
+                final = finals.get(mname or "model", {})
                 if final:
                     md += ["\nRules fitted on all runs (the files for `ctxlog annotate --risk`):\n"]
-                    for m, f in final.items():
-                        from ..analysis.risk import FailureRisk
-
-                        rules = FailureRisk.load(f).to_dict()["rules_text"]
-                        md.append(f"- {margin_label(m)} (`{Path(f).name}`): " + ("; ".join(rules) or "no rule"))
+                    for m, (f, fr) in final.items():
+                        rules = fr.to_dict()["rules_text"]
+                        md.append(f"- {margin_label(m)} (`{f.name}`): " + ("; ".join(rules) or "no rule"))
                     md.append("")
             if any(r.path == "offline" for r in sel):
                 md += ["\nOffline segmentation (whole-log decoding):\n",
@@ -478,7 +476,7 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
         traj = pick_trajectory(results)
         if traj is not None and plot_trajectory(traj, out / "eval_trajectory.png"):
             files["eval_trajectory.png"] = str(out / "eval_trajectory.png")
-    files.update({f"risk {k}": v for k, v in risk_files.items()})
+    files.update({f"risk {name} {m}": str(f) for name, per in finals.items() for m, (f, _) in per.items()})
     doc = {"detection": [r.to_dict() for r in rows], "vision": {k: v.to_dict() for k, v in vis.items()},
            "risk_cv": {mn: {m: cv.to_dict() for m, cv in per.items()} for mn, per in cvs.items()},
            "segmentation": [r.to_dict() for r in seg], "files": files}

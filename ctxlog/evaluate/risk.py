@@ -19,30 +19,26 @@ from typing import Any
 
 from ..errors import CtxlogError
 from . import analyzer
+from .report import run_margins
 
 DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, "path": "causal"}
 
 
 def _usable(results: Sequence[dict[str, Any]], margin: str, model: str | None) -> list[dict[str, Any]]:
-    out = []
-    for r in results:
-        ms = (r.get("margins") or {}) if model is None else ((r.get("by_model") or {}).get(model) or {})
-        if r.get("error") or margin not in ms or not r["truth"]["available"]:
-            continue
-        out.append(r)
-    return out
+    return [r for r in results if not r.get("error") and margin in run_margins(r, model)
+            and r["truth"]["available"]]
 
 
-def _summary(r: dict[str, Any], margin: str, model: str | None) -> dict[str, Any]:
-    ms = (r.get("margins") or {}) if model is None else (r.get("by_model") or {}).get(model) or {}
-    return ms[margin]
+def _violations(runs: Sequence[dict[str, Any]], margin: str, model: str | None) -> dict[str, list[Any]]:
+    """Run id -> its causal violations at ``margin`` (converted once per run)."""
+    return {r["run_id"]: analyzer.violations_of(run_margins(r, model)[margin]) for r in runs}
 
 
-def _fit(runs: Sequence[dict[str, Any]], margin: str, model: str | None, params: dict[str, Any]) -> Any:
+def _fit(runs: Sequence[dict[str, Any]], viols: dict[str, list[Any]], params: dict[str, Any]) -> Any:
     from ..analysis.risk import FailureRisk
 
-    return FailureRisk(**params).fit([analyzer.violations_of(_summary(r, margin, model)) for r in runs],
-                                     [r["truth"]["t_ns"] for r in runs], [r["truth"]["type"] for r in runs])
+    return FailureRisk(**params).fit([viols[r["run_id"]] for r in runs], [r["truth"]["t_ns"] for r in runs],
+                                     [r["truth"]["type"] for r in runs])
 
 
 @dataclass
@@ -65,15 +61,16 @@ def cross_validate(results: Sequence[dict[str, Any]], margin: str, model: str | 
     """Leave-one-subject-out alarms of the failure-risk model for ``margin`` (and campaign model)."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     runs = _usable(results, margin, model)
+    viols = _violations(runs, margin, model)
     subjects = sorted({str(r["subject"]) for r in runs})
     cv = RiskCV(margin, model, {}, {})
     for s in subjects:
         train = [r for r in runs if str(r["subject"]) != s]
         test = [r for r in runs if str(r["subject"]) == s]
-        fr = _fit(train, margin, model, params)
+        fr = _fit(train, viols, params)
         cv.rules[s] = fr.to_dict()["rules_text"]
         for r in test:
-            a = fr.alarm(analyzer.violations_of(_summary(r, margin, model)))
+            a = fr.alarm(viols[r["run_id"]])
             cv.alarms[r["run_id"]] = None if a is None else a.t_ns
             cv.failure[r["run_id"]] = "" if a is None else a.failure
     return cv
@@ -97,7 +94,7 @@ def fit_final(results: Sequence[dict[str, Any]], margin: str, model: str | None 
     """One failure-risk model fitted on every usable run of ``margin``, bound to the context
     model(s) and the margin the runs were annotated with."""
     runs = _usable(results, margin, model)
-    fr = _fit(runs, margin, model, {**DEFAULT_PARAMS, **(params or {})})
+    fr = _fit(runs, _violations(runs, margin, model), {**DEFAULT_PARAMS, **(params or {})})
     fr.context_ = {"margin": margin, "model_sha256": _model_shas(runs, model), "runs": len(runs),
                    "scenarios": sorted({str(r["scenario"]) for r in runs})}
     return fr
