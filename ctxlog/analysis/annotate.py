@@ -201,11 +201,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     in_path, out_path = Path(in_path), Path(out_path)
     if not isinstance(model, ContextModel):
         model = load_model(model)
-    risk_model = None
-    if risk is not None:
-        risk_model = risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
-        risk_model.check_context(model.sha256, margin_key(margin),
-                                 where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
+    risk_model = None if risk is None else risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
+    rdoc = None if risk_model is None else risk_model.to_dict()
     if out_path.exists() and not overwrite:
         from ..errors import OutputError
 
@@ -255,15 +252,19 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                        sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
                                        min_duration_s=d_min)
         viols.sort(key=lambda v: (v.start_ns, v.path))
-        alarm = risk_model.alarm(viols) if risk_model is not None else None
+        model_json = model.dumps(indent=None)  # compact: the indented encoder is pure Python
+        sha = hashlib.sha256(model_json.encode()).hexdigest()  # == model.sha256
+        alarm = None
+        if risk_model is not None:  # checked before anything is written
+            risk_model.check_context(sha, margin_key(margin),
+                                     where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
+            alarm = risk_model.alarm(viols)
         names = {-1: "unlabelled", **model.subtasks}
         spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
         bounds_doc = model.constraints.bounds_doc(k)  # the offline path's bounds (the contract's keys)
         causal_doc = model.constraints.bounds_doc(margins["causal"])
         bounds_doc["path"] = "offline"
         bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
-        model_json = model.dumps(indent=None)  # compact: the indented encoder is pure Python
-        sha = hashlib.sha256(model_json.encode()).hexdigest()
         method = seg.name
 
         def add_kinematic(w: LogWriter) -> None:
@@ -281,8 +282,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                       "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
             w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
                                                    for v in viols])
-            if risk_model is not None:
-                rdoc = risk_model.to_dict()
+            if risk_model is not None and rdoc is not None:
                 w.write_events("/ctxlog/risk_alarms", [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
                                metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(risk_model.path),
                                          "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode())
@@ -326,8 +326,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                 "tolerance_ms": json.dumps(tols), "boundary_rule": rule, "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
                 "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
                 "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
-                "risk": json.dumps(None if risk_model is None else {"alarm": alarm.to_dict() if alarm else None,
-                                                                   "rules": risk_model.to_dict()["rules_text"]}),
+                "risk": json.dumps(None if rdoc is None else {"alarm": alarm.to_dict() if alarm else None,
+                                                             "rules": rdoc["rules_text"]}),
                 "ctxlog_version": __version__})
 
         def add(w: LogWriter) -> None:
