@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import functools
 import html
 import io
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -258,15 +260,19 @@ def _warning(lg: dict[str, Any]) -> str:
     return '<b class="err">none</b>' if (lg["n_failures"] or 0) > 0 else "–"
 
 
+@functools.lru_cache(maxsize=256)
+def _findings_doc(path: str | None) -> dict[str, Any]:
+    """A log's findings.json (read once per report), {} when missing or unreadable."""
+    try:
+        doc = json.loads(Path(path).read_text()) if path else {}  # type: ignore[arg-type]
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
 def _vision_note(lg: dict[str, Any]) -> str:
     """Whether failures could be looked for in the video (from findings.json)."""
-    try:
-        import json
-
-        ann = json.loads(Path(lg["findings_json"]).read_text()).get("annotation", {})
-    except (OSError, TypeError, ValueError):
-        return ""
-    v = ann.get("vision")
+    v = (_findings_doc(lg["findings_json"]).get("annotation") or {}).get("vision")
     if not isinstance(v, dict):
         return ""
     if v.get("ran"):
@@ -276,12 +282,7 @@ def _vision_note(lg: dict[str, Any]) -> str:
 
 def _predicted(lg: dict[str, Any]) -> list[dict[str, Any]]:
     """The failure-risk model's predicted failures of a log (findings.json; audits with --risk)."""
-    try:
-        import json
-
-        return list(json.loads(Path(lg["findings_json"]).read_text()).get("predicted") or [])
-    except (OSError, TypeError, ValueError):
-        return []
+    return list(_findings_doc(lg["findings_json"]).get("predicted") or [])
 
 
 def _md_warning(lg: dict[str, Any]) -> str:
@@ -505,7 +506,6 @@ def render_csv(data: dict[str, Any]) -> str:
 
 def _plot_signature(data: dict[str, Any]) -> str:
     import hashlib
-    import json
 
     cols = ("log", "status", "band", "risk", "n_failures", "n_violations", "start_ns")
     sig = {"logs": [[lg[c] for c in cols] for lg in data["logs"]],
@@ -528,6 +528,7 @@ def _cached_plots(sig: str, out: Path) -> dict[str, Path] | None:
 def write_report(index: Index, out: str | os.PathLike[str]) -> dict[str, Path]:
     """Write report.html, report.md, report.csv and the audit_*.png plots into ``out``."""
     out = Path(out)
+    _findings_doc.cache_clear()  # findings.json files may have been rewritten since the last report
     data = collect(index)
     sig = _plot_signature(data)
     files = _cached_plots(sig, out)
