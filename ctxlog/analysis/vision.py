@@ -281,31 +281,26 @@ def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: 
 
     if mode not in ("full", "coarse"):
         raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
-    with LogReader(path) as r:
-        return _analyse(r, camera, cv2, reduce, stride, threads, mode, rate_hz, ssim_thresholds)
-
-
-def _analyse(r: LogReader, camera: str, cv2: Any, reduce: int | None, stride: int, threads: int, mode: str,
-             rate_hz: float, ssim_thresholds: tuple[float, float] | None) -> VideoAnalysis:
-    src = _FrameSource(r, camera)
-    total = len(src)
-    if reduce is None:
-        first = cv2.imdecode(np.frombuffer(src.read([0])[0], np.uint8), cv2.IMREAD_GRAYSCALE) if total else None
-        reduce = auto_reduce(first.shape[1]) if first is not None else 4
-    flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
-    t_all = src.t
-    pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
-    try:
-        fr = _Frames(src, flag, pool)
-        if mode == "full":
-            idx = np.arange(0, total, max(1, stride), dtype=np.int64)
-            ss = np.r_[1.0, fr.chain(idx)] if len(idx) else np.zeros(0)
-            baseline = None
-        else:
-            idx, ss, baseline = _coarse_to_fine(fr, t_all, rate_hz, ssim_thresholds)
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    with LogReader(path) as r:  # open while the frames are read span by span
+        src = _FrameSource(r, camera)
+        total = len(src)
+        if reduce is None:
+            first = cv2.imdecode(np.frombuffer(src.read([0])[0], np.uint8), cv2.IMREAD_GRAYSCALE) if total else None
+            reduce = auto_reduce(first.shape[1]) if first is not None else 4
+        flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
+        t_all = src.t
+        pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
+        try:
+            fr = _Frames(src, flag, pool)
+            if mode == "full":
+                idx = np.arange(0, total, max(1, stride), dtype=np.int64)
+                ss = np.r_[1.0, fr.chain(idx)] if len(idx) else np.zeros(0)
+                baseline = None
+            else:
+                idx, ss, baseline = _coarse_to_fine(fr, t_all, rate_hz, ssim_thresholds)
+        finally:
+            if pool is not None:
+                pool.shutdown()
     block = np.array([fr.block[int(i)] for i in idx], float).reshape(-1, 3)
     block = _fill(block)
     return VideoAnalysis(camera, t_all[idx], ss, block, total, idx, baseline, mode)
