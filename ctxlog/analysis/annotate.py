@@ -31,11 +31,11 @@ from .vision import (
     Failure,
     VideoAnalysis,
     analyse_video,
-    analyse_video_async,
     can_fork_worker,
     dtw_failures,
     resample_track,
     reset_worker_pool,
+    run_in_worker,
     ssim_failures,
 )
 
@@ -103,7 +103,10 @@ def resolve_margin(model: ContextModel, margin: float | str | None, path: str = 
     return k
 
 
-def _worker_result(pending: Future[VideoAnalysis] | None) -> VideoAnalysis | None:
+VisionResult = tuple[list[Failure], dict[str, Any], VideoAnalysis]
+
+
+def _worker_result(pending: Future[VisionResult] | None) -> VisionResult | None:
     """The worker's analysis; None (analyse here) when there is none or the worker died."""
     if pending is None:
         return None
@@ -121,10 +124,10 @@ def _vision_camera(cameras: list[str], model: ContextModel) -> str | None:
     return vm.get("camera") if vm.get("camera") in cameras else cameras[0]
 
 
-def _vision_kwargs(model: ContextModel, stride: int, mode: str) -> dict[str, Any]:
+def _vision_kwargs(vm: dict[str, Any], stride: int, mode: str) -> dict[str, Any]:
+    """:func:`analyse_video` keywords from the model's vision settings ``vm``."""
     if mode not in VISION_MODES:
         raise ModelError(f"vision mode must be one of {VISION_MODES}, got {mode!r}")
-    vm = model.vision or {}
     if mode == "full":
         return {"stride": stride}
     return {"mode": "coarse", "rate_hz": float(vm.get("rate_hz", 10.0)),
@@ -142,8 +145,17 @@ def run_vision(in_path: str, track: Track, model: ContextModel, reference: str |
     cam = _vision_camera(track.cameras, model)
     if cam is None:
         return [], {"ran": False, "reason": "the log has no /camera/ channel"}, None
-    vm = model.vision or {}
-    va = analysis if analysis is not None else analyse_video(in_path, cam, **_vision_kwargs(model, stride, mode))
+    return vision_failures(in_path, cam, model.vision or {}, reference, stride=stride, mode=mode, analysis=analysis)
+
+
+def vision_failures(in_path: str, cam: str, vm: dict[str, Any], reference: str | None, *, stride: int = 1,
+                    mode: str = "full", analysis: VideoAnalysis | None = None, threads: int = 2
+                    ) -> tuple[list[Failure], dict[str, Any], VideoAnalysis]:
+    """:func:`run_vision` for camera ``cam`` with the model's vision settings ``vm``: module
+    level and small in its arguments, so that it runs whole in the vision worker process
+    (``threads`` decoding threads)."""
+    kw = {**_vision_kwargs(vm, stride, mode), "threads": threads}
+    va = analysis if analysis is not None else analyse_video(in_path, cam, **kw)
     info: dict[str, Any] = {"ran": True, "camera": cam, "frames": va.frames_total,
                             "frames_analysed": len(va.t_ns), "stride": stride if mode == "full" else 1,
                             "mode": mode}
@@ -207,16 +219,19 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         from ..errors import OutputError
 
         raise OutputError(f"{out_path}: exists (pass --force / overwrite=True to replace it)")
-    pending = None
+    pending: Future[VisionResult] | None = None
+    ref = None if reference is None else str(reference)
     if vision:
-        kw = _vision_kwargs(model, vision_stride, vision_mode)
+        _vision_kwargs(model.vision or {}, vision_stride, vision_mode)  # a bad mode fails here, before any work
         with LogReader(in_path) as r:
             cam = _vision_camera(r.camera_topics(), model)
             n_frames = len(r.message_times(cam)) if cam is not None else 0
         use_worker = (vision_workers if vision_workers is not None
                       else int(n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker()))
         if cam is not None and use_worker:
-            pending = analyse_video_async(str(in_path), cam, **kw)
+            # the whole vision step (decoding, SSIM, track, DTW) runs in the worker
+            pending = run_in_worker(vision_failures, str(in_path), cam, dict(model.vision or {}), ref,
+                                    stride=vision_stride, mode=vision_mode, threads=1)
     # the kinematic analysis, then the copy-through of the input, run here while the worker (if
     # any) analyses the video; its results are written last
     def analyse() -> tuple[Callable[[LogWriter], None], Callable[[], AnnotationSummary]]:
@@ -288,14 +303,17 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                          "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode())
                                          .hexdigest()})
                 w.write_logs("/ctxlog/risk_log", [(alarm.t_ns, "ERROR", alarm.message(), "ctxlog.risk")] if alarm else [])
+            w.add_attachment("ctxlog.bounds.json", "application/json",
+                             json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
+            w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
 
         def add_vision(w: LogWriter) -> None:
             # after the chunk copy: the worker has had the copy's time too
             if vision:
-                fails, vinfo, va = run_vision(str(in_path), track, model, None if reference is None else str(reference),
-                                              stride=vision_stride, mode=vision_mode,
-                                              analysis=_worker_result(pending))
-                vinfo["worker"] = pending is not None
+                got = _worker_result(pending)
+                fails, vinfo, va = got if got is not None else run_vision(
+                    str(in_path), track, model, ref, stride=vision_stride, mode=vision_mode)
+                vinfo["worker"] = got is not None
             else:
                 fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
             reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
@@ -316,9 +334,6 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             w.write_events("/ctxlog/time_to_react",
                            sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
                                   key=lambda e: e[0]))
-            w.add_attachment("ctxlog.bounds.json", "application/json",
-                             json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
-            w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
             w.add_metadata("ctxlog.annotation", {
                 "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                 "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
@@ -332,6 +347,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
 
         def add(w: LogWriter) -> None:
             add_kinematic(w)
+            w.sync_in_background()  # everything but the vision channels reaches the disk meanwhile
             add_vision(w)
 
         def summary() -> AnnotationSummary:
@@ -350,4 +366,4 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     return summary()
 
 
-__all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision"]
+__all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision", "vision_failures"]

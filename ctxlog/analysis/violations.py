@@ -194,7 +194,11 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
         return base
     keys = np.array(sorted(int(s) for s in constraints.subtasks_), np.int64)
     pos = {int(s): j for j, s in enumerate(keys)}
-    out = [(b, lo.copy(), hi.copy()) for b, lo, hi in base]
+    if not base:
+        return base
+    # every (arm, parameter) at once: rows of LO / HI, tables stacked as [entry, window, subtask]
+    LO = np.stack([lo for _, lo, _ in base])
+    HI = np.stack([hi for _, _, hi in base])
     W = np.asarray(EDGE_WINDOWS_S) * 1e9
     bi = np.flatnonzero(ids[1:] != ids[:-1]) + 1
     st = np.r_[0, bi]  # predicted runs
@@ -206,12 +210,20 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
         bnds.append((int(ids[-1]), int(last), n, int(st[-1]), n))
     heads = constraints.edge_tables(margin_sd, "head", keys)
     tails = constraints.edge_tables(margin_sd, "tail", keys)
+    h_lo, h_hi = np.stack([a for a, _ in heads]), np.stack([b for _, b in heads])
+    t_lo, t_hi = np.stack([a for a, _ in tails]), np.stack([b for _, b in tails])
+
+    def widen(j: np.ndarray, tlo: np.ndarray, thi: np.ndarray) -> None:  # tlo / thi: [entry, len(j)]
+        LO[:, j] = np.fmin(LO[:, j], tlo)
+        HI[:, j] = np.fmax(HI[:, j], thi)
+
     for a, b, k, r0, r1 in bnds:
         w = (windows or {}).get(transition_key(a, b), {})
         tb = t_ns[k] if k < n else t_ns[-1] + 1
         # causal: a sample cannot know of a boundary that comes after it (no late window)
-        for win_ms, lo_i, hi_i, tabs, s in ((0.0 if causal else w.get("late_ms", default_ms), r0, k, heads, b),
-                                            (w.get("early_ms", default_ms), k, r1, tails, a)):
+        for win_ms, lo_i, hi_i, (tlo, thi), s in ((0.0 if causal else w.get("late_ms", default_ms), r0, k,
+                                                   (h_lo, h_hi), b),
+                                                  (w.get("early_ms", default_ms), k, r1, (t_lo, t_hi), a)):
             if win_ms <= 0 or s not in pos or hi_i <= lo_i:
                 continue
             d = np.abs(t_ns[lo_i:hi_i] - tb).astype(float)
@@ -220,13 +232,10 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
                 continue
             j = np.flatnonzero(sel) + lo_i
             row = np.searchsorted(W, win_ms * 1e6 - d[sel])  # smallest window covering L - d
-            for (_, lo, hi), (tlo, thi) in zip(out, tabs, strict=True):
-                lo[j] = np.fmin(lo[j], tlo[row, pos[s]])
-                hi[j] = np.fmax(hi[j], thi[row, pos[s]])
-                for c in w.get("skipped", ()):  # subtasks the prediction jumped over: whole envelopes
-                    if int(c) in pos:
-                        lo[j] = np.fmin(lo[j], tlo[-1, pos[int(c)]])
-                        hi[j] = np.fmax(hi[j], thi[-1, pos[int(c)]])
+            widen(j, tlo[:, row, pos[s]], thi[:, row, pos[s]])
+            for c in w.get("skipped", ()):  # subtasks the prediction jumped over: whole envelopes
+                if int(c) in pos:
+                    widen(j, tlo[:, -1, pos[int(c)]][:, None], thi[:, -1, pos[int(c)]][:, None])
     if sequence and min_duration_s:
         # overstay: a predicted run of ``a`` that has lasted e > the shortest demonstrated ``a``
         # means the next subtasks of the sequence may have begun up to e - min(a) ago (causal:
@@ -243,11 +252,9 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
                     break
                 j = np.flatnonzero(sel) + r0
                 row = np.searchsorted(W, e[sel])
-                for (_, lo, hi), (tlo, thi) in zip(out, heads, strict=True):
-                    lo[j] = np.fmin(lo[j], tlo[row, pos[nxt]])
-                    hi[j] = np.fmax(hi[j], thi[row, pos[nxt]])
+                widen(j, h_lo[:, row, pos[nxt]], h_hi[:, row, pos[nxt]])
                 e = e - min_duration_s.get(nxt, np.inf) * 1e9
-    return out
+    return [(b, LO[p], HI[p]) for p, (b, _, _) in enumerate(base)]
 
 
 def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: SubtaskConstraints,

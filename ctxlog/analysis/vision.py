@@ -32,12 +32,14 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from ..errors import InputError
 from ..log import LogReader
+
+T = TypeVar("T")
 
 # Coarse-to-fine SSIM: a gap between two coarse frames is analysed at full rate where the coarse
 # pair's 1 - SSIM exceeds this fraction of the smallest value the detector flags. On the 14 sample
@@ -177,6 +179,10 @@ class _FrameSource:
 
     def __init__(self, reader: LogReader, camera: str) -> None:
         self.r, self.camera = reader, camera
+        self._indexed = reader.message_index(camera) is not None
+        if self._indexed:  # random access by the message index (the usual case)
+            self.t = reader.message_index(camera)[0]  # type: ignore[index]
+            return
         self.t = np.asarray(reader.message_times(camera), np.int64)
         self._all: list[bytes] | None = None
         if len(self.t) > 1 and np.any(np.diff(self.t) < 0):  # not in time order: index as read
@@ -188,9 +194,11 @@ class _FrameSource:
         return len(self.t)
 
     def read(self, idx: list[int]) -> dict[int, bytes]:
-        """Bytes of the frames ``idx`` (one read of the span they cover)."""
+        """Bytes of the frames ``idx`` (by the message index; else one read of the span they cover)."""
         if not idx:
             return {}
+        if self._indexed:
+            return {i: f.data for i, f in zip(idx, self.r.frames_at(self.camera, idx), strict=True)}
         if self._all is not None:
             return {i: self._all[i] for i in idx}
         want = set(idx)
@@ -408,18 +416,25 @@ def reset_worker_pool() -> None:
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def analyse_video_async(path: str, camera: str, **kw: object) -> Future[VideoAnalysis]:
-    """:func:`analyse_video` in a worker process (one decoding thread there); the result comes
-    back as a Future. Falls back to a finished Future computed here when no worker can run."""
-    kw.setdefault("threads", 1)
+def run_in_worker(fn: Callable[..., T], *args: Any, **kw: Any) -> Future[T]:
+    """``fn(*args, **kw)`` in the vision worker process (a module-level function; arguments and
+    result are pickled); the result comes back as a Future. Falls back to a finished Future
+    computed here when no worker can run."""
     if can_fork_worker():
         try:
-            return _worker_pool().submit(analyse_video, path, camera, **kw)  # type: ignore[arg-type]
+            return _worker_pool().submit(fn, *args, **kw)
         except (RuntimeError, OSError):  # broken / shut-down pool: start afresh next time, run here
             reset_worker_pool()
-    f: Future[VideoAnalysis] = Future()
-    f.set_result(analyse_video(path, camera, **kw))  # type: ignore[arg-type]
+    f: Future[T] = Future()
+    f.set_result(fn(*args, **kw))
     return f
+
+
+def analyse_video_async(path: str, camera: str, **kw: object) -> Future[VideoAnalysis]:
+    """:func:`analyse_video` in a worker process (one decoding thread there): see
+    :func:`run_in_worker`."""
+    kw.setdefault("threads", 1)
+    return run_in_worker(analyse_video, path, camera, **kw)
 
 
 def _fill(block: np.ndarray) -> np.ndarray:
@@ -503,21 +518,38 @@ def resample_track(va: VideoAnalysis, rate_hz: float = 10.0) -> np.ndarray:
 def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """DTW warping path between tracks a [n, d] and b [m, d] (Euclidean), as int[k, 2].
 
-    Cost matrix vectorized; the accumulation runs along anti-diagonals with numpy.
+    The cost matrix is vectorized; the accumulation runs along anti-diagonals, stored skewed
+    (row s holds the cells i + j = s by i) so that each step is a few numpy slices. Ties in the
+    backtrack go to the diagonal, then to a step in ``a``.
     """
     n, m = len(a), len(b)
+    if n == 0 or m == 0:
+        return np.zeros((0, 2), np.int64)
     C = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2))
-    D = np.full((n + 1, m + 1), np.inf)
-    D[0, 0] = 0.0
-    for s in range(2, n + m + 1):  # anti-diagonal i + j = s (1-based)
-        i = np.arange(max(1, s - m), min(n, s - 1) + 1)
-        j = s - i
-        D[i, j] = C[i - 1, j - 1] + np.minimum(np.minimum(D[i - 1, j], D[i, j - 1]), D[i - 1, j - 1])
+    # skewed cost: Cs[s, i] = C[i - 1, s - i - 1] for the cells (i, j = s - i), 1 <= i <= n, 1 <= j <= m
+    S = n + m + 1
+    ii = np.arange(n + 1)[None, :]
+    jj = np.arange(S)[:, None] - ii
+    valid = (ii >= 1) & (jj >= 1) & (jj <= m)
+    Cs = np.full((S, n + 1), np.inf)
+    Cs[valid] = C[(ii - 1 + 0 * jj)[valid], (jj - 1)[valid]]
+    Ds = np.full((S, n + 1), np.inf)  # Ds[s, i] = D[i, s - i]; D[0, 0] = 0, the rest of row / column 0 inf
+    Ds[0, 0] = 0.0
+    for s in range(2, S):
+        lo, hi = max(1, s - m), min(n, s - 1)
+        # D[i - 1, j] = Ds[s - 1, i - 1], D[i, j - 1] = Ds[s - 1, i], D[i - 1, j - 1] = Ds[s - 2, i - 1]
+        Ds[s, lo:hi + 1] = Cs[s, lo:hi + 1] + np.minimum(np.minimum(Ds[s - 1, lo - 1:hi], Ds[s - 1, lo:hi + 1]),
+                                                         Ds[s - 2, lo - 1:hi])
     path = []
     i, j = n, m
+    item = Ds.item
     while i > 0 and j > 0:
         path.append((i - 1, j - 1))
-        k = int(np.argmin((D[i - 1, j - 1], D[i - 1, j], D[i, j - 1])))
+        d0, d1, d2 = item(i + j - 2, i - 1), item(i + j - 1, i - 1), item(i + j - 1, i)  # diag, up, left
+        if d0 != d0 or d1 != d1 or d2 != d2:  # NaN costs: numpy's argmin rule
+            k = int(np.argmin((d0, d1, d2)))
+        else:
+            k = 0 if d0 <= d1 and d0 <= d2 else 1 if d1 <= d2 else 2
         if k == 0:
             i, j = i - 1, j - 1
         elif k == 1:
@@ -597,6 +629,7 @@ __all__ = [
     "resample_track",
     "reset_worker_pool",
     "robust_z",
+    "run_in_worker",
     "ssim",
     "ssim_failures",
     "ssim_peak",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +49,8 @@ from .schemas import (
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_CHUNK, _OP_MESSAGE_INDEX = 0x06, 0x07
+_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
+_CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
 
 
 @dataclass
@@ -152,7 +154,8 @@ class LogReader:
         self.summary: Summary = summary
         self._by_topic = {c.topic: c for c in summary.channels.values()}
         self._times: dict[int, np.ndarray] = {}
-        self._chunk_cache: tuple[int, bytes] | None = None
+        self._index: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
+        self._chunk_cache: OrderedDict[int, bytes] = OrderedDict()
         return self
 
     def close(self) -> None:
@@ -272,17 +275,19 @@ class LogReader:
         return self._times[ch.id]
 
     def _chunk_data(self, ci: ChunkIndex) -> bytes:
-        if self._chunk_cache is not None and self._chunk_cache[0] == ci.chunk_start_offset:
-            return self._chunk_cache[1]
+        hit = self._chunk_cache.get(ci.chunk_start_offset)
+        if hit is not None:
+            self._chunk_cache.move_to_end(ci.chunk_start_offset)
+            return hit
         f = self.fh
         f.seek(ci.chunk_start_offset)
-        raw = f.read(ci.chunk_length)
+        raw = memoryview(f.read(ci.chunk_length))  # slices below are views, not copies
         op, _ = struct.unpack_from("<BQ", raw, 0)
         if op != _OP_CHUNK:
             raise LogReadError(f"{self.path}: no chunk at offset {ci.chunk_start_offset}")
         pos = 9 + 8 + 8 + 8 + 4
         (clen,) = struct.unpack_from("<I", raw, pos)
-        comp = raw[pos + 4:pos + 4 + clen].decode()
+        comp = bytes(raw[pos + 4:pos + 4 + clen]).decode()
         pos += 4 + clen
         (dlen,) = struct.unpack_from("<Q", raw, pos)
         data = raw[pos + 8:pos + 8 + dlen]
@@ -296,8 +301,73 @@ class LogReader:
             out = bytes(data)
         else:
             raise LogReadError(f"{self.path}: unsupported chunk compression {comp!r}")
-        self._chunk_cache = (ci.chunk_start_offset, out)
+        self._chunk_cache[ci.chunk_start_offset] = out
+        while len(self._chunk_cache) > _CHUNK_CACHE:
+            self._chunk_cache.popitem(last=False)
         return out
+
+    def message_index(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Where every message of ``topic`` lives, in log-time order (ties in file order):
+        (log times int64 ns, chunk numbers into the summary's chunk indexes, byte offsets of the
+        message records in the decompressed chunks). None when the file's message indexes do
+        not account for every message of the channel (then only the ``mcap`` reader can read it).
+        """
+        ch = self._channel(topic)
+        if ch.id not in self._index:
+            cis = [(k, ci) for k, ci in enumerate(self.summary.chunk_indexes) if ch.id in ci.message_index_offsets]
+            parts = [(self._read_index(ci, ch.id), k, ci.chunk_start_offset) for k, ci in cis]
+            t = np.concatenate([p[0][0] for p in parts]) if parts else np.zeros(0, np.int64)
+            off = np.concatenate([p[0][1] for p in parts]) if parts else np.zeros(0, np.int64)
+            k = np.concatenate([np.full(len(p[0][0]), p[1]) for p in parts]) if parts else np.zeros(0, np.int64)
+            pos = np.concatenate([np.full(len(p[0][0]), p[2]) for p in parts]) if parts else np.zeros(0, np.int64)
+            expected = self.summary.statistics.channel_message_counts.get(ch.id, 0) \
+                if self.summary.statistics else -1
+            if len(t) != expected:
+                self._index[ch.id] = None
+            else:
+                order = np.lexsort((off, pos, t))  # the mcap reader's log-time order
+                self._index[ch.id] = (t[order], k[order].astype(np.int64), off[order])
+        return self._index[ch.id]
+
+    def payloads(self, topic: str, positions: Sequence[int] | np.ndarray) -> list[bytes]:
+        """Payloads of the messages at ``positions`` of :meth:`message_index` (in that order),
+        cut out of their decompressed chunks by the index: no record parsing, and only the
+        chunks holding them are decompressed."""
+        index = self.message_index(topic)
+        if index is None:
+            raise LogReadError(f"{self.path}: {topic}: the message index does not cover every message")
+        _, chunk, off = index
+        sel = np.asarray(positions, np.int64)
+        out: list[bytes] = [b""] * len(sel)
+        chunks = self.summary.chunk_indexes
+        for j in np.argsort(chunk[sel], kind="stable").tolist():  # chunk by chunk
+            i = int(sel[j])
+            data = self._chunk_data(chunks[int(chunk[i])])
+            o = int(off[i])
+            op, length = struct.unpack_from("<BQ", data, o) if o + 9 <= len(data) else (None, 0)
+            if op != _OP_MESSAGE or length < 22 or o + 9 + length > len(data):
+                raise LogReadError(f"{self.path}: {topic}: the message index points at offset {o} of the chunk "
+                                   f"at {chunks[int(chunk[i])].chunk_start_offset}, where no message record is")
+            out[j] = data[o + 31:o + 9 + length]
+        return out
+
+    def _payload_iter(self, topic: str, start_ns: int | None, stop_ns: int | None,
+                      batch: int = 256) -> Iterator[tuple[int, bytes]] | None:
+        """(log time, payload) of ``topic`` in [start_ns, stop_ns) in log-time order, by the
+        message index (None when it does not cover the channel)."""
+        index = self.message_index(topic)
+        if index is None:
+            return None
+        t = index[0]
+        lo = 0 if start_ns is None else int(np.searchsorted(t, start_ns, "left"))
+        hi = len(t) if stop_ns is None else int(np.searchsorted(t, stop_ns, "left"))
+
+        def gen() -> Iterator[tuple[int, bytes]]:
+            for s in range(lo, hi, batch):  # a batch at a time: memory stays bounded
+                e = min(s + batch, hi)
+                yield from zip(t[s:e].tolist(), self.payloads(topic, np.arange(s, e)), strict=True)
+
+        return gen()
 
     def _fixed_rows(self, topic: str, start_ns: int | None, stop_ns: int | None
                     ) -> Iterator[tuple[np.ndarray, np.ndarray | None, list[bytes] | None]]:
@@ -380,13 +450,16 @@ class LogReader:
         order = np.argsort(t_all, kind="stable")
         return t_all[order], v_all[order]
 
-    def _decoded(self, topic: str, schema: str, start_ns: int | None = None,
-                 stop_ns: int | None = None) -> Iterator[tuple[int, Any]]:
+    def _check_schema(self, topic: str, schema: str) -> None:
         ch = self._channel(topic)
         s = self.summary.schemas.get(ch.schema_id)
         if s is None or s.name != schema:
             raise SchemaMismatchError(f"{self.path}: {topic} carries {s.name if s else 'no schema'}, "
                                       f"expected {schema}")
+
+    def _decoded(self, topic: str, schema: str, start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[tuple[int, Any]]:
+        self._check_schema(topic, schema)
         cls: Any = {LABEL_SCHEMA: LabelPB}.get(schema)
         if cls is None:
             from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -394,6 +467,11 @@ class LogReader:
             from foxglove_schemas_protobuf.Log_pb2 import Log
 
             cls = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}[schema]
+        fast = self._payload_iter(topic, start_ns, stop_ns)
+        if fast is not None:
+            for t, data in fast:
+                yield t, cls.FromString(data)
+            return
         kw: dict[str, Any] = {}
         if start_ns is not None:
             kw["starting_at"] = int(start_ns)
@@ -407,6 +485,19 @@ class LogReader:
         """Video frames in time order, decoded only when :meth:`Frame.image` is called."""
         for t, img in self._decoded(topic, IMAGE_SCHEMA, start_ns, stop_ns):
             yield Frame(t, img.data, img.format, img.frame_id)
+
+    def frames_at(self, topic: str, positions: Sequence[int] | np.ndarray) -> list[Frame]:
+        """The frames at ``positions`` of :meth:`message_index` (random access by the index)."""
+        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+        self._check_schema(topic, IMAGE_SCHEMA)
+        index = self.message_index(topic)
+        t = index[0] if index is not None else np.zeros(0, np.int64)
+        out = []
+        for i, data in zip(np.asarray(positions, np.int64).tolist(), self.payloads(topic, positions), strict=True):
+            img = CompressedImage.FromString(data)
+            out.append(Frame(int(t[i]), img.data, img.format, img.frame_id))
+        return out
 
     def labels(self, topic: str) -> Labels:
         """A label track (``ctxlog.Label`` state changes)."""

@@ -354,17 +354,26 @@ class KinLayout:
                     rec[f"{name}.{i}"] = cols[:, i]
 
     def decode(self, rows: np.ndarray, t_ns: np.ndarray | None = None) -> Kinematics:
-        """Decode uint8[n, length] rows (validated with :meth:`matches`) into arrays."""
+        """Decode uint8[n, length] rows (validated with :meth:`matches`) into arrays: one
+        strided field copy per double slot through :meth:`record_dtype` (rows may be a strided
+        view of the chunk, as :meth:`LogReader.kinematics` passes them)."""
         n = rows.shape[0]
+        if rows.strides[1] != 1:
+            rows = np.ascontiguousarray(rows)
+        rec = rows.view(self.record_dtype()).reshape(n)
+        names = rec.dtype.names or ()
         kw: dict[str, Any] = {}
         for name in self.fields:
-            offs = np.asarray(self.slots[name])
-            idx = (offs[:, None] + np.arange(8)).reshape(-1)
-            vals = np.ascontiguousarray(rows[:, idx]).view("<f8").reshape(n, len(offs))
+            k = len(self.slots[name])
+            if name in names:  # contiguous doubles (packed joints): one sub-array field
+                vals = np.array(rec[name], np.float64).reshape(n, k)
+            else:
+                vals = np.empty((n, k), np.float64)
+                for i in range(k):
+                    vals[:, i] = rec[f"{name}.{i}"]
             kw[name] = vals[:, 0].copy() if KIN_FIELD_BY_NAME[name].kind == "double" else vals
         if t_ns is None:
-            o = self.slots["timestamp_ns"][0]
-            t_ns = np.ascontiguousarray(rows[:, o:o + 8]).view("<i8").reshape(n)
+            t_ns = np.array(rec["timestamp_ns"], np.int64)
         return Kinematics(t_ns=t_ns, **kw)
 
     def matches(self, rows: np.ndarray) -> bool:

@@ -120,6 +120,7 @@ class LogWriter:
         self._executor: Any = None
         self._tls = threading.local()
         self._pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, Any]] = []
+        self._sync_thread: threading.Thread | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -147,14 +148,32 @@ class LogWriter:
         self._shutdown_pool()
         self._w.finish()
         self._fh.flush()
+        self._join_sync()
         os.fsync(self._fh.fileno())
         self._fh.close()
         self._w = None
         os.replace(self._part, self.path)
         return self.path
 
+    def sync_in_background(self) -> None:
+        """Flush what is written so far and fsync it on a thread while the caller goes on
+        (e.g. waits for a worker): :meth:`close` then syncs only the rest. A copy-through's
+        bulk thus reaches the disk off the critical path."""
+        self._drain()
+        self._fh.flush()
+        self._join_sync()
+        fd = self._fh.fileno()
+        self._sync_thread = threading.Thread(target=os.fsync, args=(fd,), name="ctxlog-fsync", daemon=True)
+        self._sync_thread.start()
+
+    def _join_sync(self) -> None:
+        t, self._sync_thread = self._sync_thread, None
+        if t is not None:
+            t.join()
+
     def abort(self) -> None:
         """Drop the partial output."""
+        self._join_sync()
         self._shutdown_pool()
         if self._w is not None:
             self._fh.close()

@@ -4,7 +4,8 @@
 - the video analysed in a worker process beside the kinematics (``vision_workers=1``),
 - coarse-to-fine vision (``vision_mode="coarse"``): the same block track (so the same DTW
   failures) and the same SSIM failures, within one frame, as analysing every frame,
-- the chunk copy on a thread: an analysis error leaves no output behind.
+- the chunk copy on a thread: an analysis error leaves no output behind,
+- the skewed-layout DTW: the textbook path, ties included.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 
 from ctxlog.analysis import annotate_log
 from ctxlog.analysis.features import load_track
-from ctxlog.analysis.vision import analyse_video, resample_track, ssim_failures, track_frames
+from ctxlog.analysis.vision import analyse_video, dtw_path, resample_track, ssim_failures, track_frames
 from ctxlog.errors import InputError, ModelError
 from ctxlog.log import LogReader, LogWriter, rewrite
 
@@ -192,3 +193,43 @@ def test_vision_worker_leaves_with_its_parent(sample_logs, tmp_path) -> None:  #
     assert can_fork_worker() == sys.platform.startswith("linux")
     with ProcessPoolExecutor(1) as ex:
         assert ex.submit(can_fork_worker).result() is False
+
+
+def _dtw_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The textbook anti-diagonal DTW (the former dtw_path): fancy-indexed diagonals, numpy argmin backtrack."""
+    n, m = len(a), len(b)
+    C = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2))
+    D = np.full((n + 1, m + 1), np.inf)
+    D[0, 0] = 0.0
+    for s in range(2, n + m + 1):
+        i = np.arange(max(1, s - m), min(n, s - 1) + 1)
+        j = s - i
+        D[i, j] = C[i - 1, j - 1] + np.minimum(np.minimum(D[i - 1, j], D[i, j - 1]), D[i - 1, j - 1])
+    path = []
+    i, j = n, m
+    while i > 0 and j > 0:
+        path.append((i - 1, j - 1))
+        k = int(np.argmin((D[i - 1, j - 1], D[i - 1, j], D[i, j - 1])))
+        if k == 0:
+            i, j = i - 1, j - 1
+        elif k == 1:
+            i -= 1
+        else:
+            j -= 1
+    return np.array(path[::-1], np.int64).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_skewed_dtw_path_equals_the_textbook_one(seed: int) -> None:
+    """Same path, ties included (rounded tracks, a held centroid, the visibility channel)."""
+    rng = np.random.default_rng(seed)
+    for t in range(60):
+        n, m = (int(x) for x in rng.integers(1, 110, 2))
+        a, b = rng.random((n, 3)), rng.random((m, 3))
+        if t % 3 == 0:
+            a, b = np.round(a, 1), np.round(b, 1)
+        if t % 5 == 0:
+            a[:, 2], b[:, 2] = 1.0, 1.0
+            a[: n // 2, :2] = a[0, :2]
+        assert np.array_equal(dtw_path(a, b), _dtw_reference(a, b)), (seed, t, n, m)
+    assert dtw_path(np.zeros((0, 3)), np.zeros((4, 3))).shape == (0, 2)

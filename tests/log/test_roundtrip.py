@@ -151,3 +151,33 @@ def test_writer_is_atomic_and_refuses_overwrite(tmp_path: Path, kin: Kinematics)
 
     with pytest.raises(LogWriteError, match="exists"):
         LogWriter(path).open()
+
+
+def test_background_sync_keeps_every_record(tmp_path: Path, kin: Kinematics, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``sync_in_background`` fsyncs the prefix on a thread while writing goes on; close() waits
+    for it and syncs the rest, so the file is whole (and an abort still leaves nothing)."""
+    import os
+
+    synced: list[int] = []
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        synced.append(os.fstat(fd).st_size)
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    path = tmp_path / "a.mcap"
+    with LogWriter(path) as w:
+        w.write_kinematics(Topic.KIN_LEFT, kin)
+        w.sync_in_background()
+        w.write_events(Topic.TRUTH_EVENTS, [(T0, T0, {"type": "x"})])
+        w.write_kinematics(Topic.KIN_RIGHT, kin)
+    assert len(synced) == 2 and 0 < synced[0] < synced[1] == path.stat().st_size
+    with LogReader(path) as r:
+        assert len(r.kinematics(Topic.KIN_LEFT)) == len(r.kinematics(Topic.KIN_RIGHT)) == len(kin)
+        assert [e.metadata for e in r.events(Topic.TRUTH_EVENTS)] == [{"type": "x"}]
+    with pytest.raises(RuntimeError), LogWriter(tmp_path / "b.mcap") as w:
+        w.write_kinematics(Topic.KIN_LEFT, kin)
+        w.sync_in_background()
+        raise RuntimeError("crash after a sync")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap"]

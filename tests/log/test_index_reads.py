@@ -1,0 +1,132 @@
+"""Messages cut out of their chunks by the message index equal what the mcap reader parses.
+
+``LogReader`` reads frames, labels, events and logs through the chunk message indexes (no
+record parsing, random access by position); these tests hold that path to the ``mcap``
+package's own ``iter_messages`` on files written by ctxlog and by plain ``mcap`` writers
+(several channels interleaved in one chunk, chunks overlapping in time, no message index).
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
+
+from ctxlog.log import LogReader, LogWriter
+from ctxlog.log.errors import LogReadError
+from ctxlog.log.schemas import EVENT_SCHEMA, IMAGE_SCHEMA
+
+from .conftest import T0
+
+CAM = "/camera/endoscope"
+
+
+def _mcap_payloads(path: Path, topic: str, start: int | None = None, stop: int | None = None
+                   ) -> list[tuple[int, bytes]]:
+    kw = {} if start is None else {"starting_at": start}
+    if stop is not None:
+        kw["ending_before"] = stop
+    with open(path, "rb") as f:
+        return [(m.log_time, bytes(m.data)) for _, _, m in
+                make_reader(f).iter_messages(topics=[topic], log_time_order=True, **kw)]
+
+
+def _foreign(path: Path, *, index: bool = True, chunk_size: int = 4096) -> None:
+    """Frames and events interleaved in small zstd chunks by mcap's own Writer, written out of
+    time order so that chunks overlap in time (equal stamps included)."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.Event_pb2 import Event
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    rng = np.random.default_rng(3)
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD, use_chunking=True,
+                   index_types=IndexType.ALL if index else IndexType.CHUNK | IndexType.METADATA)
+        w.start(profile="", library="test")
+        s_img = w.register_schema(IMAGE_SCHEMA, "protobuf",
+                                  build_file_descriptor_set(CompressedImage).SerializeToString())
+        s_ev = w.register_schema(EVENT_SCHEMA, "protobuf", build_file_descriptor_set(Event).SerializeToString())
+        c_img = w.register_channel(CAM, "protobuf", s_img)
+        c_ev = w.register_channel("/events/x", "protobuf", s_ev)
+        times = T0 + np.arange(300) * 33_333_333
+        order = rng.permutation(300)
+        times[17] = times[16]  # an equal stamp
+        for k, i in enumerate(order.tolist()):
+            img = CompressedImage(format="jpeg", data=rng.bytes(int(rng.integers(50, 900))))
+            w.add_message(c_img, int(times[i]), img.SerializeToString(), int(times[i]), k)
+            if i % 7 == 0:
+                ev = Event()
+                ev.start_time.FromNanoseconds(int(times[i]))
+                w.add_message(c_ev, int(times[i]), ev.SerializeToString(), int(times[i]), k)
+        w.finish()
+
+
+@pytest.mark.parametrize("kind", ["ctxlog", "foreign"])
+def test_indexed_reads_equal_the_mcap_reader(tmp_path: Path, log_file: Path, kind: str) -> None:
+    if kind == "ctxlog":
+        path = log_file
+    else:
+        path = tmp_path / "foreign.mcap"
+        _foreign(path)
+    with LogReader(path) as r:
+        if kind == "foreign":  # what the fixture is for: shared and time-overlapping chunks
+            cis = r.summary.chunk_indexes
+            assert any(len(ci.message_index_offsets) > 1 for ci in cis)
+            assert any(a.message_end_time > b.message_start_time for a, b in zip(cis, cis[1:], strict=False))
+        topics = [t for t in r.topics if t == CAM or t.startswith(("/events", "/labels"))]
+        assert CAM in topics
+        for topic in topics:
+            want = _mcap_payloads(path, topic)
+            index = r.message_index(topic)
+            assert index is not None
+            assert index[0].tolist() == [t for t, _ in want]  # log-time order, ties as mcap orders them
+            assert r.payloads(topic, np.arange(len(want))) == [d for _, d in want]
+        want = _mcap_payloads(path, CAM)
+        frames = list(r.frames(CAM))
+        assert [(f.t_ns, f.data) for f in frames] == [(t, _image_data(d)) for t, d in want]
+        # random access, out of order and repeated
+        pos = [len(want) - 1, 0, 17, 16, 17, 5]
+        assert [(f.t_ns, f.data) for f in r.frames_at(CAM, pos)] == [(want[i][0], _image_data(want[i][1])) for i in pos]
+        # time windows are half open, as the mcap reader's
+        a, b = want[10][0], want[40][0]
+        assert [f.t_ns for f in r.frames(CAM, a, b)] == [t for t, _ in _mcap_payloads(path, CAM, a, b)]
+
+
+def _image_data(payload: bytes) -> bytes:
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    return CompressedImage.FromString(payload).data
+
+
+def test_without_message_indexes_the_mcap_reader_is_used(tmp_path: Path) -> None:
+    path = tmp_path / "noindex.mcap"
+    _foreign(path, index=False)
+    with LogReader(path) as r:
+        assert r.message_index(CAM) is None
+        with pytest.raises(LogReadError, match="does not cover"):
+            r.payloads(CAM, [0])
+        frames = list(r.frames(CAM))
+    assert [f.t_ns for f in frames] == [t for t, _ in _mcap_payloads(path, CAM)]
+
+
+def test_an_index_pointing_nowhere_is_reported(tmp_path: Path) -> None:
+    path = tmp_path / "v.mcap"
+    with LogWriter(path, compression="none") as w:
+        for i in range(5):
+            w.add_frame(CAM, T0 + i * 10**7, bytes([i]) * 100)
+    raw = bytearray(path.read_bytes())
+    with LogReader(path) as r:
+        ci = r.summary.chunk_indexes[0]
+        cid = r._channel(CAM).id
+        mi = ci.message_index_offsets[cid]
+    # the first (time, offset) pair of the message index: point its offset into the middle of a record
+    (off,) = struct.unpack_from("<Q", raw, mi + 9 + 6 + 8)
+    struct.pack_into("<Q", raw, mi + 9 + 6 + 8, off + 3)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(raw))
+    with LogReader(bad) as r, pytest.raises(LogReadError, match=r"bad\.mcap: /camera/endoscope: the message index points"):
+        r.frames_at(CAM, [0])
