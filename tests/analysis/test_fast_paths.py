@@ -18,7 +18,13 @@ import pytest
 
 from ctxlog.analysis import annotate_log
 from ctxlog.analysis.features import load_track
-from ctxlog.analysis.vision import analyse_video, dtw_path, resample_track, ssim_failures, track_frames
+from ctxlog.analysis.vision import (
+    analyse_video,
+    dtw_path,
+    resample_track,
+    ssim_failures,
+    track_frames,
+)
 from ctxlog.errors import InputError, ModelError
 from ctxlog.log import LogReader, LogWriter, rewrite
 

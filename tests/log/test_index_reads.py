@@ -8,6 +8,7 @@ package's own ``iter_messages`` on files written by ctxlog and by plain ``mcap``
 
 from __future__ import annotations
 
+import itertools
 import struct
 from pathlib import Path
 
@@ -76,7 +77,7 @@ def test_indexed_reads_equal_the_mcap_reader(tmp_path: Path, log_file: Path, kin
         if kind == "foreign":  # what the fixture is for: shared and time-overlapping chunks
             cis = r.summary.chunk_indexes
             assert any(len(ci.message_index_offsets) > 1 for ci in cis)
-            assert any(a.message_end_time > b.message_start_time for a, b in zip(cis, cis[1:], strict=False))
+            assert any(a.message_end_time > b.message_start_time for a, b in itertools.pairwise(cis))
         topics = [t for t in r.topics if t == CAM or t.startswith(("/events", "/labels"))]
         assert CAM in topics
         for topic in topics:
