@@ -11,8 +11,6 @@ import hashlib
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import Future
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,12 +28,11 @@ from .violations import Violation, detect_violations, summarize
 from .vision import (
     Failure,
     VideoAnalysis,
+    VideoJob,
     analyse_video,
     can_fork_worker,
     dtw_failures,
     resample_track,
-    reset_worker_pool,
-    run_in_worker,
     ssim_failures,
 )
 
@@ -101,20 +98,6 @@ def resolve_margin(model: ContextModel, margin: float | str | None, path: str = 
     if not np.isfinite(k) or k < 0:
         raise ModelError(f"margin must be a finite number >= 0 sd, got {margin!r}")
     return k
-
-
-VisionResult = tuple[list[Failure], dict[str, Any], VideoAnalysis]
-
-
-def _worker_result(pending: Future[VisionResult] | None) -> VisionResult | None:
-    """The worker's analysis; None (analyse here) when there is none or the worker died."""
-    if pending is None:
-        return None
-    try:
-        return pending.result()
-    except BrokenProcessPool:
-        reset_worker_pool()
-        return None
 
 
 def _vision_camera(cameras: list[str], model: ContextModel) -> str | None:
@@ -219,19 +202,19 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         from ..errors import OutputError
 
         raise OutputError(f"{out_path}: exists (pass --force / overwrite=True to replace it)")
-    pending: Future[VisionResult] | None = None
+    job: VideoJob | None = None
     ref = None if reference is None else str(reference)
     if vision:
-        _vision_kwargs(model.vision or {}, vision_stride, vision_mode)  # a bad mode fails here, before any work
+        vkw = _vision_kwargs(model.vision or {}, vision_stride, vision_mode)  # a bad mode fails here, before any work
         with LogReader(in_path) as r:
             cam = _vision_camera(r.camera_topics(), model)
             n_frames = len(r.message_times(cam)) if cam is not None else 0
         use_worker = (vision_workers if vision_workers is not None
                       else int(n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker()))
         if cam is not None and use_worker:
-            # the whole vision step (decoding, SSIM, track, DTW) runs in the worker
-            pending = run_in_worker(vision_failures, str(in_path), cam, dict(model.vision or {}), ref,
-                                    stride=vision_stride, mode=vision_mode, threads=1)
+            # the worker starts on the video now; once the kinematics are done, this process takes
+            # over half of the frames the worker has not reached (VideoJob.result)
+            job = VideoJob(str(in_path), cam, worker=True, **vkw)
     # the kinematic analysis, then the copy-through of the input, run here while the worker (if
     # any) analyses the video; its results are written last
     def analyse() -> tuple[Callable[[LogWriter], None], Callable[[], AnnotationSummary]]:
@@ -310,10 +293,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         def add_vision(w: LogWriter) -> None:
             # after the chunk copy: the worker has had the copy's time too
             if vision:
-                got = _worker_result(pending)
-                fails, vinfo, va = got if got is not None else run_vision(
-                    str(in_path), track, model, ref, stride=vision_stride, mode=vision_mode)
-                vinfo["worker"] = got is not None
+                shared = job is not None and job.split is not None
+                fails, vinfo, va = run_vision(str(in_path), track, model, ref, stride=vision_stride, mode=vision_mode,
+                                              analysis=job.result() if job is not None else None)
+                vinfo["worker"] = shared
             else:
                 fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
             reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
@@ -360,9 +343,13 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         return add, summary
 
     res: dict[str, Any] = {}  # the vision results, known once add() has run
-    add, summary = analyse()
-    rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite,
-            drop_record=lambda name: name in ANNOTATION_RECORDS)
+    try:
+        add, summary = analyse()
+        rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite,
+                drop_record=lambda name: name in ANNOTATION_RECORDS)
+    finally:
+        if job is not None:
+            job.cancel()  # a failure before the vision result was asked for frees the worker
     return summary()
 
 

@@ -26,11 +26,8 @@ kinematic timeline. Confidences are in [0, 1].
 from __future__ import annotations
 
 import itertools
-import multiprocessing
-import sys
-import threading
-from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any, TypeVar
 
@@ -38,6 +35,14 @@ import numpy as np
 
 from ..errors import InputError
 from ..log import LogReader
+from .worker import (
+    can_fork_worker,
+    end_split,
+    reset_worker_pool,
+    run_in_worker,
+    start_split,
+    worker_claims,
+)
 
 T = TypeVar("T")
 
@@ -46,6 +51,10 @@ T = TypeVar("T")
 # videos (192x144 and the 640x480 re-render) one step's 1 - SSIM inside a gap reached at most
 # 1.39 x the coarse pair's (median 0.97), so 0.6 leaves a factor 1.2 on top of that.
 REFINE_RATIO = 0.6
+
+# First-pass positions the vision worker claims at a time (a few ms of work: the caller's take-over
+# waits for at most one such block)
+CLAIM_BLOCK = 4
 
 REDUCE_FLAGS = {1: "IMREAD_COLOR", 2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4",
                 8: "IMREAD_REDUCED_COLOR_8"}
@@ -152,6 +161,33 @@ def _process(data: bytes, flag: int) -> tuple[np.ndarray, tuple[float, float, fl
     return grey, (np.nan, np.nan, 0.0)
 
 
+_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
+
+
+def _jpeg_width(data: bytes) -> int | None:
+    """Image width from a JPEG's frame header (SOFn), without decoding; None if not found."""
+    if data[:2] != b"\xff\xd8":
+        return None
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD9:  # no length field
+            pos += 2
+            continue
+        length = int.from_bytes(data[pos + 2:pos + 4], "big")
+        if marker in _SOF:
+            return int.from_bytes(data[pos + 7:pos + 9], "big") if pos + 9 <= len(data) else None
+        if marker == 0xDA:  # start of scan before any frame header
+            return None
+        pos += 2 + length
+    return None
+
+
 def auto_reduce(width_px: int, min_width_px: int = 80) -> int:
     """Largest libjpeg reduction (1, 2, 4, 8) keeping the analysed image >= ``min_width_px`` wide."""
     for r in (8, 4, 2):
@@ -248,21 +284,98 @@ class _Frames:
 
         return list(self.pool.map(one, pairs)) if self.pool is not None and len(pairs) > 1 else [one(p) for p in pairs]
 
-    def chain(self, idx: np.ndarray, keep: Callable[[int, np.ndarray], bool] | None = None,
-              block: int = 256) -> np.ndarray:
-        """SSIM of each consecutive pair of the frames ``idx`` (float[len(idx) - 1]), decoded
-        ``block`` at a time; a frame's image is dropped once both its pairs are known unless
-        ``keep(position in idx, SSIMs so far)`` (memory stays bounded on long videos)."""
-        out = np.zeros(max(len(idx) - 1, 0))
-        for s in range(0, len(idx), block):
-            e = min(s + block, len(idx))
-            self.decode(idx[s:e].tolist())
-            lo = max(s - 1, 0)
-            out[lo:e - 1] = self.ssim_pairs(list(itertools.pairwise(idx[lo:e].tolist())))
-            for j in range(lo, e - 1 if e < len(idx) else e):
-                if keep is None or not keep(j, out):
-                    self.grey.pop(int(idx[j]), None)
-        return out
+
+class _CoarsePass:
+    """The first pass over the frames ``c`` (frame indices; every analysed frame in full mode,
+    the block-track frames in coarse mode), run on contiguous ranges of positions: the SSIM of
+    each pair ``c[p - 1], c[p]`` (``s[p - 1]``) and the block in each ``c[p]``.
+
+    A part may start anywhere (``start``): its first pair reaches back to ``c[start - 1]``, which
+    it decodes itself, so parts processed by different processes join without a gap. Decoded
+    images are dropped once both their pairs are known, unless ``refine`` and the gap before or
+    after them may be analysed at full rate later (:meth:`may_refine`, a superset of the final
+    rule in :func:`_refine`; a part that does not start at 0 assumes the block unseen before it).
+    The results never depend on what is kept: a frame missing later is decoded again.
+    """
+
+    def __init__(self, fr: _Frames, c: np.ndarray, floor: float, *, start: int = 0, refine: bool = True,
+                 thresholds: tuple[float, float] | None = None) -> None:
+        self.fr, self.c, self.floor, self.start, self.refine = fr, c, floor, start, refine
+        self.thresholds = thresholds
+        self._rule: tuple[int, float] = (0, floor)  # (pairs it was estimated from, speculative SSIM rule)
+        self.s = np.full(max(len(c) - 1, 0), np.nan)
+        self.next = start  # positions [start, next) are done
+        self.seen: int | None = None  # the first position >= start showing the block
+        self.undecided = start  # positions [undecided, next) still held, their keep decision pending
+        self.fine: dict[int, np.ndarray] = {}  # gaps analysed at full rate during the pass
+
+    def certain(self, k: int) -> bool:
+        """The gap after position k is analysed at full rate whatever the rest of the video: the
+        block is hidden at its end, or (in a part from the start) not seen up to k (the SSIM rule
+        needs the whole video's statistics and waits for :func:`_refine`)."""
+        c = self.c
+        if not (self.refine and k + 1 < len(c) and c[k + 1] - c[k] > 1):
+            return False
+        return not self._visible(k + 1) or (self.start == 0 and (self.seen is None or self.seen > k))
+
+    def _visible(self, q: int) -> bool:
+        return self.fr.block[int(self.c[q])][2] > 0
+
+    def may_refine(self, k: int) -> bool:
+        """The gap after position k may be analysed at full rate (needs ``s[k]``)."""
+        c = self.c
+        if not (self.refine and k >= 0 and k + 1 < len(c) and c[k + 1] - c[k] > 1):
+            return False
+        unseen = self.seen is None or self.seen > k
+        return bool(1.0 - self.s[k] > self.floor or not self._visible(k + 1) or unseen)
+
+    def speculate(self, k: int) -> bool:
+        """Analyse the gap after position k at full rate now, on a guess: its coarse ``1 - SSIM``
+        exceeds 0.8 times the SSIM rule of :func:`_refine` estimated from this part's pairs so far
+        (the floor while fewer than 16 are known). A wrong guess costs time only: :func:`_refine`
+        decides on the whole video, uses what was done and does what is missing."""
+        c = self.c
+        if not (self.refine and self.thresholds is not None and k + 1 < len(c) and c[k + 1] - c[k] > 1):
+            return False
+        d = 1.0 - self.s[k]
+        if not d > self.floor:
+            return False
+        n_known = self.next - 1 - max(self.start, 1) + 1
+        if n_known >= 16 and n_known >= 1.25 * self._rule[0]:  # re-estimated as the part grows
+            dc = 1.0 - self.s[max(self.start, 1) - 1:self.next - 1]
+            med = float(np.median(dc))
+            mad = max(float(np.median(np.abs(dc - med))) * 1.4826, 1e-4)
+            self._rule = (n_known, REFINE_RATIO * max(self.thresholds[1], med + self.thresholds[0] * mad))
+        return bool(n_known < 16 or d > 0.8 * self._rule[1])
+
+    def run(self, a: int, b: int) -> None:
+        """Positions ``[a, b)``, right after the ones done (``a == next``)."""
+        if a != self.next or b <= a:
+            raise ValueError(f"positions [{a}, {b}) do not continue [{self.start}, {self.next})")
+        c, fr = self.c, self.fr
+        lo = max(a - 1, 0)
+        fr.decode(c[lo:b].tolist())  # c[a - 1] is held from the previous run, or decoded here
+        first = max(a, 1)
+        self.s[first - 1:b - 1] = fr.ssim_pairs([(int(c[p - 1]), int(c[p])) for p in range(first, b)])
+        if self.seen is None:
+            vis = [q for q in range(a, b) if self._visible(q)]
+            self.seen = vis[0] if vis else None
+        self.next = b
+        if self.refine:  # the gaps known (or guessed) to need full rate, while their ends are decoded
+            self.fine.update(_fine_gaps(fr, c, [k for k in range(max(a - 1, 0), b - 1)
+                                                if self.certain(k) or self.speculate(k)]))
+        if a > 0 and a == self.start and not (self.refine and self.may_refine(a - 1)):
+            fr.grey.pop(int(c[a - 1]), None)  # a part's reach-back frame: the previous part decides on it
+        last = b if b == len(c) else b - 1  # the last position's decision waits for its next pair
+        for j in range(self.undecided, last):
+            if not (self.may_refine(j - 1) or self.may_refine(j)):
+                fr.grey.pop(int(c[j]), None)
+        self.undecided = last
+
+    def run_all(self, block: int = 256) -> None:
+        """Every remaining position, ``block`` at a time (memory stays bounded on long videos)."""
+        while self.next < len(self.c):
+            self.run(self.next, min(self.next + block, len(self.c)))
 
 
 def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: int = 1, threads: int = 2,
@@ -285,58 +398,203 @@ def analyse_video(path: str, camera: str, *, reduce: int | None = None, stride: 
     ``reduce`` None picks the libjpeg reduction that keeps the analysed image about 80 px wide
     (640x480 -> 1/8, 192x144 -> 1/2), so thresholds learned on one resolution carry over.
     """
+    return VideoJob(path, camera, reduce=reduce, stride=stride, mode=mode, rate_hz=rate_hz,
+                    ssim_thresholds=ssim_thresholds, worker=False).result(threads=threads)
+
+
+def _plan(src: _FrameSource, mode: str, stride: int, rate_hz: float, thresholds: tuple[float, float] | None,
+          reduce: int | None) -> tuple[np.ndarray, float, int]:
+    """(first-pass frames, refinement floor, imdecode flag) of one analysis."""
     import cv2
 
     if mode not in ("full", "coarse"):
         raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
-    with LogReader(path) as r:  # open while the frames are read span by span
+    total = len(src)
+    if reduce is None:
+        data = src.read([0])[0] if total else b""
+        width = _jpeg_width(data)
+        if width is None and data:  # not a baseline / progressive JPEG header: decode it
+            first = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            width = first.shape[1] if first is not None else None
+        reduce = auto_reduce(width) if width is not None else 4
+    flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
+    if mode == "full":
+        return np.arange(0, total, max(1, stride), dtype=np.int64), np.inf, flag
+    # the gap after coarse frame k is analysed at full rate when the block is hidden at c[k + 1] or
+    # not seen yet, or when the coarse 1 - SSIM could hide a step the SSIM detector flags (>= floor)
+    return track_frames(src.t, rate_hz), REFINE_RATIO * thresholds[1] if thresholds is not None else np.inf, flag
+
+
+@dataclass
+class _Part:
+    """What the worker's share of a first pass hands back: positions ``[0, stop)`` done, their
+    pair SSIMs ``s[: stop - 1]``, the blocks of the frames it decoded and the gaps it analysed
+    at full rate. No images: a gap left to :func:`_refine` decodes its ends again."""
+
+    stop: int
+    s: np.ndarray
+    block: dict[int, tuple[float, float, float]]
+    fine: dict[int, np.ndarray]
+
+
+def _blocks(a: int, b: int, block: int = 256) -> Iterator[tuple[int, int]]:
+    return ((s, min(s + block, b)) for s in range(a, b, block))
+
+
+def _head(fr: _Frames, c: np.ndarray, floor: float, mode: str, thresholds: tuple[float, float] | None,
+          ranges: Iterable[tuple[int, int]]) -> _Part:
+    """The first pass over the leading positions ``ranges`` (contiguous from 0)."""
+    cp = _CoarsePass(fr, c, floor, refine=mode == "coarse", thresholds=thresholds)
+    for a, b in ranges:
+        cp.run(a, b)
+    return _Part(cp.next, cp.s[: max(cp.next - 1, 0)], dict(fr.block), cp.fine)
+
+
+def _first_pass_job(path: str, camera: str, mode: str, stride: int, rate_hz: float,
+                    thresholds: tuple[float, float] | None, reduce: int | None, *, job: int,
+                    block: int = CLAIM_BLOCK) -> _Part:
+    """In the vision worker: the first pass's positions claimed from the front of ``job``
+    (:class:`ctxlog.analysis.worker.Claims`), ``block`` at a time, until the caller's share."""
+    claims = worker_claims()
+    if claims is None:
+        raise RuntimeError("the first-pass job runs in the vision worker only")
+    with LogReader(path) as r:
         src = _FrameSource(r, camera)
-        total = len(src)
-        if reduce is None:
-            first = cv2.imdecode(np.frombuffer(src.read([0])[0], np.uint8), cv2.IMREAD_GRAYSCALE) if total else None
-            reduce = auto_reduce(first.shape[1]) if first is not None else 4
-        flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
-        t_all = src.t
-        pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
-        try:
-            fr = _Frames(src, flag, pool)
-            if mode == "full":
-                idx = np.arange(0, total, max(1, stride), dtype=np.int64)
-                ss = np.r_[1.0, fr.chain(idx)] if len(idx) else np.zeros(0)
-                baseline = None
-            else:
-                idx, ss, baseline = _coarse_to_fine(fr, t_all, rate_hz, ssim_thresholds)
-        finally:
-            if pool is not None:
-                pool.shutdown()
+        c, floor, flag = _plan(src, mode, stride, rate_hz, thresholds, reduce)
+        return _head(_Frames(src, flag, None), c, floor, mode, thresholds, iter(lambda: claims.claim(job, block), None))
+
+
+def _analyse_parts(src: _FrameSource, camera: str, plan: tuple[np.ndarray, float, int], mode: str,
+                   thresholds: tuple[float, float] | None, start: int, head: Callable[[], _Part | None],
+                   pool: ThreadPoolExecutor | None, shared: bool) -> VideoAnalysis:
+    """The analysis from position ``start`` on (done here, one thread when ``shared``), joined
+    with the positions before it (``head()``: the worker's part, or None to do them here too),
+    then the refinement (with ``pool``)."""
+    c, floor, flag = plan
+    fr = _Frames(src, flag, None if shared else pool)
+    cp = _CoarsePass(fr, c, floor, start=start, refine=mode == "coarse", thresholds=thresholds)
+    cp.run_all()
+    if start > 0:
+        part = head()
+        fr.pool = pool  # the worker is done: both cores for the rest
+        if part is None:
+            part = _head(fr, c, floor, mode, thresholds, _blocks(0, start))
+        if part.stop != start:
+            raise RuntimeError(f"{src.r.path}: {camera}: the vision worker stopped at position {part.stop}, "
+                               f"this process began at {start}")
+        cp.s[: max(start - 1, 0)] = part.s
+        fr.block.update(part.block)
+        cp.fine.update(part.fine)
+    fr.pool = pool
+    if mode == "full":
+        idx, ss, baseline = c, (np.r_[1.0, cp.s] if len(c) else np.zeros(0)), None
+    else:
+        idx, ss, baseline = _refine(fr, c, cp.s, thresholds, done=cp.fine)
     block = np.array([fr.block[int(i)] for i in idx], float).reshape(-1, 3)
-    block = _fill(block)
-    return VideoAnalysis(camera, t_all[idx], ss, block, total, idx, baseline, mode)
+    return VideoAnalysis(camera, src.t[idx], ss, _fill(block), len(src), idx, baseline, mode)
 
 
-def _coarse_to_fine(fr: _Frames, t_all: np.ndarray, rate_hz: float, thresholds: tuple[float, float] | None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    c = track_frames(t_all, rate_hz)
+class VideoJob:
+    """One camera's analysis (:func:`analyse_video`), optionally shared with the vision worker.
+
+    With ``worker=True`` the worker starts on the first pass at once, from the front; the
+    caller goes on with its own work and calls :meth:`result`, which takes half of what the
+    worker has not reached yet from the back (:meth:`ctxlog.analysis.worker.Claims.take_tail`),
+    joins the two parts and runs the refinement here. The analysis equals the serial one
+    whatever the split: each SSIM and block comes from the same decoded frames."""
+
+    def __init__(self, path: str, camera: str, *, reduce: int | None = None, stride: int = 1, mode: str = "full",
+                 rate_hz: float = 10.0, ssim_thresholds: tuple[float, float] | None = None,
+                 worker: bool = True) -> None:
+        if mode not in ("full", "coarse"):
+            raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
+        self.path, self.camera, self.mode = path, camera, mode
+        self.args = (mode, stride, rate_hz, ssim_thresholds, reduce)
+        self.split = None
+        if worker:
+            with LogReader(path) as r:
+                t = _FrameSource(r, camera).t
+            n = len(range(0, len(t), max(1, stride))) if mode == "full" else len(track_frames(t, rate_hz))
+            self.split = start_split(_first_pass_job, n, path, camera, *self.args)
+        self.worker_positions: int | None = None  # first-pass positions the worker did (None: no worker)
+
+    def cancel(self) -> None:
+        """Abandon the job (the caller failed before asking for the result): the worker stops
+        after its block in flight and the split slot is free again."""
+        split, self.split = self.split, None
+        if split is not None:
+            split[1].stop(split[2])
+            end_split()
+
+    def result(self, threads: int = 2) -> VideoAnalysis:
+        """The analysis (waits for the worker's part)."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        split, self.split = self.split, None
+        try:
+            with LogReader(self.path) as r:  # open while the frames are read span by span
+                src = _FrameSource(r, self.camera)
+                plan = _plan(src, *self.args)
+                start = 0
+                if split is not None:
+                    fut, claims, job = split
+                    # the worker's block in flight and the hand-over (~1 ms) count as its work
+                    start = claims.take_tail(job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+
+                def head() -> _Part | None:
+                    try:
+                        part = fut.result()
+                    except BrokenProcessPool:  # the worker died: its share is done here
+                        reset_worker_pool()
+                        return None
+                    self.worker_positions = part.stop
+                    return part
+
+                pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
+                try:
+                    return _analyse_parts(src, self.camera, plan, self.mode, self.args[3], start, head, pool,
+                                          shared=split is not None)
+                finally:
+                    if pool is not None:
+                        pool.shutdown()
+        finally:
+            if split is not None:
+                if start == 0:  # the worker's part (nothing) is not needed; let it finish
+                    split[0].cancel()
+                end_split()
+
+
+def _fine_gaps(fr: _Frames, c: np.ndarray, gaps: list[int], block: int = 256) -> dict[int, np.ndarray]:
+    """SSIM chains at full rate through the gaps ``c[k] .. c[k + 1]`` (k in ``gaps``), their frames
+    decoded and paired in batches of about ``block`` frames; the gaps' inner images are dropped
+    (the coarse frames stay: a neighbouring gap may need them)."""
+    out: dict[int, np.ndarray] = {}
+    gaps = list(gaps)
+    while gaps:
+        batch: list[int] = []
+        n = 0
+        while gaps and (not batch or n < block):
+            batch.append(gaps.pop(0))
+            n += int(c[batch[-1] + 1] - c[batch[-1]])
+        frames = [list(range(int(c[k]), int(c[k + 1]) + 1)) for k in batch]
+        fr.decode([i for g in frames for i in g])
+        vals = fr.ssim_pairs([p for g in frames for p in itertools.pairwise(g)])
+        pos = 0
+        for k, g in zip(batch, frames, strict=True):
+            out[k] = np.asarray(vals[pos:pos + len(g) - 1], float)
+            pos += len(g) - 1
+            for i in g[1:-1]:
+                fr.grey.pop(i, None)
+    return out
+
+
+def _refine(fr: _Frames, c: np.ndarray, coarse: np.ndarray, thresholds: tuple[float, float] | None,
+            block: int = 256, done: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The coarse-to-fine second pass: the gaps to analyse at full rate, given the coarse
+    SSIMs of the whole video; returns (analysed frames, SSIM series, coarse dissimilarities).
+    ``done``: gaps the first pass already analysed at full rate (their chains)."""
     if len(c) == 0:
         return c, np.zeros(0), np.zeros(0)
-    # the gap after coarse frame k (frames c[k] + 1 .. c[k + 1] - 1) is analysed at full rate when
-    # the block is hidden at c[k + 1] or not seen yet (the full-rate track holds a frame in the gap),
-    # or when the coarse 1 - SSIM of (c[k], c[k + 1]) could hide a step the SSIM detector flags
-    floor = REFINE_RATIO * thresholds[1] if thresholds is not None else np.inf  # refinement >= this
-
-    first_vis = [len(c)]  # first coarse position showing the block, among those checked so far
-
-    def may_refine(k: int, s: np.ndarray) -> bool:  # gap after coarse frame k (a superset of the final rule)
-        return (k + 1 < len(c) and c[k + 1] - c[k] > 1
-                and (1.0 - s[k] > floor or fr.block[int(c[k + 1])][2] <= 0 or first_vis[0] >= k + 1))
-
-    def keep(j: int, s: np.ndarray) -> bool:  # frame c[j] ends gap j - 1 and starts gap j (called in order)
-        for q in (j, j + 1):
-            if q < len(c) and q < first_vis[0] and fr.block[int(c[q])][2] > 0:
-                first_vis[0] = q
-        return (j > 0 and may_refine(j - 1, s)) or may_refine(j, s)
-
-    coarse = fr.chain(c, keep)
     dc = 1.0 - coarse
     vis = np.array([fr.block[int(i)][2] > 0 for i in c])
     need = ~vis[1:]  # the later frame hides the block: the full-rate track holds a frame in the gap
@@ -350,84 +608,16 @@ def _coarse_to_fine(fr: _Frames, t_all: np.ndarray, rate_hz: float, thresholds: 
         mad = max(float(np.median(np.abs(dc - med))) * 1.4826, 1e-4)
         need |= dc > REFINE_RATIO * max(thresholds[1], med + thresholds[0] * mad)
     need &= np.diff(c) > 1
-    fine: dict[int, np.ndarray] = {}
-    extra: list[int] = []
-    for k in np.flatnonzero(need).tolist():
-        g = np.arange(int(c[k]), int(c[k + 1]) + 1)
-
-        def ends(j: int, _s: np.ndarray, last: int = len(g) - 1) -> bool:  # the coarse frames stay
-            return j in (0, last)
-
-        fine[k] = fr.chain(g, keep=ends)
-        extra += g[1:-1].tolist()
+    gaps = np.flatnonzero(need).tolist()
+    done = done or {}
+    fine = {k: done[k] for k in gaps if k in done}
+    fine.update(_fine_gaps(fr, c, [k for k in gaps if k not in done], block))
+    extra = [i for k in gaps for i in range(int(c[k]) + 1, int(c[k + 1]))]
     idx = np.unique(np.r_[c, np.asarray(extra, np.int64)]).astype(np.int64)
     ss = [1.0]
     for k in range(len(c) - 1):
         ss += fine[k].tolist() if k in fine else [float(coarse[k])]
     return idx, np.asarray(ss, float), dc
-
-
-# --------------------------------------------------------------------------------------------
-# A vision worker process (runs beside the kinematic pipeline of ``annotate``)
-
-_POOL: ProcessPoolExecutor | None = None
-_POOL_LOCK = threading.Lock()
-
-
-def can_fork_worker() -> bool:
-    """True where the vision worker process is used: Linux, and only from a top-level process
-    (inside a worker of a process pool, e.g. an evaluate campaign's, the cores are already busy
-    and such workers leave with ``os._exit``, without shutting pools down)."""
-    return sys.platform.startswith("linux") and multiprocessing.parent_process() is None
-
-
-def _exit_with_parent(parent: int) -> None:
-    """Worker initializer: leave as soon as the process that forked this one is gone."""
-    import os
-    import time
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.2)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="ctxlog-vision-parent-watch", daemon=True).start()
-
-
-def _worker_pool() -> ProcessPoolExecutor:
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None:
-            # fork: the worker starts in milliseconds with the modules already imported (spawn /
-            # forkserver would re-import numpy, OpenCV and ctxlog: ~0.3 s); kept for later calls
-            import os
-
-            _POOL = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
-                                        initializer=_exit_with_parent, initargs=(os.getpid(),))
-        return _POOL
-
-
-def reset_worker_pool() -> None:
-    """Forget the worker process (after it died); the next call forks a new one."""
-    global _POOL
-    with _POOL_LOCK:
-        pool, _POOL = _POOL, None
-    if pool is not None:
-        pool.shutdown(wait=False, cancel_futures=True)
-
-
-def run_in_worker(fn: Callable[..., T], *args: Any, **kw: Any) -> Future[T]:
-    """``fn(*args, **kw)`` in the vision worker process (a module-level function; arguments and
-    result are pickled); the result comes back as a Future. Falls back to a finished Future
-    computed here when no worker can run."""
-    if can_fork_worker():
-        try:
-            return _worker_pool().submit(fn, *args, **kw)
-        except (RuntimeError, OSError):  # broken / shut-down pool: start afresh next time, run here
-            reset_worker_pool()
-    f: Future[T] = Future()
-    f.set_result(fn(*args, **kw))
-    return f
 
 
 def analyse_video_async(path: str, camera: str, **kw: object) -> Future[VideoAnalysis]:

@@ -82,6 +82,25 @@ def _msg_header(record_len: int) -> np.dtype:
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
 
 
+def _replace(part: Path, path: Path) -> None:
+    """``os.replace(part, path)``; a file ``path`` replaced is freed on a thread: releasing a
+    large file's blocks takes milliseconds that the caller need not wait for. The old file is
+    first linked under a hidden name, so the rename itself frees nothing; the thread is not a
+    daemon (the interpreter waits for it at exit)."""
+    old = path.with_name(f".{path.name}.replaced-{os.getpid()}-{threading.get_ident()}")
+    try:
+        os.link(path, old)
+    except OSError:  # no old file, or no hard links here: a plain replace
+        os.replace(part, path)
+        return
+    try:
+        os.replace(part, path)
+    except BaseException:
+        old.unlink(missing_ok=True)
+        raise
+    threading.Thread(target=old.unlink, kwargs={"missing_ok": True}, name="ctxlog-free-replaced").start()
+
+
 def part_path(path: Path) -> Path:
     """The temporary file a writer fills before renaming it to ``path``."""
     return path.with_name(path.name + ".part")
@@ -152,7 +171,7 @@ class LogWriter:
         os.fsync(self._fh.fileno())
         self._fh.close()
         self._w = None
-        os.replace(self._part, self.path)
+        _replace(self._part, self.path)
         return self.path
 
     def sync_in_background(self) -> None:

@@ -136,8 +136,12 @@ def test_analysis_error_leaves_no_output(model, sample_logs, tmp_path, monkeypat
     monkeypatch.setattr(model.segmenter, "predict_both", broken)
     out = tmp_path / "out.mcap"
     with pytest.raises(InputError, match="features do not match"):
-        annotate_log(sample_logs / "F1_grasper_open.mcap", out, model)
+        annotate_log(sample_logs / "F1_grasper_open.mcap", out, model, vision_workers=1)
     assert list(tmp_path.iterdir()) == []
+    from ctxlog.analysis import worker
+
+    assert worker._SPLIT_LOCK.acquire(blocking=False)  # the abandoned video job freed its slot
+    worker._SPLIT_LOCK.release()
 
 
 @pytest.mark.parametrize("hidden", [(0, 12), (40, 47), (0, 200)])
@@ -173,9 +177,9 @@ def test_vision_worker_leaves_with_its_parent(sample_logs, tmp_path) -> None:  #
     script = tmp_path / "leave.py"
     script.write_text(
         "import os, sys\n"
-        "from ctxlog.analysis import vision as V\n"
+        "from ctxlog.analysis import vision as V, worker as W\n"
         f"V.analyse_video_async({str(sample_logs / 'S1_T1.mcap')!r}, {CAM!r}, mode='coarse').result()\n"
-        "print(next(iter(V._POOL._processes)), flush=True)\n"
+        "print(next(iter(W._POOL._processes)), flush=True)\n"
         "os._exit(0)\n")
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=True)
     pid = int(out.stdout.split()[0])

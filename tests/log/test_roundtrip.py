@@ -181,3 +181,22 @@ def test_background_sync_keeps_every_record(tmp_path: Path, kin: Kinematics, mon
         w.sync_in_background()
         raise RuntimeError("crash after a sync")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap"]
+
+
+def test_replacing_a_file_frees_it_and_leaves_nothing_behind(tmp_path: Path, kin: Kinematics) -> None:
+    """Overwriting an output links the old file aside, renames, and unlinks it on a thread."""
+    import threading
+
+    path = tmp_path / "a.mcap"
+    with LogWriter(path) as w:
+        w.write_kinematics(Topic.KIN_LEFT, kin)
+    old_inode = path.stat().st_ino
+    with LogWriter(path, overwrite=True) as w:
+        w.write_kinematics(Topic.KIN_LEFT, kin.select(slice(0, 10)))
+    for t in threading.enumerate():
+        if t.name == "ctxlog-free-replaced":
+            t.join()
+    assert [p.name for p in tmp_path.iterdir()] == ["a.mcap"]
+    assert path.stat().st_ino != old_inode
+    with LogReader(path) as r:
+        assert len(r.kinematics(Topic.KIN_LEFT)) == 10
