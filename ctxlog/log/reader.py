@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import threading
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -51,6 +52,13 @@ from .schemas import (
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
+
+# Parsed summary sections by file identity (device, inode, size, mtime): one annotate opens its
+# input five times, and the mcap reader parses the summary record by record in Python (~0.4 ms
+# each time). A file rewritten in place gets a new size or mtime (an atomic replace, a new inode).
+_SUMMARY_CACHE = 16
+_SUMMARIES: OrderedDict[tuple[int, int, int, int], Summary] = OrderedDict()
+_SUMMARIES_LOCK = threading.Lock()
 
 
 @dataclass
@@ -143,11 +151,25 @@ class LogReader:
         check_mcap(self.path)
         self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         self._reader = make_reader(self._fh)
-        try:
-            summary = self._reader.get_summary()
-        except McapError as err:
-            self.close()
-            raise TruncatedLogError(self.path, f"summary unreadable: {err}") from err
+        st = os.fstat(self._fh.fileno())
+        key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+        with _SUMMARIES_LOCK:
+            summary = _SUMMARIES.get(key)
+            if summary is not None:
+                _SUMMARIES.move_to_end(key)
+        if summary is not None and hasattr(self._reader, "_summary"):
+            self._reader._summary = summary  # the mcap reader's own cache: iter_* skip the parse too
+        else:
+            try:
+                summary = self._reader.get_summary()
+            except McapError as err:
+                self.close()
+                raise TruncatedLogError(self.path, f"summary unreadable: {err}") from err
+            if summary is not None:
+                with _SUMMARIES_LOCK:
+                    _SUMMARIES[key] = summary
+                    while len(_SUMMARIES) > _SUMMARY_CACHE:
+                        _SUMMARIES.popitem(last=False)
         if summary is None:
             self.close()
             raise TruncatedLogError(self.path, "the file has no summary section")

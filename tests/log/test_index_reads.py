@@ -131,3 +131,27 @@ def test_an_index_pointing_nowhere_is_reported(tmp_path: Path) -> None:
     bad.write_bytes(bytes(raw))
     with LogReader(bad) as r, pytest.raises(LogReadError, match=r"bad\.mcap: /camera/endoscope: the message index points"):
         r.frames_at(CAM, [0])
+
+
+def test_a_rewritten_file_is_read_afresh(tmp_path: Path) -> None:
+    """Summaries are kept per file identity: a file replaced at the same path (new inode) or
+    rewritten in place (new size / mtime) is parsed again."""
+    path = tmp_path / "v.mcap"
+    with LogWriter(path) as w:
+        w.add_frame(CAM, T0, b"a" * 10)
+    with LogReader(path) as r:
+        assert r.topics == [CAM]
+    with LogWriter(path, overwrite=True) as w:
+        w.add_frame("/camera/other", T0, b"b" * 10)
+    with LogReader(path) as r:
+        assert r.topics == ["/camera/other"]
+    data = path.read_bytes()
+    with LogWriter(tmp_path / "w.mcap") as w:
+        w.add_frame("/camera/third", T0, b"c" * 10)
+        w.add_frame("/camera/third", T0 + 1, b"c" * 10)
+    with open(path, "r+b") as f:  # the same inode, other bytes
+        f.write((tmp_path / "w.mcap").read_bytes())
+        f.truncate()
+    assert path.read_bytes() != data
+    with LogReader(path) as r:
+        assert r.topics == ["/camera/third"] and len(list(r.frames("/camera/third"))) == 2
