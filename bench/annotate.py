@@ -6,10 +6,13 @@ Builds a 640x480 / 30 fps version of a 1 kHz sample log (the sample set stores 1
 each frame is decoded, upscaled with cv2.resize and re-encoded as JPEG quality 90, the rest of
 the log is copied), learns a model from the fault-free sample logs, and times
 ``annotate_log`` with the default segmenter (``hmm``) and with the study's baseline (``paper``)
-in the same run: video analysed at full rate here after the kinematics (the baseline) or in a
-worker process beside them, coarse to fine, every third frame, or not at all. Prints median
-wall time (best; first call), samples/s, frames/s, real-time factor (log duration / wall
-time), the ratio to the baseline and hmm / paper. Target: >= 200x real time on 2 cores.
+in the same run: video analysed at full rate here after the kinematics (the baseline), or
+shared between the vision worker process (from the front, while the kinematics run here) and
+this process (half of the rest, once the kinematics are done), at full rate, coarse to fine,
+every third frame, or not at all. Prints median wall time (best; first call), samples/s,
+frames/s, real-time factor (log duration / wall time), the ratio to the baseline and
+hmm / paper. Target: >= 200x real time on 2 cores, judged on the exact modes (full rate and
+coarse to fine give the same failures; every third frame does not).
 """
 
 from __future__ import annotations
@@ -110,12 +113,15 @@ def main() -> int:
                   f"{2 * n / med:>9,.0f} samples/s  "
                   + (f"{n_frames / med:>6,.0f} frames/s ({fa} analysed)  " if fa else " " * 29)
                   + f"{dur / med:4.0f}x real time  {rows[RUNS[0][0]] / med:4.2f}x baseline")
-        best_label = min((r for r in rows if "off" not in r and r.startswith("hmm")), key=rows.get)
+        # the target is judged on the exact modes (every frame, or coarse to fine: same failures);
+        # "stride 3" skips frames and is shown for comparison only
+        best_label = min((r for r in rows if "off" not in r and "stride" not in r and r.startswith("hmm")),
+                         key=rows.get)
         r_full = rows["paper full, serial"] / rows[RUNS[0][0]]
         r_fast = rows["paper coarse, worker"] / rows["hmm   coarse, worker"]
         print(f"hmm / paper: {r_full:.2f}x (full, serial), {r_fast:.2f}x (coarse, worker), same run")
         x = dur / rows[best_label]
-        print(f"fastest with video: {best_label.strip()} {x:.0f}x real time; target >= 200x: "
+        print(f"fastest exact mode with video: {best_label.strip()} {x:.0f}x real time; target >= 200x: "
               f"{'met' if x >= 200 else 'NOT met'}; load average now {os.getloadavg()[0]:.2f}")
     return 0
 

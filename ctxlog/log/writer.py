@@ -2,7 +2,9 @@
 
 Kinematics and scalar series are written in bulk: each call encodes its samples with numpy into
 one MCAP chunk per ~``chunk_size`` bytes (with its message index), so a 1 kHz log costs no Python
-work per sample. Everything else (frames, labels, events) goes through ``mcap.writer.Writer``.
+work per sample. Video frames are gathered per camera into chunks of their own, stored
+uncompressed where compression would gain little (see :meth:`LogWriter.add_frame`). Everything
+else (labels, events, logs) goes through ``mcap.writer.Writer``.
 """
 
 from __future__ import annotations
@@ -69,6 +71,8 @@ class _KinRows:
 
 
 _MAX_PENDING = 8  # bulk chunks (~1 MiB each) compressing at once, bounds memory
+# A frame chunk is stored compressed only when that makes it at most this fraction of its size
+FRAME_STORE_RATIO = 0.9
 
 
 def _msg_header(record_len: int) -> np.dtype:
@@ -140,6 +144,8 @@ class LogWriter:
         self._tls = threading.local()
         self._pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, Any]] = []
         self._sync_thread: threading.Thread | None = None
+        self._frame_bufs: dict[int, list[tuple[int, int, bytes]]] = {}  # frames waiting for their chunk
+        self._frame_bytes: dict[int, int] = {}
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -163,6 +169,7 @@ class LogWriter:
         """Finish the MCAP (summary, footer), fsync and rename into place."""
         if self._w is None:
             raise LogWriteError(f"{self.path}: writer is not open")
+        self._flush_all_frames()
         self._drain()
         self._shutdown_pool()
         self._w.finish()
@@ -178,6 +185,7 @@ class LogWriter:
         """Flush what is written so far and fsync it on a thread while the caller goes on
         (e.g. waits for a worker): :meth:`close` then syncs only the rest. A copy-through's
         bulk thus reaches the disk off the critical path."""
+        self._flush_all_frames()
         self._drain()
         self._fh.flush()
         self._join_sync()
@@ -469,11 +477,64 @@ class LogWriter:
 
     def add_frame(self, topic: str, t_ns: int, data: bytes, *, frame_id: str = "",
                   fmt: str = "jpeg", metadata: Mapping[str, str] | None = None) -> None:
-        """One compressed video frame (``foxglove.CompressedImage``) at its capture time."""
-        self.channel_id(topic, IMAGE_SCHEMA, metadata)
+        """One compressed video frame (``foxglove.CompressedImage``) at its capture time.
+
+        Frames go into chunks of their own channel (~``chunk_size`` bytes, with their message
+        index); a chunk is stored uncompressed when zstd / lz4 would save less than
+        ``1 - FRAME_STORE_RATIO`` of it (JPEG data is entropy-coded already: at 640x480 zstd saves
+        ~7% and costs every reader a decompression), compressed otherwise (small frames repeat
+        their JPEG tables: zstd saves ~30% at 192x144)."""
+        cid = self.channel_id(topic, IMAGE_SCHEMA, metadata)
         img = CompressedImage(frame_id=frame_id, format=fmt, data=data)
         img.timestamp.FromNanoseconds(int(t_ns))
-        self.add_message(topic, t_ns, img.SerializeToString())
+        payload = img.SerializeToString()
+        seq = self._seq[cid]
+        self._seq[cid] = seq + 1
+        buf = self._frame_bufs.setdefault(cid, [])
+        buf.append((int(t_ns), seq & 0xFFFFFFFF, payload))
+        self._frame_bytes[cid] = self._frame_bytes.get(cid, 0) + len(payload) + 31
+        if self._frame_bytes[cid] >= self.chunk_size:
+            self._flush_frames(cid)
+
+    def _flush_frames(self, cid: int) -> None:
+        """Write the buffered frames of channel ``cid`` as one chunk."""
+        buf = self._frame_bufs.pop(cid, [])
+        self._frame_bytes.pop(cid, None)
+        if not buf:
+            return
+        rb = RecordBuilder()
+        ch = self._channel_records[cid]
+        if ch.schema_id:
+            self._schema_records[ch.schema_id].write(rb)
+        ch.write(rb)
+        parts = [rb.end()]
+        offsets = np.empty(len(buf), np.uint64)
+        pos = len(parts[0])
+        for k, (t, seq, payload) in enumerate(buf):
+            offsets[k] = pos
+            parts.append(struct.pack("<BQHIQQ", _OP_MESSAGE, 22 + len(payload), cid, seq, t, t))
+            parts.append(payload)
+            pos += 31 + len(payload)
+        raw = b"".join(parts)
+        comp_name, data = "", raw
+        if self.compression == "zstd":
+            z = self._zstd.compress(raw)
+            if len(z) <= FRAME_STORE_RATIO * len(raw):
+                comp_name, data = "zstd", z
+        elif self.compression == "lz4":
+            import lz4.frame
+
+            z = lz4.frame.compress(raw)
+            if len(z) <= FRAME_STORE_RATIO * len(raw):
+                comp_name, data = "lz4", z
+        self._drain()  # bulk chunks still compressing go first: records stay in call order
+        t_arr = np.array([t for t, _, _ in buf], np.int64)
+        order = np.argsort(t_arr, kind="stable")  # the message index by log time (records in call order)
+        self._bulk_emit(cid, t_arr[order], np.frombuffer(raw, np.uint8), offsets[order], comp_name, data)
+
+    def _flush_all_frames(self) -> None:
+        for cid in list(self._frame_bufs):
+            self._flush_frames(cid)
 
     def write_labels(self, topic: str, labels: Labels, *, kind: str = "",
                      metadata: Mapping[str, str] | None = None) -> None:

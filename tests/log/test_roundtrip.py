@@ -200,3 +200,31 @@ def test_replacing_a_file_frees_it_and_leaves_nothing_behind(tmp_path: Path, kin
     assert path.stat().st_ino != old_inode
     with LogReader(path) as r:
         assert len(r.kinematics(Topic.KIN_LEFT)) == 10
+
+
+def test_frames_get_chunks_of_their_own_stored_as_they_compress(tmp_path: Path) -> None:
+    """Frames that zstd cannot shrink by 10% (entropy-coded JPEG) are stored uncompressed, small
+    repetitive ones compressed; either way each chunk holds one camera and reads back whole."""
+    import cv2
+
+    rng = np.random.default_rng(4)
+    noisy = [cv2.imencode(".jpg", rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))[1].tobytes()
+             for _ in range(40)]
+    flat = [cv2.imencode(".jpg", np.full((24, 32, 3), i % 250, np.uint8))[1].tobytes() for i in range(40)]
+    path = tmp_path / "v.mcap"
+    with LogWriter(path, chunk_size=1 << 16) as w:
+        for i in range(40):
+            w.add_frame("/camera/noisy", T0 + i * 33_333_333, noisy[i])
+            w.add_frame("/camera/flat", T0 + i * 33_333_333, flat[i])
+        w.write_events(Topic.TRUTH_EVENTS, [(T0, T0, {"type": "x"})])
+    with LogReader(path) as r:
+        comp = {}
+        for ci in r.summary.chunk_indexes:
+            topics = {r.summary.channels[c].topic for c in ci.message_index_offsets}
+            if any(t.startswith("/camera/") for t in topics):
+                assert len(topics) == 1
+                comp.setdefault(topics.pop(), set()).add(ci.compression)
+        assert comp == {"/camera/noisy": {""}, "/camera/flat": {"zstd"}}
+        assert [f.data for f in r.frames("/camera/noisy")] == noisy
+        assert [f.data for f in r.frames("/camera/flat")] == flat
+        assert len(r.summary.chunk_indexes) > 3  # several noisy chunks of ~64 KiB
