@@ -340,7 +340,7 @@ class _CoarsePass:
         d = 1.0 - self.s[k]
         if not d > self.floor:
             return False
-        n_known = self.next - 1 - max(self.start, 1) + 1
+        n_known = self.next - max(self.start, 1)  # pairs known in this part
         if n_known >= 16 and n_known >= 1.25 * self._rule[0]:  # re-estimated as the part grows
             dc = 1.0 - self.s[max(self.start, 1) - 1:self.next - 1]
             med = float(np.median(dc))
@@ -466,30 +466,44 @@ def _first_pass_job(path: str, camera: str, mode: str, stride: int, rate_hz: flo
 
 def _analyse_parts(src: _FrameSource, camera: str, plan: tuple[np.ndarray, float, int], mode: str,
                    thresholds: tuple[float, float] | None, start: int, head: Callable[[], _Part | None],
-                   pool: ThreadPoolExecutor | None, shared: bool) -> VideoAnalysis:
-    """The analysis from position ``start`` on (done here, one thread when ``shared``), joined
-    with the positions before it (``head()``: the worker's part, or None to do them here too),
-    then the refinement (with ``pool``)."""
+                   pool: ThreadPoolExecutor | None, steal: Callable[[], int] | None = None) -> VideoAnalysis:
+    """The analysis from position ``start`` on, done here, joined with the positions before it
+    (``head()``: the worker's part, or None to do them here too), then the refinement (with
+    ``pool``). ``steal`` (with a worker): once this process's share is done, take half of what
+    the worker has still not reached (the new first position; unchanged: nothing taken), and go
+    on until nothing is left to take (so a worker slowed by the machine's load is helped out)."""
     c, floor, flag = plan
-    fr = _Frames(src, flag, None if shared else pool)
-    cp = _CoarsePass(fr, c, floor, start=start, refine=mode == "coarse", thresholds=thresholds)
-    cp.run_all()
+    fr = _Frames(src, flag, None if steal is not None else pool)  # one thread beside the worker
+    refine = mode == "coarse"
+    s = np.full(max(len(c) - 1, 0), np.nan)
+    fine: dict[int, np.ndarray] = {}
+    stop = len(c)
+    while True:
+        cp = _CoarsePass(fr, c, floor, start=start, refine=refine, thresholds=thresholds)
+        for ab in _blocks(start, stop):
+            cp.run(*ab)
+        s[max(start, 1) - 1:stop - 1] = cp.s[max(start, 1) - 1:stop - 1]
+        fine.update(cp.fine)
+        nxt = steal() if steal is not None and start > 0 else start
+        if nxt >= start:
+            break
+        start, stop = nxt, start
     if start > 0:
         part = head()
-        fr.pool = pool  # the worker is done: both cores for the rest
-        if part is None:
+        if part is None:  # the worker died: its share is done here
+            fr.pool = pool
             part = _head(fr, c, floor, mode, thresholds, _blocks(0, start))
         if part.stop != start:
             raise RuntimeError(f"{src.r.path}: {camera}: the vision worker stopped at position {part.stop}, "
                                f"this process began at {start}")
-        cp.s[: max(start - 1, 0)] = part.s
+        s[: max(start - 1, 0)] = part.s
         fr.block.update(part.block)
-        cp.fine.update(part.fine)
-    fr.pool = pool
+        fine.update(part.fine)
+    fr.pool = pool  # the worker is done: both cores for the refinement
     if mode == "full":
-        idx, ss, baseline = c, (np.r_[1.0, cp.s] if len(c) else np.zeros(0)), None
+        idx, ss, baseline = c, (np.r_[1.0, s] if len(c) else np.zeros(0)), None
     else:
-        idx, ss, baseline = _refine(fr, c, cp.s, thresholds, done=cp.fine)
+        idx, ss, baseline = _refine(fr, c, s, thresholds, done=fine)
     block = np.array([fr.block[int(i)] for i in idx], float).reshape(-1, 3)
     return VideoAnalysis(camera, src.t[idx], ss, _fill(block), len(src), idx, baseline, mode)
 
@@ -550,17 +564,23 @@ class VideoJob:
                     self.worker_positions = part.stop
                     return part
 
+                def steal() -> int:
+                    return claims.take_tail(job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+
                 pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
                 try:
                     return _analyse_parts(src, self.camera, plan, self.mode, self.args[3], start, head, pool,
-                                          shared=split is not None)
+                                          steal if split is not None else None)
                 finally:
                     if pool is not None:
                         pool.shutdown()
         finally:
             if split is not None:
+                fut = split[0]
                 if start == 0:  # the worker's part (nothing) is not needed; let it finish
-                    split[0].cancel()
+                    fut.cancel()
+                if fut.done() and not fut.cancelled() and isinstance(fut.exception(), BrokenProcessPool):
+                    reset_worker_pool()  # a dead worker noticed without waiting for it: fork afresh next time
                 end_split()
 
 

@@ -30,20 +30,23 @@ def _same(a: V.VideoAnalysis, b: V.VideoAnalysis) -> None:
         assert np.array_equal(a.ssim_baseline, b.ssim_baseline)
 
 
-def _split_at(path: Path, start: int, block: int, **kw: object) -> V.VideoAnalysis:
-    """Positions [0, start) analysed on their own (as the worker does, ``block`` at a time),
-    the rest by ``_analyse_parts`` (as the caller does), joined."""
+def _split_at(path: Path, starts: list[int], block: int, **kw: object) -> V.VideoAnalysis:
+    """The caller's share from ``starts[0]`` on, then (stealing) from ``starts[1]``, ... up to the
+    previous start; positions [0, starts[-1]) analysed on their own, as the worker does (``block``
+    at a time); joined."""
     mode, stride = str(kw.get("mode", "full")), int(kw.get("stride", 1))  # type: ignore[call-overload]
     th = kw.get("ssim_thresholds")
+    steals = iter(starts[1:])
     with LogReader(path) as r:
         src = V._FrameSource(r, CAM)
         plan = V._plan(src, mode, stride, 10.0, th, None)  # type: ignore[arg-type]
         c, floor, flag = plan
 
         def head() -> V._Part:
-            return V._head(V._Frames(src, flag, None), c, floor, mode, th, V._blocks(0, start, block))  # type: ignore[arg-type]
+            return V._head(V._Frames(src, flag, None), c, floor, mode, th, V._blocks(0, starts[-1], block))  # type: ignore[arg-type]
 
-        return V._analyse_parts(src, CAM, plan, mode, th, start, head, None, shared=True)  # type: ignore[arg-type]
+        return V._analyse_parts(src, CAM, plan, mode, th, starts[0], head, None,  # type: ignore[arg-type]
+                                lambda: next(steals, starts[-1]))
 
 
 @pytest.mark.parametrize("kw", MODES, ids=lambda k: "-".join(f"{a}={b}" for a, b in k.items()))
@@ -56,7 +59,9 @@ def test_any_split_point_gives_the_serial_analysis(sample_logs: Path, log: str, 
     n = len(range(0, len(t), int(kw.get("stride", 1)))) if kw["mode"] == "full" else len(V.track_frames(t, 10.0))
     for start in sorted({1, 2, 3, 5, 17, n // 2, n - 2, n - 1, n}):
         for block in (1, 4):
-            _same(_split_at(path, start, block, **kw), serial)
+            _same(_split_at(path, [start], block, **kw), serial)
+    for starts in ([n - 1, n - 3, n - 4, 9, 1], [n // 2, n // 4, n // 8], [n, n - 1]):  # repeated steals
+        _same(_split_at(path, starts, 4, **kw), serial)
 
 
 @pytest.mark.skipif(not W.can_fork_worker(), reason="the vision worker process needs Linux (fork)")
@@ -89,10 +94,11 @@ def test_a_worker_that_dies_mid_job_is_replaced_by_the_caller(sample_logs: Path)
     va = job.result()
     _same(va, serial)
     assert job.worker_positions is None  # nothing came back from the worker
-    # the next job forks a new worker
+    # the next job forks a new worker (which may start too late to take a share: the caller
+    # steals what the worker has not reached)
     job = V.VideoJob(path, CAM, mode="full")
     _same(job.result(), serial)
-    assert job.worker_positions is not None
+    assert W.run_in_worker(os.getpid).result() not in (pid, os.getpid())
 
 
 def test_claims_split_the_rest_in_half() -> None:
