@@ -59,11 +59,14 @@ class AuditOptions:
     review: bool = False  # also export a Rerun .rrd per log
     risk: str | None = None  # failure-risk model (JSON from `ctxlog evaluate`): predicted failures
     risk_sha256: str = ""  # its content hash (part of the key; set by with_risk)
+    vision_mode: str = "full"  # "full" (every frame) or "coarse" (coarse to fine: the same failures, ~2x faster)
 
     def key_json(self) -> str:
         d: dict[str, Any] = {"margin": self.margin, "vision": self.vision, "recover": self.recover}
         if self.risk:
             d["risk"] = self.risk_sha256
+        if self.vision_mode != "full":  # keys of audits run before the option existed stay valid
+            d["vision_mode"] = self.vision_mode
         return json.dumps(d, sort_keys=True)
 
     def with_risk(self, path: str | os.PathLike[str] | None) -> AuditOptions:
@@ -198,7 +201,8 @@ def default_annotate(src: Path, dst: Path, task: Task) -> Any:
     opts = task["options"]
     extra = {"risk": opts["risk"]} if opts.get("risk") else {}
     return annotate_log(src, dst, _model(task), margin=opts.get("margin"),
-                        vision=opts.get("vision", True), overwrite=True, **extra)
+                        vision=opts.get("vision", True), vision_mode=opts.get("vision_mode", "full"),
+                        overwrite=True, **extra)
 
 
 def default_export(src: Path, dst: Path, task: Task) -> Any:

@@ -35,6 +35,9 @@ def audit(
     margin: float = typer.Option(None, "--margin", help="Constraint margin in standard deviations "
                                  "(default: the model's)."),
     vision: bool = typer.Option(True, "--vision/--no-vision", help="Detect failures in the video."),
+    vision_mode: str = typer.Option("full", "--vision-mode", help="full: every frame; coarse: coarse "
+                                    "to fine (the 10 Hz block-track frames plus full-rate gaps where "
+                                    "needed: the same failures within one frame, about 2x faster)."),
     risk: Path = typer.Option(None, "--risk", help="Failure-risk model (risk-NAME-mMARGIN.json written "
                               "by `ctxlog evaluate`): also predict failures from the violations; each "
                               "predicted failure adds 5 to a log's risk. Needs the MODEL and --margin the "
@@ -68,7 +71,12 @@ def audit(
                           if archive is None else "--model MODEL.json is required to audit "
                           "(write one with `ctxlog learn`)"), highlight=False)
         raise typer.Exit(EXIT_USAGE)
-    opts = AuditOptions(margin=margin, vision=vision, recover=recover, review=review).with_risk(risk)
+    if vision_mode not in ("full", "coarse"):
+        err_console.print(f"[bold red]usage error:[/] --vision-mode: expected full or coarse, got {vision_mode!r}",
+                          highlight=False)
+        raise typer.Exit(EXIT_USAGE)
+    opts = AuditOptions(margin=margin, vision=vision, recover=recover, review=review,
+                        vision_mode=vision_mode).with_risk(risk)
     a = Audit(archive, model, out, options=opts, workers=workers or None, scheduler=scheduler,
               retry_errors=retry_errors, force=force)
     plan = a.plan()

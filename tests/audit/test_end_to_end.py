@@ -60,6 +60,15 @@ def test_audit_sample_logs_end_to_end(sample_logs, tmp_path):
     assert (out / "report.html").is_file()
     s2 = run_audit(arch, model, out, workers=2)
     assert (s2.processed, s2.skipped) == (0, s1.sources)
+    # coarse-to-fine vision is another key (every log redone) and finds the same failures
+    from ctxlog.audit import AuditOptions
+
+    s3 = run_audit(arch, model, tmp_path / "audit_coarse", workers=2, options=AuditOptions(vision_mode="coarse"))
+    assert s3.processed == s1.sources and s3.errors == 0
+    with Index(tmp_path / "audit_coarse" / "audit.sqlite", readonly=True) as ix:
+        coarse = {r["log"]: r["n_failures"] for r in ix.rows("SELECT * FROM v_risky_logs")}
+    assert coarse == {r["log"]: r["n_failures"] for r in rows}
+    assert any(coarse.values())
 
 
 @pytest.mark.shared
