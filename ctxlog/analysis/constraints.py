@@ -230,6 +230,7 @@ class SubtaskConstraints:
         self.subtasks_ = subtasks
         self.names_ = {s: names.get(s, str(s)) for s in subtasks}
         self.stats_ = stats
+        self.__dict__.pop("_edge_arrays", None)  # edge tables of an earlier fit
         return self
 
     def _check(self) -> None:

@@ -393,8 +393,42 @@ class HSMMSegmenter(Segmenter):
             return np.log(A), np.log(st), np.log(en), lab
 
     def _viterbi(self, ll: np.ndarray) -> np.ndarray:
+        """Most likely label path. The expanded chain is sparse (a sub-state is entered from
+        itself, its predecessor in the duration chain, or the last sub-states of other labels),
+        so each step maximises over each state's few predecessors (in index order, the first
+        maximum wins, as over the dense matrix; a state no predecessor reaches gets 0)."""
         logA, logs, loge, lab = self._expanded()
         B = ll[:, lab]
+        Tn, N = B.shape
+        if np.isnan(B).any():  # NaN ordering follows the dense recursion
+            return lab[self._viterbi_dense(logA, logs, loge, B)]
+        fin = np.isfinite(logA)
+        K = max(int(fin.sum(axis=0).max()), 1)
+        P = np.full((N, K), N, np.int64)  # predecessors of each state, padded with a -inf slot
+        W = np.full((N, K), -np.inf)
+        for j in range(N):
+            pj = np.flatnonzero(fin[:, j])
+            P[j, : len(pj)], W[j, : len(pj)] = pj, logA[pj, j]
+        psi = np.empty((Tn, N), np.int64)
+        d = np.full(N + 1, -np.inf)
+        d[:N] = logs + B[0]
+        rows = np.arange(N)
+        for t in range(1, Tn):
+            cand = d[P] + W
+            k = cand.argmax(axis=1)
+            best = cand[rows, k]
+            p = P[rows, k]
+            p[best == -np.inf] = 0
+            psi[t] = p
+            d[:N] = best + B[t]
+        path = np.empty(Tn, np.int64)
+        path[-1] = int(np.argmax(d[:N] + loge))
+        for t in range(Tn - 1, 0, -1):
+            path[t - 1] = psi[t, path[t]]
+        return lab[path]
+
+    @staticmethod
+    def _viterbi_dense(logA: np.ndarray, logs: np.ndarray, loge: np.ndarray, B: np.ndarray) -> np.ndarray:
         Tn, N = B.shape
         psi = np.empty((Tn, N), np.int32)
         delta = logs + B[0]
@@ -406,7 +440,7 @@ class HSMMSegmenter(Segmenter):
         path[-1] = int(np.argmax(delta + loge))
         for t in range(Tn - 1, 0, -1):
             path[t - 1] = psi[t, path[t]]
-        return lab[path]
+        return path
 
     def _filter(self, ll: np.ndarray) -> np.ndarray:
         logA, logs, _, lab = self._expanded()

@@ -138,6 +138,18 @@ def check_mcap(path: Path) -> None:
         raise TruncatedLogError(path, "the closing magic bytes are missing")
 
 
+def _record_lengths(buf: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """The length field of the Message records at byte offsets ``off`` of a chunk: a strided view
+    when the records are evenly spaced (what LogWriter writes), a gather otherwise."""
+    n = len(off)
+    if n > 1:
+        step = int(off[1] - off[0])
+        if step >= 9 and int(off[0]) + step * n <= len(buf) and (np.diff(off) == step).all():
+            dt = np.dtype({"names": ["len"], "formats": ["<u8"], "offsets": [1], "itemsize": step})
+            return np.ndarray((n,), dt, buffer=buf, offset=int(off[0]), strides=(step,))["len"]
+    return np.ascontiguousarray(buf[off[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
+
+
 class LogReader:
     """Reads a canonical (or any indexed) MCAP log. Times are int ns; windows are [start, stop)."""
 
@@ -415,8 +427,7 @@ class LogReader:
                 continue
             buf = np.frombuffer(self._chunk_data(ci), np.uint8)
             # Message record: opcode(1) length(8) channel(2) sequence(4) log(8) publish(8) data
-            lidx = off[:, None] + np.arange(1, 9)
-            lengths = np.ascontiguousarray(buf[lidx]).view("<u8").reshape(-1)
+            lengths = _record_lengths(buf, off)
             if (lengths == lengths[0]).all():
                 dl = int(lengths[0]) - 22
                 rec = int(lengths[0]) + 9
@@ -450,7 +461,7 @@ class LogReader:
                 msgs = [KinematicsPB.FromString(r.tobytes() if isinstance(r, np.ndarray) else r)
                         for r in (raws if raws is not None else list(rows))]  # type: ignore[arg-type]
                 parts.append(kinematics_from_messages(msgs, t))
-        kin = Kinematics.concatenate(parts)
+        kin = parts[0] if len(parts) == 1 else Kinematics.concatenate(parts)  # one chunk: no copy
         if len(kin) > 1 and (np.diff(kin.t_ns) < 0).any():
             kin = kin.select(np.argsort(kin.t_ns, kind="stable"))
         return kin

@@ -95,3 +95,19 @@ def test_paper_prunes_to_the_known_number_of_subtasks(tracks) -> None:  # type: 
     seg = PaperSegmenter(**PAPER_TEST_PARAMS).fit(tracks[:-1], [t.labels for t in tracks[:-1]])
     pred = seg.predict(tracks[-1])
     assert [int(v) for v in runs(pred)[2]] == seg.sequence_
+
+
+def test_sparse_viterbi_equals_the_dense_recursion(model, tracks) -> None:  # type: ignore[no-untyped-def]
+    """The predecessor-list Viterbi decodes exactly the dense one: on every training log and on
+    emissions built to tie (rounded, all equal, blocks of -inf)."""
+    seg = model.segmenter
+    logA, logs, loge, lab = seg._expanded()
+    rng = np.random.default_rng(0)
+    for tr in tracks:
+        _, ll = seg.frame_loglik(tr)
+        variants = [ll, np.round(ll), np.zeros_like(ll), rng.normal(size=ll.shape) * 50]
+        blocked = ll.copy()
+        blocked[:40, 2:] = -np.inf
+        for v in [*variants, blocked]:
+            dense = lab[HSMMSegmenter._viterbi_dense(logA, logs, loge, v[:, lab])]
+            assert np.array_equal(seg._viterbi(v), dense)
