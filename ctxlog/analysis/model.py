@@ -43,6 +43,7 @@ from .. import __version__
 from ..errors import ModelError, OutputError
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .features import Track, grasper_joints, load_track, sha256_file
+from .jsonfile import read_json
 from .segment import (
     DEFAULT_METHOD,
     Segmenter,
@@ -143,14 +144,7 @@ class ContextModel:
 
 def load_model(path: str | os.PathLike[str]) -> ContextModel:
     """Read a model file written by ``ctxlog learn``."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ModelError(f"{path}: no such model file") from None
-    except json.JSONDecodeError as err:
-        raise ModelError(f"{path}: line {err.lineno}: not valid JSON ({err.msg})") from err
-    return ContextModel.from_json(doc, str(path))
+    return ContextModel.from_json(read_json(path, "model"), str(path))
 
 
 # --------------------------------------------------------------------------------------------

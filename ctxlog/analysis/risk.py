@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelError
+from .jsonfile import read_json
 from .violations import Violation
 
 RISK_FORMAT = 1
@@ -331,14 +332,7 @@ class FailureRisk:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> FailureRisk:
-        path = Path(path)
-        try:
-            doc = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ModelError(f"{path}: no such risk model file") from None
-        except json.JSONDecodeError as err:
-            raise ModelError(f"{path}: not JSON (line {err.lineno}: {err.msg})") from None
-        return cls.from_dict(doc, where=str(path))
+        return cls.from_dict(read_json(path, "risk model"), where=str(path))
 
 
 __all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features", "margin_key"]

@@ -200,8 +200,15 @@ def test_model_file_round_trip_and_errors(model, tmp_path) -> None:  # type: ign
     with pytest.raises(ModelError):
         load_model(bad)
     bad.write_text("{not json")
-    with pytest.raises(ModelError, match="line 1"):
+    with pytest.raises(ModelError, match=r"bad\.json: line 1: not valid JSON"):
         load_model(bad)
+    bad.write_bytes(b"\x89MCAP0\r\n\xff\xfe")  # a log passed where the model goes
+    with pytest.raises(ModelError, match=r"bad\.json: byte 0: not UTF-8 text; expected a model file"):
+        load_model(bad)
+    with pytest.raises(ModelError, match=r"is a directory, expected a model file"):
+        load_model(tmp_path)
+    with pytest.raises(ModelError, match=r"missing\.json: no such model file"):
+        load_model(tmp_path / "missing.json")
 
 
 @pytest.mark.shared

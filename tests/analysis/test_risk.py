@@ -114,7 +114,7 @@ def test_round_trip_and_errors(tmp_path: Path):
     with pytest.raises(ModelError, match=r"bad\.json: not a ctxlog failure-risk model"):
         FailureRisk.load(bad)
     bad.write_text("{")
-    with pytest.raises(ModelError, match=r"bad\.json: not JSON \(line 1"):
+    with pytest.raises(ModelError, match=r"bad\.json: line 1: not valid JSON .*expected a risk model file"):
         FailureRisk.load(bad)
     doc["rules"][0]["all"][0]["key"] = "left q upper"
     bad.write_text(json.dumps(doc))
