@@ -129,6 +129,7 @@ PARAMETERS: dict[str, tuple[str, Callable[[Kinematics], np.ndarray | None]]] = {
     **{f"j{i}": ("rad", _joint(i)) for i in range(8)},
 }
 DEFAULT_PARAMETERS = ("x", "y", "z", "grasper")
+_BUILTIN = dict((k, f) for k, (_, f) in PARAMETERS.items())  # a re-registered name loses the shared velocity
 
 
 def register_parameter(name: str, unit: str, extractor: Callable[[Kinematics], np.ndarray | None]) -> None:
@@ -136,11 +137,32 @@ def register_parameter(name: str, unit: str, extractor: Callable[[Kinematics], n
     PARAMETERS[name] = (unit, extractor)
 
 
-def parameter_values(track: Track, arm: str, parameter: str) -> np.ndarray | None:
+# Parameters derived from the tool velocity: one velocity per arm serves them all (see
+# parameter_values' cache)
+_FROM_VELOCITY: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "vx": lambda v: v[:, 0], "vy": lambda v: v[:, 1], "vz": lambda v: v[:, 2],
+    "speed": lambda v: np.linalg.norm(v, axis=1),
+}
+
+
+def parameter_values(track: Track, arm: str, parameter: str,
+                     cache: dict[tuple[int, str], Any] | None = None) -> np.ndarray | None:
+    """Per-sample values of ``parameter`` on ``arm`` (units in ``PARAMETERS``), None when the arm
+    or its field is missing. ``cache`` (a dict the caller keeps for one pass over a track) holds
+    what several parameters share: vx, vy, vz and speed use one velocity per arm and track."""
     if parameter not in PARAMETERS:
         raise ModelError(f"unknown monitored parameter {parameter!r}; known: {sorted(PARAMETERS)}")
     kin = track.arms.get(arm)
-    return None if kin is None else PARAMETERS[parameter][1](kin)
+    if kin is None:
+        return None
+    derive = _FROM_VELOCITY.get(parameter)
+    if cache is None or derive is None or PARAMETERS[parameter][1] is not _BUILTIN[parameter]:
+        return PARAMETERS[parameter][1](kin)
+    key = (id(track), f"{arm}.velocity")
+    if key not in cache:
+        cache[key] = tool_velocity(kin)
+    v = cache[key]
+    return None if v is None else derive(v)
 
 
 def margin_for(margin_sd: float | dict[str, float], arm: str, parameter: str) -> float:
@@ -193,9 +215,10 @@ class SubtaskConstraints:
         for t in tracks:
             names.update(t.label_names)
         stats = []
+        shared: dict[tuple[int, str], Any] = {}
         for arm in self.arms:
             for p in self.parameters:
-                vals = [parameter_values(t, arm, p) for t in tracks]
+                vals = [parameter_values(t, arm, p, shared) for t in tracks]
                 if any(v is None for v in vals):
                     continue
                 v_all = np.concatenate(vals)  # type: ignore[arg-type]

@@ -285,8 +285,9 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
         env = [(b, np.fmin(lo, lo2), np.fmax(hi, hi2)) for (b, lo, hi), (_, lo2, hi2) in
                zip(sample_bounds(constraints, margin_sd, subtask_ids), sample_bounds(constraints, margin_sd, alt),
                    strict=True)]
+    shared: dict[tuple[int, str], Any] = {}  # one velocity per arm for vx / vy / vz / speed
     for b, lo, hi in env:
-        v = parameter_values(track, b["arm"], b["parameter"])
+        v = parameter_values(track, b["arm"], b["parameter"], shared)
         if v is None:
             continue
         with np.errstate(invalid="ignore"):

@@ -139,6 +139,20 @@ def test_tool_velocity_is_causal_and_in_metres_per_second():
     assert np.allclose(tool_speed(k)[20:150], 0.05)
     tr = Track(path="x", t_ns=t, arms={"left": k})
     assert np.array_equal(parameter_values(tr, "left", "vz"), v[:, 2])
+    # one velocity serves vx, vy, vz and speed within a pass (the caller's cache)
+    import ctxlog.analysis.constraints as C
+
+    calls = []
+    real = C.tool_velocity
+    C.tool_velocity = lambda kin, *a: calls.append(1) or real(kin, *a)  # type: ignore[assignment]
+    try:
+        cache: dict = {}  # type: ignore[type-arg]
+        got = {p: parameter_values(tr, "left", p, cache) for p in ("vx", "vy", "vz", "speed")}
+    finally:
+        C.tool_velocity = real  # type: ignore[assignment]
+    assert len(calls) == 1
+    assert all(np.array_equal(got[p], v[:, i]) for i, p in enumerate(("vx", "vy", "vz")))
+    assert np.array_equal(got["speed"], tool_speed(k))
     g = np.full(n, 0.114)
     g[100:] += 0.9 * np.minimum(np.arange(n - 100), 300) / 300.0  # opens at 3 rad/s from sample 100
     rate = grasper_rate(Kinematics(t_ns=t, position=pos, grasper_angle=g))
