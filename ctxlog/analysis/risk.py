@@ -96,6 +96,25 @@ def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | Non
     return t[order], np.asarray(ks, np.int64)[order], np.asarray(xs, float)[order], [src[i] for i in order]
 
 
+def record_setting(violations: Sequence[Violation]) -> list[Violation]:
+    """The violations with a step that raises the running maximum excess of their key
+    (``arm parameter bound in subtask``) to a new high (ties at the earliest), in their order:
+    :func:`excess_features` at any time and :meth:`FailureRisk.alarm`'s time and rule are the
+    same on them as on all (per subtask or not: a new high of a key is one of its subtask's too).
+    A log that sits out of bounds for minutes has thousands of violations and a few of these."""
+    best: dict[tuple[str, str], float] = {}
+    keep: set[int] = set()
+    steps = sorted(((int(t), float(x), i) for i, v in enumerate(violations)
+                    for t, x in (v.steps or [(v.start_ns, abs(v.extreme - v.limit))])), key=lambda s: s[0])
+    for _, x, i in steps:
+        v = violations[i]
+        key = (v.path, risk_key(v, True))
+        if x > best.get(key, -np.inf):
+            best[key] = x
+            keep.add(i)
+    return [v for i, v in enumerate(violations) if i in keep]
+
+
 def excess_features(violations: Sequence[Violation], keys: Sequence[str], *, until_ns: int | None = None,
                     path: str | None = "causal", per_subtask: bool = False) -> np.ndarray:
     """Largest excess beyond the bound per key over the steps before ``until_ns`` (exclusive;
@@ -335,4 +354,4 @@ class FailureRisk:
         return cls.from_dict(read_json(path, "risk model"), where=str(path))
 
 
-__all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features", "margin_key"]
+__all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features", "margin_key", "record_setting"]

@@ -62,6 +62,9 @@ def parse_margin(margin: str) -> float | str:
     return float(margin)
 
 
+MAX_KEPT_VIOLATIONS = 5000  # per run and margin in a campaign summary (each with its excess steps)
+
+
 def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dict[str, Any]:
     """Annotate ``src`` into ``dst`` at ``margin`` (``ctxlog annotate``); what the monitor saw.
 
@@ -69,8 +72,11 @@ def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dic
     time (for the caller), violation counts per parameter, vision failures and times to react.
     """
     from ..analysis.annotate import annotate_log
+    from ..analysis.risk import record_setting
 
     s = annotate_log(src, dst, model, margin=parse_margin(margin), vision=vision, overwrite=True)
+    causal = [v for v in s.violations if v.path == "causal"]
+    kept = record_setting(causal)  # all the failure-risk model reads from them
     by_path: dict[str, list[Any]] = {}
     for v in s.violations:
         by_path.setdefault(v.path, []).append(v)
@@ -91,8 +97,12 @@ def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dic
                              "confidence": float(f.confidence)} for f in s.failures],
         "time_to_react": [r.to_dict() for r in s.reactions],
         "start_ns": int(s.start_ns), "end_ns": int(s.end_ns),
-        # the live monitor's violations as they unfolded, for the failure-risk model
-        "causal_violations": [v.to_dict(steps=True) for v in s.violations if v.path == "causal"][:2000],
+        # the live monitor's violations as they unfolded, for the failure-risk model: those that
+        # raise a key's running maximum excess (the risk model's features and alarms are the
+        # same on them as on all), at most MAX_KEPT_VIOLATIONS; the counts say what was left out
+        "causal_violations": [v.to_dict(steps=True) for v in kept[:MAX_KEPT_VIOLATIONS]],
+        "causal_violations_total": len(causal),
+        "causal_violations_dropped": max(0, len(kept) - MAX_KEPT_VIOLATIONS),
     }
 
 

@@ -409,6 +409,7 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
                  paths: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
     """results.md, detection.csv, segmentation.json, evaluation.json and eval_*.png into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    from . import analyzer
     from . import risk as risk_eval
 
     models = models_of(results) if results else []
@@ -455,6 +456,13 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
                 md += ["\nRisk-graded causal monitor: an alarm only when a failure-risk rule holds "
                        "(ctxlog.analysis.risk; rules fitted on the other subjects' runs, leave one "
                        "subject out):\n", markdown_tables([r for r in sel if r.path == RISK_PATH])]
+                key = None if mname == (models[0] if models else "") else mname
+                dropped = sum(int(mm.get("causal_violations_dropped", 0)) for r in results
+                              for mm in run_margins(r, key).values() if isinstance(mm, dict))
+                if dropped:
+                    md.append(f"\n**Note**: {dropped} causal violations beyond the "
+                              f"{analyzer.MAX_KEPT_VIOLATIONS} kept per run and margin were left out of "
+                              "the risk model's input (runs with that many new excess highs).\n")
                 final = finals.get(mname or "model", {})
                 if final:
                     md += ["\nRules fitted on all runs (the files for `ctxlog annotate --risk`):\n"]

@@ -10,7 +10,7 @@ import pytest
 
 from ctxlog.analysis.constraints import grasper_rate, parameter_values, tool_speed, tool_velocity
 from ctxlog.analysis.features import Track
-from ctxlog.analysis.risk import FailureRisk, excess_features
+from ctxlog.analysis.risk import FailureRisk, excess_features, record_setting
 from ctxlog.analysis.violations import Violation, excess_steps
 from ctxlog.errors import ModelError
 from ctxlog.log import Kinematics
@@ -262,3 +262,29 @@ def test_annotate_with_a_risk_model_tells_a_drop_from_a_loosened_grip(model, fau
     assert "predicted failure at (s)" in html and html.count("<td>block_dropped_unintended</td>") == 1
     with pytest.raises(ModelError):
         AuditOptions().with_risk(tmp_path / "nope.json")
+
+
+def test_record_setting_violations_carry_every_feature_and_alarm() -> None:
+    """Keeping only the violations that raise a key's running maximum excess changes neither
+    the features at any time nor the alarm."""
+    rng = np.random.default_rng(5)
+    viols = []
+    for i in range(300):  # a log that keeps leaving its envelope, mostly by less than before
+        t0 = int(1e9) + i * 7 * MS
+        key = ["grasper", "z"][i % 2]
+        steps = [(t0 + j * MS, float(x)) for j, x in enumerate(np.sort(rng.random(3) * (0.5 + i / 300)))]
+        viols.append(Violation(key, "left", 3 if i < 150 else 4, "Grabbing" if i < 150 else "Moving up", "upper",
+                               0.1, 0.1 + steps[-1][1], "rad", 0.0, "causal", t0, t0 + 3 * MS, steps))
+    kept = record_setting(viols)
+    assert 2 <= len(kept) < 100
+    keys = sorted({v.key for v in viols})
+    for until in [None, *range(int(1e9), int(1e9) + 300 * 7 * MS, 97 * MS)]:
+        assert np.array_equal(excess_features(kept, keys, until_ns=until), excess_features(viols, keys, until_ns=until))
+        sub = sorted({f"{v.key} in {v.subtask_name}" for v in viols})
+        assert np.array_equal(excess_features(kept, sub, until_ns=until, per_subtask=True),
+                              excess_features(viols, sub, until_ns=until, per_subtask=True))
+    fr = FailureRisk()
+    fr.keys_, fr.units_, fr.context_, fr.n_runs_, fr.n_failures_ = keys, {}, {}, 0, 0
+    fr.rules_ = [("block_dropped_unintended", [(keys[0], 0.9)]), ("collision", [(keys[1], 0.7), (keys[0], 0.2)])]
+    a, b = fr.alarm(viols), fr.alarm(kept)
+    assert a is not None and b is not None and (a.t_ns, a.failure) == (b.t_ns, b.failure)
