@@ -50,14 +50,16 @@ from .schemas import (
 )
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
+_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_FOOTER = 0x05, 0x06, 0x07, 0x02
+_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
 _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
 
-# Parsed summary sections by file identity (device, inode, size, mtime): one annotate opens its
-# input five times, and the mcap reader parses the summary record by record in Python (~0.4 ms
-# each time). A file rewritten in place gets a new size or mtime (an atomic replace, a new inode).
+# Parsed summary sections by file identity and footer (LogReader._summary_key): one annotate
+# opens its input five times, and the mcap reader parses the summary record by record in Python
+# (~0.4 ms each time). Modification times are not used: they tick in milliseconds, and inode
+# numbers are reused, so a rewritten file could look unchanged; the summary's CRC changes.
 _SUMMARY_CACHE = 16
-_SUMMARIES: OrderedDict[tuple[int, int, int, int], Summary] = OrderedDict()
+_SUMMARIES: OrderedDict[tuple[int, int, int, bytes], Summary] = OrderedDict()
 _SUMMARIES_LOCK = threading.Lock()
 
 
@@ -163,12 +165,13 @@ class LogReader:
         check_mcap(self.path)
         self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         self._reader = make_reader(self._fh)
-        st = os.fstat(self._fh.fileno())
-        key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
-        with _SUMMARIES_LOCK:
-            summary = _SUMMARIES.get(key)
-            if summary is not None:
-                _SUMMARIES.move_to_end(key)
+        key = self._summary_key()
+        summary = None
+        if key is not None:
+            with _SUMMARIES_LOCK:
+                summary = _SUMMARIES.get(key)
+                if summary is not None:
+                    _SUMMARIES.move_to_end(key)
         if summary is not None and hasattr(self._reader, "_summary"):
             self._reader._summary = summary  # the mcap reader's own cache: iter_* skip the parse too
         else:
@@ -177,7 +180,7 @@ class LogReader:
             except McapError as err:
                 self.close()
                 raise TruncatedLogError(self.path, f"summary unreadable: {err}") from err
-            if summary is not None:
+            if summary is not None and key is not None:
                 with _SUMMARIES_LOCK:
                     _SUMMARIES[key] = summary
                     while len(_SUMMARIES) > _SUMMARY_CACHE:
@@ -191,6 +194,20 @@ class LogReader:
         self._index: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._chunk_cache: OrderedDict[int, bytes] = OrderedDict()
         return self
+
+    def _summary_key(self) -> tuple[int, int, int, bytes] | None:
+        """What identifies this file's summary section: device, inode and size, and the footer
+        record (where the summary starts and its CRC-32, which the writer computes over the
+        whole summary). None when the footer carries no CRC: then the summary is parsed anew."""
+        f = self.fh
+        st = os.fstat(f.fileno())
+        if st.st_size < _FOOTER_LEN + len(MCAP_MAGIC):
+            return None
+        f.seek(st.st_size - _FOOTER_LEN - len(MCAP_MAGIC))
+        footer = f.read(_FOOTER_LEN)
+        if len(footer) != _FOOTER_LEN or footer[0] != _OP_FOOTER or footer[-4:] == b"\0\0\0\0":
+            return None
+        return (st.st_dev, st.st_ino, st.st_size, footer)
 
     def close(self) -> None:
         if self._fh is not None:

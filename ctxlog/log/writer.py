@@ -120,16 +120,20 @@ class LogWriter:
         compression: "zstd" (default), "lz4" or "none".
         zstd_level: zstd level of the bulk (kinematics/scalar) chunks; 3 is fast, 19 is ~15%
             smaller on 1 kHz kinematics (used for the shipped sample logs).
+        frame_chunks: video frames in chunks of their own camera (see :meth:`add_frame`);
+            False writes them through ``mcap``'s shared chunks, the layout of logs written before
+            (the shipped sample logs keep it, so that they regenerate bit for bit).
     """
 
     def __init__(self, path: str | os.PathLike[str], *, overwrite: bool = False,
                  chunk_size: int = 1 << 20, compression: str = "zstd",
-                 library: str | None = None, zstd_level: int = 3) -> None:
+                 library: str | None = None, zstd_level: int = 3, frame_chunks: bool = True) -> None:
         self.path = Path(path)
         self.overwrite = overwrite
         self.chunk_size = int(chunk_size)
         self.compression = compression
         self.library = library or f"ctxlog/{__version__}"
+        self.frame_chunks = frame_chunks
         self._w: Writer | None = None
         self._schemas: dict[str, int] = {}
         self._schema_records: dict[int, Schema] = {}
@@ -488,6 +492,9 @@ class LogWriter:
         img = CompressedImage(frame_id=frame_id, format=fmt, data=data)
         img.timestamp.FromNanoseconds(int(t_ns))
         payload = img.SerializeToString()
+        if not self.frame_chunks:
+            self.add_message(topic, t_ns, payload)
+            return
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         buf = self._frame_bufs.setdefault(cid, [])

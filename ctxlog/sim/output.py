@@ -45,8 +45,9 @@ def provenance(res: SimResult, source_files: list[dict[str, Any]] | None = None)
 def write_mcap(res: SimResult, path: str | os.PathLike[str], *, jpeg_quality: int = 90,
                overwrite: bool = False, zstd_level: int = 19, raw_dir: str | os.PathLike[str] | None = None,
                raw_stem: str | None = None, source_files: list[dict[str, Any]] | None = None,
-               keep_labels: Labels | None = None) -> Path:
-    """Write the canonical log; with ``raw_dir`` also the raw Raven setup (same frames)."""
+               keep_labels: Labels | None = None, frame_chunks: bool = True) -> Path:
+    """Write the canonical log; with ``raw_dir`` also the raw Raven setup (same frames).
+    ``frame_chunks``: see :class:`~ctxlog.log.LogWriter` (False for the shipped sample logs)."""
     from .camera import encode_jpeg
 
     path = Path(path)
@@ -60,7 +61,8 @@ def write_mcap(res: SimResult, path: str | os.PathLike[str], *, jpeg_quality: in
     kmeta = {"robot": ROBOT, "source_rate_hz": str(CONTROL_HZ),
              "source_units": json.dumps({"position": "um", "jpos": "deg", "grasp_d": "rad"})}
     try:
-        with LogWriter(path, overwrite=overwrite, chunk_size=4 << 20, zstd_level=zstd_level) as w:
+        with LogWriter(path, overwrite=overwrite, chunk_size=4 << 20, zstd_level=zstd_level,
+                       frame_chunks=frame_chunks) as w:
             w.write_kinematics(Topic.KIN_LEFT, res.left, {"arm": "left", **kmeta})
             w.write_kinematics(Topic.KIN_RIGHT, res.right, {"arm": "right", **kmeta})
             labels = keep_labels if keep_labels is not None else res.labels

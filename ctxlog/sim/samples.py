@@ -96,8 +96,11 @@ def build_sample(spec: SampleSpec, out_dir: str | os.PathLike[str], *, overwrite
     raw_dir = out / "raw" if raw else None
     if raw_dir is not None:
         raw_dir.mkdir(parents=True, exist_ok=True)
+    # the shipped set keeps the container layout it was made with (frames in mcap's shared
+    # chunks): it regenerates bit for bit, and an evaluation campaign, which draws each log's
+    # faults from its content hash, stays the one docs/results.md reports
     mcap = write_mcap(res, out / f"{spec.name}.mcap", jpeg_quality=SAMPLE_JPEG_QUALITY,
-                      overwrite=overwrite, raw_dir=raw_dir, raw_stem=spec.name)
+                      overwrite=overwrite, raw_dir=raw_dir, raw_stem=spec.name, frame_chunks=False)
     truth = write_truth_json(res, out / f"{spec.name}.truth.json", name=spec.name,
                              overwrite=overwrite)
     files = [mcap, truth]

@@ -155,3 +155,23 @@ def test_a_rewritten_file_is_read_afresh(tmp_path: Path) -> None:
     assert path.read_bytes() != data
     with LogReader(path) as r:
         assert r.topics == ["/camera/third"] and len(list(r.frames("/camera/third"))) == 2
+
+
+def test_summaries_are_kept_by_footer_not_by_mtime(tmp_path: Path) -> None:
+    """The summary cache key holds the footer (summary offset and CRC): two files that differ
+    only in content get different keys; a file without a summary CRC is parsed every time."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    for p, n in ((a, 3), (b, 4)):
+        with LogWriter(p) as w:
+            for i in range(n):
+                w.add_frame(CAM, T0 + i, b"x" * 10)
+    with LogReader(a) as ra, LogReader(b) as rb:
+        ka, kb = ra._summary_key(), rb._summary_key()
+        assert ka is not None and kb is not None and ka[3] != kb[3]
+    plain = tmp_path / "nocrc.mcap"
+    with open(plain, "wb") as f:
+        w = Writer(f, enable_crcs=False)
+        w.start()
+        w.finish()
+    with LogReader(plain) as r:
+        assert r._summary_key() is None
