@@ -400,7 +400,7 @@ class HSMMSegmenter(Segmenter):
         logA, logs, loge, lab = self._expanded()
         B = ll[:, lab]
         Tn, N = B.shape
-        if np.isnan(B).any():  # NaN ordering follows the dense recursion
+        if np.isnan(B).any() or np.isposinf(B).any():  # NaN (and +inf + -inf) ordering: the dense recursion
             return lab[self._viterbi_dense(logA, logs, loge, B)]
         fin = np.isfinite(logA)
         K = max(int(fin.sum(axis=0).max()), 1)

@@ -26,6 +26,7 @@ kinematic timeline. Confidences are in [0, 1].
 from __future__ import annotations
 
 import itertools
+import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
@@ -51,6 +52,11 @@ T = TypeVar("T")
 # videos (192x144 and the 640x480 re-render) one step's 1 - SSIM inside a gap reached at most
 # 1.39 x the coarse pair's (median 0.97), so 0.6 leaves a factor 1.2 on top of that.
 REFINE_RATIO = 0.6
+
+# How long the caller waits for the worker's part before presuming it stuck: this many times the
+# caller's own share, and at least WORKER_WAIT_MIN_S
+WORKER_WAIT_FACTOR = 20.0
+WORKER_WAIT_MIN_S = 30.0
 
 # First-pass positions the vision worker claims at a time (a few ms of work: the caller's take-over
 # waits for at most one such block)
@@ -537,50 +543,65 @@ class VideoJob:
         after its block in flight and the split slot is free again."""
         split, self.split = self.split, None
         if split is not None:
-            split[1].stop(split[2])
+            split.claims.stop(split.job)
             end_split()
 
     def result(self, threads: int = 2) -> VideoAnalysis:
         """The analysis (waits for the worker's part)."""
+        from concurrent.futures import TimeoutError as FutureTimeout
         from concurrent.futures.process import BrokenProcessPool
 
         split, self.split = self.split, None
+        start = 0
         try:
             with LogReader(self.path) as r:  # open while the frames are read span by span
                 src = _FrameSource(r, self.camera)
                 plan = _plan(src, *self.args)
-                start = 0
+                t_own = time.perf_counter()
                 if split is not None:
-                    fut, claims, job = split
                     # the worker's block in flight and the hand-over (~1 ms) count as its work
-                    start = claims.take_tail(job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+                    start = split.claims.take_tail(split.job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+                    if start < 0:  # the claim lock is stuck: the worker died holding it
+                        reset_worker_pool(split.pool, terminate=True)
+                        start = 0
 
                 def head() -> _Part | None:
+                    assert split is not None
+                    # a worker that stops answering (deadlocked, stopped) must not hang the caller:
+                    # it gets ample time for its share, then it is replaced and the share done here
+                    waited = max(WORKER_WAIT_MIN_S, WORKER_WAIT_FACTOR * (time.perf_counter() - t_own))
                     try:
-                        part = fut.result()
+                        part = split.future.result(timeout=waited)
                     except BrokenProcessPool:  # the worker died: its share is done here
-                        reset_worker_pool()
+                        reset_worker_pool(split.pool)
+                        return None
+                    except FutureTimeout:
+                        split.claims.stop(split.job)
+                        reset_worker_pool(split.pool, terminate=True)
                         return None
                     self.worker_positions = part.stop
                     return part
 
                 def steal() -> int:
-                    return claims.take_tail(job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+                    assert split is not None
+                    got = split.claims.take_tail(split.job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+                    return got if got >= 0 else start  # a stuck lock: take nothing more
 
                 pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
                 try:
                     return _analyse_parts(src, self.camera, plan, self.mode, self.args[3], start, head, pool,
-                                          steal if split is not None else None)
+                                          steal if split is not None and start > 0 else None)
                 finally:
                     if pool is not None:
                         pool.shutdown()
         finally:
             if split is not None:
-                fut = split[0]
-                if start == 0:  # the worker's part (nothing) is not needed; let it finish
+                split.claims.stop(split.job)  # nothing more for the worker (harmless once it is done)
+                fut = split.future
+                if start == 0:  # the worker's part (nothing) is not needed
                     fut.cancel()
                 if fut.done() and not fut.cancelled() and isinstance(fut.exception(), BrokenProcessPool):
-                    reset_worker_pool()  # a dead worker noticed without waiting for it: fork afresh next time
+                    reset_worker_pool(split.pool)  # a dead worker noticed without waiting for it
                 end_split()
 
 
@@ -725,44 +746,52 @@ def resample_track(va: VideoAnalysis, rate_hz: float = 10.0) -> np.ndarray:
     return va.block[j]
 
 
-def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def dtw_path(a: np.ndarray, b: np.ndarray, block: int = 1024) -> np.ndarray:
     """DTW warping path between tracks a [n, d] and b [m, d] (Euclidean), as int[k, 2].
 
-    The cost matrix is vectorized; the accumulation runs along anti-diagonals, stored skewed
-    (row s holds the cells i + j = s by i) so that each step is a few numpy slices. Ties in the
-    backtrack go to the diagonal, then to a step in ``a``.
+    The accumulated cost D[i, j] (i = 0..n, j = 0..m, D[0, 0] = 0, the rest of row and column 0
+    infinite) is stored by anti-diagonal: row s holds the cells i + j = s by i - max(0, s - m),
+    so each step of the recursion is a few numpy slices (the local costs of a diagonal are a
+    strided view of the cost matrix); memory is that of the dense matrices, the cost matrix
+    computed ``block`` rows at a time. Ties in the backtrack go to the diagonal, then to a step
+    in ``a``: the textbook path.
     """
     n, m = len(a), len(b)
     if n == 0 or m == 0:
         return np.zeros((0, 2), np.int64)
-    C = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2))
-    # skewed cost: Cs[s, i] = C[i - 1, s - i - 1] for the cells (i, j = s - i), 1 <= i <= n, 1 <= j <= m
-    S = n + m + 1
-    ii = np.arange(n + 1)[None, :]
-    jj = np.arange(S)[:, None] - ii
-    valid = (ii >= 1) & (jj >= 1) & (jj <= m)
-    Cs = np.full((S, n + 1), np.inf)
-    Cs[valid] = C[(ii - 1 + 0 * jj)[valid], (jj - 1)[valid]]
-    Ds = np.full((S, n + 1), np.inf)  # Ds[s, i] = D[i, s - i]; D[0, 0] = 0, the rest of row / column 0 inf
+    C = np.empty((n, m))
+    for r in range(0, n, block):
+        C[r:r + block] = np.sqrt(((a[r:r + block, None, :] - b[None, :, :]) ** 2).sum(axis=2))
+    F = C[:, ::-1]  # anti-diagonals of C are diagonals of F
+    S, W = n + m + 1, min(n, m) + 1
+    fl = np.maximum(np.arange(S) - m, 0).tolist()  # the i of each diagonal's first stored cell
+    Ds = np.full((S, W), np.inf)
     Ds[0, 0] = 0.0
     for s in range(2, S):
-        lo, hi = max(1, s - m), min(n, s - 1)
-        # D[i - 1, j] = Ds[s - 1, i - 1], D[i, j - 1] = Ds[s - 1, i], D[i - 1, j - 1] = Ds[s - 2, i - 1]
-        Ds[s, lo:hi + 1] = Cs[s, lo:hi + 1] + np.minimum(np.minimum(Ds[s - 1, lo - 1:hi], Ds[s - 1, lo:hi + 1]),
-                                                         Ds[s - 2, lo - 1:hi])
+        lo, hi = max(1, s - m), min(n, s - 1)  # the inner cells (i, s - i), i = lo..hi
+        f0, f1, f2 = fl[s], fl[s - 1], fl[s - 2]
+        # D[i - 1, j] and D[i, j - 1] lie on diagonal s - 1, D[i - 1, j - 1] on s - 2;
+        # C[i - 1, j - 1] for i = lo..hi is F's diagonal at offset m + 1 - s
+        up = Ds[s - 1, lo - 1 - f1:hi - f1]
+        left = Ds[s - 1, lo - f1:hi - f1 + 1]
+        diag = Ds[s - 2, lo - 1 - f2:hi - f2]
+        Ds[s, lo - f0:hi - f0 + 1] = F.diagonal(m + 1 - s) + np.minimum(np.minimum(up, left), diag)
     path = []
     i, j = n, m
     item = Ds.item
     while i > 0 and j > 0:
         path.append((i - 1, j - 1))
-        d0, d1, d2 = item(i + j - 2, i - 1), item(i + j - 1, i - 1), item(i + j - 1, i)  # diag, up, left
+        sd, su = i + j - 2, i + j - 1
+        d0 = item(sd, i - 1 - fl[sd])  # D[i - 1, j - 1]
+        d1 = item(su, i - 1 - fl[su])  # D[i - 1, j]
+        d2 = item(su, i - fl[su])  # D[i, j - 1]
         if d0 != d0 or d1 != d1 or d2 != d2:  # NaN costs: numpy's argmin rule
-            k = int(np.argmin((d0, d1, d2)))
+            c = int(np.argmin((d0, d1, d2)))
         else:
-            k = 0 if d0 <= d1 and d0 <= d2 else 1 if d1 <= d2 else 2
-        if k == 0:
+            c = 0 if d0 <= d1 and d0 <= d2 else 1 if d1 <= d2 else 2
+        if c == 0:
             i, j = i - 1, j - 1
-        elif k == 1:
+        elif c == 1:
             i -= 1
         else:
             j -= 1

@@ -21,7 +21,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 T = TypeVar("T")
 
@@ -35,6 +35,10 @@ class Claims:
     """A job's items ``0 .. n - 1`` shared between the worker (from the front) and the caller
     (from the back): a lock and three int64 in shared memory (job id, next item of the worker,
     first item of the caller). Created before the worker is forked, which inherits it."""
+
+    # how long the caller waits for the lock: a worker killed while holding it (SIGKILL, OOM)
+    # would otherwise block the caller for good; on a timeout the caller takes nothing
+    CALLER_LOCK_TIMEOUT_S = 5.0
 
     def __init__(self, ctx: Any) -> None:
         self._lock = ctx.Lock()
@@ -64,8 +68,11 @@ class Claims:
         """Caller side: take half of the worker's remaining work, counting ``worker_lead`` items
         it has still to do besides those it has not claimed (its block in flight, the hand-over),
         when that half is at least ``min_items``; returns the first item the caller processes
-        (``n``: none). The worker stops there."""
-        with self._lock:
+        (``n``: none; -1: the lock could not be had, the worker is presumed dead). The worker
+        stops there."""
+        if not self._lock.acquire(timeout=self.CALLER_LOCK_TIMEOUT_S):
+            return -1  # the worker holds the lock and does not let go: treat it as dead
+        try:
             a, lim = int(self._a[1]), int(self._a[2])
             if self._a[0] != job:
                 return lim
@@ -74,12 +81,18 @@ class Claims:
                 return lim
             self._a[2] = lim - take
             return lim - take
+        finally:
+            self._lock.release()
 
     def stop(self, job: int) -> None:
         """Caller side: the worker claims nothing more of ``job`` (an abandoned job)."""
-        with self._lock:
+        if not self._lock.acquire(timeout=self.CALLER_LOCK_TIMEOUT_S):
+            return
+        try:
             if self._a[0] == job:
                 self._a[2] = self._a[1]
+        finally:
+            self._lock.release()
 
     def worker_next(self, job: int) -> int:
         """How far the worker has claimed (for diagnostics and tests)."""
@@ -108,15 +121,16 @@ def _init_worker(parent: int, claims: Claims) -> None:
     threading.Thread(target=watch, name="ctxlog-vision-parent-watch", daemon=True).start()
 
 
-def _worker_pool() -> ProcessPoolExecutor:
+def _worker_pool() -> tuple[ProcessPoolExecutor, Claims]:
+    """The worker pool and its claim counter (created together, returned together)."""
     global _POOL, _CLAIMS
     with _POOL_LOCK:
-        if _POOL is None:
+        if _POOL is None or _CLAIMS is None:
             ctx = multiprocessing.get_context("fork")
             _CLAIMS = Claims(ctx)
             _POOL = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init_worker,
                                         initargs=(os.getpid(), _CLAIMS))
-        return _POOL
+        return _POOL, _CLAIMS
 
 
 def worker_claims() -> Claims | None:
@@ -124,12 +138,19 @@ def worker_claims() -> Claims | None:
     return _CLAIMS
 
 
-def reset_worker_pool() -> None:
-    """Forget the worker process (after it died); the next call forks a new one."""
+def reset_worker_pool(broken: ProcessPoolExecutor | None = None, *, terminate: bool = False) -> None:
+    """Forget the worker process (after it died); the next call forks a new one. ``broken``:
+    only if that is still the current pool (another thread may have replaced it already).
+    ``terminate``: kill its process too (a worker that stopped answering)."""
     global _POOL
     with _POOL_LOCK:
+        if broken is not None and _POOL is not broken:
+            return
         pool, _POOL = _POOL, None
     if pool is not None:
+        if terminate:
+            for p in list(getattr(pool, "_processes", {}).values()):  # the executor has no public kill
+                p.terminate()
         pool.shutdown(wait=False, cancel_futures=True)
 
 
@@ -138,30 +159,39 @@ def run_in_worker(fn: Callable[..., T], *args: Any, **kw: Any) -> Future[T]:
     result are pickled); the result comes back as a Future. Falls back to a finished Future
     computed here when no worker can run."""
     if can_fork_worker():
+        pool, _ = _worker_pool()
         try:
-            return _worker_pool().submit(fn, *args, **kw)
+            return pool.submit(fn, *args, **kw)
         except (RuntimeError, OSError):  # broken / shut-down pool: start afresh next time, run here
-            reset_worker_pool()
+            reset_worker_pool(pool)
     f: Future[T] = Future()
     f.set_result(fn(*args, **kw))
     return f
 
 
-def start_split(fn: Callable[..., T], n: int, *args: Any, **kw: Any) -> tuple[Future[T], Claims, int] | None:
+class Split(NamedTuple):
+    """A job shared with the worker (:func:`start_split`)."""
+
+    future: Future[Any]
+    claims: Claims
+    job: int
+    pool: ProcessPoolExecutor
+
+
+def start_split(fn: Callable[..., Any], n: int, *args: Any, **kw: Any) -> Split | None:
     """Submit ``fn(*args, job=<id>, **kw)`` to the worker as a job of ``n`` items shared through
-    :class:`Claims`; returns (future, claims, job id), or None where no worker can run or
-    another split job of this process is in flight (then the caller does it all itself).
+    :class:`Claims`; returns the :class:`Split`, or None where no worker can run or another
+    split job of this process is in flight (then the caller does it all itself).
     :func:`end_split` must follow."""
     if not can_fork_worker() or not _SPLIT_LOCK.acquire(blocking=False):
         return None
+    pool, claims = _worker_pool()
     try:
-        pool = _worker_pool()
-        assert _CLAIMS is not None
-        job = _CLAIMS.start(n)
-        return pool.submit(fn, *args, job=job, **kw), _CLAIMS, job
+        job = claims.start(n)
+        return Split(pool.submit(fn, *args, job=job, **kw), claims, job, pool)
     except (RuntimeError, OSError):
         _SPLIT_LOCK.release()
-        reset_worker_pool()
+        reset_worker_pool(pool)
         return None
 
 
@@ -170,5 +200,14 @@ def end_split() -> None:
     _SPLIT_LOCK.release()
 
 
-__all__ = ["Claims", "can_fork_worker", "end_split", "reset_worker_pool", "run_in_worker", "start_split",
+def _after_fork_in_child() -> None:
+    # a lock another thread held at the fork stays held in the child for good: start afresh
+    global _POOL_LOCK, _SPLIT_LOCK, _POOL
+    _POOL_LOCK, _SPLIT_LOCK, _POOL = threading.Lock(), threading.Lock(), None
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+__all__ = ["Claims", "Split", "can_fork_worker", "end_split", "reset_worker_pool", "run_in_worker", "start_split",
            "worker_claims"]

@@ -63,6 +63,14 @@ _SUMMARIES: OrderedDict[tuple[int, int, int, bytes], Summary] = OrderedDict()
 _SUMMARIES_LOCK = threading.Lock()
 
 
+def _after_fork_in_child() -> None:  # a lock held by another thread at the fork would stay held
+    global _SUMMARIES_LOCK
+    _SUMMARIES_LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
 @dataclass
 class ChannelInfo:
     """One channel of a log, with counts and times in ns."""
@@ -297,14 +305,23 @@ class LogReader:
 
     def _read_index(self, ci: ChunkIndex, cid: int) -> tuple[np.ndarray, np.ndarray]:
         f = self.fh
-        f.seek(ci.message_index_offsets[cid])
-        op, length = struct.unpack("<BQ", f.read(9))
+        at = ci.message_index_offsets[cid]
+        f.seek(at)
+        head = f.read(9)
+        op, length = struct.unpack("<BQ", head) if len(head) == 9 else (None, 0)
         if op != _OP_MESSAGE_INDEX:
-            raise LogReadError(f"{self.path}: bad message index at offset {ci.message_index_offsets[cid]}")
+            raise LogReadError(f"{self.path}: bad message index at offset {at}")
         body = f.read(length)
-        (n_bytes,) = struct.unpack_from("<I", body, 2)
+        n_bytes = struct.unpack_from("<I", body, 2)[0] if len(body) >= 6 else -1
+        if n_bytes < 0 or n_bytes % 16 or 6 + n_bytes > len(body):
+            raise LogReadError(f"{self.path}: message index at offset {at} is cut short or malformed "
+                               f"({len(body)} bytes, records of {n_bytes} bytes)")
         pairs = np.frombuffer(body, "<u8", count=n_bytes // 8, offset=6).reshape(-1, 2)
-        return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+        off = pairs[:, 1]
+        if len(off) and ci.uncompressed_size and int(off.max()) >= ci.uncompressed_size:
+            raise LogReadError(f"{self.path}: message index at offset {at} points beyond its chunk "
+                               f"({int(off.max())} >= {ci.uncompressed_size} bytes)")
+        return pairs[:, 0].astype(np.int64), off.astype(np.int64)
 
     def message_times(self, topic: str) -> np.ndarray:
         """Log times (int64 ns) of every message on ``topic``, in file order, without decoding.
@@ -388,6 +405,7 @@ class LogReader:
         if index is None:
             raise LogReadError(f"{self.path}: {topic}: the message index does not cover every message")
         _, chunk, off = index
+        cid = self._channel(topic).id
         sel = np.asarray(positions, np.int64)
         out: list[bytes] = [b""] * len(sel)
         chunks = self.summary.chunk_indexes
@@ -395,8 +413,11 @@ class LogReader:
             i = int(sel[j])
             data = self._chunk_data(chunks[int(chunk[i])])
             o = int(off[i])
-            op, length = struct.unpack_from("<BQ", data, o) if o + 9 <= len(data) else (None, 0)
-            if op != _OP_MESSAGE or length < 22 or o + 9 + length > len(data):
+            op, length = struct.unpack_from("<BQ", data, o) if o >= 0 and o + 9 <= len(data) else (None, 0)
+            ok = op == _OP_MESSAGE and length >= 22 and o + 9 + length <= len(data)
+            if ok and struct.unpack_from("<H", data, o + 9)[0] != cid:
+                ok = False
+            if not ok:
                 raise LogReadError(f"{self.path}: {topic}: the message index points at offset {o} of the chunk "
                                    f"at {chunks[int(chunk[i])].chunk_start_offset}, where no message record is")
             out[j] = data[o + 31:o + 9 + length]

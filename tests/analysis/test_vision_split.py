@@ -3,6 +3,7 @@ wherever the split falls, when the worker does all of it, and when the worker di
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -72,7 +73,7 @@ def test_the_worker_job_gives_the_serial_analysis(sample_logs: Path, wait: bool)
     serial = V.analyse_video(path, CAM, **kw)  # type: ignore[arg-type]
     job = V.VideoJob(path, CAM, **kw)  # type: ignore[arg-type]
     assert job.split is not None
-    _, claims, jid = job.split
+    claims, jid = job.split.claims, job.split.job
     if wait:  # the worker claims every position before the caller asks
         deadline = time.monotonic() + 60
         while claims.worker_next(jid) < len(V.track_frames(serial.t_ns, 10.0)) and time.monotonic() < deadline:
@@ -114,3 +115,56 @@ def test_claims_split_the_rest_in_half() -> None:
     assert claims.claim(old, 4) is None  # a superseded job gets nothing
     assert claims.take_tail(job2, min_items=6) == 10  # half of 10 is below min_items: the worker keeps it
     assert claims.claim(job2, 20) == (0, 10)
+
+
+@pytest.mark.skipif(not W.can_fork_worker(), reason="the vision worker process needs Linux (fork)")
+def test_an_error_before_the_split_frees_the_slot_and_stops_the_worker(sample_logs: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    path = str(sample_logs / "F3_jump.mcap")
+    job = V.VideoJob(path, CAM, mode="full")
+    split = job.split
+    assert split is not None
+
+    def broken(*a, **k):  # type: ignore[no-untyped-def]
+        raise OSError("frame 0 unreadable")
+
+    monkeypatch.setattr(V, "_plan", broken)
+    with pytest.raises(OSError, match="frame 0 unreadable"):
+        job.result()
+    assert W._SPLIT_LOCK.acquire(blocking=False)  # the slot is free again
+    W._SPLIT_LOCK.release()
+    assert split.claims.take_tail(split.job) == split.claims.worker_next(split.job)  # the worker was stopped
+
+
+@pytest.mark.skipif(not W.can_fork_worker(), reason="the vision worker process needs Linux (fork)")
+def test_a_worker_that_stops_answering_is_replaced(sample_logs: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    path = str(sample_logs / "F3_jump.mcap")
+    serial = V.analyse_video(path, CAM, mode="full")
+    W.run_in_worker(os.getpid).result()
+    pid = next(iter(W._POOL._processes))  # type: ignore[union-attr]
+    monkeypatch.setattr(V, "WORKER_WAIT_MIN_S", 0.5)
+    monkeypatch.setattr(V, "WORKER_WAIT_FACTOR", 0.0)
+    job = V.VideoJob(path, CAM, mode="full")
+    assert job.split is not None
+    deadline = time.monotonic() + 30
+    while job.split.claims.worker_next(job.split.job) < 8 and time.monotonic() < deadline:
+        time.sleep(0.001)  # until the worker holds a share
+    os.kill(pid, signal.SIGSTOP)  # alive, holding its share, never answering
+    try:
+        va = job.result()
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+    _same(va, serial)
+    assert job.worker_positions is None
+    for _ in range(50):  # the stuck worker was terminated
+        try:
+            os.kill(pid, 0)
+            with open(f"/proc/{pid}/status") as f:
+                if "\nState:\tZ" in f.read():
+                    break
+        except (ProcessLookupError, FileNotFoundError):
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError("the stuck worker is still running")
+    assert W.run_in_worker(os.getpid).result() not in (pid, os.getpid())

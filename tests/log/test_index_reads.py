@@ -175,3 +175,54 @@ def test_summaries_are_kept_by_footer_not_by_mtime(tmp_path: Path) -> None:
         w.finish()
     with LogReader(plain) as r:
         assert r._summary_key() is None
+
+
+def _corrupt_first_index_entry(tmp_path: Path, name: str, patch) -> Path:  # type: ignore[no-untyped-def]
+    """A copy of a two-camera log with the first camera's message index patched by ``patch``."""
+    path = tmp_path / "two.mcap"
+    if not path.exists():
+        with LogWriter(path, compression="none") as w:
+            for i in range(5):
+                w.add_frame(CAM, T0 + i * 10**7, bytes([i]) * 100)
+                w.add_frame("/camera/other", T0 + i * 10**7, bytes([i + 9]) * 100)
+    raw = bytearray(path.read_bytes())
+    with LogReader(path) as r:
+        ci = next(c for c in r.summary.chunk_indexes if r._channel(CAM).id in c.message_index_offsets)
+        other = next(c for c in r.summary.chunk_indexes if r._channel("/camera/other").id in c.message_index_offsets)
+        mi = ci.message_index_offsets[r._channel(CAM).id]
+    patch(raw, mi, ci, other)
+    bad = tmp_path / name
+    bad.write_bytes(bytes(raw))
+    return bad
+
+
+def test_corrupt_message_indexes_are_reported_with_the_file(tmp_path: Path) -> None:
+    def huge(raw, mi, ci, other):  # type: ignore[no-untyped-def]  # an offset past the chunk (>= 2**63 as int64)
+        struct.pack_into("<Q", raw, mi + 9 + 6 + 8, 2**63 + 5)
+
+    def short(raw, mi, ci, other):  # type: ignore[no-untyped-def]  # records longer than the index record
+        struct.pack_into("<I", raw, mi + 9 + 2, 10_000)
+
+    for name, patch, msg in (("huge.mcap", huge, "points beyond its chunk"),
+                             ("short.mcap", short, "cut short or malformed")):
+        bad = _corrupt_first_index_entry(tmp_path, name, patch)
+        with LogReader(bad) as r, pytest.raises(LogReadError, match=rf"{name.replace('.', chr(92) + '.')}: .*{msg}"):
+            r.frames_at(CAM, [0])
+
+
+def test_an_index_entry_pointing_at_another_channel_is_reported(tmp_path: Path) -> None:
+    path = tmp_path / "foreign.mcap"
+    _foreign(path)
+    raw = bytearray(path.read_bytes())
+    with LogReader(path) as r:
+        cam, ev = r._channel(CAM).id, r._channel("/events/x").id
+        ci = next(c for c in r.summary.chunk_indexes if {cam, ev} <= set(c.message_index_offsets))
+        t_cam, _ = r._read_index(ci, cam)
+        _, o_ev = r._read_index(ci, ev)
+        pos = int(np.flatnonzero(r.message_index(CAM)[0] == t_cam[0])[0])
+        mi = ci.message_index_offsets[cam]
+    struct.pack_into("<Q", raw, mi + 9 + 6 + 8, int(o_ev[0]))  # the camera's first entry -> an event record
+    bad = tmp_path / "crossed.mcap"
+    bad.write_bytes(bytes(raw))
+    with LogReader(bad) as r, pytest.raises(LogReadError, match=r"crossed\.mcap: /camera/endoscope: the message index points"):
+        r.frames_at(CAM, [pos])
