@@ -250,8 +250,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                        sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
                                        min_duration_s=d_min)
         viols.sort(key=lambda v: (v.start_ns, v.path))
-        model_json = model.dumps(indent=None)  # compact: the indented encoder is pure Python
-        sha = hashlib.sha256(model_json.encode()).hexdigest()  # == model.sha256
+        model_json, sha = model.compact_json()  # compact (the indented encoder is pure Python); sha == model.sha256
         alarm = None
         if risk_model is not None:  # checked before anything is written
             risk_model.check_context(sha, margin_key(margin),

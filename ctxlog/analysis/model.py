@@ -32,6 +32,9 @@ import datetime as dt
 import hashlib
 import json
 import os
+import pickle
+import threading
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +62,8 @@ from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_vio
 
 FORMAT = 1
 KIND = "ctxlog.ContextModel"
+_JSON_CACHE: OrderedDict[bytes, tuple[str, str]] = OrderedDict()  # content fingerprint -> compact JSON, sha256
+_JSON_LOCK = threading.Lock()
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
 
 
@@ -108,7 +113,35 @@ class ContextModel:
     @property
     def sha256(self) -> str:
         """sha256 of the model's compact JSON (independent of the file's indentation)."""
-        return hashlib.sha256(self.dumps(indent=None).encode()).hexdigest()
+        return self.compact_json()[1]
+
+    def compact_json(self) -> tuple[str, str]:
+        """(the compact JSON of :meth:`dumps`, its sha256), computed once per content: encoding
+        the floats takes ~2 ms, so a fingerprint of the document (BLAKE2b of its pickle, ~0.3 ms,
+        exact: any changed value changes it) finds an earlier encoding of the same content, also
+        after the model was changed and changed back, never a stale one."""
+        doc = self.to_json()
+        try:
+            fp: bytes | None = hashlib.blake2b(pickle.dumps(doc, protocol=5), digest_size=32).digest()
+        except (pickle.PicklingError, TypeError, AttributeError):
+            fp = None
+        if fp is not None:
+            with _JSON_LOCK:
+                hit = _JSON_CACHE.get(fp)
+                if hit is not None:
+                    _JSON_CACHE.move_to_end(fp)
+                    return hit
+        try:
+            text = json.dumps(doc, indent=None, allow_nan=False, separators=(",", ":"))
+        except ValueError as err:
+            raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
+        out = (text, hashlib.sha256(text.encode()).hexdigest())
+        if fp is not None:
+            with _JSON_LOCK:
+                _JSON_CACHE[fp] = out
+                while len(_JSON_CACHE) > 4:
+                    _JSON_CACHE.popitem(last=False)
+        return out
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write atomically (``path.part`` then rename)."""
