@@ -206,7 +206,8 @@ def _after_fork_in_child() -> None:
     _POOL_LOCK, _SPLIT_LOCK, _POOL = threading.Lock(), threading.Lock(), None
 
 
-os.register_at_fork(after_in_child=_after_fork_in_child)
+if hasattr(os, "register_at_fork"):  # Unix only
+    os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 __all__ = ["Claims", "Split", "can_fork_worker", "end_split", "reset_worker_pool", "run_in_worker", "start_split",

@@ -68,7 +68,8 @@ def _after_fork_in_child() -> None:  # a lock held by another thread at the fork
     _SUMMARIES_LOCK = threading.Lock()
 
 
-os.register_at_fork(after_in_child=_after_fork_in_child)
+if hasattr(os, "register_at_fork"):  # Unix only
+    os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 @dataclass
