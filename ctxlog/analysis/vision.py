@@ -424,11 +424,18 @@ def _plan(src: _FrameSource, mode: str, stride: int, rate_hz: float, thresholds:
             width = first.shape[1] if first is not None else None
         reduce = auto_reduce(width) if width is not None else 4
     flag = getattr(cv2, REDUCE_FLAGS.get(reduce, "IMREAD_REDUCED_COLOR_4"))
-    if mode == "full":
-        return np.arange(0, total, max(1, stride), dtype=np.int64), np.inf, flag
     # the gap after coarse frame k is analysed at full rate when the block is hidden at c[k + 1] or
     # not seen yet, or when the coarse 1 - SSIM could hide a step the SSIM detector flags (>= floor)
-    return track_frames(src.t, rate_hz), REFINE_RATIO * thresholds[1] if thresholds is not None else np.inf, flag
+    floor = REFINE_RATIO * thresholds[1] if mode == "coarse" and thresholds is not None else np.inf
+    return _first_pass_frames(src.t, mode, stride, rate_hz), floor, flag
+
+
+def _first_pass_frames(t_ns: np.ndarray, mode: str, stride: int, rate_hz: float) -> np.ndarray:
+    """Indices of the frames the first pass analyses: every ``stride``-th (full) or the block
+    track's (coarse, :func:`track_frames`)."""
+    if mode == "full":
+        return np.arange(0, len(t_ns), max(1, stride), dtype=np.int64)
+    return track_frames(t_ns, rate_hz)
 
 
 @dataclass
@@ -533,8 +540,7 @@ class VideoJob:
         self.split = None
         if worker:
             with LogReader(path) as r:
-                t = _FrameSource(r, camera).t
-            n = len(range(0, len(t), max(1, stride))) if mode == "full" else len(track_frames(t, rate_hz))
+                n = len(_first_pass_frames(_FrameSource(r, camera).t, mode, stride, rate_hz))
             self.split = start_split(_first_pass_job, n, path, camera, *self.args)
         self.worker_positions: int | None = None  # first-pass positions the worker did (None: no worker)
 
