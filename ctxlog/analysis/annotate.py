@@ -128,17 +128,8 @@ def run_vision(in_path: str, track: Track, model: ContextModel, reference: str |
     cam = _vision_camera(track.cameras, model)
     if cam is None:
         return [], {"ran": False, "reason": "the log has no /camera/ channel"}, None
-    return vision_failures(in_path, cam, model.vision or {}, reference, stride=stride, mode=mode, analysis=analysis)
-
-
-def vision_failures(in_path: str, cam: str, vm: dict[str, Any], reference: str | None, *, stride: int = 1,
-                    mode: str = "full", analysis: VideoAnalysis | None = None, threads: int = 2
-                    ) -> tuple[list[Failure], dict[str, Any], VideoAnalysis]:
-    """:func:`run_vision` for camera ``cam`` with the model's vision settings ``vm``: module
-    level and small in its arguments, so that it runs whole in the vision worker process
-    (``threads`` decoding threads)."""
-    kw = {**_vision_kwargs(vm, stride, mode), "threads": threads}
-    va = analysis if analysis is not None else analyse_video(in_path, cam, **kw)
+    vm = model.vision or {}
+    va = analysis if analysis is not None else analyse_video(in_path, cam, **_vision_kwargs(vm, stride, mode))
     info: dict[str, Any] = {"ran": True, "camera": cam, "frames": va.frames_total,
                             "frames_analysed": len(va.t_ns), "stride": stride if mode == "full" else 1,
                             "mode": mode}
@@ -352,4 +343,4 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     return summary()
 
 
-__all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision", "vision_failures"]
+__all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision"]
