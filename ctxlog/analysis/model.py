@@ -33,8 +33,6 @@ import hashlib
 import json
 import os
 import pickle
-import threading
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +42,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ModelError, OutputError
+from ..log.lru import LRU
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .features import Track, grasper_joints, load_track, sha256_file
 from .jsonfile import read_json
@@ -62,8 +61,7 @@ from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_vio
 
 FORMAT = 1
 KIND = "ctxlog.ContextModel"
-_JSON_CACHE: OrderedDict[bytes, tuple[str, str]] = OrderedDict()  # content fingerprint -> compact JSON, sha256
-_JSON_LOCK = threading.Lock()
+_JSON_CACHE: LRU[bytes, tuple[str, str]] = LRU(4)  # content fingerprint -> compact JSON, its sha256
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
 
 
@@ -125,22 +123,16 @@ class ContextModel:
             fp: bytes | None = hashlib.blake2b(pickle.dumps(doc, protocol=5), digest_size=32).digest()
         except (pickle.PicklingError, TypeError, AttributeError):
             fp = None
-        if fp is not None:
-            with _JSON_LOCK:
-                hit = _JSON_CACHE.get(fp)
-                if hit is not None:
-                    _JSON_CACHE.move_to_end(fp)
-                    return hit
+        hit = _JSON_CACHE.get(fp) if fp is not None else None
+        if hit is not None:
+            return hit
         try:
             text = json.dumps(doc, indent=None, allow_nan=False, separators=(",", ":"))
         except ValueError as err:
             raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
         out = (text, hashlib.sha256(text.encode()).hexdigest())
         if fp is not None:
-            with _JSON_LOCK:
-                _JSON_CACHE[fp] = out
-                while len(_JSON_CACHE) > 4:
-                    _JSON_CACHE.popitem(last=False)
+            _JSON_CACHE.put(fp, out)
         return out
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:

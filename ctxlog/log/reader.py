@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-import threading
-from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +31,7 @@ from .errors import (
     SchemaMismatchError,
     TruncatedLogError,
 )
+from .lru import LRU
 from .schemas import (
     EVENT_SCHEMA,
     IMAGE_SCHEMA,
@@ -58,18 +57,7 @@ _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping 
 # opens its input five times, and the mcap reader parses the summary record by record in Python
 # (~0.4 ms each time). Modification times are not used: they tick in milliseconds, and inode
 # numbers are reused, so a rewritten file could look unchanged; the summary's CRC changes.
-_SUMMARY_CACHE = 16
-_SUMMARIES: OrderedDict[tuple[int, int, int, bytes], Summary] = OrderedDict()
-_SUMMARIES_LOCK = threading.Lock()
-
-
-def _after_fork_in_child() -> None:  # a lock held by another thread at the fork would stay held
-    global _SUMMARIES_LOCK
-    _SUMMARIES_LOCK = threading.Lock()
-
-
-if hasattr(os, "register_at_fork"):  # Unix only
-    os.register_at_fork(after_in_child=_after_fork_in_child)
+_SUMMARIES: LRU[tuple[int, int, int, bytes], Summary] = LRU(16)
 
 
 @dataclass
@@ -175,12 +163,7 @@ class LogReader:
         self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         self._reader = make_reader(self._fh)
         key = self._summary_key()
-        summary = None
-        if key is not None:
-            with _SUMMARIES_LOCK:
-                summary = _SUMMARIES.get(key)
-                if summary is not None:
-                    _SUMMARIES.move_to_end(key)
+        summary = _SUMMARIES.get(key) if key is not None else None
         if summary is not None and hasattr(self._reader, "_summary"):
             self._reader._summary = summary  # the mcap reader's own cache: iter_* skip the parse too
         else:
@@ -190,10 +173,7 @@ class LogReader:
                 self.close()
                 raise TruncatedLogError(self.path, f"summary unreadable: {err}") from err
             if summary is not None and key is not None:
-                with _SUMMARIES_LOCK:
-                    _SUMMARIES[key] = summary
-                    while len(_SUMMARIES) > _SUMMARY_CACHE:
-                        _SUMMARIES.popitem(last=False)
+                _SUMMARIES.put(key, summary)
         if summary is None:
             self.close()
             raise TruncatedLogError(self.path, "the file has no summary section")
@@ -201,7 +181,7 @@ class LogReader:
         self._by_topic = {c.topic: c for c in summary.channels.values()}
         self._times: dict[int, np.ndarray] = {}
         self._index: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
-        self._chunk_cache: OrderedDict[int, bytes] = OrderedDict()
+        self._chunk_cache: LRU[int, bytes] = LRU(_CHUNK_CACHE)
         return self
 
     def _summary_key(self) -> tuple[int, int, int, bytes] | None:
@@ -346,7 +326,6 @@ class LogReader:
     def _chunk_data(self, ci: ChunkIndex) -> bytes:
         hit = self._chunk_cache.get(ci.chunk_start_offset)
         if hit is not None:
-            self._chunk_cache.move_to_end(ci.chunk_start_offset)
             return hit
         f = self.fh
         f.seek(ci.chunk_start_offset)
@@ -370,9 +349,7 @@ class LogReader:
             out = bytes(data)
         else:
             raise LogReadError(f"{self.path}: unsupported chunk compression {comp!r}")
-        self._chunk_cache[ci.chunk_start_offset] = out
-        while len(self._chunk_cache) > _CHUNK_CACHE:
-            self._chunk_cache.popitem(last=False)
+        self._chunk_cache.put(ci.chunk_start_offset, out)
         return out
 
     def message_index(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
