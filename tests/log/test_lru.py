@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 import pytest
@@ -26,7 +27,8 @@ def test_a_forked_child_gets_a_free_lock() -> None:
     c._lock.acquire()  # as if another thread held it at the fork
     try:
         pid = os.fork()
-        if pid == 0:  # the child: the lock must not be held
+        if pid == 0:  # the child: the lock must not be held (SIGALRM ends a child that would hang)
+            signal.alarm(5)
             os._exit(0 if c.get("a") == 1 else 1)
         _, status = os.waitpid(pid, 0)
     finally:
