@@ -137,15 +137,22 @@ def check_mcap(path: Path) -> None:
         raise TruncatedLogError(path, "the closing magic bytes are missing")
 
 
-def _record_lengths(buf: np.ndarray, off: np.ndarray) -> np.ndarray:
+def _even_step(off: np.ndarray) -> int | None:
+    """The spacing of offsets ``off`` when they are evenly spaced (and more than one), else None."""
+    if len(off) < 2:
+        return None
+    step = int(off[1] - off[0])
+    return step if (np.diff(off) == step).all() else None
+
+
+def _record_lengths(buf: np.ndarray, off: np.ndarray, step: int | None) -> np.ndarray:
     """The length field of the Message records at byte offsets ``off`` of a chunk: a strided view
-    when the records are evenly spaced (what LogWriter writes), a gather otherwise."""
+    when they are ``step`` bytes apart (:func:`_even_step`; what LogWriter writes), a gather
+    otherwise."""
     n = len(off)
-    if n > 1:
-        step = int(off[1] - off[0])
-        if step >= 9 and int(off[0]) + step * n <= len(buf) and (np.diff(off) == step).all():
-            dt = np.dtype({"names": ["len"], "formats": ["<u8"], "offsets": [1], "itemsize": step})
-            return np.ndarray((n,), dt, buffer=buf, offset=int(off[0]), strides=(step,))["len"]
+    if step is not None and step >= 9 and int(off[0]) + step * n <= len(buf):
+        dt = np.dtype({"names": ["len"], "formats": ["<u8"], "offsets": [1], "itemsize": step})
+        return np.ndarray((n,), dt, buffer=buf, offset=int(off[0]), strides=(step,))["len"]
     return np.ascontiguousarray(buf[off[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
 
 
@@ -443,11 +450,12 @@ class LogReader:
                 continue
             buf = np.frombuffer(self._chunk_data(ci), np.uint8)
             # Message record: opcode(1) length(8) channel(2) sequence(4) log(8) publish(8) data
-            lengths = _record_lengths(buf, off)
+            step = _even_step(off)
+            lengths = _record_lengths(buf, off, step)
             if (lengths == lengths[0]).all():
                 dl = int(lengths[0]) - 22
                 rec = int(lengths[0]) + 9
-                if len(off) > 1 and off[-1] - off[0] == rec * (len(off) - 1) and (np.diff(off) == rec).all():
+                if step == rec:
                     # back-to-back records (what LogWriter writes): a strided view, no gather
                     rows = np.lib.stride_tricks.as_strided(buf[int(off[0]) + 31:], (len(off), dl), (rec, 1),
                                                            writeable=False)
