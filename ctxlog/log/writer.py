@@ -360,14 +360,7 @@ class LogWriter:
         one uint8 buffer, and each message's offset in it."""
         n, length = rows.shape
         rl = 31 + length
-        # Each bulk chunk repeats its schema and channel records, so it stands alone for
-        # streaming readers and for `ctxlog recover`.
-        rb = RecordBuilder()
-        ch = self._channel_records[cid]
-        if ch.schema_id:
-            self._schema_records[ch.schema_id].write(rb)
-        ch.write(rb)
-        head = rb.end()
+        head = self._chunk_head(cid)
         hl = len(head)
         payload = np.empty(hl + n * rl, np.uint8)
         payload[:hl] = np.frombuffer(head, np.uint8)
@@ -390,16 +383,34 @@ class LogWriter:
         offsets = hl + np.arange(n, dtype=np.uint64) * np.uint64(rl)
         return payload, offsets
 
-    def _bulk_chunk(self, cid: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
-        payload, offsets = self._bulk_payload(cid, t_ns, rows)
+    def _chunk_head(self, cid: int) -> bytes:
+        """The Schema and Channel records a chunk of ``cid`` starts with: each chunk ctxlog
+        writes stands alone for streaming readers and for `ctxlog recover`."""
+        rb = RecordBuilder()
+        ch = self._channel_records[cid]
+        if ch.schema_id:
+            self._schema_records[ch.schema_id].write(rb)
+        ch.write(rb)
+        return rb.end()
+
+    def _compressed(self, data: Any, store_ratio: float | None = None) -> tuple[str, bytes]:
+        """(compression name, bytes) of a chunk payload with this writer's compression; with
+        ``store_ratio``, stored as is unless compressing makes it at most that fraction."""
         if self.compression == "zstd":
-            comp_name, data = "zstd", self._zstd.compress(payload.data)
+            name, out = "zstd", self._zstd.compress(data)
         elif self.compression == "lz4":
             import lz4.frame
 
-            comp_name, data = "lz4", lz4.frame.compress(payload.tobytes())
+            name, out = "lz4", lz4.frame.compress(bytes(data))
         else:
-            comp_name, data = "", payload.tobytes()
+            return "", bytes(data)
+        if store_ratio is not None and len(out) > store_ratio * len(data):
+            return "", bytes(data)
+        return name, out
+
+    def _bulk_chunk(self, cid: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        payload, offsets = self._bulk_payload(cid, t_ns, rows)
+        comp_name, data = self._compressed(payload.data)
         self._bulk_emit(cid, t_ns, payload, offsets, comp_name, data)
 
     def _bulk_emit(self, cid: int, t_ns: np.ndarray, payload: np.ndarray, offsets: np.ndarray,
@@ -509,12 +520,7 @@ class LogWriter:
         self._frame_bytes.pop(cid, None)
         if not buf:
             return
-        rb = RecordBuilder()
-        ch = self._channel_records[cid]
-        if ch.schema_id:
-            self._schema_records[ch.schema_id].write(rb)
-        ch.write(rb)
-        parts = [rb.end()]
+        parts = [self._chunk_head(cid)]
         offsets = np.empty(len(buf), np.uint64)
         pos = len(parts[0])
         for k, (t, seq, payload) in enumerate(buf):
@@ -523,17 +529,7 @@ class LogWriter:
             parts.append(payload)
             pos += 31 + len(payload)
         raw = b"".join(parts)
-        comp_name, data = "", raw
-        if self.compression == "zstd":
-            z = self._zstd.compress(raw)
-            if len(z) <= FRAME_STORE_RATIO * len(raw):
-                comp_name, data = "zstd", z
-        elif self.compression == "lz4":
-            import lz4.frame
-
-            z = lz4.frame.compress(raw)
-            if len(z) <= FRAME_STORE_RATIO * len(raw):
-                comp_name, data = "lz4", z
+        comp_name, data = self._compressed(raw, FRAME_STORE_RATIO)
         self._drain()  # bulk chunks still compressing go first: records stay in call order
         t_arr = np.array([t for t, _, _ in buf], np.int64)
         order = np.argsort(t_arr, kind="stable")  # the message index by log time (records in call order)
