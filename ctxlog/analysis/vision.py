@@ -214,16 +214,17 @@ def track_frames(t_ns: np.ndarray, rate_hz: float = 10.0) -> np.ndarray:
 
 
 class _FrameSource:
-    """The JPEG bytes of one camera channel by frame index, read from the log span by span, so
-    that only the frames being analysed are in memory (a 30-min 640x480 video holds ~2.7 GB of
-    JPEG). A span is one time-window read (the chunk index skips the rest of the file); frames
-    are numbered in time order, as :meth:`LogReader.message_times` lists them."""
+    """The JPEG bytes of one camera channel by frame index (frames numbered in time order), read
+    as needed, so that only the frames being analysed are in memory (a 30-min 640x480 video
+    holds ~2.7 GB of JPEG): by the message index (:meth:`LogReader.frames_at`), or, in a file
+    whose indexes do not cover the channel, one time-window read per span of frames."""
 
     def __init__(self, reader: LogReader, camera: str) -> None:
         self.r, self.camera = reader, camera
-        self._indexed = reader.message_index(camera) is not None
-        if self._indexed:  # random access by the message index (the usual case)
-            self.t = reader.message_index(camera)[0]  # type: ignore[index]
+        index = reader.message_index(camera)
+        self._indexed = index is not None
+        if index is not None:  # random access by the message index (the usual case)
+            self.t = index[0]
             return
         self.t = np.asarray(reader.message_times(camera), np.int64)
         self._all: list[bytes] | None = None
