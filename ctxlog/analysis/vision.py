@@ -262,8 +262,9 @@ class _FrameSource:
 
 
 class _Frames:
-    """Decoded frames of one camera, computed on demand (``threads`` decoders), with the SSIM
-    of any pair of decoded frames cached per frame index."""
+    """Decoded frames of one camera, computed on demand (on ``pool``'s threads when given): per
+    frame index the SSIM moments of the grey image (dropped by the callers once not needed) and
+    the block seen in it."""
 
     def __init__(self, source: _FrameSource, flag: int, pool: ThreadPoolExecutor | None) -> None:
         self.source, self.flag, self.pool = source, flag, pool
@@ -617,13 +618,14 @@ def _fine_gaps(fr: _Frames, c: np.ndarray, gaps: list[int], block: int = 256) ->
     decoded and paired in batches of about ``block`` frames; the gaps' inner images are dropped
     (the coarse frames stay: a neighbouring gap may need them)."""
     out: dict[int, np.ndarray] = {}
-    gaps = list(gaps)
-    while gaps:
+    q = 0
+    while q < len(gaps):
         batch: list[int] = []
         n = 0
-        while gaps and (not batch or n < block):
-            batch.append(gaps.pop(0))
-            n += int(c[batch[-1] + 1] - c[batch[-1]])
+        while q < len(gaps) and (not batch or n < block):
+            batch.append(gaps[q])
+            n += int(c[gaps[q] + 1] - c[gaps[q]])
+            q += 1
         frames = [list(range(int(c[k]), int(c[k + 1]) + 1)) for k in batch]
         fr.decode([i for g in frames for i in g])
         vals = fr.ssim_pairs([p for g in frames for p in itertools.pairwise(g)])
