@@ -562,13 +562,18 @@ class VideoJob:
         split, self.split = self.split, None
         start = 0
         try:
-            with LogReader(self.path) as r:  # open while the frames are read span by span
+            with LogReader(self.path) as r:  # open while the frames are read
                 src = _FrameSource(r, self.camera)
                 plan = _plan(src, *self.args)
                 t_own = time.perf_counter()
-                if split is not None:
+
+                def take() -> int:
+                    assert split is not None
                     # the worker's block in flight and the hand-over (~1 ms) count as its work
-                    start = split.claims.take_tail(split.job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+                    return split.claims.take_tail(split.job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
+
+                if split is not None:
+                    start = take()
                     if start < 0:  # the claim lock is stuck: the worker died holding it
                         reset_worker_pool(split.pool, terminate=True)
                         start = 0
@@ -591,9 +596,8 @@ class VideoJob:
                     return part
 
                 def steal() -> int:
-                    assert split is not None
-                    got = split.claims.take_tail(split.job, min_items=4, worker_lead=CLAIM_BLOCK + 2)
-                    return got if got >= 0 else start  # a stuck lock: take nothing more
+                    got = take()
+                    return got if got >= 0 else len(plan[0])  # a stuck lock: take nothing more
 
                 pool = ThreadPoolExecutor(max_workers=threads) if threads > 1 else None
                 try:

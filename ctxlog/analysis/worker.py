@@ -19,8 +19,9 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager
 from typing import Any, NamedTuple, TypeVar
 
 T = TypeVar("T")
@@ -70,9 +71,9 @@ class Claims:
         when that half is at least ``min_items``; returns the first item the caller processes
         (``n``: none; -1: the lock could not be had, the worker is presumed dead). The worker
         stops there."""
-        if not self._lock.acquire(timeout=self.CALLER_LOCK_TIMEOUT_S):
-            return -1  # the worker holds the lock and does not let go: treat it as dead
-        try:
+        with self._caller_lock() as held:
+            if not held:
+                return -1  # the worker holds the lock and does not let go: treat it as dead
             a, lim = int(self._a[1]), int(self._a[2])
             if self._a[0] != job:
                 return lim
@@ -81,18 +82,22 @@ class Claims:
                 return lim
             self._a[2] = lim - take
             return lim - take
-        finally:
-            self._lock.release()
 
     def stop(self, job: int) -> None:
         """Caller side: the worker claims nothing more of ``job`` (an abandoned job)."""
-        if not self._lock.acquire(timeout=self.CALLER_LOCK_TIMEOUT_S):
-            return
-        try:
-            if self._a[0] == job:
+        with self._caller_lock() as held:
+            if held and self._a[0] == job:
                 self._a[2] = self._a[1]
+
+    @contextmanager
+    def _caller_lock(self) -> Iterator[bool]:
+        """The lock on the caller's side: held (True), or not had within CALLER_LOCK_TIMEOUT_S."""
+        held = self._lock.acquire(timeout=self.CALLER_LOCK_TIMEOUT_S)
+        try:
+            yield held
         finally:
-            self._lock.release()
+            if held:
+                self._lock.release()
 
     def worker_next(self, job: int) -> int:
         """How far the worker has claimed (for diagnostics and tests)."""
