@@ -96,17 +96,26 @@ def tool_velocity(k: Kinematics, window_s: float = SPEED_WINDOW_S) -> np.ndarray
     return backward_rate(k.t_ns, k.position, window_s)
 
 
-def tool_speed(k: Kinematics) -> np.ndarray | None:
-    """|velocity| (m/s) of :func:`tool_velocity`."""
-    v = tool_velocity(k)
-    return None if v is None else np.linalg.norm(v, axis=1)
+# Parameters derived from the tool velocity: their extractors below, and one velocity per arm
+# serves them all in a pass (see parameter_values' cache)
+_FROM_VELOCITY: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "vx": lambda v: v[:, 0], "vy": lambda v: v[:, 1], "vz": lambda v: v[:, 2],
+    "speed": lambda v: np.linalg.norm(v, axis=1),
+}
 
 
-def _vel(i: int) -> Callable[[Kinematics], np.ndarray | None]:
+def _from_velocity(name: str) -> Callable[[Kinematics], np.ndarray | None]:
+    derive = _FROM_VELOCITY[name]
+
     def f(k: Kinematics) -> np.ndarray | None:
         v = tool_velocity(k)
-        return None if v is None else v[:, i]
+        return None if v is None else derive(v)
     return f
+
+
+def tool_speed(k: Kinematics) -> np.ndarray | None:
+    """|velocity| (m/s) of :func:`tool_velocity`."""
+    return _from_velocity("speed")(k)
 
 
 def grasper_rate(k: Kinematics, window_s: float = SPEED_WINDOW_S) -> np.ndarray | None:
@@ -123,9 +132,9 @@ PARAMETERS: dict[str, tuple[str, Callable[[Kinematics], np.ndarray | None]]] = {
     "grasper": ("rad", lambda k: k.grasper_angle),
     "speed": ("m/s", tool_speed),
     "grasper_rate": ("rad/s", grasper_rate),
-    "vx": ("m/s", _vel(0)),
-    "vy": ("m/s", _vel(1)),
-    "vz": ("m/s", _vel(2)),
+    "vx": ("m/s", _from_velocity("vx")),
+    "vy": ("m/s", _from_velocity("vy")),
+    "vz": ("m/s", _from_velocity("vz")),
     **{f"j{i}": ("rad", _joint(i)) for i in range(8)},
 }
 DEFAULT_PARAMETERS = ("x", "y", "z", "grasper")
@@ -135,14 +144,6 @@ _BUILTIN = dict((k, f) for k, (_, f) in PARAMETERS.items())  # a re-registered n
 def register_parameter(name: str, unit: str, extractor: Callable[[Kinematics], np.ndarray | None]) -> None:
     """Make a new monitored parameter available (e.g. a speed, a force component)."""
     PARAMETERS[name] = (unit, extractor)
-
-
-# Parameters derived from the tool velocity: one velocity per arm serves them all (see
-# parameter_values' cache)
-_FROM_VELOCITY: dict[str, Callable[[np.ndarray], np.ndarray]] = {
-    "vx": lambda v: v[:, 0], "vy": lambda v: v[:, 1], "vz": lambda v: v[:, 2],
-    "speed": lambda v: np.linalg.norm(v, axis=1),
-}
 
 
 def parameter_values(track: Track, arm: str, parameter: str,
