@@ -74,6 +74,11 @@ def risk_key(v: Violation, per_subtask: bool) -> str:
     return f"{v.key} in {v.subtask_name}" if per_subtask else v.key
 
 
+def _violation_steps(v: Violation) -> list[tuple[int, float]]:
+    """A violation's excess steps; one at its start with its extreme for one recorded without."""
+    return v.steps or [(v.start_ns, abs(v.extreme - v.limit))]
+
+
 def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | None, per_subtask: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Violation]]:
     """All steps of ``violations`` (of ``path``) on ``keys``: times, key index, excess, source."""
@@ -86,7 +91,7 @@ def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | Non
         key = risk_key(v, per_subtask)
         if (path is not None and v.path != path) or key not in col:
             continue
-        steps = v.steps or [(v.start_ns, abs(v.extreme - v.limit))]
+        steps = _violation_steps(v)
         ts += [s[0] for s in steps]
         xs += [s[1] for s in steps]
         ks += [col[key]] * len(steps)
@@ -105,7 +110,7 @@ def record_setting(violations: Sequence[Violation]) -> list[Violation]:
     best: dict[tuple[str, str], float] = {}
     keep: set[int] = set()
     steps = sorted(((int(t), float(x), i) for i, v in enumerate(violations)
-                    for t, x in (v.steps or [(v.start_ns, abs(v.extreme - v.limit))])), key=lambda s: s[0])
+                    for t, x in _violation_steps(v)), key=lambda s: s[0])
     for _, x, i in steps:
         v = violations[i]
         key = (v.path, risk_key(v, True))
