@@ -26,6 +26,7 @@ from .react import Reaction, times_to_react
 from .risk import FailureRisk, margin_key
 from .violations import Violation, detect_violations, summarize
 from .vision import (
+    VISION_MODES,
     Failure,
     VideoAnalysis,
     VideoJob,
@@ -39,7 +40,6 @@ from .vision import (
 # A log with at least this many frames has its video analysed in a worker process beside the
 # kinematic pipeline (forking costs ~7 ms; below this the serial path is as fast)
 PARALLEL_MIN_FRAMES = 60
-VISION_MODES = ("full", "coarse")
 
 
 # The records an annotation writes; re-annotating replaces them (with the /ctxlog/ channels).

@@ -52,6 +52,7 @@ T = TypeVar("T")
 # videos (192x144 and the 640x480 re-render) one step's 1 - SSIM inside a gap reached at most
 # 1.39 x the coarse pair's (median 0.97), so 0.6 leaves a factor 1.2 on top of that.
 REFINE_RATIO = 0.6
+VISION_MODES = ("full", "coarse")  # every (stride-th) frame; coarse to fine (analyse_video)
 
 # How long the caller waits for the worker's part before presuming it stuck: this many times the
 # caller's own share, and at least WORKER_WAIT_MIN_S
@@ -415,8 +416,6 @@ def _plan(src: _FrameSource, mode: str, stride: int, rate_hz: float, thresholds:
     """(first-pass frames, refinement floor, imdecode flag) of one analysis."""
     import cv2
 
-    if mode not in ("full", "coarse"):
-        raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
     total = len(src)
     if reduce is None:
         data = src.read([0])[0] if total else b""
@@ -535,7 +534,7 @@ class VideoJob:
     def __init__(self, path: str, camera: str, *, reduce: int | None = None, stride: int = 1, mode: str = "full",
                  rate_hz: float = 10.0, ssim_thresholds: tuple[float, float] | None = None,
                  worker: bool = True) -> None:
-        if mode not in ("full", "coarse"):
+        if mode not in VISION_MODES:
             raise ValueError(f"vision mode must be 'full' or 'coarse', got {mode!r}")
         self.path, self.camera, self.mode = path, camera, mode
         self.args = (mode, stride, rate_hz, ssim_thresholds, reduce)
@@ -868,6 +867,7 @@ def medoid_reference(tracks: list[np.ndarray]) -> tuple[np.ndarray, float]:
 
 
 __all__ = [
+    "VISION_MODES",
     "Failure",
     "VideoAnalysis",
     "analyse_video",

@@ -45,12 +45,13 @@ def annotate(
     the causal violations: the first time one of its rules holds is a predicted failure.
     """
     from ..analysis import annotate_log, load_model
+    from ..analysis.vision import VISION_MODES
 
     if not log.is_file():
         raise InputError(f"{log}: no such log file")
     if reference is not None and not reference.is_file():
         raise InputError(f"--reference {reference}: no such log file")
-    if vision_mode not in ("full", "coarse"):
+    if vision_mode not in VISION_MODES:
         raise InputError(f"--vision-mode: expected full or coarse, got {vision_mode!r}")
     m = load_model(model)
     s = annotate_log(log, output, m, margin=margin, vision=not no_vision, overwrite=force,

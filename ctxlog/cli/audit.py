@@ -71,7 +71,9 @@ def audit(
                           if archive is None else "--model MODEL.json is required to audit "
                           "(write one with `ctxlog learn`)"), highlight=False)
         raise typer.Exit(EXIT_USAGE)
-    if vision_mode not in ("full", "coarse"):
+    from ..analysis.vision import VISION_MODES
+
+    if vision_mode not in VISION_MODES:
         err_console.print(f"[bold red]usage error:[/] --vision-mode: expected full or coarse, got {vision_mode!r}",
                           highlight=False)
         raise typer.Exit(EXIT_USAGE)
