@@ -3,7 +3,14 @@
 A task folder holds ``kinematics/AllGestures/<Task>_<Trial>.txt`` (76 whitespace-separated
 columns, 30 Hz, one row per video frame), ``transcriptions/<Task>_<Trial>.txt`` (``start end Gk``,
 1-based inclusive frames), ``video/<Task>_<Trial>_capture1.avi`` / ``_capture2.avi`` and
-``meta_file_<Task>.txt`` (skill level, GRS scores).
+``meta_file_<Task>.txt`` (skill level, GRS scores), and optionally ``errors/<Task>_<Trial>.csv``
+(executional-error labels per gesture clip: ``start_frame,end_frame,gesture,error,error_types``,
+1-based inclusive frames, ``error`` 1 = erroneous, ``error_types`` ``;``-separated).
+
+Error labels become two channels: ``/labels/error`` (a label track, one state per clip: 0
+"error-free", 1 "erroneous"; -1 "unlabelled" between clips, since frames outside the labelled
+clips are *not* known to be error-free) and ``/labels/error_clips`` (a ``foxglove.Event`` per
+clip with its frames, gesture code and name, error flag and types).
 
 Columns (1-based): 1-19 master left, 20-38 master right, 39-57 slave left, 58-76 slave right.
 Each 19-column block: position x, y, z (m), rotation matrix (9, read row-major), linear velocity
@@ -15,6 +22,8 @@ Clock: JIGSAWS has no absolute time. Frame k (1-based) is stamped ``t0 + (k - 1)
 
 from __future__ import annotations
 
+import itertools
+import json
 import os
 import re
 from pathlib import Path
@@ -22,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ctxlog.log import Kinematics, Labels, LogWriter, Topic
+from ctxlog.log import UNLABELLED, Kinematics, Labels, LogWriter, Topic
 
 from .common import (
     ConversionReport,
@@ -50,6 +59,8 @@ GESTURES = {
     15: "Pulling suture with both hands"}
 GRS_ITEMS = ("respect_for_tissue", "suture_needle_handling", "time_and_motion", "flow_of_operation",
              "overall_performance", "quality_of_final_product")
+ERROR_TYPES = ("multiple_attempts", "needle_drop", "out_of_view", "needle_position", "needle_curve")
+ERROR_NAMES = {UNLABELLED: "unlabelled", 0: "error-free", 1: "erroneous"}
 _TRIAL = re.compile(r"^(?P<task>.+)_(?P<subject>[A-Z])(?P<rep>\d{3})$")
 
 
@@ -152,6 +163,70 @@ def load_transcription(path: Path, n_frames: int, repairs: Repairs) -> list[tupl
     return out
 
 
+def load_error_labels(path: Path, n_frames: int, repairs: Repairs
+                      ) -> list[tuple[int, int, int, int, tuple[str, ...]]]:
+    """[(start, end, gesture id, error 0/1, error types)] per clip, 1-based inclusive frames,
+    clipped to the recording, sorted by start. Overlapping clips are an error (a frame has one label)."""
+    import csv
+
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise BadInputError(f"{path}: not a UTF-8 text file (expected a CSV "
+                            f"start_frame,end_frame,gesture,error,error_types)") from None
+    rows = list(csv.reader(text.splitlines()))
+    want = ["start_frame", "end_frame", "gesture", "error", "error_types"]
+    if not rows or [c.strip() for c in rows[0][:5]] != want:
+        raise BadInputError(f"{path}: line 1: expected the header {','.join(want)}, got "
+                            f"{','.join(rows[0]) if rows else 'an empty file'!r}")
+    out = []
+    for ln, row in enumerate(rows[1:], start=2):
+        if not any(c.strip() for c in row):
+            continue
+        row = row + [""] * (5 - len(row))
+        s_, e_, g_, err_, types_ = (c.strip() for c in row[:5])
+        m = re.fullmatch(r"G(\d+)", g_)
+        if not (s_.isdigit() and e_.isdigit() and m and err_ in ("0", "1")):
+            raise BadInputError(f"{path}: line {ln}: {','.join(row)!r}: expected start and end frames "
+                                f"(1-based integers), a gesture G1..G15, error 0 or 1")
+        s, e, g = int(s_), int(e_), int(m.group(1))
+        types = tuple(t for t in (x.strip() for x in types_.split(";")) if t)
+        unknown = [t for t in types if t not in ERROR_TYPES]
+        if e < s:
+            raise BadInputError(f"{path}: line {ln}: end frame {e} before start frame {s}")
+        if unknown:
+            raise BadInputError(f"{path}: line {ln}: unknown error type(s) {unknown} "
+                                f"(expected {', '.join(ERROR_TYPES)})")
+        if e > n_frames:
+            repairs.add("clipped_error_clip", f"{path} line {ln}",
+                        f"clip G{g} ends at frame {e}, after the last kinematics frame {n_frames}; clipped")
+            e = n_frames
+        if s <= n_frames:
+            out.append((s, e, g, int(err_), types))
+    out.sort()
+    for (s0, e0, *_), (s1, _e1, *_r) in itertools.pairwise(out):
+        if s1 <= e0:
+            raise BadInputError(f"{path}: clips at frames {s0}-{e0} and from {s1} overlap "
+                                f"(expected one label per frame)")
+    return out
+
+
+def error_labels(clips: list[tuple[int, int, int, int, tuple[str, ...]]], tf: np.ndarray,
+                 end_ns: int) -> Labels:
+    """The ``/labels/error`` track: one state per clip (not merged, so clip boundaries survive),
+    ``UNLABELLED`` in the gaps between clips and after the last one."""
+    t: list[int] = []
+    ids: list[int] = []
+    for s, e, _g, err, _ty in clips:
+        start = int(tf[s - 1])
+        if t and t[-1] == start:  # the previous clip's gap marker: this clip follows it directly
+            t.pop()
+            ids.pop()
+        t += [start, int(tf[e]) if e < len(tf) else int(end_ns)]
+        ids += [err, UNLABELLED]
+    return Labels(np.array(t, np.int64), np.array(ids, np.int64), dict(ERROR_NAMES))
+
+
 def read_meta(task: Path, trial: str) -> dict[str, Any]:
     """Skill level and GRS scores of ``trial`` from ``meta_file_<Task>.txt`` (empty if absent)."""
     for meta in sorted(task.glob("meta_file_*.txt")):
@@ -229,12 +304,30 @@ def convert_jigsaws(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             labels = Labels.from_samples(tf, ids, {g: f"G{g}" for g in GESTURES},
                                          end_ns=int(tf[-1]) + round(1e9 / RATE_HZ))
             w.write_labels(Topic.LABEL_GESTURE, labels, kind="gesture", metadata={
-                "descriptions": __import__("json").dumps({f"G{g}": d for g, d in GESTURES.items()}),
+                "descriptions": json.dumps({f"G{g}": d for g, d in GESTURES.items()}),
                 "source": tr.name, "frames": "1-based inclusive"})
             report.rows[Topic.LABEL_GESTURE] = len(labels.ids)
             sources.append(tr)
         else:
             report.notes.append(f"no transcription {tr}: no /labels/gesture")
+        ef = task / "errors" / f"{trial}.csv"
+        if ef.is_file():
+            clips = load_error_labels(ef, n_frames, repairs)
+            tf = frame_times(n_frames, t0)
+            end = int(tf[-1]) + round(1e9 / RATE_HZ)
+            src_meta = {"source": ef.name, "frames": "1-based inclusive"}
+            w.write_labels(Topic.LABEL_ERROR, error_labels(clips, tf, end), kind="error", metadata={
+                **src_meta, "meaning": "per labelled gesture clip: 1 erroneous, 0 error-free; "
+                                      "-1 unlabelled (outside the clips: not known to be error-free)"})
+            w.write_events(Topic.LABEL_ERROR_CLIPS, [
+                (int(tf[s - 1]), int(tf[e - 1]), {
+                    "start_frame": s, "end_frame": e, "gesture": f"G{g}", "gesture_name": GESTURES.get(g, ""),
+                    "error": err, "error_types": ";".join(ty)})
+                for s, e, g, err, ty in clips], metadata=src_meta)
+            report.rows[Topic.LABEL_ERROR] = len(clips)
+            n_err = sum(c[3] for c in clips)
+            report.notes.append(f"error labels: {len(clips)} clips, {n_err} erroneous ({ef.name})")
+            sources.append(ef)
         if with_video:
             from .video import add_video
 

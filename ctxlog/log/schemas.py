@@ -36,6 +36,9 @@ class Topic:
     LABEL_PREFIX = "/labels/"  # ground truth from the source: /labels/subtask, /labels/gesture, ...
     LABEL_SUBTASK = "/labels/subtask"
     LABEL_GESTURE = "/labels/gesture"
+    # executional-error ground truth per labelled gesture clip: 0 error-free, 1 erroneous, -1 unlabelled
+    LABEL_ERROR = "/labels/error"
+    LABEL_ERROR_CLIPS = "/labels/error_clips"  # foxglove.Event per clip: gesture, error, error_types
     TRUTH_EVENTS = "/truth/events"  # simulator / fault-injection ground truth (foxglove.Event)
     TRUTH_FAULT = "/truth/fault"  # injected fault window (foxglove.Event)
     ANALYSIS_PREFIX = "/ctxlog/"  # reserved for analysis results (see docs/log-format.md)
