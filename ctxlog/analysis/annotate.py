@@ -86,6 +86,35 @@ def _spans(track: Track, ids: np.ndarray, names: dict[int, str], path: str) -> l
              "end_ns": int(t[b - 1])} for a, b, c in zip(st, en, v, strict=True)]
 
 
+def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarray]
+                     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], list[dict[str, Any]]]:
+    """The model's executional-error detector on each path's context: (probability per sample,
+    flag per sample, one event per gesture run with a flagged sample and its reasons)."""
+    det = model.errors
+    if det is None:
+        return {}, {}, []
+    probs, flags, events = {}, {}, []
+    names = {-1: "unlabelled", **model.subtasks}
+    for p, ctx in ids.items():
+        causal = p == "causal"
+        probs[p] = det.predict_proba(track, ctx, causal=causal)
+        flags[p] = probs[p] >= det.threshold_[p]
+        st, en, v = runs(ctx)
+        for a, b, c in zip(st, en, v, strict=True):
+            hit = np.flatnonzero(flags[p][a:b])
+            if not len(hit):
+                continue
+            first = a + int(hit[0])
+            events.append({"path": p, "gesture_id": int(c), "gesture": names.get(int(c), str(c)),
+                           "start_ns": int(track.t_ns[a]), "end_ns": int(track.t_ns[b - 1]),
+                           "first_flag_ns": int(track.t_ns[first]),
+                           "max_probability": round(float(probs[p][a:b].max()), 4),
+                           "threshold": float(det.threshold_[p]),
+                           "reasons": det.reasons(track, ctx, a, b, causal=causal)})
+    events.sort(key=lambda e: (e["start_ns"], e["path"]))
+    return probs, flags, events
+
+
 def resolve_margin(model: ContextModel, margin: float | str | None, path: str = "offline"
                    ) -> float | dict[str, float]:
     """None / "auto" -> the model's calibrated (per-path, per-parameter) margins; else a uniform k."""
@@ -164,7 +193,8 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                  vision: bool = True, overwrite: bool = False, reference: str | os.PathLike[str] | None = None,
                  persistence_ms: float | None = None, vision_stride: int = 1, vision_mode: str = "full",
                  vision_workers: int | None = None,
-                 risk: FailureRisk | str | os.PathLike[str] | None = None) -> AnnotationSummary:
+                 risk: FailureRisk | str | os.PathLike[str] | None = None,
+                 oracle_context: bool = False) -> AnnotationSummary:
     """Analyse ``in_path`` with ``model`` and write the annotated copy to ``out_path``.
 
     Args:
@@ -183,6 +213,14 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             written by ``ctxlog evaluate``) fitted on violations of this ``model`` at this
             ``margin``: its first alarm on the causal violations (the predicted failure, the rule
             that fired) goes to ``/ctxlog/risk_alarms`` and ``/ctxlog/risk_log``.
+        oracle_context: use the log's ground-truth labels (``/labels/gesture`` or
+            ``/labels/subtask``) as the context of both paths instead of the segmenter's, for
+            comparison; samples outside every labelled span get no context (no bounds apply).
+
+    With a model learned from logs with executional-error labels, the error detector's
+    probability and flag per sample and its per-gesture events (with reasons) are written to
+    ``/ctxlog/error_probability[_causal]``, ``/ctxlog/predicted_error[_causal]`` and
+    ``/ctxlog/error_events``.
     """
     in_path, out_path = Path(in_path), Path(out_path)
     if not isinstance(model, ContextModel):
@@ -214,11 +252,19 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         k = margins["offline"]
         pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
         seg = model.segmenter
-        try:
-            off_ids, causal_ids = seg.predict_both(track)
-            ids = {"offline": off_ids, "causal": causal_ids}
-        except ModelError as err:
-            raise InputError(f"{in_path}: {err}") from err
+        if oracle_context:
+            if track.labels is None or track.label_kind != model.label_kind:
+                raise InputError(f"{in_path}: --oracle-context needs the log's ground-truth "
+                                 f"/labels/{model.label_kind} (the model's label kind); the log has "
+                                 f"{'/labels/' + track.label_kind if track.label_kind else 'no label channel'}")
+            ids = {"offline": track.labels.copy(), "causal": track.labels.copy()}
+        else:
+            try:
+                off_ids, causal_ids = seg.predict_both(track)
+                ids = {"offline": off_ids, "causal": causal_ids}
+            except ModelError as err:
+                raise InputError(f"{in_path}: {err}") from err
+        err_prob, err_flag, err_events = predicted_errors(track, model, ids)
         cal_tol = model.calibration.get("tolerance_ms")
         if isinstance(cal_tol, dict):
             tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
@@ -253,7 +299,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         causal_doc = model.constraints.bounds_doc(margins["causal"])
         bounds_doc["path"] = "offline"
         bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
-        method = seg.name
+        method = "oracle (ground-truth labels)" if oracle_context else seg.name
 
         def add_kinematic(w: LogWriter) -> None:
             end_ns = int(track.t_ns[-1]) + 1
@@ -276,6 +322,18 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                          "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode())
                                          .hexdigest()})
                 w.write_logs("/ctxlog/risk_log", [(alarm.t_ns, "ERROR", alarm.message(), "ctxlog.risk")] if alarm else [])
+            if model.errors is not None:
+                suffix = {"offline": "", "causal": "_causal"}
+                for p in err_prob:
+                    meta = {"unit": "1", "path": p, "context": method,
+                            "threshold": f"{model.errors.threshold_[p]:g}"}
+                    w.write_scalars(f"/ctxlog/error_probability{suffix[p]}", track.t_ns, err_prob[p], meta)
+                    w.write_scalars(f"/ctxlog/predicted_error{suffix[p]}", track.t_ns,
+                                    err_flag[p].astype(np.float64), {**meta, "unit": "0/1"})
+                w.write_events("/ctxlog/error_events", [
+                    (e["start_ns"], e["end_ns"], {**{k: v for k, v in e.items() if k != "reasons"},
+                                                  "reasons": "; ".join(e["reasons"])}) for e in err_events],
+                    metadata={"detector": "ExecutionalErrorDetector", "context": method})
             w.add_attachment("ctxlog.bounds.json", "application/json",
                              json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
             w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
@@ -325,7 +383,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
 
         def summary() -> AnnotationSummary:
             auto = isinstance(k, dict)
-            extra = {} if risk_model is None else {"risk_alarm": alarm.to_dict() if alarm else None}
+            extra: dict[str, Any] = {} if risk_model is None else {"risk_alarm": alarm.to_dict() if alarm else None}
+            if model.errors is not None:
+                extra["predicted_errors"] = err_events
+                extra["context"] = method
             return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols,
                                      res["fails"], res["reactions"], res["vinfo"], int(track.t_ns[0]), int(track.t_ns[-1]),
                                      extra)

@@ -39,6 +39,8 @@ class Track:
         rate_hz: median native sample rate.
         cameras: camera topics of the log.
         meta: the log's ``ctxlog.provenance`` metadata (subject, trial, task, ...).
+        errors: int64[n] executional-error label per sample from ``/labels/error`` (1 erroneous,
+            0 error-free, ``UNLABELLED`` outside the labelled clips), or None.
     """
 
     path: str
@@ -50,6 +52,7 @@ class Track:
     rate_hz: float = 0.0
     cameras: list[str] = field(default_factory=list)
     meta: dict[str, str] = field(default_factory=dict)
+    errors: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -116,9 +119,10 @@ def load_track(path: str | Path, label_topic: str | None = None) -> Track:
                 break
         meta = r.metadata().get("ctxlog.provenance", {})
         cams = r.camera_topics()
+        errors = r.labels(Topic.LABEL_ERROR).at(t_ns) if r.has(Topic.LABEL_ERROR) else None
     dt = np.diff(t_ns)
     rate = 1e9 / float(np.median(dt)) if len(dt) else 0.0
-    return Track(str(path), t_ns, arms, labels, kind, names, rate, cams, dict(meta))
+    return Track(str(path), t_ns, arms, labels, kind, names, rate, cams, dict(meta), errors)
 
 
 # --------------------------------------------------------------------------------------------

@@ -44,7 +44,8 @@ from .. import __version__
 from ..errors import ModelError, OutputError
 from ..log.lru import LRU
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
-from .features import Track, grasper_joints, load_track, sha256_file
+from .errors import ExecutionalErrorDetector, safe_labels
+from .features import UNLABELLED, Track, grasper_joints, load_track, runs, sha256_file
 from .jsonfile import read_json
 from .segment import (
     DEFAULT_METHOD,
@@ -78,6 +79,7 @@ class ContextModel:
     calibration: dict[str, Any]
     vision: dict[str, Any] | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
+    errors: ExecutionalErrorDetector | None = None  # learned when the logs carry /labels/error
 
     @property
     def default_margin_sd(self) -> float:
@@ -97,7 +99,8 @@ class ContextModel:
                           "reference_transitions": self.reference,
                           "segmenter": self.segmenter.to_json(),
                           "constraints": self.constraints.to_json(),
-                          "calibration": self.calibration, "vision": self.vision},
+                          "calibration": self.calibration, "vision": self.vision,
+                          **({"error_detector": self.errors.to_json()} if self.errors is not None else {})},
                 "provenance": self.provenance}
 
     def dumps(self, indent: int | None = 1) -> str:
@@ -162,7 +165,9 @@ class ContextModel:
                        segmenter=segmenter_from_json(st["segmenter"]),
                        constraints=SubtaskConstraints.from_json(st["constraints"]),
                        calibration=st["calibration"], vision=st.get("vision"),
-                       provenance=doc.get("provenance", {}))
+                       provenance=doc.get("provenance", {}),
+                       errors=ExecutionalErrorDetector.from_json(st["error_detector"])
+                       if st.get("error_detector") is not None else None)
         except KeyError as err:
             raise ModelError(f"{source}: model file lacks {err}") from err
 
@@ -190,7 +195,8 @@ def _labelled(tracks: list[Track]) -> list[Track]:
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
               tolerance_ms: float | None = None, safety: float = 1.5, cap_frac: float = 0.5,
-              on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+              on_progress: Callable[[str], None] | None = None,
+              constraint_labels: list[np.ndarray] | None = None) -> dict[str, Any]:
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
     Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
@@ -200,8 +206,13 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     ``tolerance_ms`` None calibrates the boundary tolerance per path from the held-out logs'
     boundary errors (nearest predicted boundary to each true one): their median (offline) or 90th
     percentile (causal, which lags) + 50 ms, within [100, 1500] ms.
+
+    ``constraint_labels`` (logs with executional-error labels): the constraints are fitted on
+    these (error-free clips only) and a held-out violation counts as a false alarm only when it
+    starts inside a clip labelled error-free.
     """
     n = len(tracks)
+    safe = constraint_labels if constraint_labels is not None else labels
     margins = sorted(float(m) for m in margins)
     if n < 2:
         return {"margins": margins, "false_alarm_rate": None, "default_margin_sd": 1.0, "per_parameter": {},
@@ -221,7 +232,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         tr = [tracks[j] for j in keep]
         ys = [labels[j] for j in keep]
         seg = make_segmenter(method, **seg_params).fit(tr, ys)
-        cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, ys)
+        cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, [safe[j] for j in keep])
         held = tracks[i]
         seq = reference_transitions(ys)["sequence"]
         preds = {"offline": seg.predict(held)}
@@ -262,6 +273,9 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
                 vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
                                        tolerance_ms=tol[p], first=seq[0], last=seq[-1], path=p, windows=w_i,
                                        sequence=seq, min_duration_s=d_min)
+                if constraint_labels is not None:  # only violations in known error-free clips are false
+                    known = safe[i] != UNLABELLED
+                    vs = [v for v in vs if known[min(int(np.searchsorted(held.t_ns, v.start_ns)), len(held) - 1)]]
                 alarms[p][i, k] = bool(vs)
                 for v in vs:
                     par_alarm[(p, f"{v.arm}.{v.parameter}")][i, k] = True
@@ -377,14 +391,23 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     extra = [t for t in tracks if all(t is not u for u in lab)]
     all_tr = lab + extra
     all_y = labels + [seg.predict(t) for t in extra]
-    cons = SubtaskConstraints(parameters=tuple(parameters)).fit(all_tr, all_y)
+    has_errors = any(t.errors is not None for t in lab)
+    # with executional-error labels the constraints are what error-free clips do: erroneous
+    # clips and frames outside every labelled clip (unlabelled, not known to be safe) are left out
+    safe = [safe_labels(y, t.errors) if t.errors is not None else y for t, y in zip(lab, labels, strict=True)]
+    cons = SubtaskConstraints(parameters=tuple(parameters)).fit(all_tr, safe + all_y[len(lab):])
     ref = reference_transitions(labels)
     names: dict[int, str] = {}
     for t in lab:
         names.update(t.label_names)
     subtasks = {int(s): names.get(int(s), str(s)) for s in cons.subtasks_}
     cal = calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
-                    persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress)
+                    persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
+                    constraint_labels=safe if has_errors else None)
+    det = None
+    if has_errors:
+        det = ExecutionalErrorDetector().fit(lab, labels, [t.errors for t in lab])
+        cal["error_labels"] = _error_clip_counts(lab, labels)
     vis = learn_vision(lab) if vision else None
     inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
     params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
@@ -392,7 +415,22 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
               "tolerance_ms": None if tolerance_ms is None else float(tolerance_ms), "parameters": list(parameters), "vision": bool(vision)}
     prov = {"inputs": inputs, "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "subjects": sorted({t.subject for t in lab})}
-    return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov)
+    return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov, det)
+
+
+def _error_clip_counts(tracks: list[Track], labels: list[np.ndarray]) -> dict[str, int]:
+    """Labelled gesture clips used for the constraints (error-free) and left out (erroneous)."""
+    out = {"error_free_clips": 0, "erroneous_clips_left_out": 0, "logs_with_error_labels": 0}
+    for t, y in zip(tracks, labels, strict=True):
+        if t.errors is None:
+            continue
+        out["logs_with_error_labels"] += 1
+        e = np.asarray(t.errors)
+        s_, e_, v_ = runs(np.where(e >= 0, y, UNLABELLED))
+        for a, b, v in zip(s_, e_, v_, strict=True):
+            if v != UNLABELLED:
+                out["erroneous_clips_left_out" if e[a:b].max() > 0 else "error_free_clips"] += 1
+    return out
 
 
 def learn_vision(tracks: list[Track], rate_hz: float = 10.0) -> dict[str, Any] | None:

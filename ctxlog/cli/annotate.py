@@ -35,6 +35,9 @@ def annotate(
     risk: Path | None = typer.Option(None, "--risk", help="Failure-risk model (risk-NAME-mMARGIN.json "
                                      "from `ctxlog evaluate`) fitted with this MODEL and --margin: predict "
                                      "which violations lead to a failure (/ctxlog/risk_alarms)."),
+    oracle_context: bool = typer.Option(False, "--oracle-context", help="Use the log's ground-truth "
+                                        "gestures/subtasks as the context instead of ctxlog's segmentation "
+                                        "(for comparison; the log needs /labels/gesture or /labels/subtask)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
@@ -43,6 +46,8 @@ def annotate(
     the /ctxlog/ channels of docs/log-format.md into OUTPUT (earlier /ctxlog/ channels are
     replaced), with the bounds and the model attached. With --risk, a failure-risk model grades
     the causal violations: the first time one of its rules holds is a predicted failure.
+    With a model learned from logs with executional-error labels (JIGSAWS errors/), the predicted
+    executional errors go in too: per sample and per gesture, with the reasons.
     """
     from ..analysis import annotate_log, load_model
     from ..analysis.vision import VISION_MODES
@@ -55,7 +60,8 @@ def annotate(
         raise InputError(f"--vision-mode: expected full or coarse, got {vision_mode!r}")
     m = load_model(model)
     s = annotate_log(log, output, m, margin=margin, vision=not no_vision, overwrite=force,
-                     reference=reference, vision_stride=vision_stride, vision_mode=vision_mode, risk=risk)
+                     reference=reference, vision_stride=vision_stride, vision_mode=vision_mode, risk=risk,
+                     oracle_context=oracle_context)
     if as_json:
         typer.echo(json.dumps(s.to_dict(), indent=1))
         return
@@ -92,6 +98,15 @@ def annotate(
         console.print("risk: " + (f"[bold red]predicted failure[/] {a['failure']} at {rel(a['t_ns']).strip()} s "
                                   f"during '{a['subtask_name']}' ({a['rule']})" if a else "no failure predicted"),
                       highlight=False)
+    if "predicted_errors" in s.extra:
+        for p in ("offline", "causal"):
+            evs = [e for e in s.extra["predicted_errors"] if e["path"] == p]
+            console.print(f"{p} predicted executional errors ({s.extra['context']} context): {len(evs)} gestures")
+            for e in evs[:20]:
+                console.print(f"  {rel(e['start_ns'])} - {rel(e['end_ns']).strip()} s  {e['gesture']}  "
+                              f"p={e['max_probability']:.2f}: {'; '.join(e['reasons'])}", highlight=False)
+            if len(evs) > 20:
+                console.print(f"  ... {len(evs) - 20} more")
     for r in s.reactions:
         console.print(f"  time to react ({r.path}): {r.seconds:.3f} s  from {r.violation.arm} "
                       f"{r.violation.parameter} violation at {rel(r.violation.start_ns).strip()} s "

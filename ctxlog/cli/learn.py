@@ -29,7 +29,10 @@ def _margins(text: str) -> list[float]:
 @handle_errors
 def learn(
     logs: list[Path] = typer.Argument(..., help="Fault-free canonical logs of one task (.mcap), with "
-                                      "ground-truth labels (/labels/subtask or /labels/gesture).",
+                                      "ground-truth labels (/labels/subtask or /labels/gesture). Logs "
+                                      "with executional-error labels (/labels/error, JIGSAWS errors/) "
+                                      "may hold errors: the constraints then use error-free clips only "
+                                      "and an error detector is learned from the labels.",
                                       show_default=False),
     output: Path = typer.Option(..., "--output", "-o", help="Model file to write (JSON)."),
     method: str = typer.Option("hmm", "--method", help="Segmentation method: hmm (hidden semi-Markov, "
@@ -107,6 +110,15 @@ def learn(
         console.print(f"default (--margin auto), {p} path: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
                       + " sd", highlight=False)
     console.print(f"({cal.get('note', '')})", highlight=False)
+    el = cal.get("error_labels")
+    if el and model.errors is not None:
+        thr = model.errors.threshold_
+        console.print(f"executional-error labels in {el['logs_with_error_labels']} logs: constraints learned from "
+                      f"{el['error_free_clips']} error-free clips; {el['erroneous_clips_left_out']} erroneous clips "
+                      "left out (the segmenter still learns every gesture)", highlight=False)
+        console.print(f"error detector: random forest on gesture context, threshold causal {thr['causal']:g} / "
+                      f"offline {thr['offline']:g} (chosen by leave-one-subject-out on the training subjects)",
+                      highlight=False)
     v = model.vision
     if v and v.get("reference_track"):
         console.print(f"video reference: {v['camera']}, {len(v['reference_track'])} points at {v['rate_hz']:g} Hz, "
