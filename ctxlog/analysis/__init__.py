@@ -11,7 +11,9 @@ Public API (batch audit)::
 """
 
 from .annotate import AnnotationSummary, annotate_log
+from .errors import ExecutionalErrorDetector, MinMaxErrorMonitor
 from .model import ContextModel, learn, load_model
 from .risk import FailureRisk, RiskAlarm
 
-__all__ = ["AnnotationSummary", "ContextModel", "FailureRisk", "RiskAlarm", "annotate_log", "learn", "load_model"]
+__all__ = ["AnnotationSummary", "ContextModel", "ExecutionalErrorDetector", "FailureRisk", "MinMaxErrorMonitor", "RiskAlarm",
+           "annotate_log", "learn", "load_model"]

@@ -42,10 +42,11 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ModelError, OutputError
+from ..log import LogReader, Topic
 from ..log.lru import LRU
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
-from .features import UNLABELLED, Track, grasper_joints, load_track, runs, sha256_file
+from .features import UNLABELLED, Track, grasper_joints, load_track, sha256_file
 from .jsonfile import read_json
 from .segment import (
     DEFAULT_METHOD,
@@ -407,7 +408,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     det = None
     if has_errors:
         det = ExecutionalErrorDetector().fit(lab, labels, [t.errors for t in lab])
-        cal["error_labels"] = _error_clip_counts(lab, labels)
+        cal["error_labels"] = _error_clip_counts(lab)
     vis = learn_vision(lab) if vision else None
     inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
     params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
@@ -418,18 +419,18 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov, det)
 
 
-def _error_clip_counts(tracks: list[Track], labels: list[np.ndarray]) -> dict[str, int]:
-    """Labelled gesture clips used for the constraints (error-free) and left out (erroneous)."""
+def _error_clip_counts(tracks: list[Track]) -> dict[str, int]:
+    """Labelled gesture clips used for the constraints (error-free) and left out (erroneous),
+    counted from the logs' ``/labels/error_clips`` events."""
     out = {"error_free_clips": 0, "erroneous_clips_left_out": 0, "logs_with_error_labels": 0}
-    for t, y in zip(tracks, labels, strict=True):
+    for t in tracks:
         if t.errors is None:
             continue
         out["logs_with_error_labels"] += 1
-        e = np.asarray(t.errors)
-        s_, e_, v_ = runs(np.where(e >= 0, y, UNLABELLED))
-        for a, b, v in zip(s_, e_, v_, strict=True):
-            if v != UNLABELLED:
-                out["erroneous_clips_left_out" if e[a:b].max() > 0 else "error_free_clips"] += 1
+        with LogReader(t.path) as r:
+            evs = r.events(Topic.LABEL_ERROR_CLIPS) if r.has(Topic.LABEL_ERROR_CLIPS) else []
+        for e in evs:
+            out["erroneous_clips_left_out" if e.metadata.get("error") == "1" else "error_free_clips"] += 1
     return out
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -43,6 +44,10 @@ def evaluate(
     no_segmentation: bool = typer.Option(False, "--no-segmentation", help="Skip the segmentation part."),
     learn: list[str] = typer.Option(None, "--learn", help="With --sample-logs: option of `ctxlog learn` for "
                                     "the campaign's models, KEY=VALUE (repeat), e.g. tolerance_ms=200."),
+    errors: list[Path] = typer.Option(None, "--errors", help="Directory of canonical logs of one task with "
+                                      "executional-error labels (converted JIGSAWS errors/ trials; repeat "
+                                      "per task): window F1 / accuracy / MCC, leave one subject out, nested; "
+                                      "writes errors.md and errors.json."),
     as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
 ) -> None:
     """Reproduce the study's tables.
@@ -54,14 +59,25 @@ def evaluate(
     no-failure) against the simulator's ground truth and against vision, precision, recall, F1
     and time to react.
 
+    Executional errors (--errors DIR, per task): the published protocol (2 s windows at 5 Hz
+    every 1.2 s, labelled clips only), leave one subject out with everything (segmenter,
+    error-free envelope, detector, threshold) fitted on the other subjects; ctxlog's detector and
+    the study-style min/max monitor, causal and offline, own segmentation and ground-truth
+    gestures, and the predictor that calls every window erroneous.
+
     One command from the sample logs: ctxlog evaluate --sample-logs sample_logs --out eval_out
     """
     from ..evaluate.campaign import CampaignConfig, load_results, run_campaign
     from ..evaluate.report import write_report
     from ..evaluate.segmentation import loso_segmentation
 
+    if errors:
+        _evaluate_errors(errors, out, as_json)
+        if sample_logs is None and campaign_dir is None and not logs:
+            return
     if sample_logs is None and campaign_dir is None and not logs:
-        raise EvaluateUsageError("nothing to evaluate: give --sample-logs DIR, --campaign DIR or --log FILE")
+        raise EvaluateUsageError("nothing to evaluate: give --sample-logs DIR, --campaign DIR, --log FILE "
+                                 "or --errors DIR")
     out.mkdir(parents=True, exist_ok=True)
     seg_logs: list[Path] = list(logs or [])
     results = []
@@ -102,3 +118,36 @@ def evaluate(
         return
     console.print((out / "results.md").read_text(), highlight=False, markup=False)
     console.print(f"wrote {', '.join(Path(p).name for p in doc['files'].values())} to {out}", highlight=False)
+
+
+def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool) -> None:
+    from ..evaluate.errors import evaluate_errors, pooled, report_markdown
+
+    evs = []
+    for d in dirs:
+        paths = sorted(d.glob("*.mcap")) if d.is_dir() else []
+        if not paths:
+            raise EvaluateUsageError(f"--errors {d}: no .mcap logs (convert a JIGSAWS task folder with "
+                                     "errors/ first: ctxlog convert TASK_DIR -o DIR)")
+        with progress_bar(f"errors {d.name}") as (bar, task, show):
+            name = d.name
+
+            def tick(m: str, name: str = name, bar: Any = bar, task: Any = task, show: bool = show) -> None:
+                bar.update(task, description=f"{name}: {m} done")
+                if not show:
+                    _say(f"{name}: {m} done")
+            evs.append(evaluate_errors(paths, task=name, on_progress=tick))
+    if len(evs) > 1:
+        evs.append(pooled(evs))
+    out.mkdir(parents=True, exist_ok=True)
+    md = report_markdown(evs)
+    for name, text in (("errors.md", md), ("errors.json", json.dumps([e.to_dict() for e in evs], indent=1,
+                                                                     default=float))):
+        part = out / (name + ".part")
+        part.write_text(text)
+        part.replace(out / name)
+    if as_json:
+        typer.echo((out / "errors.json").read_text())
+    else:
+        console.print(md, highlight=False, markup=False)
+        _say(f"wrote errors.md, errors.json to {out}")

@@ -218,5 +218,46 @@ def markdown_table(evs: Sequence[ErrorEvaluation]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["ROWS", "ErrorEvaluation", "evaluate_errors", "markdown_table", "metrics", "pooled",
+__all__ = ["ROWS", "ErrorEvaluation", "evaluate_errors", "markdown_table", "metrics", "pooled", "report_markdown",
            "score_windows", "window_samples"]
+
+
+def report_markdown(evs: Sequence[ErrorEvaluation]) -> str:
+    """errors.md: the window table, per subject, per error type, segmentation per trial."""
+    out = ["# Executional errors on real labelled logs (leave one subject out)", "",
+           "Windows of 2 s at 5 Hz every 1.2 s; only samples inside labelled clips count. "
+           "Clip columns score each gesture clip (erroneous when any of its samples is flagged).", "",
+           markdown_table(evs), ""]
+    main = ROWS[0]
+    out += [f"## Per subject: {main}", "", "| task | subject | F1 | accuracy | MCC | windows (erroneous) |",
+            "|---|---|---|---|---|---|"]
+    for e in evs:
+        for s, m in e.per_subject.get(main, {}).items():
+            out.append(f"| {e.task} | {s} | {m['f1']:.3f} | {m['accuracy']:.3f} | {m['mcc']:.3f} | "
+                       f"{m['n']} ({m['positives']}) |")
+    out += ["", "## Clip recall per error type", "", "| task | row | " + " | ".join(
+        sorted({t for e in evs for r in e.type_recall.values() for t in r})) + " |"]
+    types = sorted({t for e in evs for r in e.type_recall.values() for t in r})
+    out.append("|---|---|" + "---|" * len(types))
+    for e in evs:
+        for r in (ROWS[0], ROWS[1], ROWS[3], ROWS[4]):
+            tr = e.type_recall.get(r, {})
+            out.append(f"| {e.task} | {r} | " + " | ".join(f"{tr[t]:.2f}" if t in tr else "–" for t in types) + " |")
+    out += ["", "## Segmentation per trial (labelled frames only; hmm, fitted without the trial's subject)", "",
+            "| trial | overlap | causal overlap | frame accuracy | causal accuracy | labelled fraction |",
+            "|---|---|---|---|---|---|"]
+    seen = set()
+    for e in evs:
+        for k, s in sorted(e.segmentation.items()):
+            if k in seen:
+                continue
+            seen.add(k)
+            out.append(f"| {k} | {s['overlap']:.3f} | {s['causal_overlap']:.3f} | {s['accuracy']:.3f} | "
+                       f"{s['causal_accuracy']:.3f} | {s['labelled_fraction']:.2f} |")
+    for e in evs:
+        if e.segmentation and e.task != "pooled":
+            ov = [s["overlap"] for s in e.segmentation.values()]
+            co = [s["causal_overlap"] for s in e.segmentation.values()]
+            out.append(f"\n{e.task}: mean overlap {np.mean(ov):.3f} (causal {np.mean(co):.3f}), "
+                       f"worst {min(e.segmentation, key=lambda k: e.segmentation[k]['overlap'])} {min(ov):.3f}")
+    return "\n".join(out) + "\n"
