@@ -168,7 +168,7 @@ def feature_names(env: Envelope) -> list[str]:
     return (["time_over_median", "time_over_max"] + [f"{k}.above_max_sd" for k in env.keys]
             + [f"{k}.below_min_sd" for k in env.keys]
             + ["left.grasper_travel_rad", "right.grasper_travel_rad", "left.mean_speed", "right.mean_speed",
-               "gesture_error_rate"])
+               "gesture_error_rate", "history_log_duration_ratio", "history_over_max", "trial_mean_speed"])
 
 
 def context_features(track: Track, ctx: np.ndarray, env: Envelope, *, causal: bool
@@ -191,6 +191,26 @@ def context_features(track: Track, ctx: np.ndarray, env: Envelope, *, causal: bo
     nf = len(feature_names(env))
     feats = np.zeros((len(idx), nf))
     starts, ends, _vals = _segments(c)
+    # the trial's history: how the gestures before this one went (duration against the error-free
+    # median, outlasting every error-free clip), and the mean speed of both arms so far; offline,
+    # the whole trial. A surgeon who has been slow so far is likelier to err now.
+    speed = np.nanmean(np.column_stack([np.nan_to_num(sig[:, c_]) for c_ in s_cols if c_ is not None]), axis=1) \
+        if any(c_ is not None for c_ in s_cols) else np.zeros(len(idx))
+    trial_speed = np.cumsum(speed) / np.arange(1, len(idx) + 1) if causal else np.full(len(idx), speed.mean())
+    ratios, overs = [], []
+    for a, b in zip(starts, ends, strict=True):
+        ri = r[a]
+        d = t[b - 1] - t[a] + dt
+        ok = known[a] and np.isfinite(env.dur_median_s[ri]) and env.dur_median_s[ri] > 0
+        ratios.append(float(np.log(d / env.dur_median_s[ri])) if ok else np.nan)
+        overs.append(float(d > env.dur_max_s[ri]) if ok else np.nan)
+    ratios_a, overs_a = np.array(ratios), np.array(overs)
+    for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
+        prev = slice(0, i) if causal else slice(None)
+        rr, oo = ratios_a[prev], overs_a[prev]
+        feats[a:b, -3] = float(np.nanmean(rr)) if np.isfinite(rr).any() else 0.0
+        feats[a:b, -2] = float(np.nanmean(oo)) if np.isfinite(oo).any() else 0.0
+    feats[:, -1] = trial_speed
     for a, b in zip(starts, ends, strict=True):
         sl = slice(a, b)
         el = t[sl] - t[a] + dt
@@ -226,7 +246,7 @@ def context_features(track: Track, ctx: np.ndarray, env: Envelope, *, causal: bo
         feats[sl, 2 + k:2 + 2 * k] = np.clip(be, -50, 1e3)
         feats[sl, 2 + 2 * k:6 + 2 * k] = np.column_stack(extra)
         feats[sl, 6 + 2 * k] = env.error_rate[ri] if known[a] else 0.0
-    feats[~known] = 0.0  # no envelope for this context (unlabelled / unseen gesture): no evidence
+    feats[~known, :-3] = 0.0  # no envelope for this context (unlabelled / unseen gesture): no evidence
     return idx, np.nan_to_num(feats, nan=0.0, posinf=1e3, neginf=-50)
 
 
@@ -329,18 +349,21 @@ class ExecutionalErrorDetector(BaseEstimator):
     def fit(self, tracks: list[Track], gestures: list[np.ndarray], errors: list[np.ndarray | None]
             ) -> ExecutionalErrorDetector:
         """Learn from ``tracks`` with ground-truth gesture ids and error labels (per sample,
-        1 erroneous / 0 error-free / -1 unlabelled; None for a log without error labels)."""
+        1 erroneous / 0 error-free / -1 unlabelled; None for a log without error labels).
+        The forests learn on the ground-truth gestures as context (training on a segmenter's
+        cross-fitted output instead was measured and was no better on unseen subjects)."""
         env = Envelope.fit(tracks, gestures, errors, tuple(self.parameters))
         forests, thr, mcc = {}, {}, {}
         subjects = [t.subject for t in tracks]
         for mode in ("causal", "offline"):
-            x, y, _grp = _training_frames(tracks, gestures, errors, env, causal=mode == "causal")
+            ctx = gestures
+            x, y, _grp = _training_frames(tracks, ctx, errors, env, causal=mode == "causal")
             rf = self._forest().fit(x, y)
             forests[mode] = _forest_to_json(rf)
             if self.threshold is not None:
                 thr[mode], mcc[mode] = float(self.threshold), None
             else:
-                thr[mode], mcc[mode] = self._inner_threshold(tracks, gestures, errors, subjects, mode)
+                thr[mode], mcc[mode] = self._inner_threshold(tracks, gestures, errors, subjects, mode, ctx)
         self.envelope_ = env
         self.forests_ = forests
         self._compiled = {m: _Forest(f) for m, f in forests.items()}
@@ -357,7 +380,7 @@ class ExecutionalErrorDetector(BaseEstimator):
         return self
 
     def _inner_threshold(self, tracks: list[Track], gestures: list[np.ndarray], errors: list[np.ndarray | None],
-                         subjects: list[str], mode: str) -> tuple[float, float | None]:
+                         subjects: list[str], mode: str, ctx: list[np.ndarray]) -> tuple[float, float | None]:
         """Threshold maximising MCC on out-of-fold frames of the training subjects themselves."""
         subs = sorted({s for s, e in zip(subjects, errors, strict=True) if e is not None})
         if len(subs) < 3:
@@ -368,10 +391,10 @@ class ExecutionalErrorDetector(BaseEstimator):
             te = [i for i, x in enumerate(subjects) if x == s and errors[i] is not None]
             env = Envelope.fit([tracks[i] for i in tr], [gestures[i] for i in tr], [errors[i] for i in tr],
                                tuple(self.parameters))
-            x, y, _ = _training_frames([tracks[i] for i in tr], [gestures[i] for i in tr],
+            x, y, _ = _training_frames([tracks[i] for i in tr], [ctx[i] for i in tr],
                                        [errors[i] for i in tr], env, causal=mode == "causal")
             rf = self._forest().fit(x, y)
-            xt, yt, _ = _training_frames([tracks[i] for i in te], [gestures[i] for i in te],
+            xt, yt, _ = _training_frames([tracks[i] for i in te], [ctx[i] for i in te],
                                          [errors[i] for i in te], env, causal=mode == "causal")
             pos = list(rf.classes_).index(1) if 1 in rf.classes_ else None
             ps.append(rf.predict_proba(xt)[:, pos] if pos is not None else np.zeros(len(xt)))
