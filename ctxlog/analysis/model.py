@@ -51,7 +51,9 @@ from .jsonfile import read_json
 from .segment import (
     DEFAULT_METHOD,
     Segmenter,
+    frame_accuracy,
     make_segmenter,
+    mean_iou,
     median_durations_s,
     reference_transitions,
     segment_overlap,
@@ -226,6 +228,10 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     signed: dict[str, list[dict[str, list[float]]]] = {"offline": [], "causal": []}
     subjects = [t.subject for t in tracks]
     by_subject = len(set(subjects)) >= 3
+    # the monitor's segmenter (without the grasper by default) and, for comparison, the same
+    # method on every signal: both scored on each held-out log
+    seg_rows: dict[str, list[dict[str, float]]] = {"monitor": [], "all_signals": []}
+    all_signals = ({**seg_params, "exclude": []} if method == "hmm" and seg_params.get("exclude") else None)
     for i in range(n):
         # leave the demonstration out, and with >= 3 subjects its subject's other demonstrations
         # too, so the margins are measured on a subject the model has not seen
@@ -239,6 +245,11 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         preds = {"offline": seg.predict(held)}
         preds["causal"] = seg.predict_causal(held) if seg.causal_supported else preds["offline"]
         overlaps.append(segment_overlap(preds["offline"], labels[i]))
+        seg_rows["monitor"].append(_segmentation_row(held, preds, labels[i]))
+        if all_signals is not None:
+            alls = make_segmenter(method, **all_signals).fit(tr, ys)
+            seg_rows["all_signals"].append(_segmentation_row(held, dict(zip(("offline", "causal"), alls.predict_both(held),
+                                                                           strict=True)), labels[i]))
         for e in cons.stats_:
             for p in ("offline", "causal"):
                 par_alarm.setdefault((p, f"{e['arm']}.{e['parameter']}"), np.zeros((n, len(margins)), bool))
@@ -310,7 +321,27 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
             "window_cap_frac": cap_frac,
             "folds": "leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
             "held_out_logs": [Path(t.path).name for t in tracks],
-            "loo_overlap": float(np.nanmean(overlaps)), "note": note}
+            "loo_overlap": float(np.nanmean(overlaps)), "note": note,
+            "segmentation": {k: {"per_log": v, **_mean_rows(v)} for k, v in seg_rows.items() if v}}
+
+
+def _segmentation_row(held: Track, preds: dict[str, np.ndarray], gt: np.ndarray) -> dict[str, Any]:
+    """Segmentation figures of one held-out log (labelled samples only; jitter in s)."""
+    row: dict[str, Any] = {"log": Path(held.path).name}
+    for p, ids in preds.items():
+        sfx = "" if p == "offline" else "_causal"
+        errs = [x for v in signed_transition_errors_s(ids, gt, held.t_ns).values() for x in v]
+        row[f"overlap{sfx}"] = segment_overlap(ids, gt)
+        row[f"accuracy{sfx}"] = frame_accuracy(ids, gt)
+        row[f"iou{sfx}"] = mean_iou(ids, gt)
+        row[f"max_abs_jitter_s{sfx}"] = float(max(map(abs, errs))) if errs else float("nan")
+    return row
+
+
+def _mean_rows(rows: list[dict[str, Any]]) -> dict[str, float]:
+    keys = [k for k in rows[0] if k != "log"]
+    return {k: float(np.nanmean([r[k] for r in rows])) if any(np.isfinite(r[k]) for r in rows) else float("nan")
+            for k in keys}
 
 
 def transition_windows(errors: Sequence[dict[str, list[float]]], durations_s: dict[int, float], *,

@@ -103,6 +103,19 @@ def learn(
             t.add_row(f"{m:g}", *(f"{rate[p][i]:.0%}" for p in ("offline", "causal", "any")))
         console.print(t)
         console.print(f"leave-one-out segment overlap: {cal.get('loo_overlap', float('nan')):.3f}")
+    segs = cal.get("segmentation") or {}
+    if segs:
+        t = Table(show_edge=False, header_style="bold",
+                  title="segmentation of held-out logs (each scored by a segmenter fitted without it)")
+        for c in ("segmenter", "overlap", "causal overlap", "frame accuracy", "causal accuracy", "IoU",
+                  "max |jitter| s (causal)"):
+            t.add_column(c, justify="right")
+        label = {"monitor": "the monitor's (used by annotate)", "all_signals": "hmm on every signal"}
+        for k, m in segs.items():
+            t.add_row(label.get(k, k), *(f"{m[x]:.3f}" for x in ("overlap", "overlap_causal", "accuracy",
+                                                                  "accuracy_causal", "iou")),
+                      f"{m['max_abs_jitter_s_causal']:.2f}")
+        console.print(t)
     console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
                   + ("" if cal.get("uniform_margin_free_of_alarms", True) else " (none in the grid: largest)"))
     per = cal.get("per_parameter") or {}
