@@ -322,7 +322,8 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
             "folds": "leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
             "held_out_logs": [Path(t.path).name for t in tracks],
             "loo_overlap": float(np.nanmean(overlaps)), "note": note,
-            "segmentation": {k: {"per_log": v, **_mean_rows(v)} for k, v in seg_rows.items() if v}}
+            "segmentation": {k: {"per_log": [_finite_or_none(r) for r in v], **_finite_or_none(_mean_rows(v))}
+                             for k, v in seg_rows.items() if v}}
 
 
 def _segmentation_row(held: Track, preds: dict[str, np.ndarray], gt: np.ndarray) -> dict[str, Any]:
@@ -336,6 +337,11 @@ def _segmentation_row(held: Track, preds: dict[str, np.ndarray], gt: np.ndarray)
         row[f"iou{sfx}"] = mean_iou(ids, gt)
         row[f"max_abs_jitter_s{sfx}"] = float(max(map(abs, errs))) if errs else float("nan")
     return row
+
+
+def _finite_or_none(d: dict[str, Any]) -> dict[str, Any]:
+    """NaN (no labelled segment, no matched transition) as null: the model file is strict JSON."""
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
 
 
 def _mean_rows(rows: list[dict[str, Any]]) -> dict[str, float]:

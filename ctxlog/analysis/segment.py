@@ -254,6 +254,13 @@ class HSMMSegmenter(Segmenter):
         exclude: signal groups left out of the features ("grasper", "joints", ...).
         end_floor: probability of starting / ending a log with a label no demonstration started /
             ended with (offline decoding only; tiny values make the task's first and last label hard).
+        normalize: ``"log"`` standardizes every feature by the log's own running mean and sd
+            (over the frames so far, so it stays causal), the same in fitting and in both
+            decodings: a surgeon whose tools work a few centimetres elsewhere, or faster, is then
+            compared by the shape of the motion rather than by its absolute place. The first
+            ``warmup_s`` seconds give zeros (no evidence yet). ``"none"`` (default): the raw
+            features (model files written before this option load with it).
+        warmup_s: seconds of frames before the running statistics are used.
     """
 
     name = "hmm"
@@ -263,7 +270,7 @@ class HSMMSegmenter(Segmenter):
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
                  transition_floor: float = 1e-4, exclude: list[str] | None = None,
-                 end_floor: float = 1e-4) -> None:
+                 end_floor: float = 1e-4, normalize: str = "none", warmup_s: float = 1.0) -> None:
         self.frame_rate_hz = frame_rate_hz
         self.emission_weight = emission_weight
         self.max_substates = max_substates
@@ -272,6 +279,33 @@ class HSMMSegmenter(Segmenter):
         self.transition_floor = transition_floor
         self.exclude = exclude
         self.end_floor = end_floor
+        self.normalize = normalize
+        self.warmup_s = warmup_s
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> Segmenter:
+        params = doc.get("params", {})
+        if isinstance(params, dict) and "normalize" not in params:  # written before per-log normalization
+            doc = {**doc, "params": {**params, "normalize": "none"}}
+        return super().from_json(doc)
+
+    def _features(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
+        """(frame indices, features) as the emissions see them (normalized per log, see above)."""
+        idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()))
+        return idx, self._normalized(X)
+
+    def _normalized(self, X: np.ndarray) -> np.ndarray:
+        if self.normalize == "none":
+            return X
+        if self.normalize != "log":
+            raise ModelError(f"hmm: normalize must be 'log' or 'none', got {self.normalize!r}")
+        n = np.arange(1, len(X) + 1)[:, None]
+        mu = np.cumsum(X, axis=0) / n
+        var = np.cumsum(X * X, axis=0) / n - mu**2
+        sd = np.sqrt(np.maximum(var, 0.0))
+        Z = (X - mu) / np.where(sd > 1e-9, sd, 1.0)
+        Z[: round(self.warmup_s * self.frame_rate_hz)] = 0.0
+        return np.clip(Z, -10.0, 10.0)
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -283,7 +317,7 @@ class HSMMSegmenter(Segmenter):
                              f"{len(labels)} label arrays")
         Xs, ys = [], []
         for tr, y in zip(tracks, labels, strict=True):
-            idx, X = frame_features(tr, self.frame_rate_hz, tuple(self.exclude or ()))
+            idx, X = self._features(tr)
             Xs.append(X)
             ys.append(np.asarray(y)[idx])
         d = {X.shape[1] for X in Xs}
@@ -352,7 +386,10 @@ class HSMMSegmenter(Segmenter):
     def frame_loglik(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """(frame sample indices, log-likelihood float[m, S] per label), tempered."""
         self._check_fitted()
-        idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()))
+        idx, X = self._features(track)
+        return idx, self._loglik(track, X)
+
+    def _loglik(self, track: Track, X: np.ndarray) -> np.ndarray:
         if X.shape[1] != self.feat_mean_.shape[0]:
             raise ModelError(f"{track.path}: {X.shape[1]} kinematic features, the model was trained on "
                              f"{self.feat_mean_.shape[0]} (different arms or fields)")
@@ -362,7 +399,7 @@ class HSMMSegmenter(Segmenter):
             L = np.linalg.cholesky(c)
             r = np.linalg.solve(L, (Z - mu).T)
             ll[:, i] = -0.5 * np.sum(r * r, axis=0) - np.log(np.diag(L)).sum()
-        return idx, self.emission_weight * ll
+        return self.emission_weight * ll
 
     def _expanded(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(log A [N, N], log start [N], log end [N], label index of each sub-state [N])."""

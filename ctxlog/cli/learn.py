@@ -47,6 +47,11 @@ def learn(
                                 help="Signals the hmm segmenter ignores (comma-separated: grasper, joints, "
                                 "orientation; '' for none). Default grasper, so a grasper fault cannot "
                                 "re-segment the log around itself."),
+    normalize: str = typer.Option("none", "--segment-normalize",
+                                  help="hmm features: none (raw) or log (each feature standardized by the "
+                                  "log's own running mean and sd, causal: a surgeon whose tools work "
+                                  "elsewhere or faster is compared by the shape of the motion; see "
+                                  "docs/analysis.md for the measured effect)."),
     parameters: str = typer.Option("x,y,z,grasper", "--parameters",
                                    help="Monitored parameters per arm (comma-separated): x, y, z (m), "
                                    "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), grasper_rate "
@@ -84,7 +89,10 @@ def learn(
         if not p.is_file():
             raise InputError(f"{p}: no such log file")
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
-    seg_params = {"exclude": [x.strip() for x in exclude.split(",") if x.strip()]} if method == "hmm" else {}
+    if normalize not in ("none", "log"):
+        raise InputError(f"--segment-normalize: expected none or log, got {normalize!r}")
+    seg_params = ({"exclude": [x.strip() for x in exclude.split(",") if x.strip()], "normalize": normalize}
+                  if method == "hmm" else {})
     model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
                         segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)
@@ -112,9 +120,9 @@ def learn(
             t.add_column(c, justify="right")
         label = {"monitor": "the monitor's (used by annotate)", "all_signals": "hmm on every signal"}
         for k, m in segs.items():
-            t.add_row(label.get(k, k), *(f"{m[x]:.3f}" for x in ("overlap", "overlap_causal", "accuracy",
-                                                                  "accuracy_causal", "iou")),
-                      f"{m['max_abs_jitter_s_causal']:.2f}")
+            t.add_row(label.get(k, k), *("–" if m[x] is None else f"{m[x]:.3f}"
+                                         for x in ("overlap", "overlap_causal", "accuracy", "accuracy_causal", "iou")),
+                      "–" if m["max_abs_jitter_s_causal"] is None else f"{m['max_abs_jitter_s_causal']:.2f}")
         console.print(t)
     console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
                   + ("" if cal.get("uniform_margin_free_of_alarms", True) else " (none in the grid: largest)"))

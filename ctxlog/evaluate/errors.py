@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor
-from ..analysis.features import UNLABELLED, grasper_joints, load_track
+from ..analysis.features import UNLABELLED, Track, grasper_joints, load_track
 from ..analysis.segment import frame_accuracy, make_segmenter, segment_overlap
 from ..errors import InputError
 from ..log import LogReader, Topic
@@ -110,13 +110,15 @@ class ErrorEvaluation:
     type_recall: dict[str, dict[str, float]] = field(default_factory=dict)
     segmentation: dict[str, dict[str, float]] = field(default_factory=dict)  # trial -> overlap etc.
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)  # subject -> mode -> threshold
+    segmenter_choice: dict[str, dict[str, Any]] = field(default_factory=dict)  # subject -> nested choice
     windows: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = field(default_factory=dict, repr=False)
     clips: dict[str, list[tuple[Clip, bool]]] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {"task": self.task, "rows": self.rows, "per_subject": self.per_subject,
                 "per_trial": self.per_trial, "per_clip": self.per_clip, "type_recall": self.type_recall,
-                "segmentation": self.segmentation, "thresholds": self.thresholds}
+                "segmentation": self.segmentation, "thresholds": self.thresholds,
+                "segmenter_choice": self.segmenter_choice}
 
 
 ROWS = ("ctxlog detector, causal, own segmentation", "ctxlog detector, offline, own segmentation",
@@ -143,10 +145,35 @@ def _finish(ev: ErrorEvaluation) -> ErrorEvaluation:
     return ev
 
 
+NORMALIZE_CHOICES = ("none", "log")
+
+
+def choose_normalize(train: list[Track], seg_params: dict[str, Any]) -> tuple[str, dict[str, float]]:
+    """The ``hmm`` feature normalization with the best mean overlap on the training subjects
+    themselves (leave one of them out at a time): the nested choice, never the scored subject."""
+    subjects = sorted({t.subject for t in train})
+    score: dict[str, float] = {}
+    for norm in NORMALIZE_CHOICES:
+        ov = []
+        for s in subjects:
+            tr = [t for t in train if t.subject != s]
+            te = [t for t in train if t.subject == s]
+            if not tr:
+                continue
+            seg = make_segmenter("hmm", **{**seg_params, "normalize": norm}).fit(tr, [t.labels for t in tr])  # type: ignore[misc]
+            ov += [segment_overlap(seg.predict_causal(t), t.labels) for t in te]  # type: ignore[arg-type]
+        score[norm] = float(np.nanmean(ov)) if ov else float("nan")
+    best = max(NORMALIZE_CHOICES, key=lambda k: score[k] if np.isfinite(score[k]) else -1.0)
+    return best, score
+
+
 def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, Any] | None = None,
                     detector_params: dict[str, Any] | None = None, margin_sd: float = 0.0,
                     on_progress: Callable[[str], None] | None = None, task: str | None = None) -> ErrorEvaluation:
-    """Leave-one-subject-out evaluation on labelled logs of one task (see the module docstring)."""
+    """Leave-one-subject-out evaluation on labelled logs of one task (see the module docstring).
+
+    Unless ``segmenter_params`` sets ``normalize``, each fold's segmenter normalization is chosen
+    by :func:`choose_normalize` on that fold's training subjects (nested)."""
     tracks = [load_track(p) for p in paths]
     usable = [t for t in tracks if t.errors is not None and t.labels is not None]
     if len(usable) < 2:
@@ -166,7 +193,11 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
         test = [t for t in usable if t.subject == s]
         gtr = [t.labels for t in train]
         etr = [t.errors for t in train]
-        seg = make_segmenter("hmm", **seg_params).fit(train, gtr)  # type: ignore[arg-type]
+        fold_params = dict(seg_params)
+        if "normalize" not in seg_params:
+            fold_params["normalize"], inner = choose_normalize(train, seg_params)
+            ev.segmenter_choice[s] = {"normalize": fold_params["normalize"], "inner_causal_overlap": inner}
+        seg = make_segmenter("hmm", **fold_params).fit(train, gtr)  # type: ignore[arg-type]
         det = ExecutionalErrorDetector(**(detector_params or {})).fit(train, gtr, etr)  # type: ignore[arg-type]
         mm = MinMaxErrorMonitor(margin_sd=margin_sd).fit(train, gtr, etr)  # type: ignore[arg-type]
         ev.thresholds[s] = dict(det.threshold_)
@@ -254,6 +285,10 @@ def report_markdown(evs: Sequence[ErrorEvaluation]) -> str:
             seen.add(k)
             out.append(f"| {k} | {s['overlap']:.3f} | {s['causal_overlap']:.3f} | {s['accuracy']:.3f} | "
                        f"{s['causal_accuracy']:.3f} | {s['labelled_fraction']:.2f} |")
+    for e in evs:
+        for s, c in e.segmenter_choice.items():
+            out.append(f"\n{e.task}, fold {s}: segmenter normalization {c['normalize']} (inner causal overlap "
+                       + ", ".join(f"{k} {v:.3f}" for k, v in c["inner_causal_overlap"].items()) + ")")
     for e in evs:
         if e.segmentation and e.task != "pooled":
             ov = [s["overlap"] for s in e.segmentation.values()]

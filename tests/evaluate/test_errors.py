@@ -197,3 +197,29 @@ def test_error_evaluation_rows_on_real_suturing(suturing):
     assert ev.rows["ctxlog detector, offline, oracle gestures"]["mcc"] > 0.2
     assert set(ev.thresholds) == {"B", "C", "D", "E"}
     assert set(ev.segmentation) == {p.stem for p in out.glob("*.mcap")}
+
+
+def test_log_normalized_segmenter_ignores_where_the_tools_work(suturing):
+    """A surgeon working 3 cm elsewhere is segmented the same with per-log normalization (the
+    raw features see a different place); a model file without the option loads as before."""
+    import dataclasses
+
+    from ctxlog.analysis.features import load_track
+    from ctxlog.analysis.segment import make_segmenter, segmenter_from_json
+
+    _, out = suturing
+    tracks = [load_track(p) for p in sorted(out.glob("Suturing_[CD]*.mcap"))]
+    held = load_track(out / "Suturing_E002.mcap")
+    shift = np.array([0.03, -0.02, 0.01])
+    moved = dataclasses.replace(held, arms={a: dataclasses.replace(k, position=k.position + shift)
+                                            for a, k in held.arms.items()})
+    seg = make_segmenter("hmm", normalize="log").fit(tracks, [t.labels for t in tracks])
+    for a, b in zip(seg.predict_both(held), seg.predict_both(moved), strict=True):
+        assert np.mean(a == b) > 0.999
+    raw = make_segmenter("hmm", normalize="none").fit(tracks, [t.labels for t in tracks])
+    assert np.mean(raw.predict(held) == raw.predict(moved)) < 0.99
+    doc = raw.to_json()
+    del doc["params"]["normalize"], doc["params"]["warmup_s"]
+    old = segmenter_from_json(doc)
+    assert old.normalize == "none"
+    np.testing.assert_array_equal(old.predict(held), raw.predict(held))
