@@ -1,6 +1,6 @@
 """Leave-one-subject-out evaluation of the segmenters.
 
-    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--json]
+    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--exclude grasper] [--normalize log] [--json]
 
 For every subject, each method is fitted on the other subjects' labelled logs and scored on the
 held-out subject's logs (segment overlap = the study's "Jaccard", frame accuracy, mean IoU),
@@ -55,6 +55,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--methods", default="hmm,paper", help="comma-separated segmentation methods")
     ap.add_argument("--exclude", default="", help="signals the hmm segmenter ignores, e.g. grasper "
                     "(jaw joints that mirror the grasper are dropped with it, as `ctxlog learn` does)")
+    ap.add_argument("--normalize", default="none", choices=("none", "log"),
+                    help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd)")
     ap.add_argument("--paper-max-iter", type=int, default=None, help="variational EM iterations of paper")
     ap.add_argument("--json", action="store_true", help="print the full result as JSON")
     a = ap.parse_args(argv)
@@ -63,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     excl = [x for x in a.exclude.split(",") if x]
     if "grasper" in excl:
         excl += [f"joint:{j}" for j in grasper_joints(tracks)]
-    params = {"hmm": {"exclude": excl} if excl else {},
+    params = {"hmm": {"exclude": excl, "normalize": a.normalize},
               "paper": {"max_iter": a.paper_max_iter} if a.paper_max_iter else {}}
     out = [loso(tracks, m, params.get(m)) for m in a.methods.split(",")]
     if a.json:
@@ -76,6 +78,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   + (f"  | causal overlap {m['causal_overlap']:.3f} accuracy {m['causal_accuracy']:.3f}"
                      if "causal_overlap" in m else "")
                   + f"  ({len(r['logs'])} logs, {len(r['subjects'])} folds, {r['seconds']:.1f} s)")
+            worst = min(r["logs"], key=lambda x: x["overlap"])
+            print(f"       worst log {worst['log']}: overlap {worst['overlap']:.3f}", flush=True)
     return 0
 
 
