@@ -20,6 +20,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, ModelError
 from ..log import Labels, LogReader, LogWriter, Topic, rewrite
+from .errors import context_features
 from .features import Track, load_track, runs
 from .model import ContextModel, load_model
 from .react import Reaction, times_to_react
@@ -97,7 +98,8 @@ def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarra
     names = {-1: "unlabelled", **model.subtasks}
     for p, ctx in ids.items():
         causal = p == "causal"
-        probs[p] = det.predict_proba(track, ctx, causal=causal)
+        feats = context_features(track, ctx, det.envelope_, causal=causal)
+        probs[p] = det.predict_proba(track, ctx, causal=causal, features=feats)
         flags[p] = probs[p] >= det.threshold_[p]
         st, en, v = runs(ctx)
         for a, b, c in zip(st, en, v, strict=True):
@@ -110,7 +112,7 @@ def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarra
                            "first_flag_ns": int(track.t_ns[first]),
                            "max_probability": round(float(probs[p][a:b].max()), 4),
                            "threshold": float(det.threshold_[p]),
-                           "reasons": det.reasons(track, ctx, a, b, causal=causal)})
+                           "reasons": det.reasons(track, ctx, a, b, causal=causal, features=feats)})
     events.sort(key=lambda e: (e["start_ns"], e["path"]))
     return probs, flags, events
 

@@ -56,10 +56,6 @@ def safe_labels(gestures: np.ndarray, errors: np.ndarray | None) -> np.ndarray:
     return np.where(np.asarray(errors) == 0, g, UNLABELLED)
 
 
-def _segments(ctx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return runs(ctx)
-
-
 def _matthews(y: np.ndarray, p: np.ndarray) -> float:
     tp = float(np.sum(y & p))
     tn = float(np.sum(~y & ~p))
@@ -128,10 +124,11 @@ class Envelope:
 
     def rows(self, ctx: np.ndarray) -> np.ndarray:
         """Row of each context id in the arrays, -1 where the gesture has no envelope."""
-        i = np.searchsorted(self.gestures, ctx)
-        i = np.clip(i, 0, max(len(self.gestures) - 1, 0))
-        ok = (len(self.gestures) > 0) & (self.gestures[i] == ctx) if len(self.gestures) else np.zeros(len(ctx), bool)
-        return np.where(ok, i, -1)
+        ctx = np.asarray(ctx, np.int64)
+        if not len(self.gestures):
+            return np.full(len(ctx), -1, np.int64)
+        i = np.clip(np.searchsorted(self.gestures, ctx), 0, len(self.gestures) - 1)
+        return np.where(self.gestures[i] == ctx, i, -1)
 
     def to_json(self) -> dict[str, Any]:
         def clean(a: np.ndarray) -> list[Any]:
@@ -190,7 +187,7 @@ def context_features(track: Track, ctx: np.ndarray, env: Envelope, *, causal: bo
     s_cols = [env.keys.index(k) if k in env.keys else None for k in ("left.speed", "right.speed")]
     nf = len(feature_names(env))
     feats = np.zeros((len(idx), nf))
-    starts, ends, _vals = _segments(c)
+    starts, ends, _vals = runs(c)
     # the trial's history: how the gestures before this one went (duration against the error-free
     # median, outlasting every error-free clip), and the mean speed of both arms so far; offline,
     # the whole trial. A surgeon who has been slow so far is likelier to err now.
@@ -405,16 +402,18 @@ class ExecutionalErrorDetector(BaseEstimator):
         best = int(np.argmax(scores))
         return float(_THRESHOLDS[best]), float(scores[best])
 
-    def frame_proba(self, track: Track, ctx: np.ndarray, *, causal: bool) -> tuple[np.ndarray, np.ndarray]:
+    def frame_proba(self, track: Track, ctx: np.ndarray, *, causal: bool,
+                    features: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(frame sample indices, probability of an executional error per frame) at 30 Hz."""
         check_is_fitted(self, "forests_")
-        idx, f = context_features(track, ctx, self.envelope_, causal=causal)
+        idx, f = features if features is not None else context_features(track, ctx, self.envelope_, causal=causal)
         return idx, self._compiled["causal" if causal else "offline"].proba(f)
 
-    def predict_proba(self, track: Track, ctx: np.ndarray, *, causal: bool) -> np.ndarray:
-        """float[n] per native sample: the latest frame's probability (causal) or the frame's
-        nearest (offline), 0 where the context has no envelope."""
-        idx, p = self.frame_proba(track, ctx, causal=causal)
+    def predict_proba(self, track: Track, ctx: np.ndarray, *, causal: bool,
+                      features: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """float[n] per native sample: the latest earlier frame's probability, 0 where the
+        context has no envelope."""
+        idx, p = self.frame_proba(track, ctx, causal=causal, features=features)
         j = np.clip(np.searchsorted(idx, np.arange(len(track)), side="right") - 1, 0, len(idx) - 1)
         return p[j]
 
@@ -423,12 +422,14 @@ class ExecutionalErrorDetector(BaseEstimator):
         p = self.predict_proba(track, ctx, causal=causal)
         return p >= self.threshold_["causal" if causal else "offline"]
 
-    def reasons(self, track: Track, ctx: np.ndarray, a: int, b: int, *, causal: bool) -> list[str]:
+    def reasons(self, track: Track, ctx: np.ndarray, a: int, b: int, *, causal: bool,
+                features: tuple[np.ndarray, np.ndarray] | None = None) -> list[str]:
         """Plain reasons for a predicted error in samples [a, b) of one gesture: what exceeds the
-        gesture's error-free envelope (duration, parameters by sd)."""
+        gesture's error-free envelope (duration, parameters by sd). ``features``: the track's
+        ``context_features`` for ``ctx`` when the caller has them already."""
         check_is_fitted(self, "forests_")
         env = self.envelope_
-        idx, f = context_features(track, ctx, env, causal=causal)
+        idx, f = features if features is not None else context_features(track, ctx, env, causal=causal)
         sel = (idx >= a) & (idx < b)
         if not sel.any():
             return []
@@ -513,7 +514,7 @@ class MinMaxErrorMonitor(BaseEstimator):
         with np.errstate(invalid="ignore"):
             out = ((sig > env.hi[r] + k * env.sd[r]) | (sig < env.lo[r] - k * env.sd[r])).any(axis=1)
         t = (track.t_ns[idx] - track.t_ns[idx[0]]) / 1e9
-        starts, ends, _ = _segments(c)
+        starts, ends, _ = runs(c)
         for a, b in zip(starts, ends, strict=True):
             if self.duration:
                 el = t[a:b] - t[a] + 1 / FRAME_RATE_HZ
