@@ -12,8 +12,12 @@ events and monitor series also on ``frame`` = index of the latest video frame):
   series per joint; ``.../<param>/lower`` and ``/upper``: the bound of the subtask in force
   (StepAfter, NaN where the subtask has no bound); ``.../<param>/violations``: the extreme value
   of each violation (points).
-- ``/lanes/<track>``: StateChange per label change (``ctxlog`` = /ctxlog/subtask, ``ctxlog_causal``,
-  ``truth_subtask`` = /labels/subtask, ``truth_gesture`` = /labels/gesture).
+- ``/lanes/<n>_<track>`` (top to bottom, :data:`viewers.blueprint.LANES`): StateChange per label
+  change, with names a person reads (gesture "G12 Reaching for needle with left hand",
+  "unlabelled"): ``1_ctxlog_offline`` = /ctxlog/subtask, ``2_ctxlog_causal``, ``3_truth_subtask`` =
+  /labels/subtask, ``4_truth_gesture`` = /labels/gesture; ``5_violations`` ("left z upper
+  (offline)" while a violation lasts) and ``6_time_to_react`` ("time to react 1.50 s (offline)"
+  from the first violation to the failure), empty (null state) elsewhere.
 - ``/monitor/violation/<path>``: 0/1 step; ``/monitor/failure``: points at 1;
   ``/monitor/time_to_react/<i>``: 0.5 over [first violation, failure] with the seconds in its name;
   ``/monitor/ssim/<camera>``.
@@ -33,16 +37,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from ctxlog.errors import InputError, OutputError
 from ctxlog.log import UNLABELLED, EventRecord, Labels, LogReader, Topic
+from ctxlog.log.schemas import readable_label
 
 from .blueprint import (
     CAMERA_ROOT,
     EVENTS_ROOT,
     FRAME_TIMELINE,
     KIN_ROOT,
+    LANES,
     LANES_ROOT,
     MONITOR_ROOT,
     PLOT_PARAMS,
@@ -187,6 +194,29 @@ def flag_steps(events: Sequence[EventRecord], t0: int, t1: int) -> tuple[np.ndar
     return tt, vv
 
 
+def span_states(spans: Sequence[tuple[int, int, str]]) -> tuple[np.ndarray, list[str | None]]:
+    """State changes of a lane that shows labelled spans [start, end] ns and a gap elsewhere.
+
+    Overlapping spans merge into one state whose label joins theirs ("a; b"). Returns the change
+    times (ns) and states (None = gap, drawn empty by the state timeline view).
+    """
+    merged: list[list[Any]] = []
+    for s0, e0, label in sorted(spans, key=lambda x: (x[0], x[1])):
+        e0 = max(e0, s0 + 1)
+        if merged and s0 <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], e0)
+            if label not in merged[-1][2]:
+                merged[-1][2].append(label)
+        else:
+            merged.append([s0, e0, [label]])
+    t: list[int] = []
+    states: list[str | None] = []
+    for s0, e0, labels in merged:
+        t += [s0, e0]
+        states += ["; ".join(labels), None]
+    return np.array(t, np.int64), states
+
+
 # --------------------------------------------------------------------------------------------
 # Export
 
@@ -225,7 +255,8 @@ class _Sender:
             return
         entries = sorted(entries, key=lambda e: e[0])
         self.send(entity, np.array([e[0] for e in entries], np.int64),
-                  rr.TextLog.columns(text=[e[1] for e in entries], level=[e[2] for e in entries]))
+                  rr.TextLog.columns(text=[f"{_s(e[0], self.t0):.3f} s  {e[1]}" for e in entries],
+                                     level=[e[2] for e in entries]))
 
 
 def _s(t_ns: int, t0: int) -> float:
@@ -302,13 +333,13 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     if BOUNDS_ATTACHMENT in atts:
         specs, bound_names = parse_bounds(atts[BOUNDS_ATTACHMENT], f"{r.path}: attachment {BOUNDS_ATTACHMENT}")
     track_topic = next((t for t in (SUBTASK_TOPIC, SUBTASK_CAUSAL_TOPIC) if r.has(t)), None)
-    lanes: list[tuple[str, str]] = [(t, name) for t, name in (
-        (SUBTASK_TOPIC, "ctxlog"), (SUBTASK_CAUSAL_TOPIC, "ctxlog_causal"),
-        (Topic.LABEL_SUBTASK, "truth_subtask"), (Topic.LABEL_GESTURE, "truth_gesture")) if r.has(t)]
+    lanes: list[tuple[str, str]] = [(t, name) for name, t in LANES.items()
+                                    if r.has(t) and not t.startswith((VIOLATIONS_TOPIC, TTR_TOPIC))]
     kin_topics = r.kinematics_topics()
     arms = [t.rsplit("/", 1)[-1] for t in kin_topics]
     layout.cameras = [f"{CAMERA_ROOT}/{c.rsplit('/', 1)[-1]}" for c in cameras] if video else []
-    layout.has_lanes = bool(lanes)
+    layout.duration_s = (t1 - t0) / 1e9
+    layout.lanes = [name for name, t in LANES.items() if r.has(t)]
     ev_topics = [t for t in (VIOLATIONS_TOPIC, FAILURES_TOPIC, TTR_TOPIC, RISK_TOPIC) if r.has(t)]
     ssim_topics = r.topics_with_schema("ctxlog.Scalar", SSIM_PREFIX)
     layout.has_monitor = bool(ev_topics or ssim_topics)
@@ -324,6 +355,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     if reacts:
         first = min(reacts, key=lambda e: e.start_ns)
         layout.time_selection_s = (_s(first.start_ns, t0), _s(first.end_ns, t0))
+    elif violations:  # no failure: select (and loop over) the first violation
+        first = min(violations, key=lambda e: e.start_ns)
+        layout.time_selection_s = (_s(first.start_ns, t0), _s(max(first.end_ns, first.start_ns), t0))
 
     # Which parameters get a plot, per arm.
     kins = {}
@@ -374,8 +408,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     for topic, name in lanes:
         lb = r.labels(topic)
         names = {**bound_names, **lb.names} if topic.startswith(Topic.ANALYSIS_PREFIX) else lb.names
-        states = [("unlabelled" if i == UNLABELLED else names.get(i, f"subtask {i}"))
-                  for i in lb.ids.tolist()]
+        states = [readable_label(names.get(i, f"subtask {i}"), i) for i in lb.ids.tolist()]
         snd.send(f"{LANES_ROOT}/{name}", lb.t_ns, rr.StateChange.columns(state=states))
         if topic == track_topic:
             track = lb
@@ -406,7 +439,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                                 arm=md.get("arm", "?"), parameter=md.get("parameter", "?"),
                                 bound=md.get("bound", "?"), limit=md.get("limit", "?"),
                                 unit=md.get("unit", ""), extreme=md.get("extreme", "?"),
-                                sub=md.get("subtask_name") or md.get("subtask", "?"),
+                                sub=readable_label(md.get("subtask_name") or md.get("subtask", "?")),
                                 path=md.get("path", "?"), dur=(v.end_ns - v.start_ns) / 1e9),
                             "WARN"))
         snd.text(f"{EVENTS_ROOT}/violations", entries)
@@ -435,6 +468,11 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                                     marker_sizes=5.0)
             snd.scalars(f"{key}/violations", np.array([p[0] for p in pv], np.int64),
                         np.array([p[1] for p in pv]), style)
+        tt, st = span_states([(v.start_ns, v.end_ns, "{arm} {parameter} {bound} ({path})".format(
+            arm=v.metadata.get("arm", "?"), parameter=v.metadata.get("parameter", "?"),
+            bound=v.metadata.get("bound", "?"), path=v.metadata.get("path", "offline")))
+            for v in violations])
+        snd.send(f"{LANES_ROOT}/5_violations", tt, rr.StateChange.columns(state=pa.array(st, pa.string())))
         summary.violations = len(violations)
         summary.first_violation_s = _s(min(v.start_ns for v in violations), t0)
 
@@ -457,7 +495,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     if alarms:
         entries = [(a.start_ns, "PREDICTED FAILURE: {f} ({rule}) during {sub}".format(
             f=a.metadata.get("failure", "?"), rule=a.metadata.get("rule", "?"),
-            sub=a.metadata.get("subtask_name", "?")), "ERROR") for a in alarms]
+            sub=readable_label(a.metadata.get("subtask_name", "?"))), "ERROR") for a in alarms]
         snd.text(f"{EVENTS_ROOT}/risk", entries)
         at = np.sort(np.array([a.start_ns for a in alarms], np.int64))
         style = rr.SeriesPoints(names="predicted failure", colors=[(255, 90, 0)], markers="up",
@@ -466,8 +504,10 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         summary.risk_alarms = len(alarms)
         summary.first_risk_alarm_s = _s(int(at[0]), t0)
 
-    # Time to react: a span at 0.5 from the first violation to the failure, and its value.
+    # Time to react: a shaded lane span labelled with its value, a line at 0.5 on the monitor
+    # plot, and its value in the event log.
     entries = []
+    spans: list[tuple[int, int, str]] = []
     for i, ev in enumerate(sorted(reacts, key=lambda e: e.start_ns)):
         md = ev.metadata
         try:
@@ -482,6 +522,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         style = rr.SeriesLines(names=label, colors=[(160, 60, 220)], widths=4.0,
                                interpolation_mode="StepAfter")
         end = max(ev.end_ns, ev.start_ns)
+        spans.append((ev.start_ns, end, label))
         snd.scalars(f"{MONITOR_ROOT}/time_to_react/{i}", np.array([ev.start_ns, end], np.int64),
                     np.array([0.5, 0.5]), style)
         text = (f"time to react {secs:.2f} s: first violation at {_s(ev.start_ns, t0):.3f} s"
@@ -489,6 +530,10 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                 f"{_s(ev.end_ns, t0):.3f} s" + (f" [{path}]" if path else ""))
         entries += [(ev.start_ns, f"start of {label}", "INFO"), (ev.end_ns, text, "INFO")]
     snd.text(f"{EVENTS_ROOT}/time_to_react", entries)
+    if spans:
+        tt, st = span_states(spans)
+        snd.send(f"{LANES_ROOT}/6_time_to_react", tt,
+                 rr.StateChange.columns(state=pa.array(st, pa.string())))
 
     # SSIM series.
     for topic in ssim_topics:

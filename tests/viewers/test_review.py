@@ -71,7 +71,7 @@ def test_recording_blueprint_and_rows(annotated_rrd) -> None:
     for arm in ("left", "right"):
         for p in ("x", "y", "z", "grasper", "joints"):
             assert rows[f"/kinematics/{arm}/{p}"] == N_KIN
-    assert rows["/lanes/ctxlog"] == 4 and rows["/lanes/truth_subtask"] == 4
+    assert rows["/lanes/1_ctxlog_offline"] == 4 and rows["/lanes/3_truth_subtask"] == 4
     assert rows["/events/violations"] == 2 and rows["/events/failures"] == 1
     assert rows["/monitor/failure"] == 1 and rows["/monitor/ssim/endoscope"] == N_FRAMES - 1
     assert rows["/events/truth"] == 1
@@ -108,7 +108,7 @@ def test_bounds_equal_the_attachment(annotated_rrd) -> None:
 def test_lanes_events_and_time_to_react(annotated_rrd) -> None:
     s, out = annotated_rrd
     ch = _chunks(out)
-    states = [x[0] for x in _column(ch["/lanes/ctxlog"], "StateChange:state")]
+    states = [x[0] for x in _column(ch["/lanes/1_ctxlog_offline"], "StateChange:state")]
     assert states == [SUBTASKS[1], SUBTASKS[2], SUBTASKS[3], "unlabelled"]
     warn = _column(ch["/events/violations"], "TextLog:level")
     assert [w[0] for w in warn] == ["WARN", "WARN"]
@@ -128,6 +128,33 @@ def test_lanes_events_and_time_to_react(annotated_rrd) -> None:
     assert v[np.searchsorted(t, VIOLATION_S[0])] == 1.0 and v[0] == 0.0 and v[-1] == 0.0
     assert s.first_violation_s == pytest.approx(VIOLATION_S[0])
     assert s.first_failure_s == pytest.approx(FAILURE_S)
+    # lanes: the time to react as a labelled span, the violations while they last, gaps elsewhere
+    lane = ch["/lanes/6_time_to_react"]
+    assert [x[0] if x else None for x in _column(lane, "StateChange:state")] == [
+        f"time to react {TTR_S:.2f} s (offline)", None]
+    assert np.allclose(_times_s(lane), [VIOLATION_S[0], FAILURE_S])
+    lane = ch["/lanes/5_violations"]
+    assert [x[0] if x else None for x in _column(lane, "StateChange:state")] == [
+        "left z upper (offline)", None, "right grasper upper (causal)", None]
+    assert np.allclose(_times_s(lane), [VIOLATION_S[0], VIOLATION_S[1], 7.0, 7.2], atol=1e-8)
+    assert text[0].startswith(f"{VIOLATION_S[0]:.3f} s  violation:")  # time in the text column
+
+
+def test_span_states_merge_overlaps() -> None:
+    from viewers.review import span_states
+
+    t, st = span_states([(10, 20, "a"), (15, 30, "b"), (40, 50, "a"), (45, 45, "a")])
+    assert t.tolist() == [10, 30, 40, 50] and st == ["a; b", None, "a", None]
+    t, st = span_states([(5, 5, "x")])  # an instant still gets a visible 1 ns span
+    assert t.tolist() == [5, 6] and st == ["x", None]
+
+
+def test_readable_gesture_and_unlabelled_names() -> None:
+    from ctxlog.log.schemas import GESTURES, UNLABELLED, readable_label
+
+    assert readable_label("G12") == "G12 Reaching for needle with left hand" == f"G12 {GESTURES[12]}"
+    assert readable_label("-1") == readable_label("x", UNLABELLED) == readable_label("") == "unlabelled"
+    assert readable_label("G99") == "G99" and readable_label("Grabbing the block") == "Grabbing the block"
 
 
 def test_plain_log(plain_log: Path, tmp_path: Path) -> None:
@@ -138,7 +165,7 @@ def test_plain_log(plain_log: Path, tmp_path: Path) -> None:
     assert not any(k.startswith("/monitor") for k in ch)
     assert sum(c.num_rows for c in ch["/kinematics/right/z"]) == N_KIN
     assert sum(c.num_rows for c in ch["/camera/endoscope"]) == N_FRAMES
-    assert "/lanes/truth_subtask" in ch
+    assert "/lanes/3_truth_subtask" in ch
     assert len(RrdReader(str(out)).blueprints()) == 1
 
 
@@ -209,24 +236,30 @@ def test_preview_png(annotated_rrd, tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def _blueprint(path: Path) -> tuple[dict[str, tuple[str, bool]], dict]:
-    """Views of the stored blueprint as origin -> (class, visible), and the time panel."""
+def _blueprint(path: Path) -> tuple[dict[str, tuple[str, bool]], dict, dict[str, dict]]:
+    """Views of the stored blueprint as origin -> (class, visible), the time panel's components,
+    and origin -> the view's own archetype rows (TimeAxis, TextLogColumns, ...)."""
     rd = RrdReader(str(path))
     views, panel = {}, {}
+    parts: dict[str, dict] = collections.defaultdict(dict)  # view id -> sub-archetype components
+    origin_of: dict[str, str] = {}
     for c in rd.stream(store=rd.blueprints()[0]):
         rb = c.to_record_batch()
         row = {n: rb.column(n).to_pylist()[-1] for n in rb.schema.names if ":" in n}
         if "ViewBlueprint:space_origin" in row:
             vis = (row.get("ViewBlueprint:visible") or [True])[0]
             views[row["ViewBlueprint:space_origin"][0]] = (row["ViewBlueprint:class_identifier"][0], vis)
+            origin_of[c.entity_path] = row["ViewBlueprint:space_origin"][0]
+        elif c.entity_path.startswith("/view/"):
+            parts[c.entity_path.rsplit("/", 1)[0]].update(row)
         if c.entity_path == "/time_panel":
-            panel = row
-    return views, panel
+            panel.update(row)
+    return views, panel, {origin_of[k]: v for k, v in parts.items() if k in origin_of}
 
 
 def test_default_blueprint(annotated_rrd, plain_log: Path, tmp_path: Path) -> None:
     _, out = annotated_rrd
-    views, panel = _blueprint(out)
+    views, panel, parts = _blueprint(out)
     assert views["/camera/endoscope"] == ("2D", True)
     assert views["/lanes"] == ("StateTimeline", True)
     assert views["/events"] == ("TextLog", True)
@@ -238,8 +271,18 @@ def test_default_blueprint(annotated_rrd, plain_log: Path, tmp_path: Path) -> No
     assert panel["TimePanelBlueprint:timeline"] == ["time"]
     sel = panel["TimePanelBlueprint:time_selection"][0]  # first violation -> failure
     assert (sel["min"], sel["max"]) == (round(VIOLATION_S[0] * 1e9), round(FAILURE_S * 1e9))
+    assert panel["TimePanelBlueprint:loop_mode"] == [2]  # playback loops over the selection
+    # every time view spans the whole log, 0 .. duration (never a window around the cursor)
+    time_views = [o for o, (cls, _) in views.items() if cls in ("TimeSeries", "StateTimeline")]
+    assert len(time_views) == 1 + 1 + 2 * 5  # lanes, monitor, 4 plots + joints per arm
+    for origin in time_views:
+        assert parts[origin]["TimeAxis:view_range"] == [{"start": 0, "end": round(DURATION * 1e9)}], origin
+    # the event log shows level and text only (the text starts with the time)
+    cols = parts["/events"]
+    assert [c["kind"] for c in cols["TextLogColumns:text_log_columns"] if c["visible"]] == [2, 3]
+    assert not any(c["visible"] for c in cols["TextLogColumns:timeline_columns"])
     # a plain log gets no monitor view (nothing to show) but keeps video, lanes and plots
     export_review(plain_log, tmp_path / "plain.rrd")
-    views, panel = _blueprint(tmp_path / "plain.rrd")
+    views, panel, _ = _blueprint(tmp_path / "plain.rrd")
     assert "/monitor" not in views and "/camera/endoscope" in views and "/lanes" in views
     assert "TimePanelBlueprint:time_selection" not in panel or not panel["TimePanelBlueprint:time_selection"]
