@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ctxlog.log import UNLABELLED, Kinematics, Labels, LogWriter, Topic
+from ctxlog.log.schemas import GESTURES  # the gesture table lives with the schemas
 
 from .common import (
     ConversionReport,
@@ -48,15 +49,6 @@ RATE_HZ = 30.0
 N_COLS = 76
 BLOCKS = {Topic.KIN_MASTER_LEFT: (0, "master_left"), Topic.KIN_MASTER_RIGHT: (19, "master_right"),
           Topic.KIN_LEFT: (38, "left"), Topic.KIN_RIGHT: (57, "right")}
-GESTURES = {
-    1: "Reaching for needle with right hand", 2: "Positioning needle",
-    3: "Pushing needle through tissue", 4: "Transferring needle from left to right",
-    5: "Moving to center with needle in grip", 6: "Pulling suture with left hand",
-    7: "Pulling suture with right hand", 8: "Orienting needle",
-    9: "Using right hand to help tighten suture", 10: "Loosening more suture",
-    11: "Dropping suture at end and moving to end points", 12: "Reaching for needle with left hand",
-    13: "Making C loop around right hand", 14: "Reaching for suture with right hand",
-    15: "Pulling suture with both hands"}
 GRS_ITEMS = ("respect_for_tissue", "suture_needle_handling", "time_and_motion", "flow_of_operation",
              "overall_performance", "quality_of_final_product")
 ERROR_TYPES = ("multiple_attempts", "needle_drop", "out_of_view", "needle_position", "needle_curve")

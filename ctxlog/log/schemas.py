@@ -500,6 +500,29 @@ def _has(m: Any, spec: FieldSpec) -> bool:
 
 
 UNLABELLED = -1
+UNLABELLED_NAME = "unlabelled"  # what a person reads for UNLABELLED (never "-1")
+
+# JIGSAWS gesture vocabulary (Gao et al. 2014): id -> description; label names are "G<id>".
+GESTURES = {
+    1: "Reaching for needle with right hand", 2: "Positioning needle",
+    3: "Pushing needle through tissue", 4: "Transferring needle from left to right",
+    5: "Moving to center with needle in grip", 6: "Pulling suture with left hand",
+    7: "Pulling suture with right hand", 8: "Orienting needle",
+    9: "Using right hand to help tighten suture", 10: "Loosening more suture",
+    11: "Dropping suture at end and moving to end points", 12: "Reaching for needle with left hand",
+    13: "Making C loop around right hand", 14: "Reaching for suture with right hand",
+    15: "Pulling suture with both hands"}
+
+
+def readable_label(name: str | None, label_id: int | None = None) -> str:
+    """The label as a person reads it: "G12 Reaching for needle with left hand" for a JIGSAWS
+    gesture code, "unlabelled" for UNLABELLED / -1 / empty, else the name unchanged."""
+    if label_id == UNLABELLED or name in (None, "", "-1", str(UNLABELLED)):
+        return UNLABELLED_NAME
+    m = name[1:] if name[:1] in ("G", "g") else ""
+    if m.isdigit() and int(m) in GESTURES and not name[len(m) + 1:]:
+        return f"G{int(m)} {GESTURES[int(m)]}"
+    return name
 
 
 @dataclass
