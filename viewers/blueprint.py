@@ -160,6 +160,6 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
                                           max=rre.TimeInt(nanos=round(max(lo, hi) * 1e9)))
         loop = "Selection"
     time_panel = rrb.TimePanel(timeline=TIMELINE, state="collapsed", time_selection=selection,
-                               loop_mode=loop, play_state="Paused" if loop else None)
+                               loop_mode=loop, play_state="Playing" if loop else None)
     return rrb.Blueprint(main, rrb.BlueprintPanel(state="collapsed"),
                          rrb.SelectionPanel(state="collapsed"), time_panel)

@@ -293,7 +293,7 @@ def export_review(in_path: str | os.PathLike[str], out_path: str | os.PathLike[s
     t_start = time.perf_counter()
     src, dst = Path(in_path), Path(out_path)
     if dst.exists() and not overwrite:
-        raise OutputError(f"{dst}: exists (pass --force / overwrite=True to replace it)")
+        raise OutputError(f"{dst}: exists (pass --force to replace it)")
     if not dst.parent.is_dir():
         raise OutputError(f"{dst}: directory {dst.parent} does not exist")
     if dst.resolve() == src.resolve():

@@ -4,26 +4,18 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import typer
+
+from ctxlog.errors import OutputError
 
 from .output import console, err_console, handle_errors
 
 
 def register(app: typer.Typer) -> None:
     app.command("review")(review)
-
-
-def rerun_executable() -> str | None:
-    """The ``rerun`` viewer next to this Python (the venv) or on PATH, or None."""
-    here = Path(sys.executable).parent / "rerun"
-    if here.is_file() and os.access(here, os.X_OK):
-        return str(here)
-    return shutil.which("rerun")
 
 
 def has_display() -> bool:
@@ -43,6 +35,14 @@ def review(
     no_video: bool = typer.Option(False, "--no-video", help="Leave the camera frames out (smaller file)."),
     recording_id: str = typer.Option(None, "--recording-id", help="Rerun recording id (default: the "
                                      "log's file stem).", show_default=False),
+    screenshot: Path = typer.Option(None, "--screenshot", metavar="PNG", help="Also save a picture of "
+                                    "the recording in the real Rerun viewer (headless, under Xvfb; needs "
+                                    "the Debian packages xvfb and mesa-vulkan-drivers; ~20 s for a 10 s "
+                                    "log, ~1 min for 70 s).", show_default=False),
+    foxglove_layout: Path = typer.Option(None, "--foxglove-layout", metavar="JSON", help="Also write a "
+                                         "Foxglove layout for LOG's channels (import it in Foxglove: "
+                                         "Layouts -> Import from file; see docs/foxglove.md).",
+                                         show_default=False),
     as_json: bool = typer.Option(False, "--json", help="Print the export summary as JSON on stdout."),
 ) -> None:
     """Export LOG to a Rerun recording with a default one-screen layout: video, per-arm x/y/z and
@@ -55,14 +55,43 @@ def review(
     message) and `frame` (video frame counter). Opens in the Rerun viewer of rerun-sdk 0.41:
     `rerun OUT.rrd`.
 
-    Exit codes: 0 ok, 3 unreadable input, 4 truncated input, 5 output exists or not writable.
+    `--screenshot PNG` opens the recording in that viewer under a private Xvfb and saves its
+    window (1600x1000 points, PNG at 2 px per point). `--foxglove-layout JSON` writes a Foxglove
+    layout (video, subtask lanes, monitor and excess plots, per-arm plots with their bounds, the
+    violation log) with only the message paths LOG has.
+
+    Exit codes: 0 ok, 3 unreadable input, 4 truncated input, 5 output exists or not writable
+    (or the screenshot failed: the message says what to install).
     """
+    from viewers.foxglove import layout_for_log, write_layout
     from viewers.review import export_review
+    from viewers.screenshot import (
+        INSTALL_HINT,
+        ScreenshotError,
+        missing_tools,
+        rerun_executable,
+        take_screenshot,
+    )
 
     dst = out if out is not None else log.with_suffix(".rrd")
+    for extra, name in ((screenshot, "--screenshot"), (foxglove_layout, "--foxglove-layout")):
+        if extra is not None and extra.exists() and not force:  # checked before any work
+            raise OutputError(f"{extra} ({name}): exists (pass --force to replace it)")
+    missing = missing_tools() if screenshot is not None else []
+    if missing:  # said before the export, which may take a while
+        raise ScreenshotError(f"--screenshot needs Xvfb and Mesa's Vulkan driver: {INSTALL_HINT}"
+                              if "Xvfb" in missing else
+                              "--screenshot needs the Rerun viewer (`rerun`, from rerun-sdk) next to "
+                              "this Python or on PATH")
     s = export_review(log, dst, overwrite=force, recording_id=recording_id, video=not no_video)
+    shot = take_screenshot(dst, screenshot, overwrite=force) if screenshot is not None else None
+    layout = write_layout(layout_for_log(log), foxglove_layout, overwrite=force) \
+        if foxglove_layout is not None else None
     if as_json:
-        typer.echo(json.dumps(s.to_dict(), indent=2))
+        doc = s.to_dict()
+        doc["screenshot"] = shot.png if shot else None
+        doc["foxglove_layout"] = str(layout) if layout else None
+        typer.echo(json.dumps(doc, indent=2))
     else:
         console.print(f"wrote {dst}  ({s.size_bytes / 1e6:.1f} MB, {s.elapsed_s:.2f} s): "
                       f"{s.duration_s:.1f} s of log, {len(s.arms)} arms ({s.kinematic_samples} samples), "
@@ -80,6 +109,12 @@ def review(
                           "subtasks, bounds, violations and failures", highlight=False)
         for w in s.warnings:
             err_console.print(f"[yellow]warning:[/] {w}", highlight=False)
+        if shot is not None:
+            console.print(f"  screenshot: {shot.png} (real Rerun viewer under Xvfb, {shot.elapsed_s:.0f} s)",
+                          highlight=False)
+        if layout is not None:
+            console.print(f"  Foxglove layout: {layout} (open LOG in Foxglove, then Layouts -> Import "
+                          "from file)", highlight=False)
     exe = rerun_executable()
     if open_viewer and has_display() and exe:
         subprocess.Popen([exe, str(dst)], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
