@@ -22,6 +22,7 @@ from ..errors import InputError, ModelError
 from ..log import Labels, LogReader, LogWriter, Topic, rewrite
 from .features import Track, load_track, runs
 from .model import ContextModel, load_model
+from .plot_channels import write_plot_channels
 from .react import Reaction, times_to_react
 from .risk import FailureRisk, margin_key
 from .violations import Violation, detect_violations, summarize
@@ -365,6 +366,10 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             w.write_events("/ctxlog/time_to_react",
                            sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
                                   key=lambda e: e[0]))
+            # the same results as numbers (Foxglove's Plot panel): /ctxlog/plot/...
+            write_plot_channels(w, int(track.t_ns[0]), int(track.t_ns[-1]), viols, reactions, alarm,
+                                Labels.from_samples(track.t_ns, ids["offline"], names, end_ns=int(track.t_ns[-1]) + 1),
+                                bounds_doc, risk=risk_model is not None)
             w.add_metadata("ctxlog.annotation", {
                 "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                 "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
