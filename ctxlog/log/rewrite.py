@@ -45,19 +45,26 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             drop: Callable[[str], bool] = lambda topic: False,
             add: Callable[[LogWriter], None] | None = None,
             overwrite: bool = False,
-            drop_record: Callable[[str], bool] = lambda name: False) -> dict[str, int]:
+            drop_record: Callable[[str], bool] = lambda name: False,
+            window: tuple[int, int] | None = None,
+            first: Callable[[LogWriter], None] | None = None) -> dict[str, int]:
     """Write ``dst`` = ``src`` minus channels where ``drop(topic)``, plus what ``add`` writes.
 
     Attachments and metadata records are kept, except those whose name ``drop_record(name)``
-    (so that a re-annotation replaces its own records instead of stacking them). Returns counts
-    of chunks copied raw / re-packed. ``src`` is never modified; ``dst`` appears atomically.
+    (so that a re-annotation replaces its own records instead of stacking them). With
+    ``window = (start_ns, stop_ns)`` only messages with ``start_ns <= log_time < stop_ns`` are
+    kept: chunks wholly inside are still copied raw, chunks wholly outside are skipped, the
+    others are re-packed. ``first`` writes before the copied messages (messages that must lead
+    in time, e.g. the state at the window start; ``add`` writes after them). Returns counts of chunks copied raw / re-packed / skipped. ``src`` is
+    never modified; ``dst`` appears atomically.
     """
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         from .errors import LogWriteError
 
         raise LogWriteError(f"{dst}: output would overwrite the input; choose another path")
-    stats = {"chunks_copied": 0, "chunks_repacked": 0, "messages_repacked": 0}
+    stats = {"chunks_copied": 0, "chunks_repacked": 0, "messages_repacked": 0, "chunks_skipped": 0}
+    lo, hi = window if window is not None else (None, None)
     with LogReader(src) as r, LogWriter(dst, overwrite=overwrite) as w:
         s = r.summary
         sid_map = {old: w.register_schema(sc.name, sc.encoding, sc.data)
@@ -72,10 +79,16 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
         identity_s = all(k == v for k, v in sid_map.items())
         fh = r.fh
         mw = w.writer
+        if first is not None:
+            first(w)
         for ci in s.chunk_indexes:
             cids = set(ci.message_index_offsets)
+            if lo is not None and (ci.message_end_time < lo or ci.message_start_time >= hi):
+                stats["chunks_skipped"] += 1
+                continue
+            inside = lo is None or (ci.message_start_time >= lo and ci.message_end_time < hi)
             same_ids = identity_s and all(cid_map.get(c) == c for c in cids - dropped)
-            raw_ok = same_ids and not (cids & dropped)
+            raw_ok = same_ids and not (cids & dropped) and inside
             idx = {c: r._read_index(ci, c) for c in cids}
             data: bytes | None = None
             if raw_ok and dropped:
@@ -97,6 +110,8 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             for c in sorted(cids - dropped):
                 t, offs = idx[c]
                 new_c = cid_map[c]
+                if lo is not None:
+                    offs = offs[(t >= lo) & (t < hi)]
                 for off in offs.tolist():
                     length = struct.unpack_from("<Q", data, off + 1)[0]
                     seq, log_t, pub_t = struct.unpack_from("<IQQ", data, off + 11)
