@@ -24,7 +24,7 @@ app = typer.Typer(
 
 # One module per command (ctxlog/cli/<name>.py), each with register(app); listed in help order.
 COMMANDS = ["info", "recover", "convert", "simulate", "learn", "annotate", "inject", "campaign",
-            "evaluate", "export", "review", "audit"]
+            "evaluate", "export", "review", "cut", "audit"]
 
 
 def _version(value: bool) -> None:
