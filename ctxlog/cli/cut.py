@@ -7,8 +7,8 @@ from pathlib import Path
 
 import typer
 
-from ..errors import InputError
-from .output import console, handle_errors
+from ..errors import EXIT_USAGE, InputError
+from .output import console, err_console, handle_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -65,10 +65,11 @@ def cut(
     chosen = [name for name, given in (("--start/--end", start is not None or end is not None),
                                        ("--subtask", subtask is not None), ("--around", around is not None))
               if given]
-    if len(chosen) > 1:
-        raise typer.BadParameter(f"choose one window: {' or '.join(chosen)}, not several")
-    if path not in ("offline", "causal"):
-        raise typer.BadParameter(f"--path must be offline or causal, got {path!r}")
+    usage = (f"choose one window: {' or '.join(chosen)}, not several" if len(chosen) > 1 else
+             f"--path must be offline or causal, got {path!r}" if path not in ("offline", "causal") else "")
+    if usage:
+        err_console.print(f"[bold red]usage error:[/] {usage}", highlight=False, soft_wrap=True)
+        raise typer.Exit(EXIT_USAGE)
     with LogReader(log) as r:
         if subtask is not None:
             window = window_from_label(r, subtask, occurrence)
