@@ -1,5 +1,9 @@
-# Two commands do all the set-up on a fresh machine with Python 3.11: `make demo` and `make test`.
-PYTHON ?= python3.11
+# Two commands do all the set-up on a fresh machine with Python >= 3.11: `make demo` and `make test`.
+# PYTHON: the first of python3.13, python3.12, python3.11, python3 on PATH that is >= 3.11
+# (or pass one: make test PYTHON=/opt/py/bin/python3.12).
+PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
+	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null \
+	&& { echo $$p; break; }; done)
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
@@ -9,7 +13,7 @@ DEMO_OUT ?= demo_out
 .PHONY: demo test lint bench clean
 
 $(PY):
-	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (ctxlog needs Python >= 3.11)"; exit 1; }
+	@test -n "$(PYTHON)" && command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: no Python >= 3.11 found on PATH (tried python3.13, python3.12, python3.11, python3); pass PYTHON=..."; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 

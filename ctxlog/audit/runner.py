@@ -369,7 +369,13 @@ def run_dask(tasks: Iterable[Task], fn: LogFn, scheduler: Any) -> Iterator[Resul
 
     The workers must see the archive and the output directory at the same paths (shared disk).
     """
-    from dask.distributed import Client, as_completed
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        from ..errors import InputError
+
+        raise InputError("--scheduler runs the audit on a Dask cluster, and Dask is not installed: "
+                         'pip install "ctxlog[dask]"') from None
 
     own = not hasattr(scheduler, "submit")
     client = Client(scheduler, set_as_default=False) if own else scheduler
