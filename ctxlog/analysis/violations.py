@@ -37,7 +37,6 @@ from .features import Track, runs
 
 DEFAULT_PERSISTENCE_MS = 10.0
 DEFAULT_TOLERANCE_MS = 300.0
-_NONE = np.iinfo(np.int64).min
 
 
 @dataclass
@@ -61,6 +60,10 @@ class Violation:
     # first entry is the first violating sample. What a live monitor knew at each time, so a
     # failure-risk model (ctxlog.analysis.risk) can grade the violation causally.
     steps: list[tuple[int, float]] = field(default_factory=list, repr=False, compare=False)
+    # Every subtask the violation went through, in order ("Moving up", "Moving to the receptacle"):
+    # one out-of-bounds run that continues over a subtask boundary is one incident. ``subtask`` /
+    # ``subtask_name`` are where it began.
+    subtask_names: tuple[str, ...] = ()
 
     @property
     def duration_s(self) -> float:
@@ -71,12 +74,14 @@ class Violation:
         return {"parameter": self.parameter, "arm": self.arm, "subtask": str(self.subtask),
                 "subtask_name": self.subtask_name, "bound": self.bound, "limit": f"{self.limit:.6g}",
                 "extreme": f"{self.extreme:.6g}", "unit": self.unit, "margin_sd": f"{self.margin_sd:g}",
-                "path": self.path, "duration_s": f"{self.duration_s:.4f}"}
+                "path": self.path, "duration_s": f"{self.duration_s:.4f}",
+                "subtasks": " -> ".join(self.subtask_names or (self.subtask_name,))}
 
     def message(self) -> str:
         cmp = "<" if self.bound == "lower" else ">"
+        during = " and then ".join(f"'{n}'" for n in (self.subtask_names or (self.subtask_name,)))
         return (f"{self.arm} {self.parameter} {self.extreme:.4g} {self.unit} {cmp} {self.bound} bound "
-                f"{self.limit:.4g} during '{self.subtask_name}' ({self.path}, {self.duration_s * 1e3:.0f} ms, "
+                f"{self.limit:.4g} during {during} ({self.path}, {self.duration_s * 1e3:.0f} ms, "
                 f"margin {self.margin_sd:g} sd)")
 
     @property
@@ -298,26 +303,25 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
                 continue
             exc = (lim - v) if bound == "lower" else (v - lim)
             # persistence is a property of the signal: a run of consecutive out-of-bounds samples
-            # that lasts persistence_ms counts as a whole even where the subtask in force changes
-            # inside it (a dive that starts in "Grabbing" and is still out of bounds when the
-            # context switches is one violation from its first sample, reported per subtask)
+            # that lasts persistence_ms is one violation, from its first sample to its last, even
+            # where the subtask in force changes inside it (a dive that starts in "Grabbing" and
+            # is still out of bounds when the context switches is one incident naming both)
             ost, oen, oval = runs(mask)
             ok = oval.astype(bool)
             ost, oen = ost[ok], oen[ok]
             long = (t[oen - 1] - t[ost] + dt) >= min_ns
-            edges = np.zeros(len(mask) + 1, np.int64)
-            np.add.at(edges, ost[long], 1)
-            np.add.at(edges, oen[long], -1)
-            lasting = np.cumsum(edges[:-1]) > 0
-            key = np.where(mask & lasting, subtask_ids, _NONE)
-            st, en, val = runs(key)
+            st, en = ost[long], oen[long]
+            if len(st) == 0:
+                continue
             ext = red.reduceat(v, st)
-            sel = val != _NONE
-            st, en, val, ext = st[sel], en[sel], val[sel], ext[sel]
-            for a, e, s, x in zip(st, en, val, ext, strict=True):
-                out.append(Violation(b["parameter"], b["arm"], int(s), constraints.names_.get(int(s), str(s)),
-                                     bound, float(lim[a]), float(x), b["unit"], float(b["margin_sd"]), path,
-                                     int(t[a]), int(t[e - 1]), excess_steps(t[a:e], exc[a:e], step)))
+            for a, e, x in zip(st.tolist(), en.tolist(), ext.tolist(), strict=True):
+                ids = subtask_ids[a:e]
+                seq = ids[np.r_[True, ids[1:] != ids[:-1]]].tolist()
+                names = tuple(constraints.names_.get(int(i), str(i)) for i in seq)
+                s = int(seq[0])
+                out.append(Violation(b["parameter"], b["arm"], s, names[0], bound, float(lim[a]), float(x),
+                                     b["unit"], float(b["margin_sd"]), path, int(t[a]), int(t[e - 1]),
+                                     excess_steps(t[a:e], exc[a:e], step), names))
     out.sort(key=lambda x: (x.start_ns, x.arm, x.parameter))
     return out
 

@@ -60,7 +60,7 @@ def test_persistence_filter_and_run_length_events() -> None:
 
 def test_persistence_spans_a_change_of_subtask() -> None:
     """A 12 ms excursion that starts 6 ms before the context switches is one violation from its
-    first sample (two events, one per subtask), not a 6 ms run dropped by the 10 ms filter."""
+    first sample (one event naming both subtasks), not a 6 ms run dropped by the 10 ms filter."""
     n = 1000
     t = np.int64(1_700_000_000_000_000_000) + np.arange(n, dtype=np.int64) * 1_000_000  # 1 kHz
     ids = np.where(np.arange(n) < 500, 0, 1)
@@ -74,8 +74,9 @@ def test_persistence_spans_a_change_of_subtask() -> None:
     g[800:806] = 2.0  # 6 ms inside B alone: filtered
     tr = Track("x", t, {"left": Kinematics(t_ns=t, position=pos, grasper_angle=g)}, ids, "subtask", names, 1000.0)
     vs = detect_violations(tr, ids, cons, 0.0, persistence_ms=10.0, edges=False, tolerance_ms=0.0)
-    assert [(v.subtask_name, v.start_ns, v.end_ns) for v in vs] == [("A", int(t[494]), int(t[499])),
-                                                                     ("B", int(t[500]), int(t[505]))]
+    assert [(v.subtask_name, v.subtask_names, v.start_ns, v.end_ns) for v in vs] == [
+        ("A", ("A", "B"), int(t[494]), int(t[505]))]  # one incident over the boundary, both named
+    assert vs[0].metadata()["subtasks"] == "A -> B" and "during 'A' and then 'B'" in vs[0].message()
 
 
 def _first_violation_vs_failure(model, log: Path, out: Path, margin):  # type: ignore[no-untyped-def]
