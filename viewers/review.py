@@ -439,7 +439,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                                 arm=md.get("arm", "?"), parameter=md.get("parameter", "?"),
                                 bound=md.get("bound", "?"), limit=md.get("limit", "?"),
                                 unit=md.get("unit", ""), extreme=md.get("extreme", "?"),
-                                sub=readable_label(md.get("subtask_name") or md.get("subtask", "?")),
+                                sub=" -> ".join(readable_label(x.strip()) for x in (
+                                    md.get("subtasks") or md.get("subtask_name") or md.get("subtask", "?")
+                                ).split(" -> ")),
                                 path=md.get("path", "?"), dur=(v.end_ns - v.start_ns) / 1e9),
                             "WARN"))
         snd.text(f"{EVENTS_ROOT}/violations", entries)
