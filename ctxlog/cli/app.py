@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
+import re
 
 import typer
 
@@ -47,6 +49,29 @@ def _main(
 for _name in COMMANDS:
     if importlib.util.find_spec(f"{__package__}.{_name}") is not None:
         importlib.import_module(f"{__package__}.{_name}").register(app)
+
+
+# Help text is rendered as Markdown, which drops `<trial>`-style placeholders as HTML tags
+# ("one <trial>.mcap per trial" would read "one .mcap per trial"): escape them once, here.
+_PLACEHOLDER = re.compile(r"<([A-Za-z_][\w.|-]*)>")
+
+
+def _keep_placeholders(text: str | None) -> str | None:
+    """Escape placeholders outside `code spans` (which Markdown shows verbatim)."""
+    if not text:
+        return text
+    parts = re.split(r"(`[^`]*`)", text)
+    return "".join(p if i % 2 else _PLACEHOLDER.sub(r"&lt;\1&gt;", p) for i, p in enumerate(parts))
+
+
+for _cmd in app.registered_commands:
+    _fn = _cmd.callback
+    if _fn is None:
+        continue
+    _fn.__doc__ = _keep_placeholders(_fn.__doc__)
+    for _p in inspect.signature(_fn).parameters.values():
+        if isinstance(_p.default, typer.models.ParameterInfo):
+            _p.default.help = _keep_placeholders(_p.default.help)
 
 
 def main() -> None:

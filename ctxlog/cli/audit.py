@@ -44,7 +44,7 @@ def audit(
                               "risk model was fitted with."),
     retry_errors: bool = typer.Option(False, "--retry-errors", help="Redo logs that failed because "
                                       "of their content (internal errors and crashes are always retried)."),
-    force: bool = typer.Option(False, "--force", help="Redo every log, ignoring the index."),
+    force: bool = typer.Option(False, "--force", "-f", help="Redo every log, ignoring the index."),
     fail_on_findings: bool = typer.Option(False, "--fail-on-findings", help=f"Exit with code "
                                           f"{EXIT_FINDINGS} if any log shows a failure or a violation, "
                                           f"or could not be audited."),

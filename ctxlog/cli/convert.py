@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import warnings
+from dataclasses import asdict
 from pathlib import Path
 
 import typer
@@ -32,7 +34,7 @@ def convert(
                                          show_default=False),
     output: Path = typer.Option(..., "--output", "-o", help="Output .mcap file (a directory for a "
                                 "JIGSAWS task folder: one <trial>.mcap per trial).", show_default=False),
-    fmt: str = typer.Option("auto", "--format", "-f",
+    fmt: str = typer.Option("auto", "--format",
                             help="auto | raven-csv | rosbag | jigsaws | compass."),
     video: Path | None = typer.Option(None, "--video", help="Video file to add as /camera/<name> "
                                       "(default: <stem>.mp4|.avi next to a Raven CSV)."),
@@ -55,9 +57,11 @@ def convert(
                                         "that hold values instead of refusing a file with empty rows."),
     strict: bool = typer.Option(False, "--strict", help="Refuse repairable problems (duplicated or "
                                 "unsorted stamps, NaN rows, short video) instead of repairing them."),
-    force: bool = typer.Option(False, "--force", help="Overwrite existing output."),
+    force: bool = typer.Option(False, "--force", "-f", help="Overwrite existing output."),
     jpeg_quality: int = typer.Option(90, "--jpeg-quality", min=1, max=100, help="JPEG quality of "
                                      "re-encoded video frames."),
+    as_json: bool = typer.Option(False, "--json", help="Print the conversion report(s) as JSON on stdout "
+                                 "(a list for a JIGSAWS task folder) instead of the summary."),
 ) -> None:
     """Convert recordings to canonical ctxlog MCAP logs (SI units, one ns clock for every channel).
 
@@ -76,18 +80,27 @@ def convert(
             and is_jigsaws_task(sources[0]):
         output.mkdir(parents=True, exist_ok=True)
         ts = trials(sources[0])
+        reports = []
         for trial in progress(ts, total=len(ts), description="JIGSAWS trials"):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 rep = converters.convert(trial, output / f"{trial.stem}.mcap", format="jigsaws", **opts)
-            console.print(rep.summary(), highlight=False, soft_wrap=True)
-        console.print(f"[bold]{len(ts)} trials -> {output}[/]")
+            reports.append(rep)
+            if not as_json:
+                console.print(rep.summary(), highlight=False, soft_wrap=True)
+        if as_json:
+            typer.echo(json.dumps([asdict(r) for r in reports], indent=2))
+        else:
+            console.print(f"[bold]{len(ts)} trials -> {output}[/]")
         return
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # repairs are in the report, printed below
         rep = converters.convert(list(sources) if len(sources) > 1 else sources[0], output,
                                  format=fmt, **opts)
-    console.print(rep.summary(), highlight=False, soft_wrap=True)
+    if as_json:
+        typer.echo(json.dumps(asdict(rep), indent=2))
+    else:
+        console.print(rep.summary(), highlight=False, soft_wrap=True)
     if rep.repairs:
         err_console.print(f"[yellow]{len(rep.repairs)} repair(s) recorded in ctxlog.repairs[/]",
                           highlight=False)
