@@ -231,7 +231,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     if out_path.exists() and not overwrite:
         from ..errors import OutputError
 
-        raise OutputError(f"{out_path}: exists (pass --force / overwrite=True to replace it)")
+        raise OutputError(f"{out_path}: exists (pass --force to replace it)")
     job: VideoJob | None = None
     ref = None if reference is None else str(reference)
     if vision:

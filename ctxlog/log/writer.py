@@ -155,7 +155,7 @@ class LogWriter:
 
     def open(self) -> LogWriter:
         if self.path.exists() and not self.overwrite:
-            raise LogWriteError(f"{self.path}: exists (pass --force / overwrite=True to replace it)")
+            raise LogWriteError(f"{self.path}: exists (pass --force to replace it)")
         if not self.path.parent.is_dir():
             raise LogWriteError(f"{self.path}: directory {self.path.parent} does not exist")
         self._part = part_path(self.path)
