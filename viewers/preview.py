@@ -99,6 +99,7 @@ def render_preview(rrd: str | Path, png: str | Path, *, title: str | None = None
                      for t, lv, tx in zip(d["t"], d["TextLog:level"], d["TextLog:text"], strict=True))
     colors = {"WARN": "#c98a00", "ERROR": "#d02020", "INFO": "#404040"}
     for k, (t, lv, tx, src) in enumerate(entries[:16]):
+        tx = tx.removeprefix(f"{t:.3f} s  ")  # the text starts with its time (viewers.review)
         ax.text(0, 1 - k * 0.062, f"{t:8.3f} s  {lv:<5} {src:<13} {tx[:90]}", family="monospace",
                 fontsize=7.5, color=colors.get(lv, "black"), transform=ax.transAxes, va="top")
 
@@ -111,12 +112,13 @@ def render_preview(rrd: str | Path, png: str | Path, *, title: str | None = None
         d = data[e]
         ts = np.r_[d["t"], t_end]
         for j, st in enumerate(s[0] for s in d["StateChange:state"]):
-            if st == "unlabelled":
+            if st is None or st == "unlabelled":  # a gap (null state) or no label
                 continue
             c = palette(names.setdefault(st, len(names)) % 10)
             ax.broken_barh([(ts[j], ts[j + 1] - ts[j])], (k - 0.4, 0.8), color=c)
             ax.text(ts[j] + 0.02 * t_end / 10, k, st, va="center", fontsize=7, clip_on=True)
     ax.set_yticks(range(len(lanes)), [e.rsplit("/", 1)[-1] for e in lanes])
+    ax.invert_yaxis()  # top to bottom, as in the viewer
     ax.set_xlim(0, t_end)
     ax.set_title(f"{LANES_ROOT} (StateTimelineView)", loc="left")
 
