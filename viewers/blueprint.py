@@ -50,8 +50,9 @@ LANES = {
     "2_ctxlog_causal": "/ctxlog/subtask_causal",
     "3_truth_subtask": "/labels/subtask",
     "4_truth_gesture": "/labels/gesture",
-    "5_violations": "/ctxlog/violations",
-    "6_time_to_react": "/ctxlog/time_to_react",
+    "5_truth_error": "/labels/error",
+    "6_violations": "/ctxlog/violations",
+    "7_time_to_react": "/ctxlog/time_to_react",
 }
 
 

@@ -37,7 +37,7 @@ PARAMS = {"x": ("position.x", "m"), "y": ("position.y", "m"), "z": ("position.z"
           "grasper": ("grasper_angle", "rad")}
 PATHS = ("offline", "causal")
 LANE_PATHS = ("/ctxlog/subtask.name", "/ctxlog/subtask_causal.name", "/labels/subtask.name",
-              "/labels/gesture.name")
+              "/labels/gesture.name", "/labels/error.name")
 _COLORS = {"x": "#e63c3c", "y": "#28aa46", "z": "#326ee6", "grasper": "#f09614", "bound": "#969696"}
 
 

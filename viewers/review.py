@@ -15,8 +15,9 @@ events and monitor series also on ``frame`` = index of the latest video frame):
 - ``/lanes/<n>_<track>`` (top to bottom, :data:`viewers.blueprint.LANES`): StateChange per label
   change, with names a person reads (gesture "G12 Reaching for needle with left hand",
   "unlabelled"): ``1_ctxlog_offline`` = /ctxlog/subtask, ``2_ctxlog_causal``, ``3_truth_subtask`` =
-  /labels/subtask, ``4_truth_gesture`` = /labels/gesture; ``5_violations`` ("left z upper
-  (offline)" while a violation lasts) and ``6_time_to_react`` ("time to react 1.50 s (offline)"
+  /labels/subtask, ``4_truth_gesture`` = /labels/gesture, ``5_truth_error`` = /labels/error
+  (JIGSAWS executional errors); ``6_violations`` ("left z upper
+  (offline)" while a violation lasts) and ``7_time_to_react`` ("time to react 1.50 s (offline)"
   from the first violation to the failure), empty (null state) elsewhere.
 - ``/monitor/violation/<path>``: 0/1 step; ``/monitor/failure``: points at 1;
   ``/monitor/time_to_react/<i>``: 0.5 over [first violation, failure] with the seconds in its name;
@@ -474,7 +475,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
             arm=v.metadata.get("arm", "?"), parameter=v.metadata.get("parameter", "?"),
             bound=v.metadata.get("bound", "?"), path=v.metadata.get("path", "offline")))
             for v in violations])
-        snd.send(f"{LANES_ROOT}/5_violations", tt, rr.StateChange.columns(state=pa.array(st, pa.string())))
+        snd.send(f"{LANES_ROOT}/6_violations", tt, rr.StateChange.columns(state=pa.array(st, pa.string())))
         summary.violations = len(violations)
         summary.first_violation_s = _s(min(v.start_ns for v in violations), t0)
 
@@ -534,7 +535,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     snd.text(f"{EVENTS_ROOT}/time_to_react", entries)
     if spans:
         tt, st = span_states(spans)
-        snd.send(f"{LANES_ROOT}/6_time_to_react", tt,
+        snd.send(f"{LANES_ROOT}/7_time_to_react", tt,
                  rr.StateChange.columns(state=pa.array(st, pa.string())))
 
     # SSIM series.

@@ -129,11 +129,11 @@ def test_lanes_events_and_time_to_react(annotated_rrd) -> None:
     assert s.first_violation_s == pytest.approx(VIOLATION_S[0])
     assert s.first_failure_s == pytest.approx(FAILURE_S)
     # lanes: the time to react as a labelled span, the violations while they last, gaps elsewhere
-    lane = ch["/lanes/6_time_to_react"]
+    lane = ch["/lanes/7_time_to_react"]
     assert [x[0] if x else None for x in _column(lane, "StateChange:state")] == [
         f"time to react {TTR_S:.2f} s (offline)", None]
     assert np.allclose(_times_s(lane), [VIOLATION_S[0], FAILURE_S])
-    lane = ch["/lanes/5_violations"]
+    lane = ch["/lanes/6_violations"]
     assert [x[0] if x else None for x in _column(lane, "StateChange:state")] == [
         "left z upper (offline)", None, "right grasper upper (causal)", None]
     assert np.allclose(_times_s(lane), [VIOLATION_S[0], VIOLATION_S[1], 7.0, 7.2], atol=1e-8)
