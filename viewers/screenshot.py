@@ -12,6 +12,7 @@ The PNG is written atomically (``OUT.part.png``, then rename); on failure nothin
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -73,7 +74,10 @@ def _start_xvfb(width: int, height: int) -> tuple[subprocess.Popen[bytes], str]:
     buf = b""
     deadline = time.monotonic() + 30.0
     with os.fdopen(r, "rb", buffering=0) as fd:
-        while not buf.endswith(b"\n") and time.monotonic() < deadline and proc.poll() is None:
+        while not buf.endswith(b"\n") and proc.poll() is None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                break  # Xvfb printed no display number within 30 s
             chunk = fd.read(16)
             if not chunk:
                 break
