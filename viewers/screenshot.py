@@ -3,8 +3,8 @@
 The viewer of rerun-sdk (``rerun FILE.rrd --window-size WxH --screenshot-to OUT.png``) renders
 the file's default blueprint with Mesa's software Vulkan driver (lavapipe, ``WGPU_BACKEND=vulkan``)
 on a private X server (``Xvfb -displayfd``), saves the picture and quits. On Debian/Ubuntu the
-two packages it needs are ``xvfb`` and ``mesa-vulkan-drivers`` (:data:`APT_PACKAGES`). A 10 s
-log takes about 20 s on 2 cores, a 70 s log about a minute (lavapipe rasterises on the CPU).
+two packages it needs are ``xvfb`` and ``mesa-vulkan-drivers`` (:data:`APT_PACKAGES`). One
+screenshot takes 20 to 40 s on 2 cores, for a 10 s or a 79 s log (lavapipe rasterises on the CPU).
 
 The PNG is written atomically (``OUT.part.png``, then rename); on failure nothing is left behind.
 """

@@ -37,8 +37,8 @@ def review(
                                      "log's file stem).", show_default=False),
     screenshot: Path = typer.Option(None, "--screenshot", metavar="PNG", help="Also save a picture of "
                                     "the recording in the real Rerun viewer (headless, under Xvfb; needs "
-                                    "the Debian packages xvfb and mesa-vulkan-drivers; ~20 s for a 10 s "
-                                    "log, ~1 min for 70 s).", show_default=False),
+                                    "the Debian packages xvfb and mesa-vulkan-drivers; 20-40 s on 2 cores).",
+                                    show_default=False),
     foxglove_layout: Path = typer.Option(None, "--foxglove-layout", metavar="JSON", help="Also write a "
                                          "Foxglove layout for LOG's channels (import it in Foxglove: "
                                          "Layouts -> Import from file; see docs/foxglove.md).",

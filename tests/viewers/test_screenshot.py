@@ -1,7 +1,7 @@
 """The review as the real Rerun viewer draws it: screenshots under Xvfb, checked pixel by pixel.
 
 Skipped (with the reason and the install command) when Xvfb or the `rerun` viewer is missing.
-Each screenshot takes 20-60 s on a 2-core box (Mesa's lavapipe renders on the CPU).
+Each screenshot takes 20-40 s on a 2-core box (Mesa's lavapipe renders on the CPU).
 """
 
 from __future__ import annotations
