@@ -4,6 +4,7 @@ annotated sample log (F1_grasper_open, learned from the fault-free sample logs).
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from typer.testing import CliRunner
 from ctxlog.analysis import annotate_log
 from ctxlog.cli.app import app
 from ctxlog.log import LogReader
+from tests.log.test_foxglove_js import foxglove_tool  # noqa: F401  (fixture: Foxglove's reader)
 from viewers.foxglove import (
     SHIPPED_LAYOUT,
     check_paths,
@@ -93,3 +95,22 @@ def test_foxglove_layout_paths_exist_in_the_log(annotated, tmp_path: Path) -> No
                                    "--foxglove-layout", str(dst)])
     assert res.exit_code == 0, res.output
     assert json.loads(dst.read_text()) == layout_for_log(out)
+
+
+def test_foxglove_reader_resolves_every_layout_path(foxglove_tool: Path, annotated) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
+    """Foxglove's own reader (@mcap/core + protobufjs) decodes each channel the layout opens, and
+    each message path's fields exist in the decoded message."""
+    _, out = annotated
+    res = subprocess.run(["node", str(foxglove_tool / "check.mjs"), str(out)], check=True,
+                         capture_output=True, text=True, timeout=120)
+    fox = json.loads(res.stdout)
+    for pid, paths in message_paths(layout_for_log(out)).items():
+        for path in paths:
+            topic, _, fields = path.partition(".")
+            assert fox[topic]["count"] > 0, (pid, path)
+            node = fox[topic]["first"]
+            for name in filter(None, fields.split(".")):
+                assert name in node, (pid, path, sorted(node))
+                node = node[name]
+            if fields.endswith("value"):
+                assert isinstance(node, (int, float)), (pid, path, node)
