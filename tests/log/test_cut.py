@@ -171,3 +171,16 @@ def test_cut_errors(short_log: Path, tmp_path: Path) -> None:
     code, text, _ = _cli(str(short_log), "-o", str(out), "--end", "1")
     assert code == EXIT_OUTPUT and "--force" in text
     assert _cli(str(short_log), "-o", str(out), "--end", "2", "-f")[0] == 0
+
+
+def test_ctrl_c_leaves_no_part_file(short_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import ctxlog.log.cut as cut_mod
+
+    def interrupted(*args: object, **kwargs: object) -> bytes:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cut_mod, "encode_label", interrupted)  # while the window's start state is written
+    out = tmp_path / "int.mcap"
+    code, text, _ = _cli(str(short_log), "-o", str(out), "--start", "4", "--end", "5")
+    assert code == 130 and "interrupted" in text
+    assert list(tmp_path.iterdir()) == []  # neither int.mcap nor int.mcap.part

@@ -286,3 +286,16 @@ def test_default_blueprint(annotated_rrd, plain_log: Path, tmp_path: Path) -> No
     views, panel, _ = _blueprint(tmp_path / "plain.rrd")
     assert "/monitor" not in views and "/camera/endoscope" in views and "/lanes" in views
     assert "TimePanelBlueprint:time_selection" not in panel or not panel["TimePanelBlueprint:time_selection"]
+
+
+def test_ctrl_c_during_export_leaves_no_part_file(annotated_log: Path, tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import viewers.review as review_mod
+
+    def interrupted(*args: object, **kwargs: object) -> int:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(review_mod, "_send_video", interrupted)
+    res = CliRunner().invoke(app, ["review", str(annotated_log), "-o", str(tmp_path / "x.rrd")])
+    assert res.exit_code == 130 and "interrupted" in res.output
+    assert list(tmp_path.iterdir()) == []  # neither x.rrd nor x.rrd.part
