@@ -83,7 +83,8 @@ def annotate(
             for c in ("start s", "end s", "arm", "parameter", "subtask", "bound", "limit", "extreme"):
                 tb.add_column(c)
             for v in vs[:20]:
-                tb.add_row(rel(v.start_ns), rel(v.end_ns), v.arm, v.parameter, v.subtask_name, v.bound,
+                tb.add_row(rel(v.start_ns), rel(v.end_ns), v.arm, v.parameter,
+                           " -> ".join(v.subtask_names or (v.subtask_name,)), v.bound,
                            f"{v.limit:.4g}", f"{v.extreme:.4g}")
             console.print(tb)
             if len(vs) > 20:
