@@ -20,6 +20,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, ModelError
 from ..log import Labels, LogReader, LogWriter, Topic, rewrite
+from ..log.schemas import readable_label
 from .errors import context_features
 from .features import Track, load_track, runs
 from .model import ContextModel, load_model
@@ -108,7 +109,8 @@ def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarra
             if not len(hit):
                 continue
             first = a + int(hit[0])
-            events.append({"path": p, "gesture_id": int(c), "gesture": names.get(int(c), str(c)),
+            events.append({"path": p, "gesture_id": int(c),
+                           "gesture": readable_label(names.get(int(c), str(c)), int(c)),
                            "start_ns": int(track.t_ns[a]), "end_ns": int(track.t_ns[b - 1]),
                            "first_flag_ns": int(track.t_ns[first]),
                            "max_probability": round(float(probs[p][a:b].max()), 4),

@@ -7,7 +7,8 @@
   ``grasper_rad`` (rad), ``vx_mps``, ``vy_mps``, ``vz_mps`` (m/s) where the log has them, the arm's
   sample nearest in time;
 - ``subtask_offline`` / ``subtask_causal`` (int, the label id; null = unlabelled) and their
-  ``*_name`` columns, from ``/ctxlog/subtask[_causal]``;
+  ``*_name`` columns (JIGSAWS gestures with their names, e.g. "G8 Orienting needle"), from
+  ``/ctxlog/subtask[_causal]``;
 - ``violation_offline`` / ``violation_causal`` (bool): a violation of that path spans the sample;
 - ``error_probability_offline`` / ``_causal`` (float, 0..1) and ``predicted_error_offline`` /
   ``_causal`` (bool) where the model has an executional-error detector;
@@ -33,6 +34,7 @@ import pyarrow.parquet as pq
 
 from ..errors import InputError, OutputError
 from ..log import UNLABELLED, LogReader, Topic
+from ..log.schemas import readable_label
 
 FORMATS = ("csv", "parquet")
 _ARMS = ("left", "right")
@@ -50,7 +52,7 @@ def _labels_columns(cols: dict[str, pa.Array], r: LogReader, topic: str, name: s
     ids = lb.at(t)
     lab = ids != UNLABELLED
     cols[name] = pa.array(ids, pa.int64(), mask=~lab)
-    cols[f"{name}_name"] = pa.array([lb.names.get(int(i), str(int(i))) if ok else None
+    cols[f"{name}_name"] = pa.array([readable_label(lb.names.get(int(i), str(int(i))), int(i)) if ok else None
                                      for i, ok in zip(ids.tolist(), lab.tolist(), strict=True)], pa.string())
 
 

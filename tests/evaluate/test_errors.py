@@ -156,6 +156,7 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
         assert r.has("/ctxlog/error_events") and r.has("/ctxlog/predicted_error_causal")
         evs = r.events("/ctxlog/error_events")
     assert all(e.metadata["reasons"] for e in evs)
+    assert all(e.metadata["gesture"].split(" ", 1)[1] for e in evs)  # "G8 Orienting needle", not "G8"
     assert {e.metadata["path"] for e in evs} <= {"offline", "causal"}
     ora = tmp_path / "E002_oracle.mcap"
     s = annotate_log(out / "Suturing_E002.mcap", ora, model, vision=False, oracle_context=True)
@@ -178,6 +179,8 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
     labelled = sum(min(e, n) - s + 1 for s, e, *_ in clips)
     assert smp.column("truth_error").null_count == n - labelled  # unlabelled stays empty, not 0
     assert smp.column("truth_error").to_numpy(zero_copy_only=False)[clips[0][0] - 1] == clips[0][3]
+    names = set(smp.column("truth_gesture_name").drop_null().to_pylist())
+    assert "G2 Positioning needle" in names and all(n.split(" ", 1)[0][0] == "G" and " " in n for n in names)
     viol = pq.read_table(tmp_path / "x" / "E002.violations.parquet")
     assert {"start_ns", "start_s", "duration_s", "limit", "extreme", "excess"} <= set(viol.column_names)
     assert viol.schema.field("excess").type == "double"
