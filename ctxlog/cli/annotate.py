@@ -40,6 +40,9 @@ def annotate(
                                         "(for comparison; the log needs /labels/gesture or /labels/subtask)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    salvage: bool = typer.Option(False, "--salvage", help="A log with damaged chunks (or truncated): "
+                                 "analyse its intact chunks and record the gap as a data-quality finding "
+                                 "(without it such a log is refused with exit 3)."),
 ) -> None:
     """Annotate LOG: subtasks (offline and causal segmentation), context-specific violations,
     vision failures (SSIM drops, block-trajectory DTW deviation) and time to react, written as
@@ -48,6 +51,10 @@ def annotate(
     the causal violations: the first time one of its rules holds is a predicted failure.
     With a model learned from logs with executional-error labels (JIGSAWS errors/), the predicted
     executional errors go in too: per sample and per gesture, with the reasons.
+
+    A log whose kinematics or video sit in a damaged chunk (CRC mismatch, data that does not
+    decompress) is refused with exit 3 and the hint to `ctxlog recover`; with --salvage only the
+    intact chunks are analysed and the lost part is reported (data_quality in --json).
     """
     from ..analysis import annotate_log, load_model
     from ..analysis.vision import VISION_MODES
@@ -59,9 +66,31 @@ def annotate(
     if vision_mode not in VISION_MODES:
         raise InputError(f"--vision-mode: expected full or coarse, got {vision_mode!r}")
     m = load_model(model)
-    s = annotate_log(log, output, m, margin=margin, vision=not no_vision, overwrite=force,
-                     reference=reference, vision_stride=vision_stride, vision_mode=vision_mode, risk=risk,
-                     oracle_context=oracle_context)
+    kw = dict(margin=margin, vision=not no_vision, overwrite=force, reference=reference,
+              vision_stride=vision_stride, vision_mode=vision_mode, risk=risk,
+              oracle_context=oracle_context)
+    if salvage:
+        import tempfile
+
+        from ..log import data_quality
+        from ..log import salvage as salvage_log
+
+        if output.exists() and not force:
+            from ..errors import OutputError
+
+            raise OutputError(f"{output}: exists (pass --force to replace it)")
+        with tempfile.TemporaryDirectory(prefix=".ctxlog-salvage-", dir=output.parent if output.parent.is_dir()
+                                         else None) as td:
+            src, lost = salvage_log(log, td)
+            s = annotate_log(src, output, m, **kw)  # type: ignore[arg-type]
+        s.input = str(log)
+        if lost is not None:
+            s.extra["data_quality"] = data_quality(log, lost)
+            err_console.print(f"[yellow]data quality:[/] {lost.bad_chunks} damaged chunk(s) left out, "
+                              f"{lost.lost_messages} messages lost; the analysis covers the intact part only",
+                              highlight=False)
+    else:
+        s = annotate_log(log, output, m, **kw)  # type: ignore[arg-type]
     if as_json:
         typer.echo(json.dumps(s.to_dict(), indent=1))
         return

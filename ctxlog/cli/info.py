@@ -21,19 +21,24 @@ def register(app: typer.Typer) -> None:
 def info(
     files: list[Path] = typer.Argument(..., help="MCAP log files.", show_default=False),
     as_json: bool = typer.Option(False, "--json", help="Machine-readable JSON on stdout."),
+    verify: bool = typer.Option(True, "--verify/--no-verify", help="Decompress and CRC-check every chunk "
+                                "(default); --no-verify reads only the summary and indexes."),
 ) -> None:
     """Per channel: schema, message count, mean rate, start/end, duration and largest gap;
     clock sanity (stamps before 2000, going backwards, duplicated); kinematics/video offsets.
 
-    Reads only the summary and message indexes, so it is fast on large logs. A truncated file
-    (no footer) exits with code 4 and tells how to recover it.
+    Every chunk is decompressed and CRC-checked (payloads are not decoded); damaged chunks are
+    listed by byte offset and channel, and the command then exits with code 3 after the report.
+    A chunk stored with CRC 0 was written without one: info counts them, as damage in them
+    cannot be detected. --no-verify reads only the summary and message indexes (fast on large
+    logs). A truncated file (no footer) exits with code 4 and tells how to recover it.
     """
     from ..errors import CtxlogError
 
     reports, failed = [], 0
     for f in files:
         try:
-            reports.append(inspect_log(f))
+            reports.append(inspect_log(f, verify=verify))
         except CtxlogError as err:
             if len(files) == 1:
                 raise
@@ -45,7 +50,7 @@ def info(
     else:
         for r in reports:
             _render(r)
-    if failed:
+    if failed or any(r.damaged for r in reports):
         raise typer.Exit(EXIT_INPUT)
 
 
@@ -80,5 +85,9 @@ def _render(r) -> None:  # type: ignore[no-untyped-def]
                       highlight=False)
     if r.attachments:
         console.print(f"  attachments: {', '.join(r.attachments)}")
+    if r.chunks is not None:
+        c = r.chunks
+        console.print(f"  chunks: {c.chunks}, CRC checked {c.crc_checked}, CRC not computed (0) "
+                      f"{c.crc_not_computed}, damaged {len(c.damaged)}", highlight=False)
     for w in r.warnings:
         console.print(f"  [yellow]warning:[/] {w}", highlight=False)

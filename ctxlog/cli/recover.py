@@ -22,12 +22,21 @@ def recover(
 ) -> None:
     """Salvage every complete chunk of a crashed recording into a new, indexed MCAP.
 
-    Prints how many messages were saved per topic and the last good timestamp. Corrupt chunks
-    (CRC mismatch) are skipped and counted.
+    Prints how many messages were saved per topic and the last good timestamp. Damaged chunks
+    (CRC mismatch, data that does not decompress, broken records) are skipped; the messages
+    they held are counted from their message indexes, and the gaps are recorded in DST's
+    ctxlog.damage metadata record.
     """
     rep = recover_log(src, dst, overwrite=force)
     console.print(f"recovered {rep.messages} messages from {rep.chunks} complete chunks "
                   f"({rep.bad_chunks} corrupt skipped) into {dst}")
+    if rep.lost:
+        per = ", ".join(f"{t}: {n}" for t, n in sorted(rep.lost_per_topic().items()))
+        console.print(f"lost {rep.lost_messages} messages in {rep.bad_chunks} damaged chunks"
+                      + (f" ({per})" if per else " (their message indexes are gone too)"), highlight=False)
+        for c in rep.lost:
+            console.print(f"  chunk at byte {c.offset}: {fmt_ns(c.start_ns)} -> {fmt_ns(c.end_ns)} UTC: {c.reason}",
+                          highlight=False)
     for topic, n in sorted(rep.per_topic.items()):
         console.print(f"  {topic}: {n}")
     if rep.last_good_ns is not None:

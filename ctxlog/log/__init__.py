@@ -2,6 +2,8 @@
 
 from .errors import (
     ChannelNotFoundError,
+    DamagedChunkError,
+    DamagedLogError,
     LogReadError,
     LogWriteError,
     NotMcapError,
@@ -9,8 +11,17 @@ from .errors import (
     TruncatedLogError,
 )
 from .inspect import LogInfo, inspect_log
-from .reader import ChannelInfo, EventRecord, Frame, LogReader, LogRecord, check_mcap
-from .recover import RecoveryReport, recover
+from .reader import (
+    ChannelInfo,
+    ChunkCheck,
+    ChunkDamage,
+    EventRecord,
+    Frame,
+    LogReader,
+    LogRecord,
+    check_mcap,
+)
+from .recover import RecoveryReport, damage_found, data_quality, recover, salvage
 from .rewrite import rewrite
 from .schemas import UNLABELLED, Kinematics, KinLayout, Labels, Topic
 from .writer import LogWriter
@@ -19,6 +30,10 @@ __all__ = [
     "UNLABELLED",
     "ChannelInfo",
     "ChannelNotFoundError",
+    "ChunkCheck",
+    "ChunkDamage",
+    "DamagedChunkError",
+    "DamagedLogError",
     "EventRecord",
     "Frame",
     "KinLayout",
@@ -36,7 +51,10 @@ __all__ = [
     "Topic",
     "TruncatedLogError",
     "check_mcap",
+    "damage_found",
+    "data_quality",
     "inspect_log",
     "recover",
     "rewrite",
+    "salvage",
 ]

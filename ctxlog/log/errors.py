@@ -46,3 +46,31 @@ class SchemaMismatchError(LogReadError):
 
 class LogWriteError(OutputError):
     """A log cannot be written."""
+
+
+class DamagedChunkError(LogReadError):
+    """A chunk of an MCAP file fails its CRC, decompression or decoding: its data is not evidence.
+
+    ``offset`` is the byte offset of the chunk record in the file, ``topics`` the channels the
+    chunk holds (from its message indexes) and ``reason`` what failed.
+    """
+
+    def __init__(self, path: object, offset: int, topics: tuple[str, ...] | list[str], reason: str) -> None:
+        self.path, self.offset, self.topics, self.reason = path, int(offset), tuple(topics), reason
+        chans = ", ".join(self.topics) or "no indexed channel"
+        super().__init__(
+            f"{path}: damaged chunk at byte offset {self.offset} (channels {chans}): {reason}. "
+            f"Its messages cannot be trusted. Keep every intact chunk with: ctxlog recover {path} "
+            f"RECOVERED.mcap (or pass --salvage to analyse the intact part)"
+        )
+
+
+class DamagedLogError(LogReadError):
+    """A part of an MCAP file outside the chunks (summary, header, metadata) is damaged."""
+
+    def __init__(self, path: object, where: str, reason: str) -> None:
+        self.path, self.where, self.reason = path, where, reason
+        super().__init__(
+            f"{path}: damaged {where}: {reason}. Rebuild the file from its intact chunks with: "
+            f"ctxlog recover {path} RECOVERED.mcap"
+        )

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from .reader import LogReader
+from .reader import ChunkCheck, LogReader
 from .schemas import IMAGE_SCHEMA, KINEMATICS_SCHEMA, META_REPAIRS
 
 Y2000_NS = 946_684_800 * 10**9
@@ -45,6 +45,12 @@ class LogInfo:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     attachments: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    chunks: ChunkCheck | None = None  # None: chunks not verified (verify=False)
+
+    @property
+    def damaged(self) -> bool:
+        """True when a chunk failed its CRC, decompression or record check."""
+        return bool(self.chunks and self.chunks.damaged)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -70,25 +76,38 @@ def channel_stats(topic: str, schema: str, t: np.ndarray, units: str = "") -> Ch
         duplicated=int((ds == 0).sum()), units=units)
 
 
-def inspect_log(path: str | os.PathLike[str]) -> LogInfo:
-    """Read only summary and message indexes (no payload decoding) and report."""
+def inspect_log(path: str | os.PathLike[str], *, verify: bool = True) -> LogInfo:
+    """Report on a log from its summary and message indexes (no payload decoding).
+
+    With ``verify`` (default) every chunk is also decompressed and CRC-checked (nothing is
+    decoded or kept): damaged chunks are listed in ``chunks.damaged`` and in the warnings, and
+    chunks written without a CRC (stored CRC 0) are counted, as damage in them is undetectable.
+    """
     path = Path(path)
     with LogReader(path) as r:
-        header = r.mcap.get_header()
+        profile, library = r.header()
         stats: list[ChannelStats] = []
         times: dict[str, np.ndarray] = {}
         for ch in r.channels():
             t = r.message_times(ch.topic)
             times[ch.topic] = t
             stats.append(channel_stats(ch.topic, ch.schema, t, ch.metadata.get("units", "")))
-        info = LogInfo(str(path), path.stat().st_size, header.profile, header.library,
+        info = LogInfo(str(path), path.stat().st_size, profile, library,
                        r.start_ns, r.end_ns, stats, metadata=r.metadata(),
-                       attachments=sorted(r.attachments()))
+                       attachments=sorted(r.attachments()), chunks=r.verify_chunks() if verify else None)
         kin = [c.topic for c in stats if c.schema == KINEMATICS_SCHEMA and c.count]
         cams = [c.topic for c in stats if c.schema == IMAGE_SCHEMA and c.count]
         for cam in cams:
             for k in kin:
                 info.alignment.append(alignment(k, times[k], cam, times[cam]))
+    if info.chunks is not None:
+        for d in info.chunks.damaged:
+            info.warnings.append(f"damaged chunk at byte offset {d.offset} ({', '.join(d.topics) or 'no channel'}; "
+                                 f"{d.messages} messages, t={d.start_ns}..{d.end_ns} ns): {d.reason}; "
+                                 f"`ctxlog recover` keeps the intact chunks")
+        if info.chunks.crc_not_computed:
+            info.warnings.append(f"{info.chunks.crc_not_computed} of {info.chunks.chunks} chunks carry no CRC "
+                                 f"(stored CRC 0 = not computed): damage inside them cannot be detected")
     for c in stats:
         if c.before_2000:
             info.warnings.append(f"{c.topic}: {c.before_2000} timestamps before 2000-01-01 (clock not set?)")

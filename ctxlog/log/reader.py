@@ -8,9 +8,11 @@ messages that are not in that layout (written by another tool) are parsed one by
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import struct
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +28,8 @@ from mcap.summary import Summary
 
 from .errors import (
     ChannelNotFoundError,
+    DamagedChunkError,
+    DamagedLogError,
     LogReadError,
     NotMcapError,
     SchemaMismatchError,
@@ -51,6 +55,19 @@ from .schemas import (
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_FOOTER = 0x05, 0x06, 0x07, 0x02
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
+_CHUNK_HEAD = 9 + 8 + 8 + 8 + 4 + 4  # opcode, length, start, end, uncompressed size, CRC, compression length
+# What the mcap library, protobuf and the decompressors raise on bytes that are not what they
+# claim to be; the reader turns them into LogReadError subclasses that name file and offset.
+_PARSE_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, ValueError, EOFError,
+                                                  zstandard.ZstdError, RuntimeError, KeyError,
+                                                  IndexError, OverflowError, MemoryError)
+_DECODE_ERRORS: tuple[type[BaseException], ...] = (ValueError, TypeError, RuntimeError, IndexError, KeyError)
+try:  # protobuf's DecodeError is an Exception subclass of its own
+    from google.protobuf.message import DecodeError as _PbDecodeError
+
+    _DECODE_ERRORS += (_PbDecodeError,)
+except ImportError:  # pragma: no cover - protobuf is a dependency
+    pass
 _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
 
 # Parsed summary sections by file identity and footer (LogReader._summary_key): one annotate
@@ -58,6 +75,38 @@ _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping 
 # (~0.4 ms each time). Modification times are not used: they tick in milliseconds, and inode
 # numbers are reused, so a rewritten file could look unchanged; the summary's CRC changes.
 _SUMMARIES: LRU[tuple[int, int, int, bytes], Summary] = LRU(16)
+
+
+@dataclass(frozen=True)
+class ChunkDamage:
+    """A chunk that failed its check: byte offset of the chunk record, its channels, what failed,
+    and how many messages its message indexes list (with their log-time span in ns, 0 if unknown)."""
+
+    offset: int
+    topics: tuple[str, ...]
+    reason: str
+    messages: int = 0
+    start_ns: int = 0
+    end_ns: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"offset": self.offset, "topics": list(self.topics), "reason": self.reason,
+                "messages": self.messages, "start_ns": self.start_ns, "end_ns": self.end_ns}
+
+
+@dataclass
+class ChunkCheck:
+    """Every chunk of a log checked: how many, how many carry a CRC (0 = never computed, so
+    damage inside them cannot be detected) and which are damaged."""
+
+    chunks: int = 0
+    crc_checked: int = 0
+    crc_not_computed: int = 0
+    damaged: list[ChunkDamage] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"chunks": self.chunks, "crc_checked": self.crc_checked,
+                "crc_not_computed": self.crc_not_computed, "damaged": [d.to_dict() for d in self.damaged]}
 
 
 @dataclass
@@ -168,7 +217,12 @@ class LogReader:
     def open(self) -> LogReader:
         check_mcap(self.path)
         self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
-        self._reader = make_reader(self._fh)
+        self._reader = make_reader(self._fh, validate_crcs=True)
+        try:
+            self._check_summary_crc()
+        except BaseException:
+            self.close()
+            raise
         key = self._summary_key()
         summary = _SUMMARIES.get(key) if key is not None else None
         if summary is not None and hasattr(self._reader, "_summary"):
@@ -176,9 +230,9 @@ class LogReader:
         else:
             try:
                 summary = self._reader.get_summary()
-            except McapError as err:
+            except _PARSE_ERRORS as err:
                 self.close()
-                raise TruncatedLogError(self.path, f"summary unreadable: {err}") from err
+                raise TruncatedLogError(self.path, f"summary unreadable: {type(err).__name__}: {err}") from err
             if summary is not None and key is not None:
                 _SUMMARIES.put(key, summary)
         if summary is None:
@@ -189,7 +243,36 @@ class LogReader:
         self._times: dict[int, np.ndarray] = {}
         self._index: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._chunk_cache: LRU[int, bytes] = LRU(_CHUNK_CACHE)
+        self._size = os.fstat(self.fh.fileno()).st_size
+        self._unverified: set[int] = set()  # offsets of chunks read whose CRC was never computed
         return self
+
+    def _check_summary_crc(self) -> None:
+        """Compare the footer's summary CRC-32 with the summary bytes (0 = not computed).
+
+        Raises:
+            DamagedLogError: the summary section (the file's index) does not match its CRC.
+        """
+        f = self.fh
+        size = os.fstat(f.fileno()).st_size
+        at = size - _FOOTER_LEN - len(MCAP_MAGIC)
+        if at < len(MCAP_MAGIC):
+            return
+        f.seek(at)
+        footer = f.read(_FOOTER_LEN)
+        if len(footer) != _FOOTER_LEN or footer[0] != _OP_FOOTER:
+            return  # the mcap reader says what is wrong with the footer
+        start, _, crc = struct.unpack_from("<QQI", footer, 9)
+        if crc == 0 or start == 0:
+            return
+        if not len(MCAP_MAGIC) <= start <= at:
+            raise DamagedLogError(self.path, "footer", f"the summary start {start} lies outside the file "
+                                  f"({size} bytes)")
+        f.seek(start)
+        got = zlib.crc32(f.read(at - start) + footer[:-4])
+        if got != crc:
+            raise DamagedLogError(self.path, f"summary section (bytes {start}..{at})",
+                                  f"CRC mismatch: the footer says 0x{crc:08x}, the bytes give 0x{got:08x}")
 
     def _summary_key(self) -> tuple[int, int, int, bytes] | None:
         """What identifies this file's summary section: device, inode and size, and the footer
@@ -275,10 +358,24 @@ class LogReader:
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records by name (a repeated name keeps the last record)."""
-        return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        try:
+            return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        except _PARSE_ERRORS as err:
+            raise DamagedLogError(self.path, "metadata record", f"{type(err).__name__}: {err}") from None
 
     def attachments(self) -> dict[str, bytes]:
-        return {a.name: a.data for a in self._reader.iter_attachments()}
+        try:
+            return {a.name: a.data for a in self._reader.iter_attachments()}
+        except _PARSE_ERRORS as err:
+            raise DamagedLogError(self.path, "attachment record", f"{type(err).__name__}: {err}") from None
+
+    def header(self) -> tuple[str, str]:
+        """The header record's (profile, library)."""
+        try:
+            h = self._reader.get_header()
+        except _PARSE_ERRORS as err:
+            raise DamagedLogError(self.path, "header record", f"{type(err).__name__}: {err}") from None
+        return h.profile, h.library
 
     # -- message indexes ---------------------------------------------------------------------
 
@@ -294,11 +391,18 @@ class LogReader:
     def _read_index(self, ci: ChunkIndex, cid: int) -> tuple[np.ndarray, np.ndarray]:
         f = self.fh
         at = ci.message_index_offsets[cid]
+        chans = self.summary.channels
+        topic = chans[cid].topic if cid in chans else f"channel {cid}"
+        size = os.fstat(f.fileno()).st_size
+        if not 0 <= at <= size - 9:
+            raise LogReadError(f"{self.path}: {topic}: message index of the chunk at byte offset "
+                               f"{ci.chunk_start_offset} points at byte {at}, outside the file ({size} bytes)")
         f.seek(at)
         head = f.read(9)
         op, length = struct.unpack("<BQ", head) if len(head) == 9 else (None, 0)
-        if op != _OP_MESSAGE_INDEX:
-            raise LogReadError(f"{self.path}: bad message index at offset {at}")
+        if op != _OP_MESSAGE_INDEX or length > size - at - 9:
+            raise LogReadError(f"{self.path}: {topic}: bad message index at offset {at} (opcode {op}, "
+                               f"length {length})")
         body = f.read(length)
         n_bytes = struct.unpack_from("<I", body, 2)[0] if len(body) >= 6 else -1
         if n_bytes < 0 or n_bytes % 16 or 6 + n_bytes > len(body):
@@ -325,39 +429,107 @@ class LogReader:
             t = np.concatenate(parts) if parts else np.zeros(0, np.int64)
             if expected is not None and len(t) != expected:
                 t = np.array([m.log_time for _, _, m in
-                              self._reader.iter_messages(topics=[topic], log_time_order=False)],
+                              self._mcap_messages(topics=[topic], log_time_order=False)],
                              dtype=np.int64)
             self._times[ch.id] = t
         return self._times[ch.id]
 
+    def _chunk_topics(self, ci: ChunkIndex) -> tuple[str, ...]:
+        chans = self.summary.channels
+        return tuple(sorted(chans[c].topic if c in chans else f"channel {c}" for c in ci.message_index_offsets))
+
+    def _damaged(self, ci: ChunkIndex, reason: str) -> DamagedChunkError:
+        return DamagedChunkError(self.path, ci.chunk_start_offset, self._chunk_topics(ci), reason)
+
     def _chunk_data(self, ci: ChunkIndex) -> bytes:
+        """The decompressed records of chunk ``ci``, after checking its CRC-32.
+
+        Raises:
+            DamagedChunkError: the chunk lies outside the file, is not a chunk record, does not
+                decompress to its declared size, or its CRC does not match.
+        """
         hit = self._chunk_cache.get(ci.chunk_start_offset)
         if hit is not None:
             return hit
-        f = self.fh
-        f.seek(ci.chunk_start_offset)
-        raw = memoryview(f.read(ci.chunk_length))  # slices below are views, not copies
-        op, _ = struct.unpack_from("<BQ", raw, 0)
-        if op != _OP_CHUNK:
-            raise LogReadError(f"{self.path}: no chunk at offset {ci.chunk_start_offset}")
-        pos = 9 + 8 + 8 + 8 + 4
-        (clen,) = struct.unpack_from("<I", raw, pos)
-        comp = bytes(raw[pos + 4:pos + 4 + clen]).decode()
-        pos += 4 + clen
-        (dlen,) = struct.unpack_from("<Q", raw, pos)
-        data = raw[pos + 8:pos + 8 + dlen]
-        if comp == "zstd":
-            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=ci.uncompressed_size)
-        elif comp == "lz4":
-            import lz4.frame
-
-            out = lz4.frame.decompress(data)
-        elif comp == "":
-            out = bytes(data)
-        else:
-            raise LogReadError(f"{self.path}: unsupported chunk compression {comp!r}")
+        out = self._decompress(ci)
         self._chunk_cache.put(ci.chunk_start_offset, out)
         return out
+
+    def _decompress(self, ci: ChunkIndex) -> bytes:
+        """Read, decompress and CRC-check one chunk (see :meth:`_chunk_data`); nothing cached."""
+        at, n = int(ci.chunk_start_offset), int(ci.chunk_length)
+        if at < len(MCAP_MAGIC) or n < _CHUNK_HEAD or at + n > self._size:
+            raise self._damaged(ci, f"the chunk index gives bytes {at}..{at + n}, outside the file's data "
+                                f"({self._size} bytes)")
+        f = self.fh
+        f.seek(at)
+        raw = memoryview(f.read(n))  # slices below are views, not copies
+        op, length = struct.unpack_from("<BQ", raw, 0)
+        if op != _OP_CHUNK:
+            raise self._damaged(ci, f"no chunk record here (opcode 0x{op:02x})")
+        if length + 9 > n:
+            raise self._damaged(ci, f"the chunk record says {length + 9} bytes, its index {n}")
+        _, _, usize, crc, clen = struct.unpack_from("<QQQII", raw, 9)
+        pos = _CHUNK_HEAD
+        if pos + clen + 8 > n:
+            raise self._damaged(ci, f"compression name of {clen} bytes runs past the chunk")
+        try:
+            comp = bytes(raw[pos:pos + clen]).decode()
+        except UnicodeDecodeError:
+            raise self._damaged(ci, "the compression name is not UTF-8") from None
+        pos += clen
+        (dlen,) = struct.unpack_from("<Q", raw, pos)
+        if pos + 8 + dlen > n:
+            raise self._damaged(ci, f"compressed data of {dlen} bytes runs past the chunk")
+        if usize != ci.uncompressed_size:
+            raise self._damaged(ci, f"the chunk says {usize} uncompressed bytes, its index {ci.uncompressed_size}")
+        data = raw[pos + 8:pos + 8 + dlen]
+        try:
+            if comp == "zstd":
+                out = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+            elif comp == "lz4":
+                import lz4.frame
+
+                out = lz4.frame.decompress(bytes(data))
+            elif comp == "":
+                out = bytes(data)
+            else:
+                raise LogReadError(f"{self.path}: chunk at byte offset {at}: unsupported compression {comp!r}")
+        except (zstandard.ZstdError, RuntimeError, ValueError, MemoryError) as err:
+            raise self._damaged(ci, f"{comp} data does not decompress ({type(err).__name__}: {err})") from None
+        if len(out) != usize:
+            raise self._damaged(ci, f"decompresses to {len(out)} bytes, expected {usize}")
+        if crc == 0:
+            self._unverified.add(at)
+        else:
+            got = zlib.crc32(out)
+            if got != crc:
+                raise self._damaged(ci, f"CRC mismatch: stored 0x{crc:08x}, data gives 0x{got:08x}")
+        return out
+
+    def verify_chunks(self) -> ChunkCheck:
+        """Decompress and CRC-check every chunk (one at a time; nothing is kept).
+
+        A chunk whose stored CRC is 0 was written without one: it is counted in
+        ``crc_not_computed``, and damage inside it cannot be detected.
+        """
+        check = ChunkCheck()
+        for ci in self.summary.chunk_indexes:
+            check.chunks += 1
+            try:
+                self._decompress(ci)
+            except DamagedChunkError as err:
+                n, t0, t1 = 0, int(ci.message_start_time), int(ci.message_end_time)
+                for cid in ci.message_index_offsets:
+                    with contextlib.suppress(LogReadError):
+                        n += len(self._read_index(ci, cid)[0])
+                check.damaged.append(ChunkDamage(err.offset, err.topics, err.reason, n, t0, t1))
+                continue
+            if ci.chunk_start_offset in self._unverified:
+                check.crc_not_computed += 1
+            else:
+                check.crc_checked += 1
+        return check
 
     def message_index(self, topic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Where every message of ``topic`` lives, in log-time order (ties in file order):
@@ -427,13 +599,16 @@ class LogReader:
         return gen()
 
     def _fixed_rows(self, topic: str, start_ns: int | None, stop_ns: int | None
-                    ) -> Iterator[tuple[np.ndarray, np.ndarray | None, list[bytes] | None]]:
-        """Yield (t_ns, rows uint8[n, L] or None, raw messages or None) per chunk of ``topic``.
+                    ) -> Iterator[tuple[ChunkIndex, np.ndarray, np.ndarray | None, list[bytes] | None]]:
+        """Yield (chunk index, t_ns, rows uint8[n, L] or None, raw messages or None) per chunk of ``topic``.
 
         Rows are returned when every message of the chunk has the same size; otherwise the raw
         message bytes come back for per-message decoding.
         """
         ch = self._channel(topic)
+        if ch.message_encoding != "protobuf":
+            raise SchemaMismatchError(f"{self.path}: {topic} is encoded as {ch.message_encoding!r}, "
+                                      f"expected protobuf")
         for ci in self._chunks_for(ch.id):
             if start_ns is not None and ci.message_end_time < start_ns:
                 continue
@@ -451,7 +626,14 @@ class LogReader:
             buf = np.frombuffer(self._chunk_data(ci), np.uint8)
             # Message record: opcode(1) length(8) channel(2) sequence(4) log(8) publish(8) data
             step = _even_step(off)
+            if int(off.max()) + 31 > len(buf):
+                raise self._damaged(ci, f"{topic}: the message index points past the chunk's {len(buf)} bytes")
             lengths = _record_lengths(buf, off, step)
+            cids = np.ascontiguousarray(buf[off[:, None] + np.arange(9, 11)]).view("<u2").reshape(-1)
+            if ((buf[off] != _OP_MESSAGE) | (lengths < 22) | (lengths > len(buf) - off - 9)
+                    | (cids != ch.id)).any():
+                raise self._damaged(ci, f"{topic}: the message index points at bytes that are not "
+                                    f"message records of this channel")
             if (lengths == lengths[0]).all():
                 dl = int(lengths[0]) - 22
                 rec = int(lengths[0]) + 9
@@ -461,10 +643,10 @@ class LogReader:
                                                            writeable=False)
                 else:
                     rows = buf[(off + 31)[:, None] + np.arange(dl)]
-                yield t, rows, None
+                yield ci, t, rows, None
             else:
                 raws = [bytes(buf[o + 31:o + 31 + int(n) - 22]) for o, n in zip(off, lengths, strict=True)]
-                yield t, None, raws
+                yield ci, t, None, raws
 
     # -- typed reads -------------------------------------------------------------------------
 
@@ -478,13 +660,17 @@ class LogReader:
                                       f"{schema.name if schema else 'no schema'}, expected {KINEMATICS_SCHEMA}")
         layout = KinLayout.from_channel_metadata(ch.metadata)
         parts: list[Kinematics] = []
-        for t, rows, raws in self._fixed_rows(topic, start_ns, stop_ns):
+        for ci, t, rows, raws in self._fixed_rows(topic, start_ns, stop_ns):
             if rows is not None and layout is not None and layout.matches(rows):
                 parts.append(layout.decode(rows, t))
             else:
-                msgs = [KinematicsPB.FromString(r.tobytes() if isinstance(r, np.ndarray) else r)
-                        for r in (raws if raws is not None else list(rows))]  # type: ignore[arg-type]
-                parts.append(kinematics_from_messages(msgs, t))
+                try:
+                    msgs = [KinematicsPB.FromString(r.tobytes() if isinstance(r, np.ndarray) else r)
+                            for r in (raws if raws is not None else list(rows))]  # type: ignore[arg-type]
+                    parts.append(kinematics_from_messages(msgs, t))
+                except _DECODE_ERRORS as err:
+                    raise self._damaged(ci, f"{topic}: a message is not a {KINEMATICS_SCHEMA} "
+                                        f"({type(err).__name__}: {err})") from None
         kin = parts[0] if len(parts) == 1 else Kinematics.concatenate(parts)  # one chunk: no copy
         if len(kin) > 1 and (np.diff(kin.t_ns) < 0).any():
             kin = kin.select(np.argsort(kin.t_ns, kind="stable"))
@@ -494,11 +680,15 @@ class LogReader:
                 stop_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A ``ctxlog.Scalar`` series as (t_ns int64[n], values float64[n])."""
         ts, vs = [], []
-        for t, rows, raws in self._fixed_rows(topic, start_ns, stop_ns):
+        for ci, t, rows, raws in self._fixed_rows(topic, start_ns, stop_ns):
             v = decode_scalars(rows) if rows is not None else None
             if v is None:
                 src = raws if raws is not None else [r.tobytes() for r in rows]  # type: ignore[union-attr]
-                v = np.array([ScalarPB.FromString(r).value for r in src])
+                try:
+                    v = np.array([ScalarPB.FromString(r).value for r in src])
+                except _DECODE_ERRORS as err:
+                    raise self._damaged(ci, f"{topic}: a message is not a ctxlog.Scalar "
+                                        f"({type(err).__name__}: {err})") from None
             ts.append(t)
             vs.append(v)
         if not ts:
@@ -527,15 +717,30 @@ class LogReader:
         fast = self._payload_iter(topic, start_ns, stop_ns)
         if fast is not None:
             for t, data in fast:
-                yield t, cls.FromString(data)
+                yield t, self._parse(cls, data, topic, t)
             return
         kw: dict[str, Any] = {}
         if start_ns is not None:
             kw["starting_at"] = int(start_ns)
         if stop_ns is not None:
             kw["ending_before"] = int(stop_ns)
-        for _, _, m in self._reader.iter_messages(topics=[topic], log_time_order=True, **kw):
-            yield m.log_time, cls.FromString(m.data)
+        for _, _, m in self._mcap_messages(topics=[topic], log_time_order=True, **kw):
+            yield m.log_time, self._parse(cls, m.data, topic, m.log_time)
+
+    def _parse(self, cls: Any, data: bytes, topic: str, t_ns: int) -> Any:
+        try:
+            return cls.FromString(data)
+        except _DECODE_ERRORS as err:
+            raise LogReadError(f"{self.path}: {topic}: the message at t={t_ns} ns is not a "
+                               f"{cls.DESCRIPTOR.full_name} ({type(err).__name__}: {err})") from None
+
+    def _mcap_messages(self, **kw: Any) -> Iterator[tuple[Any, Any, Any]]:
+        """The mcap reader's ``iter_messages`` (chunk CRCs checked) with its errors as LogReadError."""
+        try:
+            yield from self._reader.iter_messages(**kw)
+        except _PARSE_ERRORS as err:
+            raise LogReadError(f"{self.path}: a record cannot be read ({type(err).__name__}: {err}); "
+                               f"keep every intact chunk with: ctxlog recover {self.path} RECOVERED.mcap") from None
 
     def frames(self, topic: str, start_ns: int | None = None,
                stop_ns: int | None = None) -> Iterator[Frame]:
@@ -552,7 +757,7 @@ class LogReader:
         t = index[0] if index is not None else np.zeros(0, np.int64)
         out = []
         for i, data in zip(np.asarray(positions, np.int64).tolist(), self.payloads(topic, positions), strict=True):
-            img = CompressedImage.FromString(data)
+            img = self._parse(CompressedImage, data, topic, int(t[i]))
             out.append(Frame(int(t[i]), img.data, img.format, img.frame_id))
         return out
 
@@ -580,5 +785,4 @@ class LogReader:
 
     def raw_messages(self, topics: Sequence[str] | None = None) -> Iterator[tuple[Any, Any, Any]]:
         """(schema, channel, message) records in file order, payloads untouched."""
-        yield from self._reader.iter_messages(topics=list(topics) if topics else None,
-                                              log_time_order=False)
+        yield from self._mcap_messages(topics=list(topics) if topics else None, log_time_order=False)

@@ -67,6 +67,7 @@ LOG_SCHEMA = "foxglove.Log"
 # Metadata record names.
 META_PROVENANCE = "ctxlog.provenance"
 META_REPAIRS = "ctxlog.repairs"
+META_DAMAGE = "ctxlog.damage"  # chunks `recover` left out of a damaged source (see recover.py)
 
 # --------------------------------------------------------------------------------------------
 # Kinematic fields: name, protobuf field number, width (doubles), unit, column names
