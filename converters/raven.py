@@ -50,6 +50,8 @@ ARMS = ("left", "right")
 UM = 1e-6  # micrometres -> m
 DEFAULT_RUNLEVELS = (2, 3)
 REORDER_WINDOW = 1024  # rows held back per block so slightly out-of-order stamps can be sorted
+MAX_ABS_VALUE = 1e12  # |cell| beyond this (source units: um, deg, counts) is treated like NaN: no Raven field
+# comes near it, and 1e308-like values overflow to inf in the unit conversion and velocities
 ORIGINAL_UNITS = {"pos": "um", "pos_d": "um", "ori": "rotation matrix (3x3 per arm)",
                   "jpos": "deg", "grasp_d": "rad", "%time": "ns", "field.hdr.stamp": "ns"}
 _NAME = re.compile(r"^field\.([A-Za-z_]+?)(\d+)$")
@@ -77,10 +79,18 @@ class RavenLayout:
 
 
 def read_header(path: Path) -> list[str]:
+    """The column names of line 1 (a UTF-8 byte-order mark, as Excel writes, is skipped).
+
+    Raises:
+        BadInputError: line 1 is not UTF-8 text; UTF-16 files are named as such.
+    """
     with open(path, "rb") as f:
         line = f.readline(1 << 20)
+    if line.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise BadInputError(f"{path}: UTF-16 text; the Raven converter reads UTF-8 (with or without a "
+                            f"byte-order mark): save the CSV as UTF-8")
     try:
-        text = line.decode("utf-8")
+        text = line.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as err:
         raise BadInputError(f"{path}: line 1: not a text CSV header ({err})") from None
     return [c.strip() for c in text.rstrip("\r\n").split(",")]
@@ -315,8 +325,12 @@ class _Stream:
         n = len(t)
         row0 = self.rows_in
         self.rows_in += n
-        # rows with a missing time or a NaN / empty / non-numeric cell in a used column
-        bad = ~t_valid | np.isnan(v).any(axis=0)  # the time column slot holds 0.0
+        neg = t_valid & (t < 0)
+        if neg.any():
+            _negative_time(self.path, self.lay, int(t[np.flatnonzero(neg)[0]]))
+        # rows with a missing time or an empty / NaN / infinite / out-of-range / non-numeric cell
+        # in a used column (the time column slot holds 0.0)
+        bad = ~t_valid | ~(np.abs(v) <= MAX_ABS_VALUE).all(axis=0)
         if bad.any():
             idx = np.flatnonzero(bad)
             self.n_nan += len(idx)
@@ -410,8 +424,9 @@ class _Stream:
         p, lay = self.path, self.lay
         if self.n_nan:
             self.repairs.add("dropped_nan_rows", f"{p}",
-                             f"dropped {self.n_nan} rows with an empty, NaN or non-numeric cell in a "
-                             f"used column (expected numbers) at {listed(self.nan_at)}")
+                             f"dropped {self.n_nan} rows with an empty, NaN, infinite or non-numeric "
+                             f"cell, or one beyond +-{MAX_ABS_VALUE:g}, in a used column (expected finite "
+                             f"numbers) at {listed(self.nan_at)}")
             self._drop("NaN/empty cells", self.n_nan)
         if self.n_back:
             self.repairs.add("sorted_timestamps", f"{p} ({lay.time_name})",
@@ -458,6 +473,21 @@ def _arrow_read(path: Path, lay: RavenLayout, block_size: int, null_values: list
             column_types=types, include_columns=[f"c{c}" for c in lay.used],
             null_values=["", "nan", "NaN", "-nan", "NAN", *null_values], strings_can_be_null=True,
             quoted_strings_can_be_null=True))
+
+
+def _negative_time(path: Path, lay: RavenLayout, t_ns: int) -> None:
+    """Raise the error for a negative time, naming its line (found by a slow scan)."""
+    line = None
+    with open(path, newline="", errors="replace") as f:
+        rd = csv.reader(f)
+        next(rd, None)
+        for ln, row in enumerate(rd, start=2):
+            if len(row) > lay.time_col and row[lay.time_col].strip() == str(t_ns):
+                line = ln
+                break
+    where = f"line {line}" if line is not None else "a data row"
+    raise BadInputError(f"{path}: {where}: {lay.time_name} = {t_ns} ns is negative; expected a time in "
+                        f"ns since the Unix epoch (>= 0)")
 
 
 def _locate_bad_cells(path: Path, lay: RavenLayout, limit: int = MAX_LISTED) -> tuple[list[str], set[str]]:
@@ -513,6 +543,10 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     src = Path(src)
     if not src.is_file():
         raise BadInputError(f"{src}: no such file")
+    if video_fps is not None and not (np.isfinite(video_fps) and video_fps > 0):
+        raise BadInputError(f"--video-fps {video_fps}: expected a frame rate > 0 frames/s")
+    if video_start_ns is not None and int(video_start_ns) < 0:
+        raise BadInputError(f"--video-start-ns {video_start_ns}: negative; expected ns since the Unix epoch")
     names = read_header(src)
     lay = layout(src, names, time_source)
     _check_stamps(src, lay)

@@ -41,8 +41,12 @@ def read_frame_times(path: str | os.PathLike[str]) -> np.ndarray:
                                 f"({','.join(rows[0])})")
         try:
             out[k] = int(r[col].strip())
-        except ValueError:
-            raise BadInputError(f"{path}: line {line}: {r[col]!r} is not an integer time in ns") from None
+        except (ValueError, OverflowError):
+            raise BadInputError(f"{path}: line {line}: {r[col]!r} is not an integer time in ns "
+                                f"(0 .. 2**63-1)") from None
+        if out[k] < 0:
+            raise BadInputError(f"{path}: line {line}: frame time {out[k]} ns is negative; expected ns "
+                                f"since the Unix epoch (>= 0)")
         if fcol is not None:
             frames.append(r[fcol].strip())
     return out
@@ -93,8 +97,12 @@ def add_video(w: LogWriter, video: str | os.PathLike[str], *, camera: str = "end
                      else read_frame_times(frame_times))
             where = str(frame_times) if not isinstance(frame_times, np.ndarray) else str(video)
         elif start_ns is not None:
+            if int(start_ns) < 0:
+                raise BadInputError(f"--video-start-ns {start_ns}: negative; expected ns since the Unix epoch")
+            if fps is not None and not (np.isfinite(fps) and fps > 0):
+                raise BadInputError(f"--video-fps {fps}: expected a frame rate > 0 frames/s")
             rate = fps or cap.get(cv2.CAP_PROP_FPS) or 0.0
-            if rate <= 0:
+            if not (np.isfinite(rate) and rate > 0):
                 raise BadInputError(f"{video}: no frame rate: pass --video-fps")
             n = max(declared, 1) + 10_000  # upper bound; the loop stops at the last frame
             times = int(start_ns) + np.round(np.arange(n) * (1e9 / rate)).astype(np.int64)

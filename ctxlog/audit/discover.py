@@ -7,6 +7,13 @@ the formats recognisable without it are found (MCAP files, ``.bag`` files, ROS2 
 
 Outputs of earlier audits are never picked up: the ``--out`` directory and any directory that
 holds an audit marker file (``.ctxlog-audit``) are skipped.
+
+Nothing found is dropped silently: directory links are followed (a link back into the archive
+is covered by its target; a loop is listed as a source of its own), and every file with a log
+suffix (``.mcap``, ``.bag``, ``.csv``, ``.db3``) that no recognised recording claims, every
+dangling link and every link loop is listed as format ``unknown``, so that the audit reports
+its own error for it. Names are paths relative to the archive as found (a link is named by
+where it sits, not by its target); bytes that are not UTF-8 are shown as ``\\xNN``.
 """
 
 from __future__ import annotations
@@ -20,6 +27,42 @@ from typing import Any
 
 MARKER = ".ctxlog-audit"  # written into every audit output directory
 _CHUNK = 1 << 20
+#: suffixes of files that are listed even when no converter recognises them
+LOG_SUFFIXES = (".mcap", ".bag", ".csv", ".db3")
+
+
+def safe_text(s: str) -> str:
+    """``s`` with undecodable file-name bytes (Python's surrogate escapes) written as ``\\xNN``:
+    safe for SQLite, JSON, HTML and terminals."""
+    return s.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def real_path(p: Path) -> Path:
+    """``p.resolve()``, or the absolute path when the link cannot be resolved (a loop)."""
+    try:
+        return p.resolve()
+    except (RuntimeError, OSError):
+        return Path(os.path.abspath(p))
+
+
+def link_problem(p: Path) -> str | None:
+    """Why ``p`` (a symbolic link) leads nowhere: "symbolic link loop", "dangling symbolic link
+    to TARGET"; None when it resolves (or is no link)."""
+    if not p.is_symlink():
+        return None
+    try:
+        p.resolve(strict=True)
+    except RuntimeError:
+        return "symbolic link loop"
+    except OSError as err:
+        if getattr(err, "errno", None) == 40:  # ELOOP
+            return "symbolic link loop"
+        try:
+            target = os.readlink(p)
+        except OSError:
+            target = "?"
+        return f"dangling symbolic link to {safe_text(target)}"
+    return None
 
 #: formats that are already canonical ctxlog MCAP candidates (checked again by profile)
 MCAP_FORMATS = frozenset({"mcap", "ctxlog", "canonical", "ctxlog-mcap"})
@@ -49,9 +92,13 @@ class Source:
         for p in self.paths:
             if p.is_dir():
                 out.update(q for q in p.rglob("*") if q.is_file())
-            elif p.exists():
+            elif p.is_file():
                 out.add(p)
         return sorted(out)
+
+    def readable(self) -> bool:
+        """Every path of the recording exists (no dangling link or loop)."""
+        return all(p.exists() for p in self.paths)
 
     def stat_signature(self) -> str:
         """Cheap change detector: (path, size, mtime_ns) of every file, as one string."""
@@ -77,8 +124,21 @@ def sha256_file(path: Path, h: Any | None = None) -> Any:
 def content_hash(source: Source) -> str:
     """sha256 over every input file of a source: its name relative to the source and its bytes.
 
-    Renaming or moving the archive does not change the hash; changing one byte does.
+    Renaming or moving the archive does not change the hash; changing one byte does. A source
+    with a path that cannot be read (dangling link, loop, no permission) gets a hash of its own
+    location instead: its error is its own, never shared with a file of the same bytes.
     """
+    try:
+        return _content_hash(source)
+    except OSError:
+        pass
+    ident = "\n".join(str(real_path(p)) for p in source.paths)
+    return "unreadable-" + hashlib.sha256(safe_text(ident).encode()).hexdigest()
+
+
+def _content_hash(source: Source) -> str:
+    if not source.readable():
+        raise FileNotFoundError(source.primary)
     files = source.files()
     if len(files) == 1 and not source.primary.is_dir():
         return sha256_file(files[0]).hexdigest()
@@ -93,7 +153,7 @@ def content_hash(source: Source) -> str:
 
 
 def _excluded(path: Path, exclude: Sequence[Path]) -> bool:
-    rp = path.resolve()
+    rp = real_path(path)
     for ex in exclude:
         if rp == ex or ex in rp.parents:
             return True
@@ -135,6 +195,63 @@ def _converters_discover() -> Any | None:
     return getattr(api, "discover", None)
 
 
+def _walk(root: Path, exclude: Sequence[Path]) -> tuple[list[Path], list[Path], list[Path]]:
+    """(files, linked directories to search, broken links) under ``root``, following directory
+    links once each: a link into an already searched directory (or back into the archive) is
+    covered by its target, a loop or dangling link is returned as broken."""
+    files: list[Path] = []
+    linked: list[Path] = []
+    broken: list[Path] = []
+    seen: set[tuple[int, int]] = set()
+    stack = [root]
+    while stack:
+        top = stack.pop()
+        try:
+            st = top.stat()
+        except OSError:
+            broken.append(top)
+            continue
+        if (st.st_dev, st.st_ino) in seen:
+            continue
+        seen.add((st.st_dev, st.st_ino))
+        for dirpath, dirnames, filenames in os.walk(top, onerror=lambda err: None):
+            d = Path(dirpath)
+            if MARKER in filenames or _excluded(d, exclude):
+                dirnames[:] = []
+                continue
+            for name in list(dirnames):
+                q = d / name
+                if q.is_symlink():
+                    if link_problem(q) is not None:
+                        broken.append(q)
+                    else:
+                        linked.append(q)
+                        stack.append(q)
+            for name in filenames:
+                q = d / name
+                (broken if link_problem(q) is not None else files).append(q)
+    # a linked directory whose target was searched already is not searched again
+    return sorted(files), [q for q in linked if _outside(q, root)], sorted(broken)
+
+
+def _outside(link: Path, root: Path) -> bool:
+    rr, rt = real_path(root), real_path(link)
+    return not (rt == rr or rr in rt.parents or rt in rr.parents)
+
+
+def _name(p: Path, base: Path) -> str:
+    """``p`` relative to ``base`` as found (links not followed), POSIX style, printable."""
+    a, b = os.path.abspath(p), os.path.abspath(base)
+    try:
+        rel = Path(a).relative_to(b).as_posix()
+    except ValueError:
+        try:
+            rel = real_path(p).relative_to(real_path(base)).as_posix()
+        except ValueError:
+            rel = str(p)
+    return safe_text(rel)
+
+
 def discover(archive: str | os.PathLike[str], *, exclude: Iterable[str | os.PathLike[str]] = ()
              ) -> list[Source]:
     """Every recording under ``archive`` (recursively), sorted by name.
@@ -144,20 +261,26 @@ def discover(archive: str | os.PathLike[str], *, exclude: Iterable[str | os.Path
         exclude: directories to skip (the audit's own output directory).
     """
     root = Path(archive)
-    ex = [Path(e).resolve() for e in exclude]
+    ex = [real_path(Path(e)) for e in exclude]
     if root.is_file():
         items: list[tuple[str, Any]] = [(_detect(root), root)]
         base = root.parent
+        walked: list[Path] = []
+        broken: list[Path] = []
     else:
         fn = _converters_discover()
-        items = list(fn(root)) if fn is not None else _fallback_discover(root)
+        walked, linked, broken = _walk(root, ex)
         base = root
-        if fn is not None:  # log-like files the converters do not recognise: report them as bad
-            listed = {Path(x).resolve() for _, p in items
-                      for x in (p if isinstance(p, (list, tuple)) else [p])}
-            items += [(fmt, f) for fmt, f in _fallback_discover(root)
-                      if fmt != "rosbag2" and f.resolve() not in listed
-                      and not any(d in listed for d in f.resolve().parents)]
+        items = []
+        for top in [root, *linked]:
+            found = list(fn(top)) if fn is not None else _fallback_discover(top)
+            if fn is not None:  # log-like files the converters do not recognise: report them as bad
+                listed = {real_path(Path(x)) for _, p in found
+                          for x in (p if isinstance(p, (list, tuple)) else [p])}
+                found += [(fmt, f) for fmt, f in _fallback_discover(top)
+                          if fmt != "rosbag2" and real_path(f) not in listed
+                          and not any(d in listed for d in real_path(f).parents)]
+            items += found
     out: dict[tuple[Path, ...], Source] = {}
     for fmt, p in items:
         paths = tuple(Path(x) for x in p) if isinstance(p, (list, tuple)) else (Path(p),)
@@ -167,12 +290,18 @@ def discover(archive: str | os.PathLike[str], *, exclude: Iterable[str | os.Path
             continue
         if any(x.name.endswith(".part") for x in paths):
             continue  # an unfinished output of some writer
-        prim = paths[0]
-        try:
-            name = prim.resolve().relative_to(base.resolve()).as_posix()
-        except ValueError:
-            name = str(prim)
-        out.setdefault(paths, Source(str(fmt), paths, name))
+        out.setdefault(paths, Source(str(fmt), paths, _name(paths[0], base)))
+    # nothing found is dropped: unclaimed log-like files, dangling links and loops get a row
+    claimed = {os.path.abspath(x) for src in out.values() for x in src.paths}
+    claimed_dirs = [os.path.abspath(x) + os.sep for src in out.values() for x in src.paths if x.is_dir()]
+    claimed_real = {real_path(x) for src in out.values() for x in src.paths}
+    for f in [*walked, *broken]:
+        a = os.path.abspath(f)
+        if a in claimed or any(a.startswith(d) for d in claimed_dirs) or f.name.endswith(".part"):
+            continue
+        if f in broken or (f.suffix.lower() in LOG_SUFFIXES and not f.name.endswith("_frames.csv")
+                           and real_path(f) not in claimed_real):
+            out.setdefault((f,), Source("unknown", (f,), _name(f, base)))
     return sorted(out.values(), key=lambda s: s.name)
 
 

@@ -40,7 +40,16 @@ from ctxlog.errors import (
     OutputError,
 )
 
-from .discover import MARKER, MCAP_FORMATS, Source, content_hash, discover, sha256_file
+from .discover import (
+    MARKER,
+    MCAP_FORMATS,
+    Source,
+    content_hash,
+    discover,
+    link_problem,
+    safe_text,
+    sha256_file,
+)
 from .findings import read_findings
 from .index import Index
 
@@ -151,6 +160,12 @@ def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = 
     paths = [Path(p) for p in task["paths"]]
     fmt = task["format"]
     quality: list[dict[str, Any]] = []
+    for p in paths:
+        why = link_problem(p)
+        if why is not None:
+            raise InputError(f"{safe_text(str(p))}: {why}; nothing to audit")
+    if fmt == "unknown":
+        _unknown(paths[0])
     if fmt in MCAP_FORMATS and len(paths) == 1 and paths[0].is_file():
         src = paths[0]
         try:
@@ -182,6 +197,25 @@ def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = 
     src_arg: Any = paths if fmt in ("rosbag", "rosbag1") and len(paths) > 1 else paths[0]
     rep = conv(src_arg, dst, **_accepted(conv, force=True))
     return dst, quality, _summary_dict(rep)
+
+
+def _unknown(path: Path) -> None:
+    """Raise the error of a file no converter recognised (what it looks like, what was expected)."""
+    name = safe_text(str(path))
+    if path.is_dir():
+        raise InputError(f"{name}: a folder that holds no recognised recording")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError as err:
+        raise InputError(f"{name}: cannot be read ({err.strerror or err})") from None
+    if not head:
+        raise InputError(f"{name}: empty file, expected a log")
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise InputError(f"{name}: UTF-16 text; the converters read UTF-8 (with or without a BOM): "
+                         f"save it as UTF-8")
+    raise ConversionError(f"{name}: format not recognised (expected a canonical MCAP, a ROS bag, a Raven "
+                          f"rostopic CSV with %time and field.* columns, a JIGSAWS trial or a COMPASS CSV)")
 
 
 def _model(task: Task) -> Any:
@@ -257,7 +291,7 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
                    findings=f.to_dict())
     except Exception as err:  # one bad log must not stop the batch
         cls = error_class(err)
-        res.update(error=str(err) if isinstance(err, CtxlogError) else f"{type(err).__name__}: {err}",
+        res.update(error=safe_text(str(err) if isinstance(err, CtxlogError) else f"{type(err).__name__}: {err}"),
                    error_class=cls,
                    exit_code=getattr(err, "exit_code", EXIT_INTERNAL) if cls != "internal"
                    else EXIT_INTERNAL)
@@ -540,8 +574,8 @@ class Audit:
             plan.sources += 1
             if on_source is not None:
                 on_source(s)
-            sig = s.stat_signature()
-            ident = "\n".join(str(p.resolve()) for p in s.paths)
+            sig = safe_text(s.stat_signature())
+            ident = safe_text("\n".join(os.path.abspath(p) for p in s.paths))  # where it was found
             h = self.index.cached_hash(ident, sig) or content_hash(s)
             key = result_key(h, mh, self.options)
             self.index.upsert_source(path=ident, name=s.name, fmt=s.format, input_hash=h,
@@ -561,7 +595,7 @@ class Audit:
                 continue
             plan.todo.append({
                 "key": key, "input_hash": h, "name": s.name, "format": s.format,
-                "paths": [str(p.resolve()) for p in s.paths],
+                "paths": [os.path.abspath(p) for p in s.paths],  # links are followed on open
                 "out_dir": str((self.out / "logs" / f"{_safe_name(s.name)}-{key[:12]}").resolve()),
                 "model_path": str(self.model.resolve()), "model_hash": mh,
                 "options": asdict(self.options)})

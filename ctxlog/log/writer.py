@@ -219,7 +219,11 @@ class LogWriter:
     def __exit__(self, et: type[BaseException] | None, ev: BaseException | None,
                  tb: TracebackType | None) -> None:
         if et is None:
-            self.close()
+            try:
+                self.close()
+            except BaseException:  # a failed finish leaves no half-written .part behind
+                self.abort()
+                raise
         else:
             self.abort()
 
