@@ -47,11 +47,30 @@ def _write_text(path: Path, text: str) -> Path:
     return path
 
 
+def _own_errors(logs: list[dict[str, Any]]) -> None:
+    """Give each copy of a de-duplicated log its own error text: a file with the same bytes as
+    the one audited shows its own path, and says whose result it shares."""
+    path_of = {lg["log"]: lg.get("path") for lg in logs if lg.get("log") == lg.get("source")}
+    for lg in logs:
+        if lg.get("status") != "error" or not lg.get("error") or lg.get("source") in (None, lg.get("log")):
+            continue
+        orig = path_of.get(lg["source"])
+        err = lg["error"].replace(orig, lg["path"]) if orig and lg.get("path") else lg["error"]
+        lg["error"] = f"{err} (same bytes as {lg['source']}, audited once)"
+
+
+def _md(text: Any) -> str:
+    """Text for a Markdown table cell or list item: no raw HTML, no cell breaks."""
+    return str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace("|", "\\|")
+
+
 def collect(index: Index) -> dict[str, Any]:
     """Everything the report shows, from the index (latest run)."""
     run = next(index.rows("SELECT * FROM runs ORDER BY run_id DESC LIMIT 1"), {})
     logs = list(index.rows(
         "SELECT * FROM v_logs ORDER BY (status = 'error') DESC, risk DESC, log"))
+    logs = [dict(lg) for lg in logs]
+    _own_errors(logs)
     keys = {lg["key"] for lg in logs}
     per: dict[str, dict[str, list[dict[str, Any]]]] = {k: {"violations": [], "failures": [],
                                                           "ttr": [], "quality": [], "subtasks": []}
@@ -480,15 +499,15 @@ def render_markdown(data: dict[str, Any], out: Path) -> str:
     for i, lg in enumerate(logs, 1):
         kinds = ", ".join(sorted({q["kind"] for q in per[lg["key"]]["quality"]})) or "ok"
         if lg["status"] == "error":
-            m.append(f"| {i} | {lg['log']} | – | unknown | – | – | – | – | not audited: {lg['error_class']} | – |")
+            m.append(f"| {i} | {_md(lg['log'])} | – | unknown | – | – | – | – | not audited: {lg['error_class']} | – |")
             continue
         rel = _rel(lg.get("annotated"), out)
-        m.append(f"| {i} | {lg['log']} | {_num(lg['risk'], 1)} | {lg['band']} | {_num(lg['n_failures'])} | "
+        m.append(f"| {i} | {_md(lg['log'])} | {_num(lg['risk'], 1)} | {lg['band']} | {_num(lg['n_failures'])} | "
                  f"{_num(lg['n_violations'])} | {_md_warning(lg)} | {where(per[lg['key']]) or '–'} | {kinds} | "
                  f"{f'[mcap]({rel})' if rel else '–'} |")
     if errs:
         m += ["", "## Logs that could not be audited", ""]
-        m += [f"- **{lg['log']}** ({lg['error_class']}, exit code {lg['exit_code']}): {lg['error']}"
+        m += [f"- **{_md(lg['log'])}** ({lg['error_class']}, exit code {lg['exit_code']}): {_md(lg['error'])}"
               for lg in errs]
     m += ["", "## Plots", ""] + [f"![{k}]({v})" for k, v in PLOTS.items()]
     return "\n".join(m) + "\n"

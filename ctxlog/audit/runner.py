@@ -155,7 +155,7 @@ def _is_canonical(path: Path) -> bool:
 def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = None
                     ) -> tuple[Path, list[dict[str, Any]], dict[str, Any]]:
     """A canonical MCAP for the task's source: (path, extra quality problems, conversion report)."""
-    from ctxlog.log import TruncatedLogError, check_mcap, recover
+    from ctxlog.log import check_mcap, damage_found, recover
 
     paths = [Path(p) for p in task["paths"]]
     fmt = task["format"]
@@ -168,17 +168,25 @@ def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = 
         _unknown(paths[0])
     if fmt in MCAP_FORMATS and len(paths) == 1 and paths[0].is_file():
         src = paths[0]
-        try:
-            check_mcap(src)
-        except TruncatedLogError:
-            if not task["options"].get("recover"):
-                raise
+        if not task["options"].get("recover"):
+            check_mcap(src)  # truncated: exit 4; damaged chunks: the analysis refuses them (exit 3)
+        elif damage_found(src) is not None:
+            truncated = True
+            try:
+                check_mcap(src)
+                truncated = False
+            except InputError:
+                pass
             dst = out / "recovered.mcap"
             rep = recover(src, dst, overwrite=True)
-            quality.append({"kind": "truncated", "topic": "",
-                            "detail": f"truncated MCAP recovered: {rep.messages} messages from "
+            what = "truncated MCAP" if truncated else "damaged MCAP"
+            lost = (f"; {rep.lost_messages} messages lost in damaged chunks ("
+                    + ", ".join(f"{t}: {n}" for t, n in sorted(rep.lost_per_topic().items())) + ")"
+                    if rep.lost else "")
+            quality.append({"kind": "truncated" if truncated else "damaged", "topic": "",
+                            "detail": f"{what} recovered: {rep.messages} messages from "
                                       f"{rep.chunks} complete chunks ({rep.bad_chunks} corrupt "
-                                      f"skipped); {rep.reason}"})
+                                      f"skipped){lost}; {rep.reason}"})
             src = dst
         if _is_canonical(src):
             return src, quality, {}
