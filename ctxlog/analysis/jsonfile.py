@@ -28,6 +28,8 @@ def read_json(path: str | os.PathLike[str], what: str) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as err:
         raise ModelError(f"{path}: line {err.lineno}: not valid JSON ({err.msg}); expected a {what} file") from None
+    except RecursionError:
+        raise ModelError(f"{path}: JSON nested too deeply; expected a {what} file") from None
 
 
 __all__ = ["read_json"]

@@ -176,8 +176,13 @@ class ContextModel:
 
 
 def load_model(path: str | os.PathLike[str]) -> ContextModel:
-    """Read a model file written by ``ctxlog learn``."""
-    return ContextModel.from_json(read_json(path, "model"), str(path))
+    """Read a model file written by ``ctxlog learn``, validated against its schema first
+    (:mod:`ctxlog.analysis.modelschema`: the error names the offending key path)."""
+    from .modelschema import validate_model
+
+    doc = read_json(path, "model")
+    validate_model(doc, str(path))
+    return ContextModel.from_json(doc, str(path))
 
 
 # --------------------------------------------------------------------------------------------

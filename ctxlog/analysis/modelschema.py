@@ -1,0 +1,240 @@
+"""The schema of a model file (``ctxlog learn``), checked before a model is used.
+
+A model that loads but is wrong (empty constraint statistics, min > max, a negative sd, a string
+where a list belongs, NaN bounds) would silently switch the monitor off or make it flag nothing,
+so every model file is validated against :data:`SCHEMA_VERSION` of this schema first. The error
+names the file and the offending key path, e.g. ``state.constraints.state.stats_[3].stats.2.sd``,
+and what was expected there.
+
+Schema version 1 covers model format 1 (:data:`ctxlog.analysis.model.FORMAT`). Keys not listed
+here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
+the listed type and range. Numbers must be finite everywhere in the document (the writer uses
+``allow_nan=False``, so NaN or Infinity only appear in a damaged or hand-edited file).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from ..errors import ModelError
+
+SCHEMA_VERSION = 1
+MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
+
+Check = Callable[[Any, str], None]
+
+
+class _Invalid(Exception):
+    def __init__(self, path: str, expected: str, got: Any) -> None:
+        shown = repr(got)
+        super().__init__(f"{path or '(top level)'}: expected {expected}, got "
+                         f"{shown[:60] + '...' if len(shown) > 60 else shown}")
+
+
+def _num(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def number(lo: float | None = None, hi: float | None = None, *, integer: bool = False) -> Check:
+    what = "an integer" if integer else "a number"
+    if lo is not None:
+        what += f" >= {lo:g}"
+    if hi is not None:
+        what += f" <= {hi:g}"
+
+    def check(x: Any, path: str) -> None:
+        if not _num(x) or (integer and not float(x).is_integer()):
+            raise _Invalid(path, what, x)
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
+            raise _Invalid(path, what, x)
+    return check
+
+
+def string(x: Any, path: str) -> None:
+    if not isinstance(x, str):
+        raise _Invalid(path, "a string", x)
+
+
+def boolean(x: Any, path: str) -> None:
+    if not isinstance(x, bool):
+        raise _Invalid(path, "true or false", x)
+
+
+def const(value: Any) -> Check:
+    def check(x: Any, path: str) -> None:
+        if x != value or type(x) is not type(value):
+            raise _Invalid(path, repr(value), x)
+    return check
+
+
+def optional(inner: Check) -> Check:
+    """``inner`` or JSON null."""
+    def check(x: Any, path: str) -> None:
+        if x is not None:
+            inner(x, path)
+    return check
+
+
+def either(*options: Check, what: str) -> Check:
+    def check(x: Any, path: str) -> None:
+        for opt in options:
+            try:
+                opt(x, path)
+                return
+            except _Invalid:
+                continue
+        raise _Invalid(path, what, x)
+    return check
+
+
+def array(item: Check, *, min_len: int = 0, what: str = "") -> Check:
+    def check(x: Any, path: str) -> None:
+        if not isinstance(x, list):
+            raise _Invalid(path, f"a list{' of ' + what if what else ''}", x)
+        if len(x) < min_len:
+            raise _Invalid(path, f"a list of at least {min_len} {what or 'items'}", x)
+        for i, v in enumerate(x):
+            item(v, f"{path}[{i}]")
+    return check
+
+
+def mapping(value: Check, *, key: Check | None = None, min_len: int = 0, what: str = "") -> Check:
+    """An object whose every value passes ``value`` (and every key ``key``)."""
+    def check(x: Any, path: str) -> None:
+        if not isinstance(x, dict):
+            raise _Invalid(path, f"an object{' of ' + what if what else ''}", x)
+        if len(x) < min_len:
+            raise _Invalid(path, f"an object with at least {min_len} {what or 'entries'}", x)
+        for k, v in x.items():
+            sub = f"{path}.{k}" if path else str(k)
+            if key is not None:
+                key(k, sub)
+            value(v, sub)
+    return check
+
+
+def obj(required: dict[str, Check], optional_keys: dict[str, Check] | None = None,
+        extra: Callable[[dict[str, Any], str], None] | None = None) -> Check:
+    """An object with ``required`` keys, ``optional_keys`` when present, and an ``extra`` check."""
+    def check(x: Any, path: str) -> None:
+        if not isinstance(x, dict):
+            raise _Invalid(path, f"an object with keys {', '.join(required) or '...'}", x)
+        for k, c in required.items():
+            sub = f"{path}.{k}" if path else k
+            if k not in x:
+                raise _Invalid(sub, "this key (it is missing)", "nothing")
+            c(x[k], sub)
+        for k, c in (optional_keys or {}).items():
+            if k in x:
+                c(x[k], f"{path}.{k}" if path else k)
+        if extra is not None:
+            extra(x, path)
+    return check
+
+
+def int_key(k: Any, path: str) -> None:
+    try:
+        int(k)
+    except (TypeError, ValueError):
+        raise _Invalid(path, "an integer id as key", k) from None
+
+
+FINITE = number()
+NONNEG = number(0)
+
+# a numpy array as the segmenter stores it: {"ndarray": nested lists, "dtype": "float64"}
+NDARRAY = obj({"ndarray": lambda x, p: None, "dtype": string})
+
+
+def _stat_bounds(x: dict[str, Any], path: str) -> None:
+    if "min" in x and "max" in x and x["min"] > x["max"]:
+        raise _Invalid(f"{path}.min", f"min <= max ({x['max']!r})", x["min"])
+
+
+SUBTASK_STATS = obj({"min": FINITE, "max": FINITE, "mean": FINITE, "sd": NONNEG},
+                    {"n": number(0, integer=True), "demos": number(0, integer=True), "sd_min": NONNEG,
+                     "sd_max": NONNEG, "sd_floor": NONNEG}, extra=_stat_bounds)
+
+CONSTRAINTS = obj({
+    "format": const(1), "kind": const("SubtaskConstraints"), "params": mapping(lambda x, p: None),
+    "state": obj({
+        "subtasks_": array(number(integer=True), min_len=1, what="subtask ids"),
+        "names_": mapping(string, key=int_key, what="subtask names"),
+        "stats_": array(obj({"arm": string, "parameter": string,
+                             "stats": mapping(SUBTASK_STATS, key=int_key, min_len=1,
+                                              what="per-subtask statistics")},
+                            {"unit": string}),
+                        min_len=1, what="monitored parameters (an empty list switches the monitor off)"),
+    }),
+})
+
+SEGMENTER = obj({"kind": string, "state": mapping(lambda x, p: None)},
+                {"format": number(integer=True), "method": string, "params": mapping(lambda x, p: None)})
+
+PARAMS = obj({}, {
+    "method": string, "margins": array(NONNEG, min_len=1, what="margins in sd >= 0"),
+    "persistence_ms": NONNEG, "tolerance_ms": optional(NONNEG),
+    "parameters": array(string, min_len=1, what="parameter names"), "vision": boolean,
+    "segmenter_params": mapping(lambda x, p: None)})
+
+PER_PATH_MARGINS = mapping(mapping(NONNEG, what="margins in sd >= 0"), what="paths")
+
+CALIBRATION = obj({}, {
+    "margins": array(NONNEG, what="margins in sd >= 0"), "default_margin_sd": NONNEG,
+    "per_parameter": PER_PATH_MARGINS,
+    "tolerance_ms": either(NONNEG, mapping(NONNEG), what="a number >= 0 or one per path"),
+    "transition_windows": optional(mapping(mapping(mapping(lambda x, p: None)))),
+    "subtask_duration_s": mapping(obj({}, {"median": NONNEG, "min": NONNEG, "max": NONNEG}), key=int_key),
+})
+
+VISION = optional(obj({}, {"camera": string, "rate_hz": number(1e-9), "dtw_threshold": optional(NONNEG),
+                           "dtw_factor": NONNEG, "ssim_z": NONNEG, "ssim_min_drop": NONNEG,
+                           "reference_track": optional(array(either(FINITE, array(FINITE),
+                                                                    what="a number or a list of numbers")))}))
+
+MODEL = obj({
+    "format": const(1), "kind": const("ctxlog.ContextModel"), "params": PARAMS,
+    "state": obj({
+        "label_kind": optional(string),
+        "subtasks": mapping(string, key=int_key, min_len=1, what="subtask names by id"),
+        "reference_transitions": obj({"sequence": array(number(integer=True), what="subtask ids")},
+                                     {"fractions": array(FINITE)}),
+        "segmenter": SEGMENTER, "constraints": CONSTRAINTS, "calibration": CALIBRATION,
+    }, {"vision": VISION}),
+}, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
+
+
+def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:
+    if depth > MAX_DEPTH:
+        raise _Invalid(path, f"at most {MAX_DEPTH} levels of nesting", "deeper")
+    if isinstance(x, float) and not math.isfinite(x):
+        raise _Invalid(path, "a finite number", x)
+    if isinstance(x, dict):
+        for k, v in x.items():
+            _finite_everywhere(v, f"{path}.{k}" if path else str(k), depth + 1)
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            _finite_everywhere(v, f"{path}[{i}]", depth + 1)
+
+
+def validate_model(doc: Any, source: str = "<model>") -> None:
+    """Check a parsed model file against the schema (version :data:`SCHEMA_VERSION`).
+
+    Raises:
+        ModelError: naming ``source``, the key path and what was expected there.
+    """
+    if isinstance(doc, dict) and doc.get("kind") == "ctxlog.ContextModel" and doc.get("format") not in (1, None):
+        raise ModelError(f"{source}: model format {doc.get('format')!r}; this ctxlog reads format 1 "
+                         f"(model schema v{SCHEMA_VERSION})")
+    try:
+        _finite_everywhere(doc, "")
+        MODEL(doc, "")
+    except _Invalid as err:
+        raise ModelError(f"{source}: invalid model file (schema v{SCHEMA_VERSION}): {err}") from None
+    except RecursionError:
+        raise ModelError(f"{source}: invalid model file: nested too deeply") from None
+
+
+__all__ = ["SCHEMA_VERSION", "validate_model"]
