@@ -123,6 +123,15 @@ VIEWS = {
     "v_logs": "every log of the latest run joined with its result row",
 }
 
+QUERY_TIMEOUT_S = 10.0  # wall-clock limit of one --query statement
+_READ_ACTIONS = frozenset({sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_FUNCTION,
+                           getattr(sqlite3, "SQLITE_RECURSIVE", 33)})
+_ACTION_NAMES = {getattr(sqlite3, f"SQLITE_{n}"): n for n in (  # authorizer action codes
+    "ATTACH", "DETACH", "PRAGMA", "INSERT", "UPDATE", "DELETE", "TRANSACTION", "SAVEPOINT",
+    "CREATE_TABLE", "CREATE_TEMP_TABLE", "CREATE_VIEW", "CREATE_TEMP_VIEW", "CREATE_INDEX",
+    "CREATE_TRIGGER", "DROP_TABLE", "DROP_VIEW", "DROP_INDEX", "DROP_TRIGGER", "ALTER_TABLE",
+    "REINDEX", "ANALYZE", "CREATE_VTABLE", "DROP_VTABLE") if hasattr(sqlite3, f"SQLITE_{n}")}
+
 # error classes whose outcome is a property of the input bytes: not retried unless asked
 DETERMINISTIC_ERRORS = ("input", "truncated", "conversion", "model")
 
@@ -261,25 +270,58 @@ class Index:
 
     # -- queries -----------------------------------------------------------------------------
 
-    def query(self, name_or_sql: str, params: tuple[Any, ...] = ()) -> tuple[list[str], list[tuple]]:
-        """Run a view by name (``v_risky_logs`` or ``risky_logs``) or any SQL; (columns, rows)."""
+    def query(self, name_or_sql: str, params: tuple[Any, ...] = (), *,
+              timeout_s: float = QUERY_TIMEOUT_S) -> tuple[list[str], list[tuple]]:
+        """Run a view by name (``v_risky_logs`` or ``risky_logs``) or one read-only statement
+        (SELECT, WITH ... SELECT, VALUES); (columns, rows).
+
+        Reads only: an SQLite authorizer denies everything but reading tables and views and
+        calling functions (no ATTACH, PRAGMA, VACUUM INTO, writes or DDL), and the statement is
+        interrupted after ``timeout_s`` seconds (a recursive CTE that never ends).
+
+        Raises:
+            InputError: an unknown view, a statement that is not a read, a failed or timed-out query.
+        """
+        from ctxlog.errors import InputError
+
         sql = name_or_sql.strip()
         if sql.isidentifier():
             name = sql if sql.startswith("v_") else f"v_{sql}"
             if name not in VIEWS:
-                from ctxlog.errors import InputError
-
                 raise InputError(f"no view {sql!r}; views: {', '.join(sorted(VIEWS))} "
                                  f"(or pass a SELECT statement)")
             sql = f"SELECT * FROM {name}"
+        first = sql.lstrip("( \t\r\n").split(None, 1)[0].upper() if sql.strip("( \t\r\n") else ""
+        if first not in ("SELECT", "WITH", "VALUES"):
+            raise InputError(f"--query runs read-only statements (SELECT, WITH ... SELECT, VALUES) or a "
+                             f"view name; got {first or 'nothing'}: {sql}")
+        deadline = time.monotonic() + timeout_s
+        denied: list[str] = []
+
+        def authorize(action: int, a: str | None, b: str | None, db: str | None, trigger: str | None) -> int:
+            if action in _READ_ACTIONS:
+                return sqlite3.SQLITE_OK
+            if action == sqlite3.SQLITE_UPDATE and a == "sqlite_master":
+                return sqlite3.SQLITE_IGNORE  # SQLite's own schema bookkeeping (the file is opened read-only)
+            denied.append(" ".join(x for x in (_ACTION_NAMES.get(action, f"action {action}"), a) if x))
+            return sqlite3.SQLITE_DENY
+
+        self.db.set_authorizer(authorize)
+        self.db.set_progress_handler(lambda: int(time.monotonic() > deadline), 10_000)
         try:
             cur = self.db.execute(sql, params)
+            cols = [d[0] for d in cur.description or ()]
+            rows = [tuple(r) for r in cur.fetchall()]
         except sqlite3.Error as err:
-            from ctxlog.errors import InputError
-
+            if time.monotonic() > deadline:
+                raise InputError(f"query stopped after the {timeout_s:g} s limit: {sql}") from None
+            if denied:
+                raise InputError(f"--query is read-only: {denied[0]} is not allowed: {sql}") from None
             raise InputError(f"query failed: {err}: {sql}") from err
-        cols = [d[0] for d in cur.description or ()]
-        return cols, [tuple(r) for r in cur.fetchall()]
+        finally:
+            self.db.set_authorizer(None)
+            self.db.set_progress_handler(None, 0)
+        return cols, rows
 
     def rows(self, sql: str, params: tuple[Any, ...] = ()) -> Iterator[dict[str, Any]]:
         for r in self.db.execute(sql, params):
