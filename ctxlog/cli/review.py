@@ -44,6 +44,9 @@ def review(
                                          "Layouts -> Import from file; see docs/foxglove.md).",
                                          show_default=False),
     as_json: bool = typer.Option(False, "--json", help="Print the export summary as JSON on stdout."),
+    salvage: bool = typer.Option(False, "--salvage", help="A log with damaged chunks (or truncated): show "
+                                 "its intact chunks and report the gap (without it such a log is refused "
+                                 "with exit 3)."),
 ) -> None:
     """Export LOG to a Rerun recording with a default one-screen layout: video, per-arm x/y/z and
     grasper plots with the current subtask's lower/upper bounds, subtask lanes (ctxlog and ground
@@ -59,6 +62,9 @@ def review(
     window (1600x1000 points, PNG at 2 px per point). `--foxglove-layout JSON` writes a Foxglove
     layout (video, subtask lanes, monitor and excess plots, per-arm plots with their bounds, the
     violation log) with only the message paths LOG has.
+
+    A log with a damaged chunk (CRC mismatch, data that does not decompress) is refused with
+    exit 3 and the hint to `ctxlog recover`; --salvage exports its intact chunks and names the gap.
 
     Exit codes: 0 ok, 3 unreadable input, 4 truncated input, 5 output exists or not writable
     (or the screenshot failed: the message says what to install).
@@ -83,10 +89,29 @@ def review(
                               if "Xvfb" in missing else
                               "--screenshot needs the Rerun viewer (`rerun`, from rerun-sdk) next to "
                               "this Python or on PATH")
-    s = export_review(log, dst, overwrite=force, recording_id=recording_id, video=not no_video)
+    kw = dict(overwrite=force, recording_id=recording_id or log.stem, video=not no_video)
+    if salvage:
+        import tempfile
+
+        from ..log import data_quality
+        from ..log import salvage as salvage_log
+
+        with tempfile.TemporaryDirectory(prefix=".ctxlog-salvage-", dir=dst.parent if dst.parent.is_dir()
+                                         else None) as td:
+            src, lost = salvage_log(log, td)
+            s = export_review(src, dst, **kw)  # type: ignore[arg-type]
+            layout = write_layout(layout_for_log(src), foxglove_layout, overwrite=force) \
+                if foxglove_layout is not None else None
+        if lost is not None:
+            dq = data_quality(log, lost)
+            s.warnings.append(f"data quality: {dq['chunks_lost']} damaged chunk(s) left out, "
+                              f"{dq['messages_lost']} messages lost ({dq['messages_lost_per_topic']}); "
+                              f"the review shows the intact part only")
+    else:
+        s = export_review(log, dst, **kw)  # type: ignore[arg-type]
+        layout = write_layout(layout_for_log(log), foxglove_layout, overwrite=force) \
+            if foxglove_layout is not None else None
     shot = take_screenshot(dst, screenshot, overwrite=force) if screenshot is not None else None
-    layout = write_layout(layout_for_log(log), foxglove_layout, overwrite=force) \
-        if foxglove_layout is not None else None
     if as_json:
         doc = s.to_dict()
         doc["screenshot"] = shot.png if shot else None

@@ -197,3 +197,15 @@ def test_recover_refuses_a_directory(tmp_path: Path) -> None:
     assert res.exit_code == EXIT_INPUT and "is a directory" in res.output
     assert not (tmp_path / "x.mcap").exists()
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_review_refuses_damaged_kinematics_unless_salvage(f1_plain: Path, tmp_path: Path) -> None:
+    bad, c = mutate.stale_crc_edit(f1_plain, tmp_path / "stale.mcap", LEFT)
+    out = tmp_path / "r.rrd"
+    res = runner.invoke(app, ["review", str(bad), "-o", str(out), "--no-video"])
+    assert res.exit_code == EXIT_INPUT and "ctxlog recover" in res.output and not out.exists(), res.output
+    res = runner.invoke(app, ["review", str(bad), "-o", str(out), "--no-video", "--salvage", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert any(f"{c.messages} messages lost" in w for w in doc["warnings"])
+    assert doc["recording_id"] == "stale" and out.is_file()
