@@ -467,7 +467,7 @@ class LogReader:
         op, length = struct.unpack_from("<BQ", raw, 0)
         if op != _OP_CHUNK:
             raise self._damaged(ci, f"no chunk record here (opcode 0x{op:02x})")
-        if length + 9 > n:
+        if length + 9 != n:
             raise self._damaged(ci, f"the chunk record says {length + 9} bytes, its index {n}")
         _, _, usize, crc, clen = struct.unpack_from("<QQQII", raw, 9)
         pos = _CHUNK_HEAD
@@ -574,6 +574,9 @@ class LogReader:
             ok = op == _OP_MESSAGE and length >= 22 and o + 9 + length <= len(data)
             if ok and struct.unpack_from("<H", data, o + 9)[0] != cid:
                 ok = False
+            if ok and struct.unpack_from("<q", data, o + 15)[0] != int(index[0][i]):
+                raise self._damaged(chunks[int(chunk[i])], f"{topic}: the message index gives t={int(index[0][i])} "
+                                    f"ns for the record at offset {o}, which says otherwise")
             if not ok:
                 raise LogReadError(f"{self.path}: {topic}: the message index points at offset {o} of the chunk "
                                    f"at {chunks[int(chunk[i])].chunk_start_offset}, where no message record is")
@@ -634,6 +637,12 @@ class LogReader:
                     | (cids != ch.id)).any():
                 raise self._damaged(ci, f"{topic}: the message index points at bytes that are not "
                                     f"message records of this channel")
+            # the index (outside the chunk, not covered by its CRC) must agree with the records' log times
+            rec_t = np.ascontiguousarray(buf[off[:, None] + np.arange(15, 23)]).view("<i8").reshape(-1)
+            if (rec_t != t).any():
+                i = int(np.flatnonzero(rec_t != t)[0])
+                raise self._damaged(ci, f"{topic}: the message index gives t={int(t[i])} ns for the record "
+                                    f"at offset {int(off[i])}, which says t={int(rec_t[i])} ns")
             if (lengths == lengths[0]).all():
                 dl = int(lengths[0]) - 22
                 rec = int(lengths[0]) + 9
