@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed
 DEVSTAMP := $(VENV)/.installed-dev
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench fuzz clean
 
 $(PY):
 	@test -n "$(PYTHON)" && command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: no Python >= 3.11 found on PATH (tried python3.13, python3.12, python3.11, python3); pass PYTHON=..."; exit 1; }
@@ -32,6 +32,11 @@ test: $(DEVSTAMP)
 	$(VENV)/bin/ruff check ctxlog converters viewers tests bench
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest
+
+# the damaged-input fuzz suite with its long profile (make test runs the short one);
+# FUZZ_STATS=file.json writes the outcome counts per target (docs/damaged-input.md)
+fuzz: $(DEVSTAMP)
+	CTXLOG_FUZZ=long CTXLOG_FUZZ_STATS=$(or $(FUZZ_STATS),fuzz_stats.json) $(PY) -m pytest tests/damaged/test_fuzz.py -q
 
 bench: $(STAMP)
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
