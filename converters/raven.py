@@ -154,7 +154,7 @@ def _check_stamps(path: Path, lay: RavenLayout, n: int = 50) -> None:
     """Header stamps that are all zero on the first rows (publisher never set them): use %time."""
     if lay.time_name != "field.hdr.stamp":
         return
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8", errors="replace") as f:
         rows = [r for _, r in zip(range(n + 1), csv.reader(f), strict=False)][1:]
     vals = [r[lay.time_col].strip() for r in rows if len(r) > lay.time_col]
     if vals and all(v in ("0", "") for v in vals):
@@ -169,7 +169,7 @@ def _sniff_summary(path: Path, lay: RavenLayout, n: int = 50) -> None:
     unused = [i for i in range(len(lay.names)) if i not in set(lay.used)]
     if not unused:
         return
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8", errors="replace") as f:
         rows = [r for _, r in zip(range(n + 1), csv.reader(f), strict=False)][1:]
     filled = {i: [k for k, r in enumerate(rows) if i < len(r) and r[i].strip()] for i in unused}
     summary = sorted(i for i, ks in filled.items() if ks and len(ks) <= 5 and max(ks) < 5)
@@ -465,9 +465,12 @@ def _arrow_read(path: Path, lay: RavenLayout, block_size: int, null_values: list
                        f"{row.text[:80]!r}")
         return "skip"
 
+    # cells to drop that are not ASCII (bytes that are not UTF-8) are matched in a latin-1 reading
+    enc = "latin-1" if any(not v.isascii() for v in null_values) else "utf8"
     return pcsv.open_csv(
         path,
-        read_options=pcsv.ReadOptions(column_names=colnames, skip_rows=1, block_size=block_size),
+        read_options=pcsv.ReadOptions(column_names=colnames, skip_rows=1, block_size=block_size,
+                                      encoding=enc),
         parse_options=pcsv.ParseOptions(invalid_row_handler=on_invalid, newlines_in_values=False),
         convert_options=pcsv.ConvertOptions(
             column_types=types, include_columns=[f"c{c}" for c in lay.used],
@@ -495,7 +498,9 @@ def _locate_bad_cells(path: Path, lay: RavenLayout, limit: int = MAX_LISTED) -> 
     used = lay.used
     found: list[str] = []
     tokens: set[str] = set()
-    with open(path, newline="", errors="replace") as f:
+    # latin-1 maps every byte to one character: a cell with bytes that are not UTF-8 keeps its
+    # exact bytes, so the retry (read as latin-1, see _arrow_read) can match it as a null value
+    with open(path, newline="", encoding="latin-1") as f:
         rd = csv.reader(f)
         next(rd, None)
         for ln, row in enumerate(rd, start=2):

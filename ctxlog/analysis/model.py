@@ -182,7 +182,12 @@ def load_model(path: str | os.PathLike[str]) -> ContextModel:
 
     doc = read_json(path, "model")
     validate_model(doc, str(path))
-    return ContextModel.from_json(doc, str(path))
+    try:
+        return ContextModel.from_json(doc, str(path))
+    except ModelError as err:  # errors of the parts (segmenter, constraints) name the file too
+        if str(path) in str(err):
+            raise
+        raise ModelError(f"{path}: {err}") from err
 
 
 # --------------------------------------------------------------------------------------------

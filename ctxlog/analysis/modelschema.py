@@ -89,12 +89,14 @@ def either(*options: Check, what: str) -> Check:
     return check
 
 
-def array(item: Check, *, min_len: int = 0, what: str = "") -> Check:
+def array(item: Check, *, min_len: int = 0, max_len: int | None = None, what: str = "") -> Check:
     def check(x: Any, path: str) -> None:
         if not isinstance(x, list):
             raise _Invalid(path, f"a list{' of ' + what if what else ''}", x)
         if len(x) < min_len:
             raise _Invalid(path, f"a list of at least {min_len} {what or 'items'}", x)
+        if max_len is not None and len(x) > max_len:
+            raise _Invalid(path, f"a list of at most {max_len} {what or 'items'}", x)
         for i, v in enumerate(x):
             item(v, f"{path}[{i}]")
     return check
@@ -116,11 +118,19 @@ def mapping(value: Check, *, key: Check | None = None, min_len: int = 0, what: s
 
 
 def obj(required: dict[str, Check], optional_keys: dict[str, Check] | None = None,
-        extra: Callable[[dict[str, Any], str], None] | None = None) -> Check:
-    """An object with ``required`` keys, ``optional_keys`` when present, and an ``extra`` check."""
+        extra: Callable[[dict[str, Any], str], None] | None = None, *, closed: bool = False) -> Check:
+    """An object with ``required`` keys, ``optional_keys`` when present, and an ``extra`` check;
+    ``closed``: no other keys (parameters passed to a constructor)."""
+    known = set(required) | set(optional_keys or {})
+
     def check(x: Any, path: str) -> None:
         if not isinstance(x, dict):
             raise _Invalid(path, f"an object with keys {', '.join(required) or '...'}", x)
+        if closed:
+            for k in x:
+                if k not in known:
+                    raise _Invalid(f"{path}.{k}" if path else str(k), f"one of the keys {', '.join(sorted(known))}",
+                                   k)
         for k, c in required.items():
             sub = f"{path}.{k}" if path else k
             if k not in x:
@@ -144,8 +154,60 @@ def int_key(k: Any, path: str) -> None:
 FINITE = number()
 NONNEG = number(0)
 
-# a numpy array as the segmenter stores it: {"ndarray": nested lists, "dtype": "float64"}
-NDARRAY = obj({"ndarray": lambda x, p: None, "dtype": string})
+NUMERIC_DTYPES = ("float64", "float32", "int64", "int32", "int16", "int8", "uint8", "bool")
+
+
+def _shape(x: Any, path: str) -> tuple[int, ...]:
+    """The shape of a rectangular nested list of numbers (what ``np.asarray`` needs)."""
+    if not isinstance(x, list):
+        if not _num(x) and not isinstance(x, bool):
+            raise _Invalid(path, "a number", x)
+        return ()
+    shapes = {_shape(v, f"{path}[{i}]") for i, v in enumerate(x)}
+    if len(shapes) > 1:
+        raise _Invalid(path, "a rectangular array (rows of equal length)", x)
+    return (len(x), *(shapes.pop() if shapes else ()))
+
+
+def ndarray_shape(x: Any, path: str) -> tuple[int, ...]:
+    """Check one stored numpy array ``{"ndarray": nested lists, "dtype": name}``; its shape."""
+    if not isinstance(x, dict) or set(x) != {"ndarray", "dtype"}:
+        raise _Invalid(path, 'an array {"ndarray": [...], "dtype": "float64"}', x)
+    if x["dtype"] not in NUMERIC_DTYPES:
+        raise _Invalid(f"{path}.dtype", f"one of {', '.join(NUMERIC_DTYPES)}", x["dtype"])
+    return _shape(x["ndarray"], f"{path}.ndarray")
+
+
+# the HSMM segmenter's arrays and their dimensions: S states, F features, D projected dimensions
+HSMM_SHAPES: dict[str, tuple[str, ...]] = {
+    "states_": ("S",), "feat_mean_": ("F",), "feat_scale_": ("F",), "proj_": ("F", "D"),
+    "proj_offset_": ("D",), "means_": ("S", "D"), "covs_": ("S", "D", "D"), "dur_m_": ("S",),
+    "dur_q_": ("S",), "trans_": ("S", "S"), "start_": ("S",), "end_": ("S",)}
+
+
+def _segmenter_state(x: dict[str, Any], path: str) -> None:
+    state = x["state"]
+    shapes = {k: ndarray_shape(v, f"{path}.state.{k}") for k, v in state.items()
+              if isinstance(v, dict) and "ndarray" in v}
+    if x.get("kind") != "HSMMSegmenter":
+        return
+    dims: dict[str, int] = {}
+    for k, spec in HSMM_SHAPES.items():
+        if k not in state:
+            if k == "end_":  # older model files
+                continue
+            raise _Invalid(f"{path}.state.{k}", "this key (it is missing)", "nothing")
+        if k not in shapes:
+            raise _Invalid(f"{path}.state.{k}", 'an array {"ndarray": [...], "dtype": ...}', state[k])
+        got = shapes[k]
+        if len(got) != len(spec):
+            raise _Invalid(f"{path}.state.{k}", f"an array of {len(spec)} dimensions ({', '.join(spec)})", got)
+        for d, n in zip(spec, got, strict=True):
+            if dims.setdefault(d, n) != n or n == 0:
+                raise _Invalid(f"{path}.state.{k}", f"dimension {d} = {dims[d]} (shape {spec})", got)
+    names = state.get("names_")
+    if not isinstance(names, dict):
+        raise _Invalid(f"{path}.state.names_", "an object of state names", names)
 
 
 def _stat_bounds(x: dict[str, Any], path: str) -> None:
@@ -153,31 +215,39 @@ def _stat_bounds(x: dict[str, Any], path: str) -> None:
         raise _Invalid(f"{path}.min", f"min <= max ({x['max']!r})", x["min"])
 
 
+EDGE = array(array(FINITE, min_len=3, max_len=3, what="[min, max, sd]"), what="edge windows")
 SUBTASK_STATS = obj({"min": FINITE, "max": FINITE, "mean": FINITE, "sd": NONNEG},
                     {"n": number(0, integer=True), "demos": number(0, integer=True), "sd_min": NONNEG,
-                     "sd_max": NONNEG, "sd_floor": NONNEG}, extra=_stat_bounds)
+                     "sd_max": NONNEG, "sd_floor": NONNEG, "head": EDGE, "tail": EDGE}, extra=_stat_bounds)
 
 CONSTRAINTS = obj({
-    "format": const(1), "kind": const("SubtaskConstraints"), "params": mapping(lambda x, p: None),
+    "format": const(1), "kind": const("SubtaskConstraints"),
+    "params": obj({}, {"parameters": array(string, min_len=1, what="parameter names"),
+                       "arms": array(string, min_len=1, what="arm names"), "sd_floor_frac": NONNEG},
+                   closed=True),
     "state": obj({
         "subtasks_": array(number(integer=True), min_len=1, what="subtask ids"),
         "names_": mapping(string, key=int_key, what="subtask names"),
-        "stats_": array(obj({"arm": string, "parameter": string,
+        "stats_": array(obj({"arm": string, "parameter": string, "unit": string,
                              "stats": mapping(SUBTASK_STATS, key=int_key, min_len=1,
-                                              what="per-subtask statistics")},
-                            {"unit": string}),
+                                              what="per-subtask statistics")}),
                         min_len=1, what="monitored parameters (an empty list switches the monitor off)"),
     }),
 })
 
-SEGMENTER = obj({"kind": string, "state": mapping(lambda x, p: None)},
-                {"format": number(integer=True), "method": string, "params": mapping(lambda x, p: None)})
+SEGMENTER_PARAMS = obj({}, {
+    "frame_rate_hz": number(1e-9), "emission_weight": NONNEG, "max_substates": number(1, integer=True),
+    "shrinkage": number(0, 1), "cov_reg": NONNEG, "transition_floor": number(0, 1), "end_floor": number(0, 1),
+    "exclude": array(string, what="signal names")}, closed=True)
+SEGMENTER = obj({"format": number(integer=True), "kind": string, "method": string,
+                 "state": mapping(lambda x, p: None)}, {"params": SEGMENTER_PARAMS},
+                extra=_segmenter_state)
 
 PARAMS = obj({}, {
     "method": string, "margins": array(NONNEG, min_len=1, what="margins in sd >= 0"),
     "persistence_ms": NONNEG, "tolerance_ms": optional(NONNEG),
     "parameters": array(string, min_len=1, what="parameter names"), "vision": boolean,
-    "segmenter_params": mapping(lambda x, p: None)})
+    "segmenter_params": SEGMENTER_PARAMS})
 
 PER_PATH_MARGINS = mapping(mapping(NONNEG, what="margins in sd >= 0"), what="paths")
 
@@ -185,8 +255,14 @@ CALIBRATION = obj({}, {
     "margins": array(NONNEG, what="margins in sd >= 0"), "default_margin_sd": NONNEG,
     "per_parameter": PER_PATH_MARGINS,
     "tolerance_ms": either(NONNEG, mapping(NONNEG), what="a number >= 0 or one per path"),
-    "transition_windows": optional(mapping(mapping(mapping(lambda x, p: None)))),
-    "subtask_duration_s": mapping(obj({}, {"median": NONNEG, "min": NONNEG, "max": NONNEG}), key=int_key),
+    "transition_windows": optional(mapping(mapping(obj({}, {
+        "late_ms": NONNEG, "early_ms": NONNEG, "n": number(0, integer=True),
+        "skipped": array(number(integer=True), what="subtask ids")}), what="transition windows"), what="paths")),
+    "false_alarm_rate": optional(mapping(optional(array(optional(number(0, 1)))), what="rates per path")),
+    "per_parameter_false_alarm_rate": mapping(mapping(array(optional(number(0, 1))))),
+    "uniform_margin_free_of_alarms": boolean, "safety": NONNEG, "boundary_rule": string,
+    "window_cap_frac": NONNEG,
+    "subtask_duration_s": mapping(obj({"min": NONNEG}, {"median": NONNEG, "max": NONNEG}), key=int_key),
 })
 
 VISION = optional(obj({}, {"camera": string, "rate_hz": number(1e-9), "dtw_threshold": optional(NONNEG),

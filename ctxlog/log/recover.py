@@ -89,7 +89,7 @@ def _summary_records(src: Path, kind: type[Schema] | type[Channel]) -> dict[int,
     try:
         with open(src, "rb") as f:
             summary = SeekingReader(f, record_size_limit=1 << 28).get_summary()
-    except _RECORD_ERRORS:
+    except (*_RECORD_ERRORS, OSError):  # too short to seek to a footer, ...
         return {}
     if summary is None:
         return {}

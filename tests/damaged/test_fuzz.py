@@ -42,7 +42,7 @@ _COMMON = dict(deadline=None, derandomize=PROFILE == "ci", database=None,
                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                       HealthCheck.function_scoped_fixture])
 # examples per target: (ci, long)
-_N = {"reader": (150, 3000), "cli": (12, 300), "annotate": (6, 120), "csv": (40, 800), "model": (60, 1500)}
+_N = {"reader": (150, 3000), "cli": (12, 300), "annotate": (6, 120), "csv": (40, 800), "model": (30, 400)}
 
 
 def examples(target: str) -> Any:
@@ -386,12 +386,13 @@ def test_fuzz_model_files(model_file: Path, sample_logs: Path) -> None:
     paths = [p for p in _paths(doc) if "ndarray" not in p]
     work = Path(tempfile.mkdtemp(prefix="ctxlog-fuzz-"))
     log = sample_logs / "F1_grasper_open.mcap"
-    n_cli = [0]
 
     @examples("model")
     @given(st.sampled_from(paths), JSON_VALUES, st.booleans())
     def run(path: tuple[Any, ...], value: Any, delete: bool) -> None:
         bad = _set(json.loads(json.dumps(doc)), path, value, delete)
+        for p in work.iterdir():
+            p.unlink()
         m = work / "m.json"
         m.write_text(json.dumps(bad))
         try:
@@ -401,10 +402,9 @@ def test_fuzz_model_files(model_file: Path, sample_logs: Path) -> None:
             assert err.exit_code == 3 and str(m) in str(err)
             outcome = "refused"
         STATS["model"][outcome] += 1
-        if outcome == "loaded" and n_cli[0] < (20 if PROFILE == "long" else 3):
-            n_cli[0] += 1  # a model that loads is used: annotate keeps the contract
+        if outcome == "loaded":  # a model that loads is used: annotate keeps the contract
             out = work / "out.mcap"
-            res = runner.invoke(app, ["annotate", str(log), "-m", str(m), "-o", str(out), "--no-vision", "-f"])
+            res = runner.invoke(app, ["annotate", str(log), "-m", str(m), "-o", str(out), "--no-vision"])
             check_cli(res, out, work)
             STATS["model-annotate"][f"exit {res.exit_code}"] += 1
 
