@@ -14,12 +14,12 @@ F1 = "F1_grasper_open.mcap"
 
 @pytest.fixture(scope="session")
 def model_file(sample_logs: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A context model (no video reference) learned from the fault-free logs of three subjects."""
+    """A context model (no video reference) learned from every fault-free sample log."""
     from ctxlog.analysis import learn
 
-    logs = sorted(sample_logs.glob("S[123]_T*.mcap"))
+    logs = sorted(sample_logs.glob("S*_T*.mcap"))
     if len({p.stem.split("_T")[0] for p in logs}) < 3:
-        pytest.skip(f"need the fault-free sample logs S1..S3 in {sample_logs}")
+        pytest.skip(f"need fault-free sample logs of >= 3 subjects in {sample_logs}")
     path = tmp_path_factory.mktemp("model") / "model.json"
     learn(logs, vision=False).save(path)
     return path
