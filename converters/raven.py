@@ -726,6 +726,11 @@ def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, re
                           fps=video_fps, jpeg_quality=jpeg_quality, repairs=repairs)
         report.rows[Topic.camera(camera)] = n
         report.rate_hz[Topic.camera(camera)] = mean_rate(vt)
+        if len(vt) and st.first_t is not None and (vt[-1] < st.first_t or vt[0] > st.last_written):
+            off = (int(vt[0]) - int(st.first_t)) / 1e9
+            report.notes.append(f"warning: the video's frame times ({video}) do not overlap the kinematics: "
+                                f"the first frame is {off:+.3f} s ({off / 86400:+.1f} days) from the first "
+                                f"sample; check --frame-times / --video-start-ns (ns since the Unix epoch)")
         sources.append(video)
         if frame_times is not None:
             sources.append(frame_times)

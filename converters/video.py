@@ -110,14 +110,15 @@ def add_video(w: LogWriter, video: str | os.PathLike[str], *, camera: str = "end
         else:
             raise BadInputError(f"{video}: needs frame times (--frame-times CSV) or a start time "
                                 f"and rate (--video-start-ns, --video-fps)")
-        bad = np.flatnonzero(np.diff(times) <= 0) + 1
         skip = np.zeros(len(times), bool)
-        if len(bad):
-            repairs.add("dropped_bad_frame_times", where,
-                        f"{len(bad)} frame times repeat or go backwards (frames {listed((bad + 1).tolist())}, "
-                        f"expected increasing ns); those frames are dropped")
+        if len(times) > 1:
             last = np.maximum.accumulate(times)
-            skip[1:] = times[1:] <= last[:-1]
+            skip[1:] = times[1:] <= last[:-1]  # not after every earlier frame: dropped
+        if skip.any():
+            bad = np.flatnonzero(skip)
+            repairs.add("dropped_bad_frame_times", where,
+                        f"{len(bad)} frame times repeat or go back before an earlier frame (frames "
+                        f"{listed((bad + 1).tolist())}, expected increasing ns); those frames are dropped")
         params = [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
         topic = Topic.camera(camera)
         meta = {"source": video.name, "jpeg_quality": str(jpeg_quality)}

@@ -104,3 +104,24 @@ def test_utf16_csv_is_named(tmp_path: Path) -> None:
     u16.write_bytes(src.read_text().encode("utf-16"))
     with pytest.raises(BadInputError, match="UTF-16"):
         converters.convert(u16, tmp_path / "x.mcap", format="raven-csv")
+
+
+@pytest.mark.filterwarnings("ignore::ctxlog.errors.RepairWarning")
+def test_frame_times_going_back_count_every_dropped_frame(tmp_path: Path) -> None:
+    src, _ = _csv(tmp_path, 4000)
+    write_video(tmp_path / "run.avi", 100)
+    times = T0 + 20_000_000 + np.arange(100) * 33_333_333
+    times[50:] -= 60 * 33_333_333  # frames 51..100 are stamped before frame 50
+    write_frame_times(tmp_path / "run_frames.csv", times)
+    rep = converters.convert(src, tmp_path / "out.mcap")
+    det = next(r["detail"] for r in rep.repairs if r["kind"] == "dropped_bad_frame_times")
+    assert det.startswith("50 frame times") and rep.rows["/camera/endoscope"] == 50
+
+
+def test_frame_times_far_from_the_kinematics_are_warned(tmp_path: Path) -> None:
+    src, _ = _csv(tmp_path)
+    write_video(tmp_path / "run.avi", 20)
+    years31 = 31 * 365 * 86400 * 10**9
+    write_frame_times(tmp_path / "run_frames.csv", T0 - years31 + np.arange(20) * 33_333_333)
+    rep = converters.convert(src, tmp_path / "out.mcap")
+    assert any("do not overlap the kinematics" in n and "days" in n for n in rep.notes), rep.notes
