@@ -1,5 +1,5 @@
 """`python -m ctxlog` runs the CLI."""
 
-from ctxlog.cli.app import main
+from ctxlog.cli import main
 
 main()

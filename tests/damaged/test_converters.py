@@ -125,3 +125,4 @@ def test_frame_times_far_from_the_kinematics_are_warned(tmp_path: Path) -> None:
     write_frame_times(tmp_path / "run_frames.csv", T0 - years31 + np.arange(20) * 33_333_333)
     rep = converters.convert(src, tmp_path / "out.mcap")
     assert any("do not overlap the kinematics" in n and "days" in n for n in rep.notes), rep.notes
+
