@@ -149,7 +149,7 @@ def _is_canonical(path: Path) -> bool:
     from ctxlog.log import LogReader
 
     with LogReader(path) as r:
-        return r.mcap.get_header().profile == "ctxlog"
+        return r.header()[0] == "ctxlog"
 
 
 def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = None

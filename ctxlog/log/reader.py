@@ -358,14 +358,30 @@ class LogReader:
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records by name (a repeated name keeps the last record)."""
+        return {m.name: dict(m.metadata) for m in self.metadata_records()}
+
+    def attachments(self) -> dict[str, bytes]:
+        return {a.name: a.data for a in self.attachment_records()}
+
+    def metadata_records(self) -> list[Any]:
+        """The ``mcap`` Metadata records in file order.
+
+        Raises:
+            DamagedLogError: a record (or its index) cannot be parsed.
+        """
         try:
-            return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+            return list(self._reader.iter_metadata())
         except _PARSE_ERRORS as err:
             raise DamagedLogError(self.path, "metadata record", f"{type(err).__name__}: {err}") from None
 
-    def attachments(self) -> dict[str, bytes]:
+    def attachment_records(self) -> list[Any]:
+        """The ``mcap`` Attachment records in file order.
+
+        Raises:
+            DamagedLogError: a record (or its index) cannot be parsed or fails its CRC.
+        """
         try:
-            return {a.name: a.data for a in self._reader.iter_attachments()}
+            return list(self._reader.iter_attachments())
         except _PARSE_ERRORS as err:
             raise DamagedLogError(self.path, "attachment record", f"{type(err).__name__}: {err}") from None
 

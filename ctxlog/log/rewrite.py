@@ -117,10 +117,10 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                     seq, log_t, pub_t = struct.unpack_from("<IQQ", data, off + 11)
                     mw.add_message(new_c, log_t, data[off + 31:off + 9 + length], pub_t, seq)
                     stats["messages_repacked"] += 1
-        for a in r.mcap.iter_attachments():
+        for a in r.attachment_records():
             if not drop_record(a.name):
                 mw.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        for m in r.mcap.iter_metadata():
+        for m in r.metadata_records():
             if not drop_record(m.name):
                 mw.add_metadata(m.name, m.metadata)
         # Channels registered above are known to LogWriter too, so `add` can write new ones.

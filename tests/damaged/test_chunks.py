@@ -209,3 +209,17 @@ def test_review_refuses_damaged_kinematics_unless_salvage(f1_plain: Path, tmp_pa
     doc = json.loads(res.stdout)
     assert any(f"{c.messages} messages lost" in w for w in doc["warnings"])
     assert doc["recording_id"] == "stale" and out.is_file()
+
+
+def test_annotate_on_a_huge_metadata_length_is_refused_like_info(log_with_metadata: Path, tmp_path: Path) -> None:
+    """The same damaged record gives the same answer in every command (it once failed only in info)."""
+    from ctxlog.log import rewrite
+
+    buf = log_with_metadata.read_bytes()
+    at = buf.index(b"\x0c", buf.index(b"provenance") - 40)
+    while struct.unpack_from("<I", buf, at + 9)[0] != len("ctxlog.provenance"):
+        at = buf.index(b"\x0c", at + 1)
+    bad = mutate.patched(log_with_metadata, tmp_path / "m.mcap", {at + 1: struct.pack("<Q", 1 << 60)})
+    with pytest.raises(LogReadError, match="metadata"):
+        rewrite(bad, tmp_path / "copy.mcap")
+    assert not (tmp_path / "copy.mcap").exists() and not list(tmp_path.glob("*.part"))
