@@ -152,7 +152,7 @@ def _f(x: Any) -> float | None:
 
 def quality_from_info(info: Any) -> list[dict[str, Any]]:
     """Data-quality problems out of a ``ctxlog.log.LogInfo`` (gaps, clocks, sync, repairs)."""
-    from ctxlog.log.schemas import META_REPAIRS
+    from ctxlog.log.schemas import META_DAMAGE, META_REPAIRS
 
     out: list[dict[str, Any]] = []
     for c in info.channels:
@@ -179,6 +179,20 @@ def quality_from_info(info: Any) -> list[dict[str, Any]]:
                         "detail": f"video vs {a['kinematics']}: starts {a['start_offset_s']:+.3f} s, "
                                   f"ends {a['end_offset_s']:+.3f} s; {a['frames_inside_kinematics']}/"
                                   f"{a['frames']} frames inside the kinematics"})
+    chunks = getattr(info, "chunks", None)
+    for d in (chunks.damaged if chunks is not None else []):  # chunks the analysis did not read
+        out.append({"kind": "damaged", "topic": ", ".join(d.topics),
+                    "detail": f"damaged chunk at byte offset {d.offset} ({d.messages} messages): {d.reason}"})
+    if chunks is not None and chunks.crc_not_computed:
+        out.append({"kind": "no-crc", "topic": "",
+                    "detail": f"{chunks.crc_not_computed} of {chunks.chunks} chunks carry no CRC: damage "
+                              f"inside them cannot be detected"})
+    dmg = info.metadata.get(META_DAMAGE)
+    if dmg:
+        out.append({"kind": "damaged", "topic": "",
+                    "detail": f"recovered from a damaged log: {dmg.get('chunks_lost', '?')} chunks and "
+                              f"{dmg.get('messages_lost', '?')} messages lost "
+                              f"({dmg.get('messages_lost_per_topic', '')})"})
     rep = info.metadata.get(META_REPAIRS)
     if rep:
         try:

@@ -280,6 +280,8 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
                 ann[f"n_{heavy}"] = ({k: len(x) for k, x in v.items()} if isinstance(v, dict)
                                      else len(v))
         f = read_findings(annotated, source=task["name"], fmt=task["format"], annotation=ann)
+        if extra_q:  # this audit's recovery says it already (the recovered log's ctxlog.damage record)
+            f.quality = [q for q in f.quality if not str(q.get("detail", "")).startswith("recovered from")]
         f.quality = extra_q + f.quality
         if conv_rep:
             f.annotation["conversion"] = conv_rep

@@ -125,3 +125,16 @@ def test_damaged_chunks_are_an_error_or_a_recovered_finding(f1_small: Path, mode
         q = [dict(x) for x in ix.rows("SELECT * FROM v_data_quality")]
     assert [x["kind"] for x in q if x["kind"] == "damaged"] == ["damaged"]
     assert any(f"{c.messages} messages lost" in x["detail"] for x in q)
+
+
+def test_a_damaged_chunk_the_analysis_does_not_read_is_a_quality_finding(f1_small: Path, model_file: Path,
+                                                                         tmp_path: Path) -> None:
+    arch = tmp_path / "archive"
+    arch.mkdir()
+    c = next(c for c in mutate.chunks(f1_small) if c.topics == ("/camera/endoscope",))  # video only
+    mutate.flip(f1_small, arch / "video_flipped.mcap", c.data_at + c.data_len // 2)
+    run_audit(arch, model_file, tmp_path / "out", workers=1, options=AuditOptions(vision=False))
+    assert _rows(tmp_path / "out")["video_flipped.mcap"]["status"] == "done"
+    with Index(tmp_path / "out" / "audit.sqlite", readonly=True) as ix:
+        q = [dict(x) for x in ix.rows("SELECT * FROM v_data_quality WHERE kind = 'damaged'")]
+    assert len(q) == 1 and q[0]["topic"] == "/camera/endoscope" and f"byte offset {c.offset}" in q[0]["detail"]
