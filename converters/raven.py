@@ -150,12 +150,25 @@ def layout(path: Path, names: list[str], time_source: str = "stamp") -> RavenLay
     return RavenLayout(names, variant, tcol, tname, arrays, scalars, ignored, notes)
 
 
+def _csv_rows(path: Path, f: Any) -> Any:
+    """``csv.reader(f)`` whose errors (an unbalanced quote swallowing the rest of the file, ...)
+    are BadInputErrors naming the line."""
+    rd = csv.reader(f)
+    done = 0  # the last line of the last complete row
+    try:
+        for row in rd:
+            done = rd.line_num
+            yield row
+    except csv.Error as err:
+        raise BadInputError(f"{path}: line {done + 1}: not a CSV row ({err}; an unbalanced quote?)") from None
+
+
 def _check_stamps(path: Path, lay: RavenLayout, n: int = 50) -> None:
     """Header stamps that are all zero on the first rows (publisher never set them): use %time."""
     if lay.time_name != "field.hdr.stamp":
         return
     with open(path, newline="", encoding="utf-8", errors="replace") as f:
-        rows = [r for _, r in zip(range(n + 1), csv.reader(f), strict=False)][1:]
+        rows = [r for _, r in zip(range(n + 1), _csv_rows(path, f), strict=False)][1:]
     vals = [r[lay.time_col].strip() for r in rows if len(r) > lay.time_col]
     if vals and all(v in ("0", "") for v in vals):
         lay.time_col, lay.time_name = 0, "%time"
@@ -170,7 +183,7 @@ def _sniff_summary(path: Path, lay: RavenLayout, n: int = 50) -> None:
     if not unused:
         return
     with open(path, newline="", encoding="utf-8", errors="replace") as f:
-        rows = [r for _, r in zip(range(n + 1), csv.reader(f), strict=False)][1:]
+        rows = [r for _, r in zip(range(n + 1), _csv_rows(path, f), strict=False)][1:]
     filled = {i: [k for k, r in enumerate(rows) if i < len(r) and r[i].strip()] for i in unused}
     summary = sorted(i for i, ks in filled.items() if ks and len(ks) <= 5 and max(ks) < 5)
     if summary:
@@ -482,7 +495,7 @@ def _negative_time(path: Path, lay: RavenLayout, t_ns: int) -> None:
     """Raise the error for a negative time, naming its line (found by a slow scan)."""
     line = None
     with open(path, newline="", errors="replace") as f:
-        rd = csv.reader(f)
+        rd = _csv_rows(path, f)
         next(rd, None)
         for ln, row in enumerate(rd, start=2):
             if len(row) > lay.time_col and row[lay.time_col].strip() == str(t_ns):
@@ -501,7 +514,7 @@ def _locate_bad_cells(path: Path, lay: RavenLayout, limit: int = MAX_LISTED) -> 
     # latin-1 maps every byte to one character: a cell with bytes that are not UTF-8 keeps its
     # exact bytes, so the retry (read as latin-1, see _arrow_read) can match it as a null value
     with open(path, newline="", encoding="latin-1") as f:
-        rd = csv.reader(f)
+        rd = _csv_rows(path, f)
         next(rd, None)
         for ln, row in enumerate(rd, start=2):
             if len(row) != len(lay.names):

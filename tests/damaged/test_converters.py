@@ -126,3 +126,11 @@ def test_frame_times_far_from_the_kinematics_are_warned(tmp_path: Path) -> None:
     rep = converters.convert(src, tmp_path / "out.mcap")
     assert any("do not overlap the kinematics" in n and "days" in n for n in rep.notes), rep.notes
 
+
+
+def test_an_unbalanced_quote_names_its_line(tmp_path: Path) -> None:
+    src, lines = _csv(tmp_path, 3000)
+    _edit(src, lines, 2, "%time", '"')
+    res = runner.invoke(app, ["convert", str(src), "-o", str(tmp_path / "out.mcap")])
+    assert res.exit_code == 3 and "line 2" in res.output and "quote" in res.output, res.output
+    assert not list(tmp_path.glob("*.part")) and not (tmp_path / "out.mcap").exists()
