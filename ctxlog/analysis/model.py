@@ -188,6 +188,8 @@ def load_model(path: str | os.PathLike[str]) -> ContextModel:
         if str(path) in str(err):
             raise
         raise ModelError(f"{path}: {err}") from err
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError) as err:  # a part the schema leaves open
+        raise ModelError(f"{path}: malformed model file ({type(err).__name__}: {err})") from err
 
 
 # --------------------------------------------------------------------------------------------

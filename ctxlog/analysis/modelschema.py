@@ -118,15 +118,18 @@ def mapping(value: Check, *, key: Check | None = None, min_len: int = 0, what: s
 
 
 def obj(required: dict[str, Check], optional_keys: dict[str, Check] | None = None,
-        extra: Callable[[dict[str, Any], str], None] | None = None, *, closed: bool = False) -> Check:
+        extra: Callable[[dict[str, Any], str], None] | None = None, *,
+        closed: bool | Callable[[], set[str]] = False) -> Check:
     """An object with ``required`` keys, ``optional_keys`` when present, and an ``extra`` check;
-    ``closed``: no other keys (parameters passed to a constructor)."""
-    known = set(required) | set(optional_keys or {})
+    ``closed``: no other keys (parameters passed to a constructor), or a function giving the
+    keys that are allowed (e.g. a constructor's parameter names)."""
+    listed = set(required) | set(optional_keys or {})
 
     def check(x: Any, path: str) -> None:
         if not isinstance(x, dict):
             raise _Invalid(path, f"an object with keys {', '.join(required) or '...'}", x)
         if closed:
+            known = closed() if callable(closed) else listed
             for k in x:
                 if k not in known:
                     raise _Invalid(f"{path}.{k}" if path else str(k), f"one of the keys {', '.join(sorted(known))}",
@@ -149,6 +152,26 @@ def int_key(k: Any, path: str) -> None:
         int(k)
     except (TypeError, ValueError):
         raise _Invalid(path, "an integer id as key", k) from None
+
+
+def _init_params(module: str, cls: str) -> Callable[[], set[str]]:
+    """The keyword parameters of ``module.cls.__init__`` (what its ``params`` may hold)."""
+    def names() -> set[str]:
+        import importlib
+        import inspect
+
+        target = getattr(importlib.import_module(module, __package__), cls)
+        return {p for p in inspect.signature(target.__init__).parameters if p != "self"}
+    return names
+
+
+def _segmenter_params() -> set[str]:
+    from . import segment
+
+    out: set[str] = set()
+    for c in segment.METHODS.values():
+        out |= _init_params(".segment", c.__name__)()
+    return out
 
 
 FINITE = number()
@@ -224,7 +247,7 @@ CONSTRAINTS = obj({
     "format": const(1), "kind": const("SubtaskConstraints"),
     "params": obj({}, {"parameters": array(string, min_len=1, what="parameter names"),
                        "arms": array(string, min_len=1, what="arm names"), "sd_floor_frac": NONNEG},
-                   closed=True),
+                   closed=_init_params(".constraints", "SubtaskConstraints")),
     "state": obj({
         "subtasks_": array(number(integer=True), min_len=1, what="subtask ids"),
         "names_": mapping(string, key=int_key, what="subtask names"),
@@ -238,7 +261,8 @@ CONSTRAINTS = obj({
 SEGMENTER_PARAMS = obj({}, {
     "frame_rate_hz": number(1e-9), "emission_weight": NONNEG, "max_substates": number(1, integer=True),
     "shrinkage": number(0, 1), "cov_reg": NONNEG, "transition_floor": number(0, 1), "end_floor": number(0, 1),
-    "exclude": array(string, what="signal names")}, closed=True)
+    "exclude": array(string, what="signal names"), "normalize": string, "warmup_s": NONNEG},
+    closed=_segmenter_params)
 SEGMENTER = obj({"format": number(integer=True), "kind": string, "method": string,
                  "state": mapping(lambda x, p: None)}, {"params": SEGMENTER_PARAMS},
                 extra=_segmenter_state)
