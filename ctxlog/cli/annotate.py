@@ -86,8 +86,9 @@ def annotate(
         s.input = str(log)
         if lost is not None:
             s.extra["data_quality"] = data_quality(log, lost)
+            cut = f"; the file is cut short after byte {lost.stopped_at_byte}" if lost.truncated else ""
             err_console.print(f"[yellow]data quality:[/] {lost.bad_chunks} damaged chunk(s) left out, "
-                              f"{lost.lost_messages} messages lost; the analysis covers the intact part only",
+                              f"{lost.lost_messages} messages lost{cut}; the analysis covers the intact part only",
                               highlight=False)
     else:
         s = annotate_log(log, output, m, **kw)  # type: ignore[arg-type]

@@ -104,8 +104,9 @@ def review(
                 if foxglove_layout is not None else None
         if lost is not None:
             dq = data_quality(log, lost)
+            cut = f"; the file is cut short after byte {lost.stopped_at_byte}" if lost.truncated else ""
             s.warnings.append(f"data quality: {dq['chunks_lost']} damaged chunk(s) left out, "
-                              f"{dq['messages_lost']} messages lost ({dq['messages_lost_per_topic']}); "
+                              f"{dq['messages_lost']} messages lost ({dq['messages_lost_per_topic']}){cut}; "
                               f"the review shows the intact part only")
     else:
         s = export_review(log, dst, **kw)  # type: ignore[arg-type]

@@ -61,6 +61,7 @@ class RecoveryReport:
     stopped_at_byte: int = 0
     reason: str = ""
     lost: list[LostChunk] = field(default_factory=list)
+    truncated: bool = False  # reading stopped at an incomplete record: the rest of the file is lost
 
     @property
     def lost_messages(self) -> int:
@@ -188,6 +189,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                 at = rep.stopped_at_byte = f.tell()
             rep.reason = rep.reason or "file complete"
         except _RECORD_ERRORS as err:
+            rep.truncated = True
             why = "stopped at the first incomplete record"
             rep.reason = (f"{rep.reason}; {why}" if rep.reason else why) + f" ({type(err).__name__})"
         if rep.messages == 0:
@@ -230,6 +232,8 @@ def salvage(src: str | os.PathLike[str], workdir: str | os.PathLike[str]) -> tup
 
 def data_quality(src: str | os.PathLike[str], rep: RecoveryReport) -> dict[str, Any]:
     """The data-quality finding of a salvaged analysis: what was left out, where and when (ns)."""
-    return {"code": "damaged-chunks-skipped", "source": str(src), "chunks_lost": rep.bad_chunks,
-            "messages_lost": rep.lost_messages, "messages_lost_per_topic": rep.lost_per_topic(),
-            "gaps": [c.to_dict() for c in rep.lost], "note": rep.reason}
+    return {"code": "damaged-chunks-skipped" if rep.lost else "truncated-log-salvaged", "source": str(src),
+            "chunks_lost": rep.bad_chunks, "messages_lost": rep.lost_messages,
+            "messages_lost_per_topic": rep.lost_per_topic(), "gaps": [c.to_dict() for c in rep.lost],
+            "truncated": rep.truncated, "stopped_at_byte": rep.stopped_at_byte, "last_good_ns": rep.last_good_ns,
+            "note": rep.reason}

@@ -223,3 +223,18 @@ def test_annotate_on_a_huge_metadata_length_is_refused_like_info(log_with_metada
     with pytest.raises(LogReadError, match="metadata"):
         rewrite(bad, tmp_path / "copy.mcap")
     assert not (tmp_path / "copy.mcap").exists() and not list(tmp_path.glob("*.part"))
+
+
+def test_salvage_of_a_truncated_log_says_it_was_cut_short(f1_small: Path, model_file: Path, tmp_path: Path) -> None:
+    data = f1_small.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    res = annotate(cut, model_file, tmp_path / "plain.mcap")
+    assert res.exit_code == 4 and "ctxlog recover" in res.output
+    res = annotate(cut, model_file, tmp_path / "out.mcap", "--salvage")
+    assert res.exit_code == 0, res.output
+    dq = json.loads(res.stdout)["data_quality"]
+    assert dq["truncated"] and dq["code"] == "truncated-log-salvaged" and 0 < dq["stopped_at_byte"] < len(data)
+    with LogReader(f1_small) as r:
+        t_end = r.end_ns
+    assert dq["last_good_ns"] < t_end
