@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import os
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -464,7 +465,7 @@ class _Stream:
 
 
 def _arrow_read(path: Path, lay: RavenLayout, block_size: int, null_values: list[str],
-                invalid: list[str]) -> Any:
+                invalid: list[str], encoding: str = "utf8") -> Any:
     import pyarrow as pa
     import pyarrow.csv as pcsv
 
@@ -479,7 +480,7 @@ def _arrow_read(path: Path, lay: RavenLayout, block_size: int, null_values: list
         return "skip"
 
     # cells to drop that are not ASCII (bytes that are not UTF-8) are matched in a latin-1 reading
-    enc = "latin-1" if any(not v.isascii() for v in null_values) else "utf8"
+    enc = "latin-1" if any(not v.isascii() for v in null_values) else encoding
     return pcsv.open_csv(
         path,
         read_options=pcsv.ReadOptions(column_names=colnames, skip_rows=1, block_size=block_size,
@@ -572,20 +573,24 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
     sha = {str(src): hash_in_background(src)}  # overlaps the parse
     null_extra: list[str] = []
     bad_cells: list[str] = []
-    for attempt in (0, 1):
+    encoding = "utf8"
+    for attempt in (0, 1, 2):
         repairs = Repairs(strict=strict)
         invalid: list[str] = []
-        if attempt:
+        undecodable: list[BaseException] = []  # malformed rows pyarrow cannot show (not UTF-8)
+        if bad_cells:
             repairs.add("non_numeric_cells", str(src),
                         f"non-numeric cells where numbers are expected: {listed(bad_cells)}; "
                         f"their rows are dropped")
+        hook = sys.unraisablehook
+        sys.unraisablehook = undecodable.append  # type: ignore[assignment]
         try:
             with LogWriter(dst, overwrite=force) as w:
                 st = _Stream(w, src, lay, set(runlevels) if runlevels is not None else None,
                              repairs, ori_order)
                 try:
                     _stream_file(st, src, lay, names, block_size, block_rows, null_extra, invalid,
-                                 repairs, strict)
+                                 repairs, strict, encoding)
                 finally:
                     st.out.close(quiet=True)  # before LogWriter closes or aborts the file
                 st.out.raise_error()
@@ -599,14 +604,19 @@ def convert_raven_csv(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
             return report
         except pa.ArrowInvalid as err:
             found, tokens = _locate_bad_cells(src, lay)
+            if not found and undecodable and encoding == "utf8" and attempt < 2:
+                encoding = "latin-1"  # retry: a malformed row that is not UTF-8 is dropped like the others
+                continue
             if not found:
                 raise BadInputError(f"{src}: cannot parse: {err}") from None
-            if strict or attempt == 1:
+            if strict or bad_cells or attempt == 2:
                 raise BadInputError(f"{src}: non-numeric cells where numbers are expected: "
                                     f"{listed(found)}") from None
             bad_cells = found
             null_extra = sorted(tokens)  # retry: those cells become NaN, their rows get dropped
-    raise AssertionError("unreachable")
+        finally:
+            sys.unraisablehook = hook
+    raise BadInputError(f"{src}: cannot parse (non-numeric cells and rows that are not UTF-8)")
 
 
 def _prefetch(reader: Any, transform: Any = None, depth: int = 8) -> Any:
@@ -653,10 +663,10 @@ def _prefetch(reader: Any, transform: Any = None, depth: int = 8) -> Any:
 
 def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], block_size: int,
                  block_rows: int, null_extra: list[str], invalid: list[str], repairs: Repairs,
-                 strict: bool) -> None:
+                 strict: bool, encoding: str = "utf8") -> None:
     tname = f"c{lay.time_col}"
     data_names = [f"c{c}" for c in lay.used]
-    reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid),
+    reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid, encoding),
                        lambda b: _batch_arrays(b, tname, data_names))
     buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     nbuf = 0

@@ -134,3 +134,15 @@ def test_an_unbalanced_quote_names_its_line(tmp_path: Path) -> None:
     res = runner.invoke(app, ["convert", str(src), "-o", str(tmp_path / "out.mcap")])
     assert res.exit_code == 3 and "line 2" in res.output and "quote" in res.output, res.output
     assert not list(tmp_path.glob("*.part")) and not (tmp_path / "out.mcap").exists()
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.filterwarnings("ignore::ctxlog.errors.RepairWarning")
+def test_a_cut_short_row_that_is_not_utf8_is_dropped_like_the_others(tmp_path: Path) -> None:
+    src, _ = _csv(tmp_path)
+    raw = src.read_bytes().split(b"\n")
+    raw[50] = raw[50][:40] + b"\x82,1"  # a row cut short, with a byte that is not UTF-8
+    src.write_bytes(b"\n".join(raw))
+    rep = converters.convert(src, tmp_path / "out.mcap")
+    assert any(r["kind"] == "dropped_malformed_rows" and "line 51" in r["where"] for r in rep.repairs)
+    assert rep.dropped.get("malformed rows") == 1

@@ -310,6 +310,8 @@ def apply_csv(text: str, edits: list[tuple[str, Any]]) -> bytes:
     return data
 
 
+@pytest.mark.filterwarnings("error::pytest.PytestUnraisableExceptionWarning")  # no "Exception ignored" either
+@pytest.mark.filterwarnings("ignore::ctxlog.errors.RepairWarning")
 def test_fuzz_raven_csv_conversion(tmp_path_factory: pytest.TempPathFactory) -> None:
     base_dir = tmp_path_factory.mktemp("csv")
     text = write_raven_csv(base_dir / "base.csv", raven_state(300)).read_text()
