@@ -214,7 +214,11 @@ def _walk(root: Path, exclude: Sequence[Path]) -> tuple[list[Path], list[Path], 
         if (st.st_dev, st.st_ino) in seen:
             continue
         seen.add((st.st_dev, st.st_ino))
-        for dirpath, dirnames, filenames in os.walk(top, onerror=lambda err: None):
+        def unreadable(err: OSError) -> None:  # a folder that cannot be listed gets a row of its own
+            if err.filename is not None:
+                broken.append(Path(err.filename))
+
+        for dirpath, dirnames, filenames in os.walk(top, onerror=unreadable):
             d = Path(dirpath)
             if MARKER in filenames or _excluded(d, exclude):
                 dirnames[:] = []

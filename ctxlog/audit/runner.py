@@ -211,6 +211,10 @@ def _unknown(path: Path) -> None:
     """Raise the error of a file no converter recognised (what it looks like, what was expected)."""
     name = safe_text(str(path))
     if path.is_dir():
+        try:
+            next(os.scandir(path), None)
+        except OSError as err:
+            raise InputError(f"{name}: the folder cannot be read ({err.strerror or err})") from None
         raise InputError(f"{name}: a folder that holds no recognised recording")
     try:
         with open(path, "rb") as f:

@@ -138,3 +138,23 @@ def test_a_damaged_chunk_the_analysis_does_not_read_is_a_quality_finding(f1_smal
     with Index(tmp_path / "out" / "audit.sqlite", readonly=True) as ix:
         q = [dict(x) for x in ix.rows("SELECT * FROM v_data_quality WHERE kind = 'damaged'")]
     assert len(q) == 1 and q[0]["topic"] == "/camera/endoscope" and f"byte offset {c.offset}" in q[0]["detail"]
+
+
+def test_a_folder_that_cannot_be_listed_gets_its_own_row(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    arch = tmp_path / "archive"
+    (arch / "locked").mkdir(parents=True)
+    write_log(arch / "good.mcap", seed=1)
+    write_log(arch / "locked" / "hidden.mcap", seed=2)
+    real_scandir = os.scandir
+
+    def scandir(path=".") -> object:  # type: ignore[no-untyped-def]  # as for a folder without r/x permission
+        if Path(path).name == "locked":
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_scandir(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    out = tmp_path / "out"
+    run_audit(arch, model_file(tmp_path / "m.json"), out, workers=1, log_fn=FN, validate_model=False)
+    rows = _rows(out)
+    assert rows["good.mcap"]["status"] == "done"
+    assert rows["locked"]["status"] == "error" and "cannot be read" in rows["locked"]["error"]
