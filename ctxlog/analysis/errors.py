@@ -264,6 +264,31 @@ def _forest_to_json(rf: RandomForestClassifier) -> list[dict[str, list[Any]]]:
     return out
 
 
+def _check_trees(trees: Any, n_features: int, where: str) -> None:
+    """A forest read from a model file: node arrays of one length, children inside the tree
+    (pointing forward, so traversal ends), features inside the feature vector, finite
+    thresholds and probabilities in [0, 1]."""
+    if not isinstance(trees, list) or not trees:
+        raise ModelError(f"{where}: expected a non-empty list of trees")
+    for k, t in enumerate(trees):
+        try:
+            a = {f: np.asarray(t[f], float) for f in ("left", "right", "feature", "threshold", "p")}
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"{where}[{k}]: expected node arrays left, right, feature, threshold, p ({err})") from None
+        n = len(a["left"])
+        nodes = np.arange(n)
+        inner = a["left"] >= 0
+        ok = (n > 0 and all(v.ndim == 1 and len(v) == n for v in a.values())
+              and np.isfinite(a["threshold"]).all() and ((a["p"] >= 0) & (a["p"] <= 1)).all()
+              and (a["right"][inner] > nodes[inner]).all() and (a["left"][inner] > nodes[inner]).all()
+              and (a["left"][inner] < n).all() and (a["right"][inner] < n).all()
+              and ((a["feature"][inner] >= 0) & (a["feature"][inner] < n_features)).all())
+        if not ok:
+            raise ModelError(f"{where}[{k}]: malformed tree (node arrays of one length, children after "
+                             f"their parent and inside the tree, features < {n_features}, finite thresholds, "
+                             "probabilities in [0, 1])")
+
+
 class _Forest:
     """Probability of class 1 from a forest's node arrays (vectorized over rows, a loop over depth)."""
 
@@ -470,6 +495,9 @@ class ExecutionalErrorDetector(BaseEstimator):
             st = doc["state"]
             d.envelope_ = Envelope.from_json(st["envelope_"])
             d.forests_ = st["forests_"]
+            n_feat = len(feature_names(d.envelope_))
+            for mode in ("causal", "offline"):
+                _check_trees(d.forests_[mode], n_feat, f"state.error_detector.state.forests_.{mode}")
             d._compiled = {m: _Forest(f) for m, f in d.forests_.items()}
             d.threshold_ = {k: float(v) for k, v in st["threshold_"].items()}
             d.inner_mcc_ = st.get("inner_mcc_", {})

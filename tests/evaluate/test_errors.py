@@ -226,3 +226,26 @@ def test_log_normalized_segmenter_ignores_where_the_tools_work(suturing):
     old = segmenter_from_json(doc)
     assert old.normalize == "none"
     np.testing.assert_array_equal(old.predict(held), raw.predict(held))
+
+
+def test_a_damaged_error_detector_in_a_model_file_is_refused(suturing, tmp_path):
+    import json
+
+    from ctxlog.analysis import load_model
+    from ctxlog.errors import ModelError
+
+    _, out = suturing
+    model = learn([out / f"Suturing_{t}.mcap" for t in ("B002", "C001", "D001")], margins=(0.0, 1.0), vision=False)
+    good = tmp_path / "m.json"
+    model.save(good)
+    doc = json.loads(good.read_text())
+    tree = doc["state"]["error_detector"]["state"]["forests_"]["causal"][0]
+    inner = next(i for i, c in enumerate(tree["left"]) if c >= 0)
+    for key, value in (("feature", 10**6), ("left", inner), ("threshold", None)):
+        bad = json.loads(good.read_text())
+        bad["state"]["error_detector"]["state"]["forests_"]["causal"][0][key][inner] = value
+        path = tmp_path / f"bad_{key}.json"
+        path.write_text(json.dumps(bad))
+        with pytest.raises(ModelError, match=r"bad_\w+\.json"):
+            load_model(path)
+    assert load_model(good).errors is not None
