@@ -68,8 +68,7 @@ class Track:
 
     def frame_index(self, frame_rate_hz: float) -> np.ndarray:
         """Native sample indices of the decimated frames (every ``step``-th sample)."""
-        step = max(1, round(self.rate_hz / frame_rate_hz)) if self.rate_hz > 0 else 1
-        return np.arange(0, len(self), step)
+        return np.arange(0, len(self), frame_step(self.rate_hz, frame_rate_hz))
 
 
 def sha256_file(path: str | Path) -> str:
@@ -131,18 +130,38 @@ def load_track(path: str | Path, label_topic: str | None = None) -> Track:
 
 def _trailing_mean(x: np.ndarray, w: int) -> np.ndarray:
     """Mean of x[max(0, i-w+1) .. i] along axis 0 (causal moving average)."""
-    if w <= 1:
-        return x
-    c = np.cumsum(np.concatenate([np.zeros((1, *x.shape[1:])), x]), axis=0)
-    i = np.arange(1, len(x) + 1)
-    lo = np.maximum(0, i - w)
-    cnt = (i - lo).reshape((-1,) + (1,) * (x.ndim - 1))
-    return (c[i] - c[lo]) / cnt
+    return _Trailing(w)(x)
 
 
-def _backdiff(x: np.ndarray, k: int, dt: float) -> np.ndarray:
-    """(x[i] - x[i-k]) / (k dt), with x[<0] = x[0] (causal)."""
-    idx = np.maximum(np.arange(len(x)) - k, 0)
+class _Trailing:
+    """:func:`_trailing_mean` over rows pushed in blocks: the cumulative sums are carried from
+    block to block (the last ``w + 1`` of them), so any split gives the one-push result bit for bit."""
+
+    def __init__(self, w: int) -> None:
+        self.w = w
+        self.n = 0  # rows pushed so far
+        self.c: np.ndarray | None = None  # cumulative sums at rows [n - len(c) + 1, n] (c[0] = 0)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        if self.w <= 1:
+            return x
+        head = np.zeros((1, *x.shape[1:])) if self.c is None else self.c
+        c = np.cumsum(np.concatenate([head[-1:], x]), axis=0)  # c[n] .. c[n + b], added in order
+        c = np.concatenate([head[:-1], c])  # cumulative sums at rows [n - len(head) + 1, n + b]
+        base = self.n - len(head) + 1
+        i = np.arange(self.n + 1, self.n + len(x) + 1)
+        lo = np.maximum(0, i - self.w)
+        cnt = (i - lo).reshape((-1,) + (1,) * (x.ndim - 1))
+        out = (c[i - base] - c[lo - base]) / cnt
+        self.n += len(x)
+        self.c = c[-(self.w + 1):]
+        return out
+
+
+def _backdiff(x: np.ndarray, k: int, dt: float, start: int = 0) -> np.ndarray:
+    """(x[i] - x[i-k]) / (k dt), with x[<0] = x[0] (causal). ``x`` holds rows ``start ..``
+    of the series (rows before ``start + k`` then lack their past unless ``start`` is 0)."""
+    idx = np.maximum(np.maximum(np.arange(start, start + len(x)) - k, 0) - start, 0)
     return (x - x[idx]) / (k * dt)
 
 
@@ -161,6 +180,111 @@ def arm_signals(kin: Kinematics, idx: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+def frame_step(rate_hz: float, frame_rate_hz: float) -> int:
+    """Native samples per decoded frame (frames are every ``step``-th sample from the first)."""
+    return max(1, round(rate_hz / frame_rate_hz)) if rate_hz > 0 else 1
+
+
+class FrameFeatures:
+    """The causal features of :func:`frame_features`, computed frame block by frame block.
+
+    Every feature of a frame depends on earlier frames only, so a live monitor pushes each
+    frame (or block of frames) as it arrives and gets the rows :func:`frame_features` computes
+    for the whole log, bit for bit: the state carried between pushes is the last few raw
+    rows (backward differences), the cumulative sums of the trailing means, the grasper's last
+    second and each arm's path length.
+
+    Args:
+        rate_hz: native sample rate (the frames are every :func:`frame_step`-th sample).
+        frame_rate_hz: decoding rate (frames per second).
+        exclude: signal groups or single joints left out (see :func:`frame_features`).
+    """
+
+    LAG = 5  # frames of raw history the backward differences need
+
+    def __init__(self, rate_hz: float, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = ()) -> None:
+        self.step = frame_step(rate_hz, frame_rate_hz)
+        self.dt = self.step / rate_hz if rate_hz > 0 else 1 / frame_rate_hz  # s between frames
+        self.exclude = tuple(exclude)
+        self.n = 0  # frames pushed so far
+        self.t0: int | None = None
+        self._state: dict[tuple[str, ...], object] = {}
+
+    def _trail(self, key: tuple[str, ...], x: np.ndarray, w: int) -> np.ndarray:
+        tr = self._state.get(key)
+        if tr is None:
+            tr = self._state[key] = _Trailing(w)
+        return tr(x)  # type: ignore[operator]
+
+    def push(self, t_ns: np.ndarray, arms: dict[str, Kinematics], idx: np.ndarray | None = None) -> np.ndarray:
+        """Features float64[b, d] of the next ``b`` frames: their times ``t_ns`` (int64[b]) and
+        each arm's rows ``idx`` (default: all rows) of ``arms`` (SI units)."""
+        t_ns = np.asarray(t_ns, np.int64)
+        b = len(t_ns)
+        if b == 0:
+            raise ValueError("FrameFeatures.push needs at least one frame")
+        if self.t0 is None and b:
+            self.t0 = int(t_ns[0])
+        dt = self.dt
+        fr = 1.0 / dt
+        n0 = self.n
+        st = self._state
+        cols: list[np.ndarray] = []
+        pos = {}
+        for arm in ARMS:
+            kin = arms.get(arm)
+            if kin is None:
+                continue
+            sig = {k: v for k, v in arm_signals(kin, np.arange(len(kin)) if idx is None else idx).items()
+                   if k not in self.exclude}
+            drop_j = [int(e.split(":")[1]) for e in self.exclude if e.startswith("joint:")]
+            if "joints" in sig and drop_j:
+                keep = [j for j in range(sig["joints"].shape[1]) if j not in drop_j]
+                sig["joints"] = sig["joints"][:, keep]
+            for name, v in sig.items():
+                cols.append(v)
+                if name in ("position", "grasper", "joints"):
+                    hist = st.get((arm, name, "raw"))
+                    ext = v if hist is None else np.concatenate([hist, v])  # type: ignore[list-item]
+                    s0 = n0 - (len(ext) - b)
+                    v1 = _backdiff(ext, 1, dt, s0)[len(ext) - b:]
+                    v5 = _backdiff(ext, 5, dt, s0)[len(ext) - b:]
+                    st[(arm, name, "raw")] = ext[-self.LAG:]
+                    cols += [self._trail((arm, name, "v1"), v1, 3), v5]
+                    sp = np.linalg.norm(v5, axis=1, keepdims=True)
+                    cols += [self._trail((arm, name, "sp05"), sp, max(1, round(0.5 * fr))),
+                             self._trail((arm, name, "sp2"), sp, max(1, round(2 * fr)))]
+            if "grasper" in sig:
+                g = sig["grasper"][:, 0]
+                w = max(1, round(fr))
+                from numpy.lib.stride_tricks import sliding_window_view
+
+                pad = st.get((arm, "grasper", "window"))
+                gp = np.concatenate([np.full(w - 1, g[0]) if pad is None else pad, g])  # type: ignore[list-item]
+                st[(arm, "grasper", "window")] = gp[len(gp) - (w - 1):]
+                win = sliding_window_view(gp, w)
+                cols += [win.min(axis=1)[:, None], win.max(axis=1)[:, None]]
+            if "position" in sig:
+                p = sig["position"]
+                pos[arm] = p
+                last = st.get((arm, "path"))
+                if last is None:
+                    step = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1)]
+                    done = 0.0
+                else:
+                    lp, done = last  # type: ignore[misc]
+                    step = np.linalg.norm(np.diff(np.concatenate([lp, p]), axis=0), axis=1)
+                path = np.cumsum(np.r_[done, step])[1:]
+                st[(arm, "path")] = (p[-1:], path[-1])
+                cols.append(path[:, None])
+        if len(pos) == 2:
+            cols.append(np.linalg.norm(pos["left"] - pos["right"], axis=1, keepdims=True))
+        cols.append(((t_ns - self.t0) / 1e9)[:, None])
+        self.n += b
+        X = np.concatenate([np.asarray(c, np.float64).reshape(b, -1) for c in cols], axis=1)
+        return np.nan_to_num(X, copy=False)
+
+
 def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = ()
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Causal per-frame features of a track.
@@ -171,46 +295,11 @@ def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str
     trailing min/max of the grasper over 1 s; and across arms the tool-tip separation (m), the
     elapsed time (s) and the cumulative path length of each arm (m). ``exclude`` drops signal
     groups ("grasper", "joints", "orientation", "position") or single joints ("joint:6").
+    :class:`FrameFeatures` computes the same rows frame by frame (the live monitor).
     """
     idx = track.frame_index(frame_rate_hz)
-    dt = (idx[1] - idx[0]) / track.rate_hz if len(idx) > 1 and track.rate_hz > 0 else 1 / frame_rate_hz
-    fr = 1.0 / dt
-    cols: list[np.ndarray] = []
-    pos = {}
-    for arm in ARMS:
-        kin = track.arms.get(arm)
-        if kin is None:
-            continue
-        sig = {k: v for k, v in arm_signals(kin, idx).items() if k not in exclude}
-        drop_j = [int(e.split(":")[1]) for e in exclude if e.startswith("joint:")]
-        if "joints" in sig and drop_j:
-            keep = [j for j in range(sig["joints"].shape[1]) if j not in drop_j]
-            sig["joints"] = sig["joints"][:, keep]
-        for name, v in sig.items():
-            cols.append(v)
-            if name in ("position", "grasper", "joints"):
-                v1 = _backdiff(v, 1, dt)
-                v5 = _backdiff(v, 5, dt)
-                cols += [_trailing_mean(v1, 3), v5]
-                sp = np.linalg.norm(v5, axis=1, keepdims=True)
-                cols += [_trailing_mean(sp, max(1, round(0.5 * fr))), _trailing_mean(sp, max(1, round(2 * fr)))]
-        if "grasper" in sig:
-            g = sig["grasper"][:, 0]
-            w = max(1, round(fr))
-            from numpy.lib.stride_tricks import sliding_window_view
-
-            gp = np.concatenate([np.full(w - 1, g[0]), g])
-            win = sliding_window_view(gp, w)
-            cols += [win.min(axis=1)[:, None], win.max(axis=1)[:, None]]
-        if "position" in sig:
-            pos[arm] = sig["position"]
-            step = np.r_[0.0, np.linalg.norm(np.diff(sig["position"], axis=0), axis=1)]
-            cols.append(np.cumsum(step)[:, None])
-    if len(pos) == 2:
-        cols.append(np.linalg.norm(pos["left"] - pos["right"], axis=1, keepdims=True))
-    cols.append(((track.t_ns[idx] - track.t_ns[0]) / 1e9)[:, None])
-    X = np.concatenate([np.asarray(c, np.float64).reshape(len(idx), -1) for c in cols], axis=1)
-    return idx, np.nan_to_num(X, copy=False)
+    X = FrameFeatures(track.rate_hz, frame_rate_hz, exclude).push(track.t_ns[idx], track.arms, idx)
+    return idx, X
 
 
 def frame_labels(track: Track, idx: np.ndarray) -> np.ndarray | None:
@@ -264,5 +353,5 @@ def json_dumps(doc: object) -> str:
     return json.dumps(doc, indent=1, allow_nan=False, sort_keys=False)
 
 
-__all__ = ["ARMS", "UNLABELLED", "Track", "arm_signals", "expand_to_samples", "frame_features",
-           "frame_labels", "load_track", "runs", "sha256_file"]
+__all__ = ["ARMS", "UNLABELLED", "FrameFeatures", "Track", "arm_signals", "expand_to_samples", "frame_features",
+           "frame_labels", "frame_step", "load_track", "runs", "sha256_file"]

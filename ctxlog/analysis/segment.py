@@ -295,17 +295,13 @@ class HSMMSegmenter(Segmenter):
         return idx, self._normalized(X)
 
     def _normalized(self, X: np.ndarray) -> np.ndarray:
-        if self.normalize == "none":
-            return X
-        if self.normalize != "log":
+        return self.normalizer()(X)
+
+    def normalizer(self) -> RunningNormalizer:
+        """The per-log normalization of the features as a running state (frames pushed in blocks)."""
+        if self.normalize not in ("none", "log"):
             raise ModelError(f"hmm: normalize must be 'log' or 'none', got {self.normalize!r}")
-        n = np.arange(1, len(X) + 1)[:, None]
-        mu = np.cumsum(X, axis=0) / n
-        var = np.cumsum(X * X, axis=0) / n - mu**2
-        sd = np.sqrt(np.maximum(var, 0.0))
-        Z = (X - mu) / np.where(sd > 1e-9, sd, 1.0)
-        Z[: round(self.warmup_s * self.frame_rate_hz)] = 0.0
-        return np.clip(Z, -10.0, 10.0)
+        return RunningNormalizer(self.normalize == "log", round(self.warmup_s * self.frame_rate_hz))
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -387,11 +383,14 @@ class HSMMSegmenter(Segmenter):
         """(frame sample indices, log-likelihood float[m, S] per label), tempered."""
         self._check_fitted()
         idx, X = self._features(track)
-        return idx, self._loglik(track, X)
+        return idx, self.emission_loglik(X, track.path)
 
-    def _loglik(self, track: Track, X: np.ndarray) -> np.ndarray:
+    def emission_loglik(self, X: np.ndarray, where: str = "features") -> np.ndarray:
+        """Tempered log-likelihood float[m, S] per label of feature rows ``X`` (float[m, d], as
+        :meth:`_features` gives them: :func:`~ctxlog.analysis.features.frame_features`, normalized)."""
+        self._check_fitted()
         if X.shape[1] != self.feat_mean_.shape[0]:
-            raise ModelError(f"{track.path}: {X.shape[1]} kinematic features, the model was trained on "
+            raise ModelError(f"{where}: {X.shape[1]} kinematic features, the model was trained on "
                              f"{self.feat_mean_.shape[0]} (different arms or fields)")
         Z = ((X - self.feat_mean_) / self.feat_scale_) @ self.proj_ + self.proj_offset_
         ll = np.empty((len(Z), len(self.states_)))
@@ -480,21 +479,7 @@ class HSMMSegmenter(Segmenter):
         return path
 
     def _filter(self, ll: np.ndarray) -> np.ndarray:
-        logA, logs, _, lab = self._expanded()
-        A = np.exp(logA)
-        B = np.exp(ll[:, lab] - ll.max(axis=1, keepdims=True))
-        S = len(self.states_)
-        onehot = np.zeros((len(lab), S))
-        onehot[np.arange(len(lab)), lab] = 1
-        alpha = np.exp(logs) * B[0]
-        out = np.empty(len(B), np.int64)
-        for t in range(len(B)):
-            if t:
-                alpha = (alpha @ A) * B[t]
-            tot = alpha.sum()
-            alpha = alpha / tot if tot > 0 else np.full_like(alpha, 1 / len(alpha))
-            out[t] = int(np.argmax(alpha @ onehot))
-        return out
+        return ForwardFilter(self).step(ll)
 
     def _posterior(self, ll: np.ndarray, causal: bool) -> np.ndarray:
         """Label marginals float[m, S] per frame: filtered p(label_t | frames <= t) when
@@ -549,6 +534,65 @@ class HSMMSegmenter(Segmenter):
         idx, ll = self.frame_loglik(track)
         return (expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False),
                 expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True))
+
+
+class RunningNormalizer:
+    """``normalize="log"``: each feature standardized by the log's own running mean and sd up
+    to the frame (0 during the first ``warmup`` frames, clipped to +-10). Pushing a log's frames
+    in any blocks gives the one-push result: the running sums are carried from block to block
+    and added in order. ``on=False`` passes the features through."""
+
+    def __init__(self, on: bool, warmup: int) -> None:
+        self.on, self.warmup = on, warmup
+        self.n = 0
+        self.s1: np.ndarray | None = None  # running sums of X and X * X after the last frame
+        self.s2: np.ndarray | None = None
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        if not self.on:
+            return X
+        z = np.zeros((1, X.shape[1]))
+        c1 = np.cumsum(np.concatenate([z if self.s1 is None else self.s1, X]), axis=0)[1:]
+        c2 = np.cumsum(np.concatenate([z if self.s2 is None else self.s2, X * X]), axis=0)[1:]
+        n = np.arange(self.n + 1, self.n + len(X) + 1)[:, None]
+        mu = c1 / n
+        var = c2 / n - mu**2
+        sd = np.sqrt(np.maximum(var, 0.0))
+        Z = (X - mu) / np.where(sd > 1e-9, sd, 1.0)
+        Z[: max(0, self.warmup - self.n)] = 0.0
+        self.n += len(X)
+        if len(X):
+            self.s1, self.s2 = c1[-1:], c2[-1:]
+        return np.clip(Z, -10.0, 10.0)
+
+
+class ForwardFilter:
+    """The causal decoder of :class:`HSMMSegmenter` as a running state: :meth:`step` takes the
+    emission log-likelihoods of the next frames and returns their labels (argmax of the
+    filtered label marginal). Stepping a log's frames in any blocks gives
+    ``predict_causal``'s frame labels (it is the same recursion)."""
+
+    def __init__(self, seg: HSMMSegmenter) -> None:
+        logA, logs, _, lab = seg._expanded()
+        self.A = np.exp(logA)
+        self.start = np.exp(logs)
+        self.lab = lab
+        self.onehot = np.zeros((len(lab), len(seg.states_)))
+        self.onehot[np.arange(len(lab)), lab] = 1
+        self.alpha: np.ndarray | None = None  # filtered sub-state distribution after the last frame
+
+    def step(self, ll: np.ndarray) -> np.ndarray:
+        """Label indices (into ``states_``) int64[m] of the next ``m`` frames, ``ll`` float[m, S]."""
+        B = np.exp(ll[:, self.lab] - ll.max(axis=1, keepdims=True))
+        out = np.empty(len(B), np.int64)
+        alpha = self.alpha
+        for t in range(len(B)):
+            alpha = self.start * B[t] if alpha is None else (alpha @ self.A) * B[t]
+            tot = alpha.sum()
+            alpha = alpha / tot if tot > 0 else np.full_like(alpha, 1 / len(alpha))
+            out[t] = int(np.argmax(alpha @ self.onehot))
+        self.alpha = alpha
+        return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -669,8 +713,10 @@ def segmenter_from_json(doc: dict[str, Any]) -> Segmenter:
 __all__ = [
     "DEFAULT_METHOD",
     "METHODS",
+    "ForwardFilter",
     "HSMMSegmenter",
     "PaperSegmenter",
+    "RunningNormalizer",
     "Segmenter",
     "frame_accuracy",
     "label_sequence",
