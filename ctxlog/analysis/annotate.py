@@ -134,6 +134,52 @@ def resolve_margin(model: ContextModel, margin: float | str | None, path: str = 
     return k
 
 
+@dataclass
+class ViolationSettings:
+    """How ``annotate_log`` detects violations with a model: per path (offline / causal) the
+    margin (sd), the boundary tolerance (ms) and the transition windows; the persistence (ms),
+    the task's subtask sequence and shortest durations (s). The live monitor
+    (:mod:`ctxlog.live`) applies the causal path's."""
+
+    margins: dict[str, float | dict[str, float]]
+    persistence_ms: float
+    tolerance_ms: dict[str, float]
+    sequence: list[Any]
+    windows: Any
+    edges: bool
+    rule: str
+    min_duration_s: dict[int, float] | None
+
+    @classmethod
+    def of(cls, model: ContextModel, margin: float | str | None, persistence_ms: float | None = None
+           ) -> ViolationSettings:
+        margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
+        pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
+        cal_tol = model.calibration.get("tolerance_ms")
+        if isinstance(cal_tol, dict):
+            tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
+        else:
+            t_par = model.params.get("tolerance_ms")
+            tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
+        seq = model.reference.get("sequence") or [None]
+        # models calibrated with per-transition windows use them with the subtasks' edge envelopes;
+        # older model files keep the former rule (the neighbour's whole envelope within tolerance_ms)
+        dur = model.calibration.get("subtask_duration_s") or {}
+        d_min = {int(k): float(v["min"]) for k, v in dur.items() if isinstance(v, dict)} or None
+        return cls(margins, pers, tols, list(seq), model.calibration.get("transition_windows"),
+                   "boundary_rule" in model.calibration,
+                   model.calibration.get("boundary_rule", "whole neighbour envelope, fixed window"), d_min)
+
+    def kwargs(self, path: str) -> dict[str, Any]:
+        """Keywords of :func:`~ctxlog.analysis.violations.detect_violations` for ``path``."""
+        seq, wins, d_min = self.sequence, self.windows, self.min_duration_s
+        return {"margin_sd": self.margins[path], "persistence_ms": self.persistence_ms,
+                "tolerance_ms": self.tolerance_ms[path], "first": seq[0], "last": seq[-1], "path": path,
+                "edges": self.edges, "windows": (wins or {}).get(path) if isinstance(wins, dict) else None,
+                "sequence": [int(x) for x in seq] if d_min and seq[0] is not None else None,
+                "min_duration_s": d_min}
+
+
 def _vision_camera(cameras: list[str], model: ContextModel) -> str | None:
     if not cameras:
         return None
@@ -253,9 +299,9 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     # any) analyses the video; its results are written last
     def analyse() -> tuple[Callable[[LogWriter], None], Callable[[], AnnotationSummary]]:
         track = load_track(in_path)
-        margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
+        cfg = ViolationSettings.of(model, margin, persistence_ms)
+        margins, pers, tols, rule = cfg.margins, cfg.persistence_ms, cfg.tolerance_ms, cfg.rule
         k = margins["offline"]
-        pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
         seg = model.segmenter
         if oracle_context:
             if track.labels is None or track.label_kind != model.label_kind:
@@ -270,27 +316,9 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             except ModelError as err:
                 raise InputError(f"{in_path}: {err}") from err
         err_prob, err_flag, err_events = predicted_errors(track, model, ids)
-        cal_tol = model.calibration.get("tolerance_ms")
-        if isinstance(cal_tol, dict):
-            tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
-        else:
-            t_par = model.params.get("tolerance_ms")
-            tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
-        seq = model.reference.get("sequence") or [None]
-        # models calibrated with per-transition windows use them with the subtasks' edge envelopes;
-        # older model files keep the former rule (the neighbour's whole envelope within tolerance_ms)
-        wins = model.calibration.get("transition_windows")
-        edges = "boundary_rule" in model.calibration
-        rule = model.calibration.get("boundary_rule", "whole neighbour envelope, fixed window")
-        dur = model.calibration.get("subtask_duration_s") or {}
-        d_min = {int(k): float(v["min"]) for k, v in dur.items() if isinstance(v, dict)} or None
         viols: list[Violation] = []
         for p, s in ids.items():
-            viols += detect_violations(track, s, model.constraints, margins[p], persistence_ms=pers, tolerance_ms=tols[p],
-                                       first=seq[0], last=seq[-1], path=p, edges=edges,
-                                       windows=(wins or {}).get(p) if isinstance(wins, dict) else None,
-                                       sequence=[int(x) for x in seq] if d_min and seq[0] is not None else None,
-                                       min_duration_s=d_min)
+            viols += detect_violations(track, s, model.constraints, **cfg.kwargs(p))
         viols.sort(key=lambda v: (v.start_ns, v.path))
         model_json, sha = model.compact_json()  # compact (the indented encoder is pure Python); sha == model.sha256
         alarm = None
@@ -413,4 +441,4 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     return summary()
 
 
-__all__ = ["AnnotationSummary", "annotate_log", "resolve_margin", "run_vision"]
+__all__ = ["AnnotationSummary", "ViolationSettings", "annotate_log", "resolve_margin", "run_vision"]

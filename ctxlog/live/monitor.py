@@ -1,0 +1,467 @@
+"""The live safety monitor: the causal path of ``annotate`` one kinematics sample at a time.
+
+:class:`Monitor` keeps the state of every causal step of ``ctxlog annotate`` (the frame
+features, the forward filter over the subtask model, the per-subtask envelopes with their
+boundary windows, the persistence of out-of-bounds runs, the failure-risk rules) and returns,
+for each sample or block of samples, the alerts that became true with it:
+
+- ``subtask``: the causal segmentation entered a subtask (at its first sample);
+- ``violation_start`` / ``violation_end``: a violation of ``/ctxlog/violations`` (path causal)
+  became known (its persistence elapsed, or a lasting out-of-bounds run entered a new subtask)
+  or ended (the signal came back inside, the subtask changed, or :meth:`Monitor.finish`);
+- ``predicted_failure``: the risk model's alarm of ``/ctxlog/risk_alarms``.
+
+The alerts carry exactly what ``annotate_log`` writes for the causal path of the same samples
+(the same ``Violation`` values, the same subtask runs, the same alarm); tests/live compares them
+on every sample log. The sample rate is the median interval of the first
+:data:`RATE_SAMPLES` samples (``annotate`` takes the whole log's median: for a recorder at a
+steady rate they agree), unless ``rate_hz`` is given; samples are buffered until it is known.
+Times are int64 ns, values in SI units (m, rad).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..analysis.annotate import ViolationSettings
+from ..analysis.constraints import PARAMETERS, SPEED_WINDOW_S, parameter_values
+from ..analysis.features import ARMS, FrameFeatures, Track, frame_step, runs
+from ..analysis.model import ContextModel, load_model
+from ..analysis.risk import FailureRisk, RiskAlarm, margin_key, record_setting
+from ..analysis.segment import ForwardFilter, HSMMSegmenter
+from ..analysis.violations import (
+    STEP_BY_UNIT,
+    Violation,
+    context_bounds,
+    excess_steps,
+    sample_bounds,
+)
+from ..errors import InputError, ModelError
+from ..log import Kinematics
+
+RATE_SAMPLES = 11  # samples whose median interval gives the rate when rate_hz is not given
+_POINTWISE = {"x", "y", "z", "grasper", *(f"j{i}" for i in range(8))}  # a sample's own value
+_RATES = {"vx", "vy", "vz", "speed", "grasper_rate"}  # backward rates over SPEED_WINDOW_S
+_STEP_DEFAULT = 1e-4
+ALERT_KINDS = ("subtask", "violation_start", "violation_end", "predicted_failure")
+
+
+@dataclass
+class Alert:
+    """Something the monitor learned from the samples just given.
+
+    Attributes:
+        kind: one of :data:`ALERT_KINDS`.
+        t_ns: when it happened in the recording (ns): the subtask's first sample, the
+            violation's first (``violation_start``) or last (``violation_end``) violating
+            sample, the risk alarm's time.
+        detected_ns: time of the sample that made it known (ns, >= ``t_ns``).
+        message: one line for a human.
+        subtask, subtask_name: the subtask in force (``subtask``) or violated.
+        violation: the violation (for ``violation_start`` as known so far: its ``end_ns`` is
+            the detection time; ``violation_end`` carries the final one).
+        alarm: the risk alarm (``predicted_failure``).
+    """
+
+    kind: str
+    t_ns: int
+    detected_ns: int
+    message: str
+    subtask: int | None = None
+    subtask_name: str = ""
+    violation: Violation | None = None
+    alarm: RiskAlarm | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able view (``ctxlog monitor --json`` prints one per line)."""
+        d: dict[str, Any] = {"kind": self.kind, "t_ns": self.t_ns, "detected_ns": self.detected_ns,
+                             "message": self.message, "subtask": self.subtask, "subtask_name": self.subtask_name}
+        if self.violation is not None:
+            d["violation"] = self.violation.to_dict()
+        if self.alarm is not None:
+            d["alarm"] = self.alarm.to_dict()
+        return d
+
+
+@dataclass
+class _Run:
+    """An out-of-bounds run of one (arm, parameter, bound) that is still open."""
+
+    start_ns: int
+    lasting: bool = False
+    pend: list[np.ndarray] | None = None  # t, ids, v, lim, exc of the run while not lasting
+    cur: Violation | None = None  # the open portion (lasting runs)
+    rm: float = -np.inf  # running maximum excess of the open portion
+
+
+class Monitor:
+    """Causal subtask recognition and context-specific violation detection, live.
+
+    Args:
+        model: a :class:`~ctxlog.analysis.model.ContextModel` (or its JSON file) from ``ctxlog learn``
+            with a causal segmenter (method ``hmm``) and the edge-envelope boundary rule.
+        margin: margin in sd, or None / "auto" for the model's calibrated causal margins (as
+            ``ctxlog annotate --margin``).
+        risk: a failure-risk model (:class:`~ctxlog.analysis.risk.FailureRisk` or its JSON
+            file) fitted on causal violations of this model at this margin.
+        persistence_ms: minimum violation duration (default: the model's).
+        rate_hz: the kinematics rate (Hz); None estimates it from the first samples.
+
+    Feed it with :meth:`update` and call :meth:`finish` at the end of the recording.
+    """
+
+    def __init__(self, model: ContextModel | str | os.PathLike[str], margin: float | str | None = None,
+                 risk: FailureRisk | str | os.PathLike[str] | None = None, *, persistence_ms: float | None = None,
+                 rate_hz: float | None = None) -> None:
+        self.model = model if isinstance(model, ContextModel) else load_model(model)
+        seg = self.model.segmenter
+        if not isinstance(seg, HSMMSegmenter) or not seg.causal_supported:
+            raise ModelError(f"the live monitor needs a causal segmenter (method 'hmm'); this model's "
+                             f"method {seg.name!r} decodes whole logs only")
+        self.seg = seg
+        self.cfg = ViolationSettings.of(self.model, margin, persistence_ms)
+        if not self.cfg.edges:
+            raise ModelError("this model file predates the causal boundary rule (its calibration has no "
+                             "'boundary_rule'): its boundary tolerance looks at later samples; relearn it "
+                             "with ctxlog learn")
+        self.kw = self.cfg.kwargs("causal")
+        self.margin_sd = self.kw["margin_sd"]
+        self.risk: FailureRisk | None = None
+        if risk is not None:
+            self.risk = risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
+            self.risk.check_context(self.model.sha256, margin_key(margin),
+                                    where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
+            if self.risk.path != "causal":
+                raise ModelError(f"risk model reads {self.risk.path or 'both'} violations; a live monitor "
+                                 "has the causal ones only (fit it with path='causal')")
+        cons = self.model.constraints
+        self.names = {-1: "unlabelled", **self.model.subtasks}
+        # envelope tables: row j of each entry = bounds of subtask keys[j] (NaN: no statistics)
+        self._keys = np.unique(np.r_[np.asarray(seg.states_, np.int64),
+                                     np.asarray(cons.subtasks_, np.int64)])
+        self._base = sample_bounds(cons, self.margin_sd, self._keys)
+        for b, _, _ in self._base:
+            p = b["parameter"]
+            if p not in _POINTWISE and p not in _RATES:
+                raise ModelError(f"monitored parameter {p!r} is not one the live monitor knows to be causal "
+                                 f"(known: {sorted(_POINTWISE | _RATES)})")
+        self._rates = any(b["parameter"] in _RATES for b, _, _ in self._base)
+        self._rate_given = rate_hz
+        self._pending: list[dict[str, Kinematics]] = []
+        self._n_pending = 0
+        self._started = False
+        self.n = 0  # samples processed
+        self.t_last: int | None = None  # last sample given
+        self._hist: dict[str, Kinematics] = {}  # the last samples, for the rate parameters
+        self.subtask: int | None = None  # subtask in force
+        self._run_start_ns = 0
+        self._prev_last: tuple[int, int] | None = None  # (time, id) of the sample before the run
+        self._first: tuple[int, int] | None = None  # (time, id) of the log's first sample
+        self._open: dict[tuple[int, str], _Run] = {}
+        self.violations: list[Violation] = []  # finished causal violations, in order of end
+        self._pool: list[Violation] = []  # what the risk model reads (record-setting + open)
+        self.alarm: RiskAlarm | None = None
+        self.finished = False
+
+    # -- public --------------------------------------------------------------------------
+
+    @property
+    def rate_hz(self) -> float | None:
+        return getattr(self, "_rate", None)
+
+    def update(self, arms: Mapping[str, Kinematics]) -> list[Alert]:
+        """Process the next sample(s): ``arms`` maps ``"left"`` / ``"right"`` to Kinematics rows
+        sharing one ``t_ns`` (int64 ns, increasing). Returns the alerts that became true."""
+        if self.finished:
+            raise InputError("Monitor.update after finish(): start a new Monitor for a new recording")
+        arms = {a: arms[a] for a in ARMS if a in arms}
+        if not arms:
+            raise InputError(f"Monitor.update: no arm among {ARMS} in {sorted(arms)}")
+        t = next(iter(arms.values())).t_ns
+        for a, k in arms.items():
+            if len(k) != len(t) or (k.t_ns is not t and not np.array_equal(k.t_ns, t)):
+                raise InputError(f"Monitor.update: arm {a!r} has other sample times than {next(iter(arms))!r} "
+                                 f"(first {int(k.t_ns[0]) if len(k) else None} ns): align the arms on one clock")
+        if len(t) == 0:
+            return []
+        prev = self.t_last if self.t_last is not None else np.iinfo(np.int64).min
+        if int(t[0]) <= prev or (len(t) > 1 and np.any(np.diff(t) <= 0)):
+            bad = int(t[0]) if int(t[0]) <= prev else int(t[1:][np.diff(t) <= 0][0])
+            raise InputError(f"Monitor.update: sample at {bad} ns is not after the previous one "
+                             f"({prev if int(t[0]) <= prev else 'in the same block'} ns): samples must come in time order")
+        self.t_last = int(t[-1])
+        if self._started:
+            return self._process(arms)
+        self._pending.append(arms)
+        self._n_pending += len(t)
+        if self._n_pending < RATE_SAMPLES and self._rate_given is None:
+            return []
+        return self._start()
+
+    def finish(self) -> list[Alert]:
+        """End of the recording: the open violations end at the last sample; the alarm, if any,
+        is final. Returns the alerts of the samples still buffered and of the ends."""
+        if self.finished:
+            return []
+        out = self._start(final=True) if not self._started and self._pending else []
+        self.finished = True
+        t_end = self.t_last if self.t_last is not None else 0
+        for key in list(self._open):
+            run = self._open.pop(key)
+            if run.lasting and run.cur is not None:
+                out.append(self._end(run.cur, t_end))
+        out += self._check_risk(t_end)
+        return out
+
+    # -- start-up ------------------------------------------------------------------------
+
+    def _start(self, final: bool = False) -> list[Alert]:
+        blocks = self._pending
+        arms = {a: Kinematics.concatenate([b[a] for b in blocks]) for a in blocks[0]}
+        t = next(iter(arms.values())).t_ns
+        if self._rate_given is not None:
+            rate = float(self._rate_given)
+            dt = round(1e9 / rate)
+        else:
+            d = np.median(np.diff(t)) if len(t) > 1 else 0.0
+            rate = 1e9 / float(d) if d > 0 else 0.0
+            dt = int(d)
+        self._rate, self._dt = rate, dt
+        self._w_rate = 0
+        if self._rates and len(t) > 1:
+            dts = float(np.median(np.diff(t))) / 1e9
+
+            self._w_rate = max(1, round(SPEED_WINDOW_S / dts)) if dts > 0 else 1
+        if self._rates and self._n_pending <= self._w_rate and not final:
+            return []  # the first samples' rates need sample w (annotate repeats it backwards)
+        self._step = frame_step(rate, self.seg.frame_rate_hz)
+        self._ff = FrameFeatures(rate, self.seg.frame_rate_hz, tuple(self.seg.exclude or ()))
+        self._filt = ForwardFilter(self.seg)
+        self._started = True
+        self._pending = []
+        return self._process(arms)
+
+    # -- one block -----------------------------------------------------------------------
+
+    def _process(self, arms: dict[str, Kinematics]) -> list[Alert]:
+        out: list[Alert] = []
+        t = next(iter(arms.values())).t_ns
+        b = len(t)
+        g = np.arange(self.n, self.n + b)
+        # subtask of each sample: the last decoded frame's (frames are every step-th sample)
+        fsel = np.flatnonzero(g % self._step == 0)
+        if len(fsel):
+            X = self._ff.push(t[fsel], arms, fsel)
+            fid = self.seg.states_[self._filt.step(self.seg.emission_loglik(X, "live kinematics"))]
+            j = np.searchsorted(fsel, np.arange(b), side="right") - 1
+            ids = np.where(j >= 0, fid[np.maximum(j, 0)], -1 if self.subtask is None else self.subtask)
+        else:
+            ids = np.full(b, self.subtask, np.int64)
+        ids = ids.astype(np.int64)
+        if self._first is None:
+            self._first = (int(t[0]), int(ids[0]))
+        # the synthetic window that gives context_bounds the current run's start (see _bounds)
+        if self.n == 0:
+            pre_t, pre_id, first = np.zeros(0, np.int64), np.zeros(0, np.int64), self.kw["first"]
+        elif self._prev_last is None:  # still in the log's first run: from its first sample
+            pre_t, pre_id, first = np.array([self._first[0]]), np.array([self._first[1]]), self.kw["first"]
+        else:
+            (tp, ip), tr = self._prev_last, self._run_start_ns
+            if tr >= int(t[0]):  # the run starts with this block
+                pre_t, pre_id = np.array([tp]), np.array([ip])
+            else:
+                pre_t, pre_id = np.array([tp, tr]), np.array([ip, self.subtask])
+            first = None
+        ch = np.flatnonzero(np.r_[self.subtask is None or ids[0] != self.subtask, ids[1:] != ids[:-1]])
+        for i in ch:
+            if i > 0:
+                self._prev_last = (int(t[i - 1]), int(ids[i - 1]))
+            elif self.subtask is not None:
+                self._prev_last = (self._last_t, int(self.subtask))
+            if self.subtask is not None or i > 0:
+                self._run_start_ns = int(t[i])
+            sid = int(ids[i])
+            name = self.names.get(sid, str(sid))
+            out.append(Alert("subtask", int(t[i]), int(t[i]), f"subtask: {name}", sid, name))
+        self.subtask = int(ids[-1])
+        self._last_t = int(t[-1])
+        values = self._values(arms, t)
+        self._hist = {a: k.select(slice(max(0, len(k) - self._w_rate), None)) for a, k in arms.items()} \
+            if self._rates else {}
+        self.n += b
+        out += self._violations(t, ids, values, pre_t, pre_id, first)
+        out += self._check_risk(int(t[-1]))
+        return out
+
+    def _values(self, arms: dict[str, Kinematics], t: np.ndarray) -> list[np.ndarray | None]:
+        """Per envelope entry, the parameter's values at the block's samples."""
+        vals: list[np.ndarray | None] = []
+        mini: Track | None = None
+        shared: dict[tuple[int, str], Any] = {}
+        for bd, _, _ in self._base:
+            arm, p = bd["arm"], bd["parameter"]
+            kin = arms.get(arm)
+            if kin is None:
+                vals.append(None)
+            elif p in _POINTWISE:
+                vals.append(PARAMETERS[p][1](kin))
+            else:  # a backward rate: the last w samples before the block are its past
+                if mini is None:
+                    ext = {a: Kinematics.concatenate([self._hist[a], k]) if a in self._hist else k
+                           for a, k in arms.items()}
+                    mini = Track("live", next(iter(ext.values())).t_ns, ext)
+                v = parameter_values(mini, arm, p, shared)
+                vals.append(None if v is None else v[len(v) - len(t):])
+        return vals
+
+    def _bounds(self, t: np.ndarray, ids: np.ndarray, pre_t: np.ndarray, pre_id: np.ndarray,
+                first: int | None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The envelopes ``context_bounds`` (causal) accepts at the block's samples. It is given
+        the samples that define the current run (the one before it, its first) ahead of the
+        block: the causal envelope of a sample depends on nothing else."""
+        kw = self.kw
+        env = context_bounds(np.r_[pre_t, t], np.r_[pre_id, ids], self.model.constraints, self.margin_sd,
+                             windows=kw["windows"], default_ms=kw["tolerance_ms"], first=first, last=kw["last"],
+                             sequence=kw["sequence"], min_duration_s=kw["min_duration_s"], causal=True)
+        k = len(pre_t)
+        return [(lo[k:], hi[k:]) for _, lo, hi in env]
+
+    def _violations(self, t: np.ndarray, ids: np.ndarray, values: list[np.ndarray | None], pre_t: np.ndarray,
+                    pre_id: np.ndarray, first: int | None) -> list[Alert]:
+        out: list[Alert] = []
+        pos = np.clip(np.searchsorted(self._keys, ids), 0, len(self._keys) - 1)
+        known = self._keys[pos] == ids
+        need = False
+        for (_, lo_t, hi_t), v in zip(self._base, values, strict=True):
+            if v is None:
+                continue
+            lo, hi = np.where(known, lo_t[pos], np.nan), np.where(known, hi_t[pos], np.nan)
+            with np.errstate(invalid="ignore"):
+                # context envelopes only widen the subtask's own: inside it, inside them
+                inside = ~(v < lo) & ~(v > hi) & np.isfinite(lo) & np.isfinite(hi)
+            if not inside.all():
+                need = True
+                break
+        env = self._bounds(t, ids, pre_t, pre_id, first) if need else None
+        for e, ((bd, _, _), v) in enumerate(zip(self._base, values, strict=True)):
+            if v is None:
+                continue
+            for bound in ("lower", "upper"):
+                key = (e, bound)
+                if env is None:
+                    mask = np.zeros(len(t), bool)
+                    lim = exc = v
+                else:
+                    lim = env[e][0] if bound == "lower" else env[e][1]
+                    with np.errstate(invalid="ignore"):
+                        mask = v < lim if bound == "lower" else v > lim
+                    exc = (lim - v) if bound == "lower" else (v - lim)
+                if not mask.any() and key not in self._open:
+                    continue
+                out += self._feed(key, bd, bound, t, ids, v, lim, exc, mask)
+        return out
+
+    # -- violation runs ------------------------------------------------------------------
+
+    def _feed(self, key: tuple[int, str], bd: dict[str, Any], bound: str, t: np.ndarray, ids: np.ndarray,
+              v: np.ndarray, lim: np.ndarray, exc: np.ndarray, mask: np.ndarray) -> list[Alert]:
+        """Advance the out-of-bounds runs of one (arm, parameter, bound) over a block, as
+        ``detect_violations`` splits them: a run lasting ``persistence_ms`` is a violation per
+        subtask it crosses."""
+        out: list[Alert] = []
+        st, en, val = runs(mask)
+        if key in self._open and not mask[0]:  # the open run ended with the previous block
+            out += self._close(key, int(t[0]))
+        min_ns = self.kw["persistence_ms"] * 1e6
+        for a, e in zip(st[val.astype(bool)], en[val.astype(bool)], strict=True):
+            run = self._open.get(key)
+            if run is None:
+                run = self._open[key] = _Run(int(t[a]), pend=[])
+            seg = [x[a:e] for x in (t, ids, v, lim, exc)]
+            if not run.lasting:
+                assert run.pend is not None
+                run.pend = seg if not run.pend else [np.r_[p, s] for p, s in zip(run.pend, seg, strict=True)]
+                tt = run.pend[0]
+                ok = np.flatnonzero((tt - run.start_ns + self._dt) >= min_ns)
+                if len(ok):
+                    run.lasting = True
+                    pend, run.pend = run.pend, None
+                    out += self._extend(run, bd, bound, pend, int(tt[ok[0]]))
+            else:
+                out += self._extend(run, bd, bound, seg, int(seg[0][0]))
+            if e < len(mask):
+                out += self._close(key, int(t[e]))
+        return out
+
+    def _extend(self, run: _Run, bd: dict[str, Any], bound: str, seg: list[np.ndarray], detected: int
+                ) -> list[Alert]:
+        """Samples of a lasting run: the open portion grows, or ends where the subtask changes."""
+        out: list[Alert] = []
+        tt, ii, vv, ll, xx = seg
+        step = STEP_BY_UNIT.get(bd["unit"], _STEP_DEFAULT)
+        red = np.minimum if bound == "lower" else np.maximum
+        ps, pe, pv = runs(ii)
+        for a, e, s in zip(ps, pe, pv, strict=True):
+            cur = run.cur
+            if cur is not None and cur.subtask != int(s):
+                out.append(self._end(cur, max(detected, int(tt[a]))))
+                cur = run.cur = None
+            if cur is None:
+                s = int(s)
+                cur = run.cur = Violation(bd["parameter"], bd["arm"], s, self.model.constraints.names_.get(s, str(s)),
+                                          bound, float(ll[a]), float(red.reduce(vv[a:e])), bd["unit"],
+                                          float(bd["margin_sd"]), "causal", int(tt[a]), int(tt[e - 1]),
+                                          excess_steps(tt[a:e], xx[a:e], step))
+                run.rm = float(np.max(xx[a:e]))
+                self._pool.append(cur)
+                out.append(Alert("violation_start", cur.start_ns, max(detected, cur.start_ns), cur.message(),
+                                 s, cur.subtask_name, _snapshot(cur)))
+            else:
+                cur.extreme = float(red(cur.extreme, red.reduce(vv[a:e])))
+                cur.end_ns = int(tt[e - 1])
+                cur.steps += excess_steps(np.r_[0, tt[a:e]], np.r_[run.rm, xx[a:e]], step)[1:]
+                run.rm = max(run.rm, float(np.max(xx[a:e])))
+        return out
+
+    def _close(self, key: tuple[int, str], detected: int) -> list[Alert]:
+        """The run ended (``detected``: the first sample back inside)."""
+        run = self._open.pop(key)
+        if run.lasting and run.cur is not None:
+            return [self._end(run.cur, detected)]
+        return []
+
+    def _end(self, v: Violation, detected: int) -> Alert:
+        self.violations.append(v)
+        if len(self._pool) > 512:
+            open_ = [r.cur for r in self._open.values() if r.cur is not None]
+            self._pool = record_setting(self._pool) + [o for o in open_ if all(o is not p for p in self._pool)]
+        return Alert("violation_end", v.end_ns, max(detected, v.end_ns), f"ended: {v.message()}", v.subtask,
+                     v.subtask_name, v)
+
+    def _check_risk(self, now: int) -> list[Alert]:
+        if self.risk is None or self.alarm is not None or not self._pool:
+            return []
+        a = self.risk.alarm(self._pool)
+        if a is None:
+            return []
+        # a run not yet lasting may still add steps before the alarm: wait until none started before it
+        if not self.finished and any(not r.lasting and r.start_ns <= a.t_ns for r in self._open.values()):
+            return []
+        self.alarm = a
+        return [Alert("predicted_failure", a.t_ns, max(now, a.t_ns), a.message(),
+                      a.violations[-1].subtask if a.violations else None,
+                      a.violations[-1].subtask_name if a.violations else "", alarm=a)]
+
+
+def _snapshot(v: Violation) -> Violation:
+    """A copy of ``v`` as known now (the monitor keeps extending the original)."""
+    return Violation(v.parameter, v.arm, v.subtask, v.subtask_name, v.bound, v.limit, v.extreme, v.unit,
+                     v.margin_sd, v.path, v.start_ns, v.end_ns, list(v.steps))
+
+
+__all__ = ["ALERT_KINDS", "RATE_SAMPLES", "Alert", "Monitor"]
