@@ -44,6 +44,7 @@ from ..analysis.violations import (
 from ..errors import InputError, ModelError
 from ..log import Kinematics
 
+AHEAD = 256  # samples ahead whose envelopes are computed with a block's (see Monitor._bounds)
 RATE_SAMPLES = 11  # samples whose median interval gives the rate when rate_hz is not given
 _POINTWISE = {"x", "y", "z", "grasper", *(f"j{i}" for i in range(8))}  # a sample's own value
 _RATES = {"vx", "vy", "vz", "speed", "grasper_rate"}  # backward rates over SPEED_WINDOW_S
@@ -145,6 +146,13 @@ class Monitor:
         self._keys = np.unique(np.r_[np.asarray(seg.states_, np.int64),
                                      np.asarray(cons.subtasks_, np.int64)])
         self._base = sample_bounds(cons, self.margin_sd, self._keys)
+        self._LO = np.stack([lo for _, lo, _ in self._base])  # [entry, subtask key]
+        self._HI = np.stack([hi for _, _, hi in self._base])
+        self._col = {int(k): j for j, k in enumerate(self._keys)}
+        self._nan = np.full((len(self._base), 1), np.nan)
+        self._none = np.full(1, np.nan)
+        self._cons = _Memo(cons)
+        self._ahead: tuple[Any, ...] | None = None
         for b, _, _ in self._base:
             p = b["parameter"]
             if p not in _POINTWISE and p not in _RATES:
@@ -265,19 +273,10 @@ class Monitor:
         ids = ids.astype(np.int64)
         if self._first is None:
             self._first = (int(t[0]), int(ids[0]))
-        # the synthetic window that gives context_bounds the current run's start (see _bounds)
-        if self.n == 0:
-            pre_t, pre_id, first = np.zeros(0, np.int64), np.zeros(0, np.int64), self.kw["first"]
-        elif self._prev_last is None:  # still in the log's first run: from its first sample
-            pre_t, pre_id, first = np.array([self._first[0]]), np.array([self._first[1]]), self.kw["first"]
-        else:
-            (tp, ip), tr = self._prev_last, self._run_start_ns
-            if tr >= int(t[0]):  # the run starts with this block
-                pre_t, pre_id = np.array([tp]), np.array([ip])
-            else:
-                pre_t, pre_id = np.array([tp, tr]), np.array([ip, self.subtask])
-            first = None
-        ch = np.flatnonzero(np.r_[self.subtask is None or ids[0] != self.subtask, ids[1:] != ids[:-1]])
+        # what defines the current run for context_bounds (see _bounds): taken before the changes
+        pre = (self.n, self._prev_last, self._run_start_ns, self.subtask)
+        head = self.subtask is None or ids[0] != self.subtask
+        ch = ([0] if head else []) if b == 1 else np.flatnonzero(np.concatenate([[head], ids[1:] != ids[:-1]]))
         for i in ch:
             if i > 0:
                 self._prev_last = (int(t[i - 1]), int(ids[i - 1]))
@@ -291,10 +290,12 @@ class Monitor:
         self.subtask = int(ids[-1])
         self._last_t = int(t[-1])
         values = self._values(arms, t)
+        if b != len(self._none):
+            self._none = np.full(b, np.nan)
         self._hist = {a: k.select(slice(max(0, len(k) - self._w_rate), None)) for a, k in arms.items()} \
             if self._rates else {}
         self.n += b
-        out += self._violations(t, ids, values, pre_t, pre_id, first)
+        out += self._violations(t, ids, values, pre)
         out += self._check_risk(int(t[-1]))
         return out
 
@@ -319,50 +320,75 @@ class Monitor:
                 vals.append(None if v is None else v[len(v) - len(t):])
         return vals
 
-    def _bounds(self, t: np.ndarray, ids: np.ndarray, pre_t: np.ndarray, pre_id: np.ndarray,
-                first: int | None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The envelopes ``context_bounds`` (causal) accepts at the block's samples. It is given
-        the samples that define the current run (the one before it, its first) ahead of the
-        block: the causal envelope of a sample depends on nothing else."""
+    def _bounds(self, t: np.ndarray, ids: np.ndarray, pre: tuple[Any, ...]) -> np.ndarray:
+        """The envelopes ``context_bounds`` (causal) accepts at the block's samples, float[2, E, b]
+        (lower, upper per envelope entry). It is given the samples that define the current run
+        (the one before it, its first) ahead of the block: on the causal path a sample's
+        envelope depends on nothing else. The envelopes of the next :data:`AHEAD` samples at
+        the steady rate, should they stay in the block's last run, are computed in the same
+        call and kept: the next samples usually find theirs there."""
+        run = (self._run_start_ns, self.subtask)
+        c = self._ahead
+        if c is not None and c[0] == run:
+            j = np.searchsorted(c[1], t)
+            if np.all(j < len(c[1])) and np.array_equal(c[1][np.minimum(j, len(c[1]) - 1)], t):
+                return c[2][:, :, j]
+        n, prev_last, run_start, sub = pre
+        if n == 0:
+            pre_t, pre_id, first = [], [], self.kw["first"]
+        elif prev_last is None:  # still in the log's first run: from its first sample
+            pre_t, pre_id, first = [self._first[0]], [self._first[1]], self.kw["first"]
+        else:
+            pre_t, pre_id, first = [prev_last[0], run_start], [prev_last[1], sub], None
+        fut = int(t[-1]) + self._dt * np.arange(1, AHEAD + 1, dtype=np.int64) if self._dt > 0 else np.zeros(0, np.int64)
+        tw = np.concatenate([np.asarray(pre_t, np.int64), t, fut])
+        iw = np.concatenate([np.asarray(pre_id, np.int64), ids, np.full(len(fut), ids[-1], np.int64)])
         kw = self.kw
-        env = context_bounds(np.r_[pre_t, t], np.r_[pre_id, ids], self.model.constraints, self.margin_sd,
-                             windows=kw["windows"], default_ms=kw["tolerance_ms"], first=first, last=kw["last"],
-                             sequence=kw["sequence"], min_duration_s=kw["min_duration_s"], causal=True)
+        env = context_bounds(tw, iw, self._cons, self.margin_sd, windows=kw["windows"], default_ms=kw["tolerance_ms"],
+                             first=first, last=kw["last"], sequence=kw["sequence"],
+                             min_duration_s=kw["min_duration_s"], causal=True)
+        E = np.stack([np.stack([lo, hi]) for _, lo, hi in env], axis=1)  # [2, E, len(tw)]
         k = len(pre_t)
-        return [(lo[k:], hi[k:]) for _, lo, hi in env]
+        self._ahead = (run, fut, E[:, :, k + len(t):]) if len(fut) else None
+        return E[:, :, k:k + len(t)]
 
-    def _violations(self, t: np.ndarray, ids: np.ndarray, values: list[np.ndarray | None], pre_t: np.ndarray,
-                    pre_id: np.ndarray, first: int | None) -> list[Alert]:
+    def _violations(self, t: np.ndarray, ids: np.ndarray, values: list[np.ndarray | None],
+                    pre: tuple[Any, ...]) -> list[Alert]:
         out: list[Alert] = []
-        pos = np.clip(np.searchsorted(self._keys, ids), 0, len(self._keys) - 1)
-        known = self._keys[pos] == ids
-        need = False
-        for (_, lo_t, hi_t), v in zip(self._base, values, strict=True):
-            if v is None:
-                continue
-            lo, hi = np.where(known, lo_t[pos], np.nan), np.where(known, hi_t[pos], np.nan)
-            with np.errstate(invalid="ignore"):
-                # context envelopes only widen the subtask's own: inside it, inside them
-                inside = ~(v < lo) & ~(v > hi) & np.isfinite(lo) & np.isfinite(hi)
-            if not inside.all():
-                need = True
-                break
-        env = self._bounds(t, ids, pre_t, pre_id, first) if need else None
+        b = len(t)
+        if b == 1 or (ids[0] == ids[-1] and (b < 3 or np.all(ids == ids[0]))):
+            col = self._col.get(int(ids[0]))
+            lo = self._LO[:, col:col + 1] if col is not None else self._nan
+            hi = self._HI[:, col:col + 1] if col is not None else self._nan
+        else:
+            pos = np.clip(np.searchsorted(self._keys, ids), 0, len(self._keys) - 1)
+            known = self._keys[pos] == ids
+            lo = np.where(known, self._LO[:, pos], np.nan)
+            hi = np.where(known, self._HI[:, pos], np.nan)
+        V = np.stack([self._none if v is None else v for v in values])  # [E, b]
+        with np.errstate(invalid="ignore"):
+            # context envelopes only widen the subtask's own: inside it, inside them
+            need = not (~(lo > V) & ~(hi < V) & np.isfinite(lo) & np.isfinite(hi)).all()
+        if not need and not self._open:
+            return out
+        env = self._bounds(t, ids, pre) if need else None
         for e, ((bd, _, _), v) in enumerate(zip(self._base, values, strict=True)):
             if v is None:
                 continue
             for bound in ("lower", "upper"):
                 key = (e, bound)
                 if env is None:
-                    mask = np.zeros(len(t), bool)
+                    if key not in self._open:
+                        continue
+                    mask = np.zeros(b, bool)
                     lim = exc = v
                 else:
-                    lim = env[e][0] if bound == "lower" else env[e][1]
+                    lim = env[0, e] if bound == "lower" else env[1, e]
                     with np.errstate(invalid="ignore"):
                         mask = v < lim if bound == "lower" else v > lim
+                    if not mask.any() and key not in self._open:
+                        continue
                     exc = (lim - v) if bound == "lower" else (v - lim)
-                if not mask.any() and key not in self._open:
-                    continue
                 out += self._feed(key, bd, bound, t, ids, v, lim, exc, mask)
         return out
 
@@ -456,6 +482,31 @@ class Monitor:
         return [Alert("predicted_failure", a.t_ns, max(now, a.t_ns), a.message(),
                       a.violations[-1].subtask if a.violations else None,
                       a.violations[-1].subtask_name if a.violations else "", alarm=a)]
+
+
+class _Memo:
+    """The constraints as ``context_bounds`` reads them, with the margin-dependent tables
+    (:meth:`bounds`, :meth:`edge_tables`) computed once: the monitor asks for the same margin
+    at every call."""
+
+    def __init__(self, cons: Any) -> None:
+        self._c = cons
+        self._memo: dict[Any, Any] = {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._c, name)
+
+    def bounds(self, margin_sd: Any) -> Any:
+        key = ("bounds", repr(margin_sd))
+        if key not in self._memo:
+            self._memo[key] = self._c.bounds(margin_sd)
+        return self._memo[key]
+
+    def edge_tables(self, margin_sd: Any, side: str, keys: np.ndarray) -> Any:
+        key = ("edge", repr(margin_sd), side, tuple(int(k) for k in keys))
+        if key not in self._memo:
+            self._memo[key] = self._c.edge_tables(margin_sd, side, keys)
+        return self._memo[key]
 
 
 def _snapshot(v: Violation) -> Violation:
