@@ -26,7 +26,7 @@ app = typer.Typer(
 
 # One module per command (ctxlog/cli/<name>.py), each with register(app); listed in help order.
 COMMANDS = ["info", "recover", "convert", "simulate", "learn", "annotate", "inject", "campaign",
-            "evaluate", "export", "review", "cut", "audit"]
+            "evaluate", "export", "review", "cut", "audit", "monitor"]
 
 
 def _version(value: bool) -> None:

@@ -175,6 +175,7 @@ class Monitor:
         self._pool: list[Violation] = []  # what the risk model reads (record-setting + open)
         self.alarm: RiskAlarm | None = None
         self.finished = False
+        self.spans: list[list[int]] = []  # [start_ns, end_ns (last sample), subtask id] of the causal runs
 
     # -- public --------------------------------------------------------------------------
 
@@ -219,6 +220,8 @@ class Monitor:
         out = self._start(final=True) if not self._started and self._pending else []
         self.finished = True
         t_end = self.t_last if self.t_last is not None else 0
+        if self.spans:
+            self.spans[-1][1] = t_end
         for key in list(self._open):
             run = self._open.pop(key)
             if run.lasting and run.cur is not None:
@@ -285,6 +288,9 @@ class Monitor:
             if self.subtask is not None or i > 0:
                 self._run_start_ns = int(t[i])
             sid = int(ids[i])
+            if self.spans:
+                self.spans[-1][1] = int(t[i - 1]) if i > 0 else self._last_t
+            self.spans.append([int(t[i]), int(t[i]), sid])
             name = self.names.get(sid, str(sid))
             out.append(Alert("subtask", int(t[i]), int(t[i]), f"subtask: {name}", sid, name))
         self.subtask = int(ids[-1])
