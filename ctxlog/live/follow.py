@@ -209,14 +209,16 @@ def follow(path: str | os.PathLike[str], make_monitor: Callable[[], Monitor], *,
            on_alerts: Callable[[Recording, list[Alert]], None] | None = None,
            on_poll: Callable[[Recording], None] | None = None, wait: bool = True, poll_s: float = 0.002,
            idle_timeout_s: float | None = None, on_rotate: Callable[[Recording, McapTail], None] | None = None,
-           should_stop: Callable[[], bool] | None = None) -> Recording:
-    """Follow ``path`` until its recorder ends it (data end / footer), it stays the same size
+           should_stop: Callable[[], bool] | None = None, rotate_wait_s: float = 1.0) -> Recording:
+    """Follow ``path`` until its recorder ends it (data end / footer, and no next file within
+    ``rotate_wait_s``), it stays the same size
     for ``idle_timeout_s`` (None: forever), ``should_stop()`` or Ctrl-C (KeyboardInterrupt
     propagates; the returned state is then in the exception's ``recording`` attribute).
 
     ``wait=False`` reads what is there and returns (a finished or truncated file). The file
     must exist. Each poll reads the appended bytes, then sleeps ``poll_s`` if nothing new came.
-    ``on_rotate(old, tail)`` is called when the path is replaced, before the new file is followed."""
+    ``on_rotate(old, tail)`` is called when the path is replaced, before the new file is followed;
+    after a clean end the path is watched ``rotate_wait_s`` more for a split's next file."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file (start the recorder first, or pass the file it writes)")
@@ -245,13 +247,19 @@ def follow(path: str | os.PathLike[str], make_monitor: Callable[[], Monitor], *,
 
     last_growth = time.monotonic()
     size = 0
+    ended_at: float | None = None
     try:
         while True:
             feed(tail.poll())
             if on_poll:
                 on_poll(rec)
-            if tail.ended or not wait or (should_stop is not None and should_stop()):
+            if not wait or (should_stop is not None and should_stop()):
                 break
+            if tail.ended:  # a clean stop, or a split: a new file under the same name soon
+                if ended_at is None:
+                    ended_at = time.monotonic()
+                if time.monotonic() - ended_at > rotate_wait_s:
+                    break
             now_size = tail.offset + len(tail.buf)
             if now_size != size:
                 size, last_growth = now_size, time.monotonic()
@@ -265,7 +273,7 @@ def follow(path: str | os.PathLike[str], make_monitor: Callable[[], Monitor], *,
                 tail = McapTail(path)
                 rec = Recording(path, make_monitor(), source=path)
                 pairing = ArmPairing()
-                size, last_growth = 0, time.monotonic()
+                size, last_growth, ended_at = 0, time.monotonic(), None
                 continue
             if idle_timeout_s is not None and time.monotonic() - last_growth > idle_timeout_s:
                 break

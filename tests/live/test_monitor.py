@@ -48,7 +48,7 @@ def test_monitor_equals_the_causal_path_sample_by_sample(live_model, log: Path) 
     starts = [a for a in alerts if a.kind == "violation_start"]
     ends = [a for a in alerts if a.kind == "violation_end"]
     assert sorted((a.violation for a in ends), key=key) == want
-    assert sorted((a.t_ns for a in starts)) == sorted(v.start_ns for v in want)
+    assert sorted(a.t_ns for a in starts) == sorted(v.start_ns for v in want)
     # a violation is known once it has lasted the persistence (10 ms), never before its first sample
     for a in starts:
         assert a.t_ns <= a.detected_ns <= a.t_ns + 10_000_000
