@@ -292,7 +292,7 @@ class Monitor:
                 self.spans[-1][1] = int(t[i - 1]) if i > 0 else self._last_t
             self.spans.append([int(t[i]), int(t[i]), sid])
             name = self.names.get(sid, str(sid))
-            out.append(Alert("subtask", int(t[i]), int(t[i]), f"subtask: {name}", sid, name))
+            out.append(Alert("subtask", int(t[i]), int(t[i]), f"entered '{name}'", sid, name))
         self.subtask = int(ids[-1])
         self._last_t = int(t[-1])
         values = self._values(arms, t)
