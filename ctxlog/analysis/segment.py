@@ -394,11 +394,22 @@ class HSMMSegmenter(Segmenter):
                              f"{self.feat_mean_.shape[0]} (different arms or fields)")
         Z = ((X - self.feat_mean_) / self.feat_scale_) @ self.proj_ + self.proj_offset_
         ll = np.empty((len(Z), len(self.states_)))
-        for i, (mu, c) in enumerate(zip(self.means_, self.covs_, strict=True)):
-            L = np.linalg.cholesky(c)
+        for i, (mu, L, logdet) in enumerate(self._cholesky()):
             r = np.linalg.solve(L, (Z - mu).T)
-            ll[:, i] = -0.5 * np.sum(r * r, axis=0) - np.log(np.diag(L)).sum()
+            ll[:, i] = -0.5 * np.sum(r * r, axis=0) - logdet
         return self.emission_weight * ll
+
+    def _cholesky(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """Per label (mean, Cholesky factor of its covariance, half its log-determinant),
+        computed once per fitted ``covs_`` (a live monitor asks at every frame)."""
+        memo = self.__dict__.get("_chol_memo")
+        if memo is None or memo[0] is not self.covs_ or memo[1] is not self.means_:
+            fac = []
+            for mu, c in zip(self.means_, self.covs_, strict=True):
+                L = np.linalg.cholesky(c)
+                fac.append((mu, L, np.log(np.diag(L)).sum()))
+            memo = self.__dict__["_chol_memo"] = (self.covs_, self.means_, fac)
+        return memo[2]
 
     def _expanded(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(log A [N, N], log start [N], log end [N], label index of each sub-state [N])."""

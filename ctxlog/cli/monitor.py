@@ -42,6 +42,13 @@ def monitor(
     as_json: bool = typer.Option(False, "--json", help="Print each alert as one JSON line (with wall_ns, the "
                                  "wall-clock time it was printed)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite the annotated copy if it exists."),
+    foxglove: bool = typer.Option(False, "--foxglove", help="Serve the live kinematics and alerts to the Foxglove "
+                                  "app (WebSocket, extra ctxlog[foxglove]); connect it to ws://HOST:PORT."),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", min=0, max=65535, help="Port of --foxglove."),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="Address of --foxglove (loopback by "
+                                      "default; 0.0.0.0 serves the network)."),
+    rerun: str | None = typer.Option(None, "--rerun", help="Stream the monitor view to a Rerun viewer's gRPC proxy: "
+                                     "'default' or a URL like rerun+http://127.0.0.1:9876/proxy."),
 ) -> None:
     """Watch a recording as it is written: causal subtask, violations and predicted failures, live.
 
@@ -93,13 +100,37 @@ def monitor(
         rotations.append(dst)
         err_console.print(f"rotated: the previous {log.name} is annotated in {dst}")
 
+    streams: list = []
+    if foxglove:
+        from ..live.streams import FoxgloveStream
+
+        fs = FoxgloveStream(foxglove_host, foxglove_port)
+        streams.append(fs)
+        err_console.print(f"foxglove: serving on ws://{foxglove_host}:{fs.port}")
+    if rerun is not None:
+        from ..live.streams import RerunStream
+
+        streams.append(RerunStream(None if rerun == "default" else rerun))
+
+    def alerts_out(rec: Recording, alerts: list[Alert]) -> None:
+        show(rec, alerts)
+        for s in streams:
+            s.alerts(alerts)
+
+    def samples_out(rec: Recording, arms: dict) -> None:
+        for s in streams:
+            s.kinematics(arms, rec.monitor.subtask, rec.monitor.rate_hz)
+
     interrupted = False
     try:
-        rec = follow(log, make, on_alerts=show, wait=follow_, poll_s=poll_ms / 1000, idle_timeout_s=idle_timeout,
-                     on_rotate=rotate)
+        rec = follow(log, make, on_alerts=alerts_out, wait=follow_, poll_s=poll_ms / 1000,
+                     idle_timeout_s=idle_timeout, on_rotate=rotate, on_samples=samples_out if streams else None)
     except KeyboardInterrupt as err:
         rec = err.recording  # type: ignore[attr-defined]
         interrupted = True
+    finally:
+        for s in streams:
+            s.close()
     if rec.samples == 0:
         err_console.print(f"{log}: no kinematics samples read; nothing to annotate")
         raise typer.Exit(130 if interrupted else 3)

@@ -209,12 +209,14 @@ def follow(path: str | os.PathLike[str], make_monitor: Callable[[], Monitor], *,
            on_alerts: Callable[[Recording, list[Alert]], None] | None = None,
            on_poll: Callable[[Recording], None] | None = None, wait: bool = True, poll_s: float = 0.002,
            idle_timeout_s: float | None = None, on_rotate: Callable[[Recording, McapTail], None] | None = None,
-           should_stop: Callable[[], bool] | None = None, rotate_wait_s: float = 1.0) -> Recording:
+           should_stop: Callable[[], bool] | None = None, rotate_wait_s: float = 1.0,
+           on_samples: Callable[[Recording, dict[str, Kinematics]], None] | None = None) -> Recording:
     """Follow ``path`` until its recorder ends it (data end / footer, and no next file within
     ``rotate_wait_s``), it stays the same size
     for ``idle_timeout_s`` (None: forever), ``should_stop()`` or Ctrl-C (KeyboardInterrupt
     propagates; the returned state is then in the exception's ``recording`` attribute).
 
+    ``on_samples(rec, arms)`` sees each block of paired samples given to the monitor.
     ``wait=False`` reads what is there and returns (a finished or truncated file). The file
     must exist. Each poll reads the appended bytes, then sleeps ``poll_s`` if nothing new came.
     ``on_rotate(old, tail)`` is called when the path is replaced, before the new file is followed;
@@ -241,6 +243,8 @@ def follow(path: str | os.PathLike[str], make_monitor: Callable[[], Monitor], *,
             alerts = rec.monitor.update(arms)
             rec.samples += len(next(iter(arms.values())))
             rec.alerts += alerts
+            if on_samples:
+                on_samples(rec, arms)
             if alerts and on_alerts:
                 on_alerts(rec, alerts)
         rec.chunks = tail.chunks

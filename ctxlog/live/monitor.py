@@ -44,7 +44,7 @@ from ..analysis.violations import (
 from ..errors import InputError, ModelError
 from ..log import Kinematics
 
-AHEAD = 256  # samples ahead whose envelopes are computed with a block's (see Monitor._bounds)
+AHEAD = 1000  # samples ahead whose envelopes are computed with a block's (see Monitor._bounds)
 RATE_SAMPLES = 11  # samples whose median interval gives the rate when rate_hz is not given
 _POINTWISE = {"x", "y", "z", "grasper", *(f"j{i}" for i in range(8))}  # a sample's own value
 _RATES = {"vx", "vy", "vz", "speed", "grasper_rate"}  # backward rates over SPEED_WINDOW_S
@@ -149,6 +149,9 @@ class Monitor:
         self._LO = np.stack([lo for _, lo, _ in self._base])  # [entry, subtask key]
         self._HI = np.stack([hi for _, _, hi in self._base])
         self._col = {int(k): j for j, k in enumerate(self._keys)}
+        # per subtask column, each entry's own bounds as floats (the one-sample fast path; NaN fails <=)
+        self._LOl = [self._LO[:, j].tolist() for j in range(len(self._keys))]
+        self._HIl = [self._HI[:, j].tolist() for j in range(len(self._keys))]
         self._nan = np.full((len(self._base), 1), np.nan)
         self._none = np.full(1, np.nan)
         self._cons = _Memo(cons)
@@ -362,6 +365,16 @@ class Monitor:
                     pre: tuple[Any, ...]) -> list[Alert]:
         out: list[Alert] = []
         b = len(t)
+        if b == 1 and not self._open:  # one sample inside its subtask's own envelopes: nothing to do
+            col = self._col.get(int(ids[0]))
+            if col is not None:
+                inside = True
+                for v, lo_, hi_ in zip(values, self._LOl[col], self._HIl[col], strict=True):
+                    if v is not None and not (lo_ <= v[0] <= hi_ or v[0] != v[0]):  # NaN values are inside
+                        inside = False
+                        break
+                if inside:
+                    return out
         if b == 1 or (ids[0] == ids[-1] and (b < 3 or np.all(ids == ids[0]))):
             col = self._col.get(int(ids[0]))
             lo = self._LO[:, col:col + 1] if col is not None else self._nan
