@@ -43,4 +43,22 @@ grep "risk-all-m1.json" "$OUT/eval/results.md"
 "$CTX" annotate sample_logs/F1_grasper_open.mcap --model "$(ls "$OUT"/campaign/models/all-*.json)" --margin 1 \
   --risk "$OUT/eval/risk-all-m1.json" --no-vision -o "$OUT/F1_grasper_open.risk.mcap" | grep -E "^risk:|violations:"
 
+step "8. Live: a recorder writes F1 into a growing MCAP at 1 kHz (16 KiB chunk flushes, no footer yet);"
+step "   ctxlog monitor --follow prints each alert as its chunk reaches the disk"
+rm -f "$OUT/live.mcap" "$OUT/live.annotated.mcap"
+"$VENV/bin/python" -m ctxlog.live.recorder sample_logs/F1_grasper_open.mcap "$OUT/live.mcap" --chunk-kib 16 \
+  --kinematics-only > "$OUT/recorder.txt" &
+REC=$!
+while [ ! -e "$OUT/live.mcap" ]; do sleep 0.01; done
+"$CTX" monitor "$OUT/live.mcap" --follow --model "$OUT/model.json" --margin 0 --idle-timeout 2 || [ $? -eq 6 ]
+wait $REC
+"$VENV/bin/python" - <<'PY'
+import json
+t = json.load(open("sample_logs/F1_grasper_open.truth.json"))
+t0 = t["start_ns"]
+drop = min(e["start_ns"] for e in t["events"] if e["type"] == "block_dropped_unintended")
+print(f"truth: the block falls at {(drop - t0) / 1e9:.3f} s of the recording; the grasper violation above was "
+      "known before it (its detection time is the start + the 10 ms persistence)")
+PY
+
 printf '\nDone. Open %s/audit/report.html, or the review with: rerun %s/F1_grasper_open.rrd\n' "$OUT" "$OUT"

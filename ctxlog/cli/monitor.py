@@ -84,8 +84,11 @@ def monitor(
             if as_json:
                 sys.stdout.write(json.dumps({**a.to_dict(), "wall_ns": wall}) + "\n")
             else:
-                rel = (a.t_ns - rec.monitor._first[0]) / 1e9 if rec.monitor._first else 0.0
-                console.print(f"[{STYLE.get(a.kind, '')}]{rel:9.3f} s  {a.kind:<17}[/] {a.message}",
+                t0 = rec.monitor.t_first
+                rel = (a.t_ns - t0) / 1e9 if t0 is not None else 0.0
+                known = f" [dim](known at {(a.detected_ns - t0) / 1e9:.3f} s)[/]" \
+                    if t0 is not None and a.detected_ns != a.t_ns else ""
+                console.print(f"[{STYLE.get(a.kind, '')}]{rel:9.3f} s  {a.kind:<17}[/] {a.message}{known}",
                               highlight=False)
         sys.stdout.flush()
 

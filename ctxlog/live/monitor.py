@@ -184,7 +184,13 @@ class Monitor:
 
     @property
     def rate_hz(self) -> float | None:
+        """The kinematics rate in use (Hz), once known."""
         return getattr(self, "_rate", None)
+
+    @property
+    def t_first(self) -> int | None:
+        """Time of the recording's first sample (ns), once processed."""
+        return None if self._first is None else self._first[0]
 
     def update(self, arms: Mapping[str, Kinematics]) -> list[Alert]:
         """Process the next sample(s): ``arms`` maps ``"left"`` / ``"right"`` to Kinematics rows

@@ -141,3 +141,28 @@ def replay_growing(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, 
 
 
 __all__ = ["DEFAULT_CHUNK_SIZE", "Flush", "ReplayReport", "replay_growing"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ctxlog.live.recorder SRC DST [--speed S] [--chunk-kib K]``: replay SRC into DST."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m ctxlog.live.recorder", description=replay_growing.__doc__)
+    ap.add_argument("src", type=Path, help="finished log to replay (never modified)")
+    ap.add_argument("dst", type=Path, help="growing MCAP to write")
+    ap.add_argument("--speed", type=float, default=1.0, help="times the log's own rate (default 1)")
+    ap.add_argument("--chunk-kib", type=int, default=DEFAULT_CHUNK_SIZE // 1024, help="chunk size (KiB)")
+    ap.add_argument("--kinematics-only", action="store_true", help="only the /kinematics/ channels")
+    a = ap.parse_args(argv)
+    topics = ["/kinematics/left", "/kinematics/right"] if a.kinematics_only else None
+    try:
+        rep = replay_growing(a.src, a.dst, speed=a.speed, chunk_size=a.chunk_kib * 1024, topics=topics)
+    except InputError as err:
+        print(f"error: {err}")
+        return 3
+    print(f"recorder: {rep.messages} messages written to {a.dst} in {len(rep.flushes)} writes")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
