@@ -53,7 +53,7 @@ def monitor(
     """Watch a recording as it is written: causal subtask, violations and predicted failures, live.
 
     Reads FILE's complete chunks as the recorder appends them (a chunk still being written, or
-    cut short by a recorder that stopped, waits), runs the live monitor (the causal path of
+    cut short by a recorder that stopped, waits; with --follow FILE may appear later), runs the live monitor (the causal path of
     `ctxlog annotate`: the same violations), and prints each alert as it becomes true. When the
     file is replaced under its name (rotation) the old recording is finished and written as
     FILE.N.annotated.mcap, and the new one is followed. On exit (the recorder's footer,
@@ -124,6 +124,8 @@ def monitor(
         for s in streams:
             s.kinematics(arms, rec.monitor.subtask, rec.monitor.rate_hz)
 
+    if follow_:
+        err_console.print(f"following {log} (Ctrl-C to stop)", highlight=False)
     interrupted = False
     try:
         rec = follow(log, make, on_alerts=alerts_out, wait=follow_, poll_s=poll_ms / 1000,

@@ -217,13 +217,18 @@ def follow(path: str | os.PathLike[str], make_monitor: Callable[[], Monitor], *,
     propagates; the returned state is then in the exception's ``recording`` attribute).
 
     ``on_samples(rec, arms)`` sees each block of paired samples given to the monitor.
-    ``wait=False`` reads what is there and returns (a finished or truncated file). The file
-    must exist. Each poll reads the appended bytes, then sleeps ``poll_s`` if nothing new came.
+    ``wait=False`` reads what is there and returns (a finished or truncated file), and the file
+    must exist; when following, a file not there yet is waited for (``idle_timeout_s`` at most). Each poll reads the appended bytes, then sleeps ``poll_s`` if nothing new came.
     ``on_rotate(old, tail)`` is called when the path is replaced, before the new file is followed;
     after a clean end the path is watched ``rotate_wait_s`` more for a split's next file."""
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file (start the recorder first, or pass the file it writes)")
+    t_wait = time.monotonic()
+    while not path.exists():  # following: the recorder may start after the monitor
+        if not wait or (idle_timeout_s is not None and time.monotonic() - t_wait > idle_timeout_s):
+            raise InputError(f"{path}: no such file (start the recorder, or pass the file it writes)")
+        if should_stop is not None and should_stop():
+            raise InputError(f"{path}: stopped before the file appeared")
+        time.sleep(poll_s)
     tail = McapTail(path)
     rec = Recording(path, make_monitor(), source=path)
     pairing = ArmPairing()

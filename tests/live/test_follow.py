@@ -82,9 +82,10 @@ def test_cli_follows_a_rotated_file_and_stops_cleanly_on_ctrl_c(live_model, samp
     f1 = sample_logs / "F1_grasper_open.mcap"
     t0 = int(load_track(f1).t_ns[0])
     grow = tmp_path / "grow.mcap"
-    # the CLI starts in ~1-2 s: the split comes 2.5 s (wall) into the recording
-    th, out = start_recorder(f1, grow, speed=2.0, rotate_at_ns=t0 + 5_000_000_000, crash_at_ns=t0 + 9_000_000_000)
+    # the monitor starts first and waits for the file; the recorder starts once it is following
     p = run_cli(["monitor", str(grow), "-m", str(model), "--margin", "0", "--follow", "--json"])
+    assert p.stderr is not None and p.stderr.readline().startswith("following")
+    th, out = start_recorder(f1, grow, speed=4.0, rotate_at_ns=t0 + 5_000_000_000, crash_at_ns=t0 + 9_000_000_000)
     th.join()
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
