@@ -307,8 +307,9 @@ class Monitor:
         values = self._values(arms, t)
         if b != len(self._none):
             self._none = np.full(b, np.nan)
-        self._hist = {a: k.select(slice(max(0, len(k) - self._w_rate), None)) for a, k in arms.items()} \
-            if self._rates else {}
+        if self._rates:  # the last w samples: the past of the next block's rates
+            ext = {a: Kinematics.concatenate([self._hist[a], k]) if a in self._hist else k for a, k in arms.items()}
+            self._hist = {a: k.select(slice(max(0, len(k) - self._w_rate), None)) for a, k in ext.items()}
         self.n += b
         out += self._violations(t, ids, values, pre)
         out += self._check_risk(int(t[-1]))

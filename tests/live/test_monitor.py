@@ -105,3 +105,18 @@ def test_errors_name_what_is_wrong(live_model, live_risk, sample_logs) -> None: 
     mon.finish()
     with pytest.raises(InputError, match="after finish"):
         mon.update({a: k.select(slice(40, 41)) for a, k in tr.arms.items()})
+
+
+def test_rate_parameters_are_monitored_causally(sample_logs) -> None:  # type: ignore[no-untyped-def]
+    """vx / speed / grasper_rate are backward rates over 10 ms: sample by sample, the monitor's
+    violations are still the batch causal path's (the first 10 samples wait for sample 10)."""
+    from ctxlog.analysis import learn
+
+    logs = sorted(sample_logs.glob("S*_T*.mcap"))[:6]
+    model = learn(logs, parameters=("z", "grasper", "vx", "speed", "grasper_rate"), vision=False)
+    for log in (sample_logs / "F1_grasper_open.mcap", sample_logs / "F3_jump.mcap"):
+        tr, _, batch = causal_violations(model, log)
+        assert {v.parameter for v in batch} & {"vx", "speed", "grasper_rate"}  # the rates do fire
+        mon = Monitor(model, margin=0.0)
+        feed(mon, tr, iter(lambda: 1, None))
+        assert sorted(mon.violations, key=key) == sorted(batch, key=key)
