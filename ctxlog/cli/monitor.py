@@ -126,14 +126,37 @@ def monitor(
 
     if follow_:
         err_console.print(f"following {log} (Ctrl-C to stop)", highlight=False)
+    live = None
+    if not as_json and console.is_terminal:  # a status line under the alerts, redrawn ~10 times a second
+        from rich.live import Live
+
+        live = Live("", console=console, refresh_per_second=10, transient=True)
+        live.start()
+    last_draw = [0.0]
+
+    def status(rec: Recording) -> None:
+        now = time.monotonic()
+        if live is None or now - last_draw[0] < 0.1:
+            return
+        last_draw[0] = now
+        mon = rec.monitor
+        sub = mon.names.get(mon.subtask, "-") if mon.subtask is not None else "-"
+        t = (mon.t_last - mon.t_first) / 1e9 if mon.t_first is not None and mon.t_last is not None else 0.0
+        live.update(f"[bold]{log.name}[/] {t:8.3f} s  subtask [cyan]{sub}[/]  {rec.samples} samples, "
+                    f"{rec.chunks} chunks, {len(mon.violations)} violations ended"
+                    + ("  [bold red]predicted failure[/]" if mon.alarm else ""))
+
     interrupted = False
     try:
         rec = follow(log, make, on_alerts=alerts_out, wait=follow_, poll_s=poll_ms / 1000,
-                     idle_timeout_s=idle_timeout, on_rotate=rotate, on_samples=samples_out if streams else None)
+                     idle_timeout_s=idle_timeout, on_rotate=rotate, on_samples=samples_out if streams else None,
+                     on_poll=status)
     except KeyboardInterrupt as err:
         rec = err.recording  # type: ignore[attr-defined]
         interrupted = True
     finally:
+        if live is not None:
+            live.stop()
         for s in streams:
             s.close()
     if rec.samples == 0:
