@@ -261,6 +261,7 @@ class Monitor:
             return []  # the first samples' rates need sample w (annotate repeats it backwards)
         self._step = frame_step(rate, self.seg.frame_rate_hz)
         self._ff = FrameFeatures(rate, self.seg.frame_rate_hz, tuple(self.seg.exclude or ()))
+        self._norm = self.seg.normalizer()  # the per-log running normalization (normalize="log")
         self._filt = ForwardFilter(self.seg)
         self._started = True
         self._pending = []
@@ -277,7 +278,7 @@ class Monitor:
         fsel = np.flatnonzero(g % self._step == 0)
         if len(fsel):
             X = self._ff.push(t[fsel], arms, fsel)
-            fid = self.seg.states_[self._filt.step(self.seg.emission_loglik(X, "live kinematics"))]
+            fid = self.seg.states_[self._filt.step(self.seg.emission_loglik(self._norm(X), "live kinematics"))]
             j = np.searchsorted(fsel, np.arange(b), side="right") - 1
             ids = np.where(j >= 0, fid[np.maximum(j, 0)], -1 if self.subtask is None else self.subtask)
         else:

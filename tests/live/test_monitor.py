@@ -120,3 +120,22 @@ def test_rate_parameters_are_monitored_causally(sample_logs) -> None:  # type: i
         mon = Monitor(model, margin=0.0)
         feed(mon, tr, iter(lambda: 1, None))
         assert sorted(mon.violations, key=key) == sorted(batch, key=key)
+
+
+def test_a_log_normalized_segmenter_is_followed_frame_by_frame(sample_logs) -> None:  # type: ignore[no-untyped-def]
+    """normalize="log" standardizes each feature by the log's running mean and sd: the monitor
+    carries the running sums, and its subtasks and violations are still the batch causal path's."""
+    from ctxlog.analysis import learn
+
+    model = learn(sorted(sample_logs.glob("S*_T*.mcap"))[:6], vision=False,
+                  segmenter_params={"normalize": "log", "warmup_s": 0.5})
+    assert model.segmenter.normalize == "log"
+    log = sample_logs / "F1_grasper_open.mcap"
+    tr, ids, batch = causal_violations(model, log)
+    mon = Monitor(model, margin=0.0)
+    rng = np.random.default_rng(3)
+    alerts = feed(mon, tr, iter(lambda: int(rng.integers(1, 120)), None))
+    st, _, val = runs(ids)
+    assert [(a.t_ns, a.subtask) for a in alerts if a.kind == "subtask"] == \
+        [(int(tr.t_ns[i]), int(c)) for i, c in zip(st, val, strict=True)]
+    assert sorted(mon.violations, key=key) == sorted(batch, key=key)
