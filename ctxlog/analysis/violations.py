@@ -314,7 +314,9 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
             st, en = ost[long], oen[long]
             if len(st) == 0:
                 continue
-            ext = red.reduceat(v, st)
+            # the extreme of each run over its own samples (reduceat over the starts alone would run
+            # on to the next run's start, through the in-bounds samples between them)
+            ext = np.array([red.reduce(v[a:e]) for a, e in zip(st.tolist(), en.tolist(), strict=True)])
             for a, e, x in zip(st.tolist(), en.tolist(), ext.tolist(), strict=True):
                 ids = subtask_ids[a:e]
                 seq = ids[np.r_[True, ids[1:] != ids[:-1]]].tolist()

@@ -7,8 +7,9 @@ for each sample or block of samples, the alerts that became true with it:
 
 - ``subtask``: the causal segmentation entered a subtask (at its first sample);
 - ``violation_start`` / ``violation_end``: a violation of ``/ctxlog/violations`` (path causal)
-  became known (its persistence elapsed, or a lasting out-of-bounds run entered a new subtask)
-  or ended (the signal came back inside, the subtask changed, or :meth:`Monitor.finish`);
+  became known (its persistence elapsed) or ended (the signal came back inside, or
+  :meth:`Monitor.finish`); one that goes on over a subtask change stays one violation, naming
+  every subtask it went through;
 - ``predicted_failure``: the risk model's alarm of ``/ctxlog/risk_alarms``.
 
 The alerts carry exactly what ``annotate_log`` writes for the causal path of the same samples
@@ -43,6 +44,7 @@ from ..analysis.violations import (
 )
 from ..errors import InputError, ModelError
 from ..log import Kinematics
+from ..log.schemas import UNLABELLED, UNLABELLED_NAME
 
 AHEAD = 1000  # samples ahead whose envelopes are computed with a block's (see Monitor._bounds)
 RATE_SAMPLES = 11  # samples whose median interval gives the rate when rate_hz is not given
@@ -96,8 +98,9 @@ class _Run:
     start_ns: int
     lasting: bool = False
     pend: list[np.ndarray] | None = None  # t, ids, v, lim, exc of the run while not lasting
-    cur: Violation | None = None  # the open portion (lasting runs)
-    rm: float = -np.inf  # running maximum excess of the open portion
+    cur: Violation | None = None  # the open violation (lasting runs)
+    rm: float = -np.inf  # running maximum excess of the open violation
+    last_id: int = UNLABELLED  # subtask of the run's last sample so far
 
 
 class Monitor:
@@ -453,33 +456,35 @@ class Monitor:
 
     def _extend(self, run: _Run, bd: dict[str, Any], bound: str, seg: list[np.ndarray], detected: int
                 ) -> list[Alert]:
-        """Samples of a lasting run: the open portion grows, or ends where the subtask changes."""
-        out: list[Alert] = []
+        """Samples of a lasting run: one violation from its first sample to its last, naming every
+        subtask it goes through (as ``detect_violations``)."""
         tt, ii, vv, ll, xx = seg
         step = STEP_BY_UNIT.get(bd["unit"], _STEP_DEFAULT)
         red = np.minimum if bound == "lower" else np.maximum
-        ps, pe, pv = runs(ii)
-        for a, e, s in zip(ps, pe, pv, strict=True):
-            cur = run.cur
-            if cur is not None and cur.subtask != int(s):
-                out.append(self._end(cur, max(detected, int(tt[a]))))
-                cur = run.cur = None
-            if cur is None:
-                s = int(s)
-                cur = run.cur = Violation(bd["parameter"], bd["arm"], s, self.model.constraints.names_.get(s, str(s)),
-                                          bound, float(ll[a]), float(red.reduce(vv[a:e])), bd["unit"],
-                                          float(bd["margin_sd"]), "causal", int(tt[a]), int(tt[e - 1]),
-                                          excess_steps(tt[a:e], xx[a:e], step))
-                run.rm = float(np.max(xx[a:e]))
-                self._pool.append(cur)
-                out.append(Alert("violation_start", cur.start_ns, max(detected, cur.start_ns), cur.message(),
-                                 s, cur.subtask_name, _snapshot(cur)))
-            else:
-                cur.extreme = float(red(cur.extreme, red.reduce(vv[a:e])))
-                cur.end_ns = int(tt[e - 1])
-                cur.steps += excess_steps(np.r_[0, tt[a:e]], np.r_[run.rm, xx[a:e]], step)[1:]
-                run.rm = max(run.rm, float(np.max(xx[a:e])))
-        return out
+        cur = run.cur
+        seq = ii[np.concatenate([[True], ii[1:] != ii[:-1]])].tolist()
+        if cur is not None and seq and seq[0] == run.last_id:
+            seq = seq[1:]
+        names = tuple(self._name(int(i)) for i in seq)
+        run.last_id = int(ii[-1])
+        if cur is None:
+            s = int(ii[0])
+            cur = run.cur = Violation(bd["parameter"], bd["arm"], s, names[0], bound, float(ll[0]),
+                                      float(red.reduce(vv)), bd["unit"], float(bd["margin_sd"]), "causal",
+                                      int(tt[0]), int(tt[-1]), excess_steps(tt, xx, step), names)
+            run.rm = float(np.max(xx))
+            self._pool.append(cur)
+            return [Alert("violation_start", cur.start_ns, max(detected, cur.start_ns), cur.message(), s,
+                          cur.subtask_name, _snapshot(cur))]
+        cur.extreme = float(red(cur.extreme, red.reduce(vv)))
+        cur.end_ns = int(tt[-1])
+        cur.steps += excess_steps(np.r_[0, tt], np.r_[run.rm, xx], step)[1:]
+        cur.subtask_names = cur.subtask_names + names
+        run.rm = max(run.rm, float(np.max(xx)))
+        return []
+
+    def _name(self, sid: int) -> str:
+        return UNLABELLED_NAME if sid == UNLABELLED else self.model.constraints.names_.get(sid, str(sid))
 
     def _close(self, key: tuple[int, str], detected: int) -> list[Alert]:
         """The run ended (``detected``: the first sample back inside)."""
@@ -539,7 +544,7 @@ class _Memo:
 def _snapshot(v: Violation) -> Violation:
     """A copy of ``v`` as known now (the monitor keeps extending the original)."""
     return Violation(v.parameter, v.arm, v.subtask, v.subtask_name, v.bound, v.limit, v.extreme, v.unit,
-                     v.margin_sd, v.path, v.start_ns, v.end_ns, list(v.steps))
+                     v.margin_sd, v.path, v.start_ns, v.end_ns, list(v.steps), v.subtask_names)
 
 
 __all__ = ["ALERT_KINDS", "RATE_SAMPLES", "Alert", "Monitor"]
