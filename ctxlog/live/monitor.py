@@ -427,8 +427,7 @@ class Monitor:
     def _feed(self, key: tuple[int, str], bd: dict[str, Any], bound: str, t: np.ndarray, ids: np.ndarray,
               v: np.ndarray, lim: np.ndarray, exc: np.ndarray, mask: np.ndarray) -> list[Alert]:
         """Advance the out-of-bounds runs of one (arm, parameter, bound) over a block, as
-        ``detect_violations`` splits them: a run lasting ``persistence_ms`` is a violation per
-        subtask it crosses."""
+        ``detect_violations`` finds them: a run lasting ``persistence_ms`` is one violation."""
         out: list[Alert] = []
         st, en, val = runs(mask)
         if key in self._open and not mask[0]:  # the open run ended with the previous block
