@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -88,8 +90,9 @@ def test_rerun_viewer_proxy_receives_the_alerts(live_model, sample_logs, tmp_pat
 
     port = free_port()
     rrd = tmp_path / "received.rrd"
+    # its own process group: the `rerun` entry point starts the viewer binary as a child
     srv = subprocess.Popen([str(exe if exe.exists() else "rerun"), "--port", str(port), "--save", str(rrd)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         time.sleep(2.0)  # the proxy is listening
         mon, blocks = alerts_of(live_model, sample_logs)
@@ -101,8 +104,14 @@ def test_rerun_viewer_proxy_receives_the_alerts(live_model, sample_logs, tmp_pat
         rs.close()
         time.sleep(1.5)
     finally:
-        srv.terminate()
+        os.killpg(srv.pid, signal.SIGTERM)  # the entry point and the binary it started
         srv.wait(timeout=30)
+        for _ in range(100):  # the binary has written the .rrd once it is gone
+            try:
+                os.killpg(srv.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
     assert rrd.exists() and rrd.stat().st_size > 0
     texts = []
     for chunk in RrdReader(str(rrd)).stream():
