@@ -314,7 +314,11 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                 off_ids, causal_ids = seg.predict_both(track)
                 ids = {"offline": off_ids, "causal": causal_ids}
             except ModelError as err:
-                raise InputError(f"{in_path}: {err}") from err
+                msg = str(err)
+                if msg.startswith(f"{track.path}: "):  # the segmenter names the log already
+                    msg = msg[len(track.path) + 2:]
+                have = "; ".join(f"{a} arm: {', '.join(k.present)}" for a, k in track.arms.items())
+                raise InputError(f"{in_path}: {msg}, against model {model.source or 'in memory'}; the log has {have}") from err
         err_prob, err_flag, err_events = predicted_errors(track, model, ids)
         viols: list[Violation] = []
         for p, s in ids.items():

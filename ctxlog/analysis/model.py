@@ -83,6 +83,7 @@ class ContextModel:
     vision: dict[str, Any] | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
     errors: ExecutionalErrorDetector | None = None  # learned when the logs carry /labels/error
+    source: str = field(default="", compare=False)  # the file it was read from (not stored in it)
 
     @property
     def default_margin_sd(self) -> float:
@@ -183,7 +184,9 @@ def load_model(path: str | os.PathLike[str]) -> ContextModel:
     doc = read_json(path, "model")
     validate_model(doc, str(path))
     try:
-        return ContextModel.from_json(doc, str(path))
+        model = ContextModel.from_json(doc, str(path))
+        model.source = str(path)
+        return model
     except ModelError as err:  # errors of the parts (segmenter, constraints) name the file too
         if str(path) in str(err):
             raise

@@ -16,6 +16,19 @@ def register(app: typer.Typer) -> None:
     app.command("learn")(learn)
 
 
+def _margin_sentence(k: float, free: bool) -> str:
+    """What a margin means for a reader of the monitor's output, in one plain sentence."""
+    if not free:
+        return (f"In plain words: even bounds widened by {k:g} sd of the demonstrations raised alarms on held-out "
+                "demonstrations, so these demonstrations differ more from one another (or are segmented worse) "
+                "than any margin covers; expect violations on normal use, and read them with the subtask shown.")
+    if k >= 10:
+        return (f"In plain words: bounds widened by {k:g} sd of the demonstrations: only very large deviations "
+                "will be flagged.")
+    return (f"In plain words: bounds widened by {k:g} sd of the demonstrations keep every held-out "
+            "demonstration free of alarms; deviations beyond that are flagged.")
+
+
 def _margins(text: str) -> list[float]:
     try:
         vals = sorted({float(x) for x in text.split(",") if x.strip()})
@@ -126,6 +139,8 @@ def learn(
         console.print(t)
     console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
                   + ("" if cal.get("uniform_margin_free_of_alarms", True) else " (none in the grid: largest)"))
+    console.print(_margin_sentence(model.default_margin_sd, bool(cal.get("uniform_margin_free_of_alarms", True))),
+                  highlight=False)
     per = cal.get("per_parameter") or {}
     for p, d in per.items():
         console.print(f"default (--margin auto), {p} path: " + ", ".join(f"{k} {v:g}" for k, v in d.items())

@@ -146,3 +146,22 @@ def test_old_model_files_keep_the_former_rule(model, faulty_logs, tmp_path) -> N
                                   first=seq[0], last=seq[-1], path=path, edges=False)
     assert sorted((v.start_ns, v.path, v.parameter) for v in s.violations) == \
         sorted((v.start_ns, v.path, v.parameter) for v in want)
+
+
+def test_a_log_the_model_does_not_fit_names_both_files_and_what_the_log_has(model, sample_logs, tmp_path):
+    """One arm missing: the error says which log and which model, once each, and lists the
+    log's arms and fields."""
+    from ctxlog.errors import InputError
+    from ctxlog.log import rewrite
+
+    one_arm = tmp_path / "left_only.mcap"
+    rewrite(sample_logs / "S1_T1.mcap", one_arm, drop=lambda t: t == "/kinematics/right")
+    mpath = tmp_path / "model.json"
+    model.save(mpath)
+    with pytest.raises(InputError) as exc:
+        annotate_log(one_arm, tmp_path / "o.mcap", load_model(mpath), vision=False)
+    msg = str(exc.value)
+    assert msg.count(str(one_arm)) == 1
+    assert f"against model {mpath}" in msg
+    assert "the log has left arm: " in msg and "position" in msg and "right arm" not in msg
+    assert not (tmp_path / "o.mcap").exists()
