@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .reader import ChunkCheck, LogReader
-from .schemas import IMAGE_SCHEMA, KINEMATICS_SCHEMA, META_REPAIRS
+from .schemas import IMAGE_SCHEMA, KINEMATICS_SCHEMA, META_REPAIRS, Topic
 
 Y2000_NS = 946_684_800 * 10**9
 
@@ -55,6 +55,11 @@ class LogInfo:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+
+
+def _rel(t_ns: int, start_ns: int) -> str:
+    """A time as the info table shows it: seconds from the log's first message."""
+    return f"{(int(t_ns) - int(start_ns)) / 1e9:.3f} s"
 
 def channel_stats(topic: str, schema: str, t: np.ndarray, units: str = "") -> ChannelStats:
     """Statistics of one channel's log times (int64 ns, file order)."""
@@ -103,7 +108,8 @@ def inspect_log(path: str | os.PathLike[str], *, verify: bool = True) -> LogInfo
     if info.chunks is not None:
         for d in info.chunks.damaged:
             info.warnings.append(f"damaged chunk at byte offset {d.offset} ({', '.join(d.topics) or 'no channel'}; "
-                                 f"{d.messages} messages, t={d.start_ns}..{d.end_ns} ns): {d.reason}; "
+                                 f"{d.messages} messages, {_rel(d.start_ns, info.start_ns)}.."
+                                 f"{_rel(d.end_ns, info.start_ns)}): {d.reason}; "
                                  f"`ctxlog recover` keeps the intact chunks")
         if info.chunks.crc_not_computed:
             info.warnings.append(f"{info.chunks.crc_not_computed} of {info.chunks.chunks} chunks carry no CRC "
@@ -115,9 +121,11 @@ def inspect_log(path: str | os.PathLike[str], *, verify: bool = True) -> LogInfo
             info.warnings.append(f"{c.topic}: {c.non_monotonic} timestamps go backwards")
         if c.duplicated:
             info.warnings.append(f"{c.topic}: {c.duplicated} duplicated timestamps")
-        if c.count > 10 and c.rate_hz > 0 and c.largest_gap_s > 10.0 / c.rate_hz:
+        # analysis channels (/ctxlog/...) are written per event, not per period: no gap to report
+        if (c.count > 10 and c.rate_hz > 0 and c.largest_gap_s > 10.0 / c.rate_hz
+                and not c.topic.startswith(Topic.ANALYSIS_PREFIX)):
             info.warnings.append(f"{c.topic}: gap of {c.largest_gap_s:.3f} s "
-                                 f"(>{10} sample periods) at t={c.largest_gap_at_ns}")
+                                 f"(>{10} sample periods) at {_rel(c.largest_gap_at_ns, info.start_ns)}")
     for a in info.alignment:
         if abs(a["start_offset_s"]) > 0.5 or abs(a["end_offset_s"]) > 0.5:
             info.warnings.append(f"{a['video']} vs {a['kinematics']}: video starts "

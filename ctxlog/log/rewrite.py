@@ -83,10 +83,10 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             first(w)
         for ci in s.chunk_indexes:
             cids = set(ci.message_index_offsets)
-            if lo is not None and (ci.message_end_time < lo or ci.message_start_time >= hi):
+            if lo is not None and hi is not None and (ci.message_end_time < lo or ci.message_start_time >= hi):
                 stats["chunks_skipped"] += 1
                 continue
-            inside = lo is None or (ci.message_start_time >= lo and ci.message_end_time < hi)
+            inside = lo is None or hi is None or (ci.message_start_time >= lo and ci.message_end_time < hi)
             same_ids = identity_s and all(cid_map.get(c) == c for c in cids - dropped)
             raw_ok = same_ids and not (cids & dropped) and inside
             idx = {c: r._read_index(ci, c) for c in cids}

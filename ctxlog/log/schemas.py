@@ -576,7 +576,7 @@ def encode_scalars(t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
     n = len(t_ns)
     out = np.empty((n, 18), np.uint8)
     out[:, 0] = 0x09
-    out[:, 1:9] = np.asarray(t_ns, "<i8").view(np.uint8).reshape(n, 8)
+    out[:, 1:9] = np.ascontiguousarray(t_ns, "<i8").view(np.uint8).reshape(n, 8)
     out[:, 9] = 0x11
     out[:, 10:18] = np.ascontiguousarray(values, "<f8").view(np.uint8).reshape(n, 8)
     return out

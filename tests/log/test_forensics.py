@@ -91,6 +91,14 @@ def test_info_counts_rates_gaps_and_clock(tmp_path: Path) -> None:
     assert any("before 2000" in w for w in info.warnings)
     res = runner.invoke(app, ["info", "--json", str(path)])
     assert res.exit_code == 0 and '"duplicated": 1' in res.output
+    # warnings speak the table's time (s from the log's first message), not epoch ns
+    only = tmp_path / "gappy_kin.mcap"
+    with LogWriter(only) as w:
+        w.write_kinematics(Topic.KIN_LEFT, k)
+        w.write_scalars("/ctxlog/sparse", t[::500], np.zeros(len(t[::500])))  # written per event
+    warn = inspect_log(only).warnings
+    assert any(x.startswith(f"{Topic.KIN_LEFT}: gap of 0.251 s") and x.endswith("at 0.999 s") for x in warn), warn
+    assert not any(x.startswith("/ctxlog/sparse") for x in warn)
 
 
 def test_info_alignment(log_file: Path) -> None:
