@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from pathlib import Path
 
 import typer
@@ -19,6 +21,7 @@ def recover(
     src: Path = typer.Argument(..., help="Truncated (or damaged) MCAP file; never modified."),
     dst: Path = typer.Argument(..., help="Recovered MCAP to write (complete, indexed)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite DST if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the recovery report as JSON (times in ns)."),
 ) -> None:
     """Salvage every complete chunk of a crashed recording into a new, indexed MCAP.
 
@@ -28,6 +31,10 @@ def recover(
     ctxlog.damage metadata record.
     """
     rep = recover_log(src, dst, overwrite=force)
+    if as_json:
+        typer.echo(json.dumps({**dataclasses.asdict(rep), "output": str(dst), "lost_messages": rep.lost_messages,
+                               "lost_per_topic": rep.lost_per_topic()}, indent=1))
+        return
     console.print(f"recovered {rep.messages} messages from {rep.chunks} complete chunks "
                   f"({rep.bad_chunks} corrupt skipped) into {dst}")
     if rep.lost:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +53,10 @@ def test_truncated_file_is_diagnosed_and_recovered(tmp_path: Path, log_file: Pat
     assert 0 < len(k) <= 5000 and np.array_equal(k.position, full.position[: len(k)])
     res = runner.invoke(app, ["recover", str(bad), str(tmp_path / "r2.mcap")])
     assert res.exit_code == 0 and "recovered" in res.output and "last good timestamp" in res.output
+    res = runner.invoke(app, ["recover", str(bad), str(tmp_path / "r3.mcap"), "--json"])
+    doc = json.loads(res.output)
+    assert res.exit_code == 0 and doc["messages"] == rep.messages and doc["last_good_ns"] == rep.last_good_ns
+    assert doc["per_topic"] == rep.per_topic and doc["lost_messages"] == 0
 
 
 def test_not_mcap_and_missing(tmp_path: Path) -> None:
