@@ -17,26 +17,16 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from read_kinematics import (
+    build as build_kinematics_log,  # a sibling script (bench/ is on sys.path)
+)
 
-from ctxlog.log import Kinematics, LogReader, LogWriter, Topic, inspect_log
+from ctxlog.log import LogReader, Topic, inspect_log
 
 
 def build(path: Path, n: int) -> None:
-    import cv2
-
-    rng = np.random.default_rng(0)
-    t = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
-    walk = np.cumsum(rng.normal(scale=1e-5, size=(n, 3)), axis=0)
-    kin = Kinematics(t_ns=t, position=walk, orientation=np.tile([0, 0, 0, 1.0], (n, 1)),
-                     joint_positions=np.cumsum(rng.normal(scale=1e-4, size=(n, 8)), axis=0),
-                     grasper_angle=np.full(n, 1.2), position_desired=walk)
-    with LogWriter(path) as w:
-        for s in range(0, n, 60_000):
-            w.write_kinematics(Topic.KIN_LEFT, kin.select(slice(s, s + 60_000)))
-        for i in range(0, n, 33):  # ~30 fps
-            ok, jpg = cv2.imencode(".jpg", rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
-            w.add_frame("/camera/endoscope", int(t[i]), jpg.tobytes(), frame_id="endoscope")
+    """The read benchmark's log (bench/read_kinematics.py) plus a ~30 fps camera channel."""
+    build_kinematics_log(path, n, frames=True)
 
 
 def best(fn, repeat: int = 5) -> float:  # type: ignore[no-untyped-def]

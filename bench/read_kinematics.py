@@ -21,7 +21,8 @@ from ctxlog.log import Kinematics, LogReader, LogWriter, Topic
 from ctxlog.log.schemas import KinematicsPB, kinematics_from_messages
 
 
-def build(path: Path, n: int) -> None:
+def build(path: Path, n: int, frames: bool = False) -> None:
+    """A 1 kHz random-walk kinematics log of ``n`` samples; with ``frames``, a ~30 fps camera too."""
     rng = np.random.default_rng(0)
     t = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
     walk = np.cumsum(rng.normal(scale=1e-5, size=(n, 3)), axis=0)
@@ -31,6 +32,12 @@ def build(path: Path, n: int) -> None:
     with LogWriter(path) as w:
         for s in range(0, n, 60_000):
             w.write_kinematics(Topic.KIN_LEFT, kin.select(slice(s, s + 60_000)))
+        if frames:
+            import cv2
+
+            for k in range(0, n, 33):  # ~30 fps
+                _ok, jpg = cv2.imencode(".jpg", rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
+                w.add_frame("/camera/endoscope", int(t[k]), jpg.tobytes(), frame_id="endoscope")
 
 
 def best(fn, repeat: int = 3) -> float:  # type: ignore[no-untyped-def]
