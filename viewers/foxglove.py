@@ -27,8 +27,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ctxlog.errors import OutputError
-from ctxlog.log import LogReader
+from ctxlog.log import LogReader, write_text_atomic
 
 SHIPPED_LAYOUT = Path(__file__).with_name("foxglove_layout.json")
 PLOT = "/ctxlog/plot/"
@@ -221,19 +220,7 @@ def check_paths(layout: Mapping[str, Any], log: str | os.PathLike[str]) -> list[
 
 def write_layout(layout: Mapping[str, Any], out: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
     """Write ``layout`` as JSON (``OUT.part`` then rename)."""
-    dst = Path(out)
-    if dst.exists() and not overwrite:
-        raise OutputError(f"{dst}: exists (pass --force to replace it)")
-    if not dst.parent.is_dir():
-        raise OutputError(f"{dst}: directory {dst.parent} does not exist")
-    part = dst.with_name(dst.name + ".part")
-    try:
-        part.write_text(json.dumps(layout, indent=1) + "\n")
-        os.replace(part, dst)
-    finally:
-        if part.exists():
-            part.unlink()
-    return dst
+    return write_text_atomic(out, json.dumps(layout, indent=1) + "\n", overwrite=overwrite)
 
 
 if __name__ == "__main__":  # regenerate the shipped layout: python -m viewers.foxglove

@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import ModelError, OutputError
-from ..log import LogReader, Topic
+from ..errors import ModelError
+from ..log import LogReader, Topic, write_text_atomic
 from ..log.lru import LRU
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
@@ -144,15 +144,7 @@ class ContextModel:
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write atomically (``path.part`` then rename)."""
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise OutputError(f"{path}: exists (pass --force to replace it)")
-        if not path.parent.is_dir():
-            raise OutputError(f"{path}: directory {path.parent} does not exist")
-        part = path.with_name(path.name + ".part")
-        part.write_text(self.dumps() + "\n")
-        os.replace(part, path)
-        return path
+        return write_text_atomic(path, self.dumps() + "\n", overwrite=overwrite)
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], source: str = "<model>") -> ContextModel:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelError
+from ..log import write_text_atomic
 from .jsonfile import read_json
 from .violations import Violation
 
@@ -347,12 +348,8 @@ class FailureRisk:
         return r
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the JSON atomically (``path.part``, then rename)."""
-        path = Path(path)
-        part = path.with_name(path.name + ".part")
-        part.write_text(json.dumps(self.to_dict(), indent=1))
-        os.replace(part, path)
-        return path
+        """Write the JSON atomically (``path.part``, then rename); replaces an earlier file."""
+        return write_text_atomic(path, json.dumps(self.to_dict(), indent=1), overwrite=True)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> FailureRisk:

@@ -122,6 +122,7 @@ def evaluate(
 
 def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool) -> None:
     from ..evaluate.errors import evaluate_errors, pooled, report_markdown
+    from ..log import write_text_atomic
 
     evs = []
     for d in dirs:
@@ -141,11 +142,9 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool) -> None:
         evs.append(pooled(evs))
     out.mkdir(parents=True, exist_ok=True)
     md = report_markdown(evs)
-    for name, text in (("errors.md", md), ("errors.json", json.dumps([e.to_dict() for e in evs], indent=1,
-                                                                     default=float))):
-        part = out / (name + ".part")
-        part.write_text(text)
-        part.replace(out / name)
+    write_text_atomic(out / "errors.md", md, overwrite=True)
+    write_text_atomic(out / "errors.json", json.dumps([e.to_dict() for e in evs], indent=1, default=float),
+                      overwrite=True)
     if as_json:
         typer.echo((out / "errors.json").read_text())
     else:

@@ -24,7 +24,7 @@ from .reader import (
 from .recover import RecoveryReport, damage_found, data_quality, recover, salvage
 from .rewrite import rewrite
 from .schemas import UNLABELLED, Kinematics, KinLayout, Labels, Topic
-from .writer import LogWriter
+from .writer import LogWriter, write_text_atomic
 
 __all__ = [
     "UNLABELLED",
@@ -57,4 +57,5 @@ __all__ = [
     "recover",
     "rewrite",
     "salvage",
+    "write_text_atomic",
 ]

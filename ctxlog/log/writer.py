@@ -33,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from .. import __version__
+from ..errors import OutputError
 from .errors import LogWriteError
 from .schemas import (
     EVENT_SCHEMA,
@@ -108,6 +109,24 @@ def _replace(part: Path, path: Path) -> None:
 def part_path(path: Path) -> Path:
     """The temporary file a writer fills before renaming it to ``path``."""
     return path.with_name(path.name + ".part")
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str, *, overwrite: bool = False) -> Path:
+    """Write a text file (JSON, Markdown) through ``path.part`` and a rename, so a reader never
+    sees half of it; a failed write leaves no ``.part``. Refuses an existing ``path`` unless
+    ``overwrite``, and a missing directory."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OutputError(f"{path}: exists (pass --force to replace it)")
+    if not path.parent.is_dir():
+        raise OutputError(f"{path}: directory {path.parent} does not exist")
+    part = part_path(path)
+    try:
+        part.write_text(text)
+        os.replace(part, path)
+    finally:
+        part.unlink(missing_ok=True)
+    return path
 
 
 class LogWriter:
