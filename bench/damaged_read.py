@@ -14,28 +14,12 @@ from __future__ import annotations
 import argparse
 import struct
 import tempfile
-import time
 from pathlib import Path
 
-from read_kinematics import (
-    build as build_kinematics_log,  # a sibling script (bench/ is on sys.path)
-)
+from read_kinematics import best  # a sibling script (bench/ is on sys.path)
+from read_kinematics import build as build_kinematics_log
 
 from ctxlog.log import LogReader, Topic, inspect_log
-
-
-def build(path: Path, n: int) -> None:
-    """The read benchmark's log (bench/read_kinematics.py) plus a ~30 fps camera channel."""
-    build_kinematics_log(path, n, frames=True)
-
-
-def best(fn, repeat: int = 5) -> float:  # type: ignore[no-untyped-def]
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:
@@ -45,7 +29,7 @@ def main() -> None:
     n = int(args.minutes * 60_000)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "bench.mcap"
-        build(path, n)
+        build_kinematics_log(path, n, frames=True)  # the read benchmark's log plus a ~30 fps camera
 
         nocrc = Path(d) / "nocrc.mcap"
         buf = bytearray(path.read_bytes())
@@ -59,8 +43,8 @@ def main() -> None:
             with LogReader(p) as r:
                 assert len(r.kinematics(Topic.KIN_LEFT)) == n
 
-        checked = best(lambda: read(path))
-        unchecked = best(lambda: read(nocrc))
+        checked = best(lambda: read(path), 5)
+        unchecked = best(lambda: read(nocrc), 5)
         verified = best(lambda: inspect_log(path, verify=True), 3)
         indexes_only = best(lambda: inspect_log(path, verify=False), 3)
         size = path.stat().st_size

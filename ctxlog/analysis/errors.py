@@ -56,7 +56,8 @@ def safe_labels(gestures: np.ndarray, errors: np.ndarray | None) -> np.ndarray:
     return np.where(np.asarray(errors) == 0, g, UNLABELLED)
 
 
-def _matthews(y: np.ndarray, p: np.ndarray) -> float:
+def matthews(y: np.ndarray, p: np.ndarray) -> float:
+    """Matthews' correlation of boolean truth ``y`` and prediction ``p`` (0 where undefined)."""
     tp = float(np.sum(y & p))
     tn = float(np.sum(~y & ~p))
     fp = float(np.sum(~y & p))
@@ -321,9 +322,10 @@ class _Forest:
 
 def _training_frames(tracks: list[Track], gestures: list[np.ndarray], errors: list[np.ndarray | None],
                      env: Envelope, causal: bool, step: int = TRAIN_STEP
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    xs, ys, groups = [], [], []
-    for k, (t, g, e) in enumerate(zip(tracks, gestures, errors, strict=True)):
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(features, error label) of the labelled frames, every ``step``-th 30 Hz frame."""
+    xs, ys = [], []
+    for t, g, e in zip(tracks, gestures, errors, strict=True):
         if e is None:
             continue
         idx, f = context_features(t, g, env, causal=causal)
@@ -331,11 +333,10 @@ def _training_frames(tracks: list[Track], gestures: list[np.ndarray], errors: li
         m = (y >= 0) & (np.arange(len(idx)) % step == 0)
         xs.append(f[m])
         ys.append(y[m])
-        groups.append(np.full(int(m.sum()), k))
     if not xs or not sum(len(y) for y in ys):
         raise ModelError("no labelled clip frames to learn executional errors from (the logs need "
                          "/labels/error)")
-    return np.vstack(xs), np.concatenate(ys).astype(np.int64), np.concatenate(groups)
+    return np.vstack(xs), np.concatenate(ys).astype(np.int64)
 
 
 class ExecutionalErrorDetector(BaseEstimator):
@@ -349,7 +350,7 @@ class ExecutionalErrorDetector(BaseEstimator):
         random_state: seed of the forests.
 
     Learned state: ``envelope_``, ``forests_`` ({"causal", "offline"} -> node arrays),
-    ``threshold_`` ({"causal", "offline"} -> float), ``inner_mcc_``, ``n_clips_``.
+    ``threshold_`` ({"causal", "offline"} -> float), ``inner_mcc_`` (the inner folds' best MCC).
     """
 
     _kind: ClassVar[str] = "ctxlog.ExecutionalErrorDetector"
@@ -378,31 +379,22 @@ class ExecutionalErrorDetector(BaseEstimator):
         forests, thr, mcc = {}, {}, {}
         subjects = [t.subject for t in tracks]
         for mode in ("causal", "offline"):
-            ctx = gestures
-            x, y, _grp = _training_frames(tracks, ctx, errors, env, causal=mode == "causal")
+            x, y = _training_frames(tracks, gestures, errors, env, causal=mode == "causal")
             rf = self._forest().fit(x, y)
             forests[mode] = _forest_to_json(rf)
             if self.threshold is not None:
                 thr[mode], mcc[mode] = float(self.threshold), None
             else:
-                thr[mode], mcc[mode] = self._inner_threshold(tracks, gestures, errors, subjects, mode, ctx)
+                thr[mode], mcc[mode] = self._inner_threshold(tracks, gestures, errors, subjects, mode)
         self.envelope_ = env
         self.forests_ = forests
         self._compiled = {m: _Forest(f) for m, f in forests.items()}
         self.threshold_ = thr
         self.inner_mcc_ = mcc
-        self.n_clips_ = {"error_free": 0, "erroneous": 0}
-        for g, e in zip(gestures, errors, strict=True):
-            if e is None:
-                continue
-            s_, e_, v_ = runs(np.where(np.asarray(e) >= 0, np.asarray(g), UNLABELLED))
-            for a, b, v in zip(s_, e_, v_, strict=True):
-                if v != UNLABELLED:
-                    self.n_clips_["erroneous" if np.asarray(e)[a:b].max() > 0 else "error_free"] += 1
         return self
 
     def _inner_threshold(self, tracks: list[Track], gestures: list[np.ndarray], errors: list[np.ndarray | None],
-                         subjects: list[str], mode: str, ctx: list[np.ndarray]) -> tuple[float, float | None]:
+                         subjects: list[str], mode: str) -> tuple[float, float | None]:
         """Threshold maximising MCC on out-of-fold frames of the training subjects themselves."""
         subs = sorted({s for s, e in zip(subjects, errors, strict=True) if e is not None})
         if len(subs) < 3:
@@ -413,17 +405,17 @@ class ExecutionalErrorDetector(BaseEstimator):
             te = [i for i, x in enumerate(subjects) if x == s and errors[i] is not None]
             env = Envelope.fit([tracks[i] for i in tr], [gestures[i] for i in tr], [errors[i] for i in tr],
                                tuple(self.parameters))
-            x, y, _ = _training_frames([tracks[i] for i in tr], [ctx[i] for i in tr],
+            x, y = _training_frames([tracks[i] for i in tr], [gestures[i] for i in tr],
                                        [errors[i] for i in tr], env, causal=mode == "causal")
             rf = self._forest().fit(x, y)
-            xt, yt, _ = _training_frames([tracks[i] for i in te], [ctx[i] for i in te],
+            xt, yt = _training_frames([tracks[i] for i in te], [gestures[i] for i in te],
                                          [errors[i] for i in te], env, causal=mode == "causal")
             pos = list(rf.classes_).index(1) if 1 in rf.classes_ else None
             ps.append(rf.predict_proba(xt)[:, pos] if pos is not None else np.zeros(len(xt)))
             ys.append(yt)
         y = np.concatenate(ys).astype(bool)
         p = np.concatenate(ps)
-        scores = [_matthews(y, p >= th) for th in _THRESHOLDS]
+        scores = [matthews(y, p >= th) for th in _THRESHOLDS]
         best = int(np.argmax(scores))
         return float(_THRESHOLDS[best]), float(scores[best])
 
@@ -482,7 +474,7 @@ class ExecutionalErrorDetector(BaseEstimator):
                            "threshold": self.threshold, "random_state": self.random_state},
                 "state": {"envelope_": self.envelope_.to_json(), "forests_": self.forests_,
                           "threshold_": self.threshold_, "inner_mcc_": self.inner_mcc_,
-                          "n_clips_": self.n_clips_, "feature_names": feature_names(self.envelope_)}}
+                          "feature_names": feature_names(self.envelope_)}}
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> ExecutionalErrorDetector:
@@ -501,7 +493,6 @@ class ExecutionalErrorDetector(BaseEstimator):
             d._compiled = {m: _Forest(f) for m, f in d.forests_.items()}
             d.threshold_ = {k: float(v) for k, v in st["threshold_"].items()}
             d.inner_mcc_ = st.get("inner_mcc_", {})
-            d.n_clips_ = st.get("n_clips_", {})
         except (KeyError, TypeError, ValueError) as err:
             raise ModelError(f"error detector state malformed: {err}") from err
         return d
@@ -554,5 +545,13 @@ class MinMaxErrorMonitor(BaseEstimator):
         return out[j]
 
 
-__all__ = ["ERROR_PARAMETERS", "Envelope", "ExecutionalErrorDetector", "MinMaxErrorMonitor",
-           "context_features", "feature_names", "safe_labels"]
+__all__ = [
+    "ERROR_PARAMETERS",
+    "Envelope",
+    "ExecutionalErrorDetector",
+    "MinMaxErrorMonitor",
+    "context_features",
+    "feature_names",
+    "matthews",
+    "safe_labels",
+]

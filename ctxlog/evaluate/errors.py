@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor
+from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor, matthews
 from ..analysis.features import UNLABELLED, Track, grasper_joints, load_track
 from ..analysis.segment import frame_accuracy, make_segmenter, segment_overlap
 from ..errors import InputError
@@ -68,10 +68,8 @@ def metrics(y: np.ndarray, p: np.ndarray) -> dict[str, float]:
     prec = tp / (tp + fp) if tp + fp else math.nan
     rec = tp / (tp + fn) if tp + fn else math.nan
     f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else math.nan
-    den = math.sqrt((tp + fp) * (tp + fn) * (tn + fp) * (tn + fn))
-    mcc = (tp * tn - fp * fn) / den if den else 0.0
     return {"f1": f1, "precision": prec, "recall": rec, "accuracy": (tp + tn) / n if n else math.nan,
-            "mcc": mcc, "n": n, "positives": tp + fn, "tp": tp, "fp": fp, "fn": fn, "tn": tn}
+            "mcc": matthews(y, p), "n": n, "positives": tp + fn, "tp": tp, "fp": fp, "fn": fn, "tn": tn}
 
 
 @dataclass

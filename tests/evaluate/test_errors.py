@@ -120,7 +120,7 @@ def test_forest_arrays_equal_sklearn(suturing):
     _, out = suturing
     tracks = [load_track(p) for p in sorted(out.glob("*.mcap"))[:6]]
     env = Envelope.fit(tracks, [t.labels for t in tracks], [t.errors for t in tracks])
-    x, y, _ = _training_frames(tracks, [t.labels for t in tracks], [t.errors for t in tracks], env, causal=True)
+    x, y = _training_frames(tracks, [t.labels for t in tracks], [t.errors for t in tracks], env, causal=True)
     rf = RandomForestClassifier(n_estimators=12, min_samples_leaf=3, random_state=1).fit(x, y)
     np.testing.assert_allclose(_Forest(_forest_to_json(rf)).proba(x), rf.predict_proba(x)[:, 1], atol=1e-5)
 
