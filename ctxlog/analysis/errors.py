@@ -219,8 +219,8 @@ def context_features(track: Track, ctx: np.ndarray, env: Envelope, *, causal: bo
             ab = np.fmax.accumulate(np.nan_to_num(ab, nan=-1e3), axis=0)
             be = np.fmax.accumulate(np.nan_to_num(be, nan=-1e3), axis=0)
         else:
-            ab = np.repeat(np.nanmax(np.nan_to_num(ab, nan=-1e3), axis=0, keepdims=True), b - a, 0)
-            be = np.repeat(np.nanmax(np.nan_to_num(be, nan=-1e3), axis=0, keepdims=True), b - a, 0)
+            ab = np.repeat(np.nan_to_num(ab, nan=-1e3).max(axis=0, keepdims=True), b - a, 0)
+            be = np.repeat(np.nan_to_num(be, nan=-1e3).max(axis=0, keepdims=True), b - a, 0)
         extra = []
         for col in g_cols:
             if col is None:
