@@ -20,8 +20,7 @@ import numpy as np
 
 from ctxlog import __version__
 from ctxlog.errors import RepairWarning
-from ctxlog.log import LogWriter
-from ctxlog.log.schemas import META_PROVENANCE, META_REPAIRS
+from ctxlog.log import LogWriter, Meta
 
 from .errors import StrictModeError
 
@@ -54,7 +53,7 @@ class Repairs:
 
     def write(self, w: LogWriter) -> None:
         if self.items:
-            w.add_metadata(META_REPAIRS, {"summary": self.summary(), "repairs": self.items})
+            w.add_metadata(Meta.REPAIRS, {"summary": self.summary(), "repairs": self.items})
 
 
 @dataclass
@@ -151,7 +150,7 @@ def write_provenance(w: LogWriter, source_format: str, sources: Iterable[str | o
         "original_units": dict(original_units), "original_rates_hz": dict(original_rates_hz),
         "converter": f"converters.{converter}/{CONVERTER_VERSION}", "ctxlog_version": __version__}
     rec.update({k: v for k, v in extra.items() if v is not None})
-    w.add_metadata(META_PROVENANCE, rec)
+    w.add_metadata(Meta.PROVENANCE, rec)
 
 
 def listed(items: list[Any], n: int = MAX_LISTED) -> str:

@@ -30,6 +30,8 @@ import rerun.blueprint as rrb
 import rerun.encodings as rre
 from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 
+from ctxlog.log import Analysis, Topic
+
 TIMELINE = "time"  # duration since the log's first message (never "log_time": rerun owns that name)
 FRAME_TIMELINE = "frame"  # video frame counter (sequence)
 
@@ -46,13 +48,13 @@ UNITS = {"x": "m", "y": "m", "z": "m", "grasper": "rad"}
 # Lane entities under LANES_ROOT, top to bottom (the lane view sorts them by path, hence the
 # numeric prefixes), with the channel each one shows.
 LANES = {
-    "1_ctxlog_offline": "/ctxlog/subtask",
-    "2_ctxlog_causal": "/ctxlog/subtask_causal",
-    "3_truth_subtask": "/labels/subtask",
-    "4_truth_gesture": "/labels/gesture",
-    "5_truth_error": "/labels/error",
-    "6_violations": "/ctxlog/violations",
-    "7_time_to_react": "/ctxlog/time_to_react",
+    "1_ctxlog_offline": Analysis.SUBTASK,
+    "2_ctxlog_causal": Analysis.SUBTASK_CAUSAL,
+    "3_truth_subtask": Topic.LABEL_SUBTASK,
+    "4_truth_gesture": Topic.LABEL_GESTURE,
+    "5_truth_error": Topic.LABEL_ERROR,
+    "6_violations": Analysis.VIOLATIONS,
+    "7_time_to_react": Analysis.TIME_TO_REACT,
 }
 
 

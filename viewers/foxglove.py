@@ -27,16 +27,16 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ctxlog.log import LogReader, write_text_atomic
+from ctxlog.log import Analysis, LogReader, Topic, write_text_atomic
 
 SHIPPED_LAYOUT = Path(__file__).with_name("foxglove_layout.json")
-PLOT = "/ctxlog/plot/"
+PLOT = Analysis.PLOT_PREFIX
 ARMS = ("left", "right")
 PARAMS = {"x": ("position.x", "m"), "y": ("position.y", "m"), "z": ("position.z", "m"),
           "grasper": ("grasper_angle", "rad")}
 PATHS = ("offline", "causal")
-LANE_PATHS = ("/ctxlog/subtask.name", "/ctxlog/subtask_causal.name", "/labels/subtask.name",
-              "/labels/gesture.name", "/labels/error.name")
+LANE_PATHS = tuple(f"{t}.name" for t in (Analysis.SUBTASK, Analysis.SUBTASK_CAUSAL, Topic.LABEL_SUBTASK,
+                                          Topic.LABEL_GESTURE, Topic.LABEL_ERROR))
 _COLORS = {"x": "#e63c3c", "y": "#28aa46", "z": "#326ee6", "grasper": "#f09614", "bound": "#969696"}
 
 
@@ -66,8 +66,8 @@ def _split(items: Sequence[Any], direction: str) -> Any:
 def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: Iterable[str],
                  excess_series: Iterable[str], ttr_paths: Iterable[str], risk: bool,
                  bounds: Iterable[str], lanes: Iterable[str],
-                 log_topic: str | None = "/ctxlog/violation_log",
-                 events_topic: str | None = "/ctxlog/violations") -> dict[str, Any]:
+                 log_topic: str | None = Analysis.VIOLATION_LOG,
+                 events_topic: str | None = Analysis.VIOLATIONS) -> dict[str, Any]:
     """A Foxglove layout over the given channels.
 
     Args:
@@ -123,7 +123,7 @@ def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: I
     for arm in arms:
         ids = []
         for param, (field, unit) in PARAMS.items():
-            series = [_series(f"/kinematics/{arm}.{field}", f"{arm} {param}", _COLORS[param])]
+            series = [_series(f"{Topic.kinematics(arm)}.{field}", f"{arm} {param}", _COLORS[param])]
             if f"{arm}/{param}" in bounds:
                 series += [_series(f"{PLOT}bound/{arm}/{param}/{side}.value", f"{side} bound", _COLORS["bound"])
                            for side in ("lower", "upper")]
@@ -144,7 +144,7 @@ def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: I
 def default_layout() -> dict[str, Any]:
     """The shipped layout: two arms, endoscope, both paths, every bounded parameter."""
     keys = [f"{p}/{a}/{q}" for p in PATHS for a in ARMS for q in PARAMS]
-    return build_layout(camera="/camera/endoscope", arms=ARMS, violation_series=keys, excess_series=keys,
+    return build_layout(camera=Topic.camera("endoscope"), arms=ARMS, violation_series=keys, excess_series=keys,
                         ttr_paths=PATHS, risk=True, bounds=[f"{a}/{q}" for a in ARMS for q in PARAMS],
                         lanes=LANE_PATHS)
 
@@ -154,7 +154,7 @@ def layout_for_log(log: str | os.PathLike[str]) -> dict[str, Any]:
     with LogReader(log) as r:
         topics = set(r.topics)
         cams = r.camera_topics()
-        arms = [a for a in ARMS if f"/kinematics/{a}" in topics]
+        arms = [a for a in ARMS if Topic.kinematics(a) in topics]
 
     def under(prefix: str) -> list[str]:
         return sorted(t[len(prefix):] for t in topics if t.startswith(prefix))
@@ -164,8 +164,8 @@ def layout_for_log(log: str | os.PathLike[str]) -> dict[str, Any]:
                         violation_series=under(f"{PLOT}violation/"), excess_series=under(f"{PLOT}excess/"),
                         ttr_paths=under(f"{PLOT}time_to_react/"), risk=f"{PLOT}risk" in topics,
                         bounds=bounds, lanes=[p for p in LANE_PATHS if p.split(".")[0] in topics],
-                        log_topic="/ctxlog/violation_log" if "/ctxlog/violation_log" in topics else None,
-                        events_topic="/ctxlog/violations" if "/ctxlog/violations" in topics else None)
+                        log_topic=Analysis.VIOLATION_LOG if Analysis.VIOLATION_LOG in topics else None,
+                        events_topic=Analysis.VIOLATIONS if Analysis.VIOLATIONS in topics else None)
 
 
 def message_paths(layout: Mapping[str, Any]) -> dict[str, list[str]]:

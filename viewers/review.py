@@ -42,7 +42,7 @@ import pyarrow as pa
 import rerun as rr
 
 from ctxlog.errors import InputError, OutputError
-from ctxlog.log import UNLABELLED, EventRecord, Labels, LogReader, Topic
+from ctxlog.log import UNLABELLED, Analysis, Attachment, EventRecord, Labels, LogReader, Topic
 from ctxlog.log.schemas import readable_label
 
 from .blueprint import (
@@ -60,14 +60,6 @@ from .blueprint import (
 )
 
 APPLICATION_ID = "ctxlog"
-BOUNDS_ATTACHMENT = "ctxlog.bounds.json"
-SUBTASK_TOPIC = "/ctxlog/subtask"
-SUBTASK_CAUSAL_TOPIC = "/ctxlog/subtask_causal"
-VIOLATIONS_TOPIC = "/ctxlog/violations"
-FAILURES_TOPIC = "/ctxlog/failures"
-TTR_TOPIC = "/ctxlog/time_to_react"
-RISK_TOPIC = "/ctxlog/risk_alarms"
-SSIM_PREFIX = "/ctxlog/ssim/"
 PATIENT_ARMS = ("left", "right")  # shown in the default blueprint; others (masters) are hidden
 FRAME_BATCH = 512  # video frames per send_columns call (bounds memory on long logs)
 
@@ -122,7 +114,7 @@ class ReviewSummary:
 # Bounds attachment
 
 
-def parse_bounds(data: bytes, where: str = BOUNDS_ATTACHMENT) -> tuple[list[BoundSpec], dict[int, str]]:
+def parse_bounds(data: bytes, where: str = Attachment.BOUNDS) -> tuple[list[BoundSpec], dict[int, str]]:
     """Parse ``ctxlog.bounds.json`` (docs/log-format.md) into specs and subtask names.
 
     Raises:
@@ -331,28 +323,28 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     atts = r.attachments()
     specs: list[BoundSpec] = []
     bound_names: dict[int, str] = {}
-    if BOUNDS_ATTACHMENT in atts:
-        specs, bound_names = parse_bounds(atts[BOUNDS_ATTACHMENT], f"{r.path}: attachment {BOUNDS_ATTACHMENT}")
-    track_topic = next((t for t in (SUBTASK_TOPIC, SUBTASK_CAUSAL_TOPIC) if r.has(t)), None)
+    if Attachment.BOUNDS in atts:
+        specs, bound_names = parse_bounds(atts[Attachment.BOUNDS], f"{r.path}: attachment {Attachment.BOUNDS}")
+    track_topic = next((t for t in (Analysis.SUBTASK, Analysis.SUBTASK_CAUSAL) if r.has(t)), None)
     lanes: list[tuple[str, str]] = [(t, name) for name, t in LANES.items()
-                                    if r.has(t) and not t.startswith((VIOLATIONS_TOPIC, TTR_TOPIC))]
+                                    if r.has(t) and not t.startswith((Analysis.VIOLATIONS, Analysis.TIME_TO_REACT))]
     kin_topics = r.kinematics_topics()
     arms = [t.rsplit("/", 1)[-1] for t in kin_topics]
     layout.cameras = [f"{CAMERA_ROOT}/{c.rsplit('/', 1)[-1]}" for c in cameras] if video else []
     layout.duration_s = (t1 - t0) / 1e9
     layout.lanes = [name for name, t in LANES.items() if r.has(t)]
-    ev_topics = [t for t in (VIOLATIONS_TOPIC, FAILURES_TOPIC, TTR_TOPIC, RISK_TOPIC) if r.has(t)]
-    ssim_topics = r.topics_with_schema("ctxlog.Scalar", SSIM_PREFIX)
+    ev_topics = [t for t in (Analysis.VIOLATIONS, Analysis.FAILURES, Analysis.TIME_TO_REACT, Analysis.RISK_ALARMS) if r.has(t)]
+    ssim_topics = r.topics_with_schema("ctxlog.Scalar", Analysis.SSIM_PREFIX)
     layout.has_monitor = bool(ev_topics or ssim_topics)
     for s in specs:
         if s.unit:
             layout.units.setdefault(s.parameter, s.unit)
 
     # Event records (small), read once.
-    violations = r.events(VIOLATIONS_TOPIC) if r.has(VIOLATIONS_TOPIC) else []
-    failures = r.events(FAILURES_TOPIC) if r.has(FAILURES_TOPIC) else []
-    reacts = r.events(TTR_TOPIC) if r.has(TTR_TOPIC) else []
-    alarms = r.events(RISK_TOPIC) if r.has(RISK_TOPIC) else []
+    violations = r.events(Analysis.VIOLATIONS) if r.has(Analysis.VIOLATIONS) else []
+    failures = r.events(Analysis.FAILURES) if r.has(Analysis.FAILURES) else []
+    reacts = r.events(Analysis.TIME_TO_REACT) if r.has(Analysis.TIME_TO_REACT) else []
+    alarms = r.events(Analysis.RISK_ALARMS) if r.has(Analysis.RISK_ALARMS) else []
     if reacts:
         first = min(reacts, key=lambda e: e.start_ns)
         layout.time_selection_s = (_s(first.start_ns, t0), _s(first.end_ns, t0))
@@ -418,7 +410,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
 
     # Bounds stepping with the subtask in force.
     if specs and track is None:
-        summary.warnings.append(f"{BOUNDS_ATTACHMENT} present but no {SUBTASK_TOPIC} labels: bounds not drawn")
+        summary.warnings.append(f"{Attachment.BOUNDS} present but no {Analysis.SUBTASK} labels: bounds not drawn")
     for s in specs:
         if track is None or s.parameter not in layout.params.get(s.arm, []):
             continue
@@ -517,7 +509,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
             secs = float(md["seconds"])
         except (KeyError, ValueError):
             secs = (ev.end_ns - ev.start_ns) / 1e9
-            summary.warnings.append(f"{TTR_TOPIC} event {i} at {_s(ev.start_ns, t0):.3f} s has no numeric "
+            summary.warnings.append(f"{Analysis.TIME_TO_REACT} event {i} at {_s(ev.start_ns, t0):.3f} s has no numeric "
                                     f"'seconds'; using the span length {secs:.3f} s")
         summary.time_to_react_s.append(secs)
         path = md.get("path", "")
@@ -540,7 +532,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
 
     # SSIM series.
     for topic in ssim_topics:
-        cam = topic[len(SSIM_PREFIX):].strip("/").replace("/", "_")
+        cam = topic[len(Analysis.SSIM_PREFIX):].strip("/").replace("/", "_")
         t, v = r.scalars(topic)
         style = rr.SeriesLines(names=f"SSIM {cam}", colors=[(90, 160, 200)], widths=1.0)
         snd.scalars(f"{MONITOR_ROOT}/ssim/{cam}", t, v, style)

@@ -19,7 +19,18 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, ModelError
-from ..log import Labels, LogReader, LogWriter, Topic, rewrite
+from ..log import (
+    ANNOTATION_RECORDS,
+    Analysis,
+    Attachment,
+    Labels,
+    LogReader,
+    LogSource,
+    LogWriter,
+    Meta,
+    Topic,
+    rewrite,
+)
 from ..log.schemas import readable_label
 from .errors import context_features
 from .features import Track, load_track, runs
@@ -46,7 +57,6 @@ PARALLEL_MIN_FRAMES = 60
 
 
 # The records an annotation writes; re-annotating replaces them (with the /ctxlog/ channels).
-ANNOTATION_RECORDS = frozenset({"ctxlog.bounds.json", "ctxlog.model.json", "ctxlog.annotation"})
 
 
 @dataclass
@@ -340,40 +350,39 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
 
         def add_kinematic(w: LogWriter) -> None:
             end_ns = int(track.t_ns[-1]) + 1
-            for p, topic in (("offline", "/ctxlog/subtask"), ("causal", "/ctxlog/subtask_causal")):
+            for p, topic in (("offline", Analysis.SUBTASK), ("causal", Analysis.SUBTASK_CAUSAL)):
                 w.write_labels(topic, Labels.from_samples(track.t_ns, ids[p], names, end_ns=end_ns),
                                kind=model.label_kind, metadata={"path": p, "method": method})
-            w.write_events("/ctxlog/subtask_spans",
+            w.write_events(Analysis.SUBTASK_SPANS,
                            [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
                             for s in sorted(spans["offline"] + spans["causal"], key=lambda x: x["start_ns"])],
                            metadata={"method": method})
-            w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
+            w.write_events(Analysis.VIOLATIONS, [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
                            metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                                       "persistence_ms": f"{pers:g}",
                                       "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
-            w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations")
+            w.write_logs(Analysis.VIOLATION_LOG, [(v.start_ns, "WARNING", v.message(), LogSource.VIOLATIONS)
                                                    for v in viols])
             if risk_model is not None and rdoc is not None:
-                w.write_events("/ctxlog/risk_alarms", [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
+                w.write_events(Analysis.RISK_ALARMS, [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
                                metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(risk_model.path),
                                          "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode())
                                          .hexdigest()})
-                w.write_logs("/ctxlog/risk_log", [(alarm.t_ns, "ERROR", alarm.message(), "ctxlog.risk")] if alarm else [])
+                w.write_logs(Analysis.RISK_LOG, [(alarm.t_ns, "ERROR", alarm.message(), LogSource.RISK)] if alarm else [])
             if model.errors is not None:
-                suffix = {"offline": "", "causal": "_causal"}
                 for p in err_prob:
                     meta = {"unit": "1", "path": p, "context": method,
                             "threshold": f"{model.errors.threshold_[p]:g}"}
-                    w.write_scalars(f"/ctxlog/error_probability{suffix[p]}", track.t_ns, err_prob[p], meta)
-                    w.write_scalars(f"/ctxlog/predicted_error{suffix[p]}", track.t_ns,
+                    w.write_scalars(Analysis.error_probability(p), track.t_ns, err_prob[p], meta)
+                    w.write_scalars(Analysis.predicted_error(p), track.t_ns,
                                     err_flag[p].astype(np.float64), {**meta, "unit": "0/1"})
-                w.write_events("/ctxlog/error_events", [
+                w.write_events(Analysis.ERROR_EVENTS, [
                     (e["start_ns"], e["end_ns"], {**{k: v for k, v in e.items() if k != "reasons"},
                                                   "reasons": "; ".join(e["reasons"])}) for e in err_events],
                     metadata={"detector": "ExecutionalErrorDetector", "context": method})
-            w.add_attachment("ctxlog.bounds.json", "application/json",
+            w.add_attachment(Attachment.BOUNDS, "application/json",
                              json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
-            w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
+            w.add_attachment(Attachment.MODEL, "application/json", model_json.encode())
 
         def add_vision(w: LogWriter) -> None:
             # after the chunk copy: the worker has had the copy's time too
@@ -395,18 +404,18 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                                  "frames_total": str(va.frames_total),
                                  "pairs": "SSIM with the previous analysed frame: the previous video frame inside "
                                           "refined gaps, the previous coarse frame (~1 / rate_hz earlier) elsewhere"})
-                w.write_scalars(f"/ctxlog/ssim/{cam}", va.t_ns, va.ssim, meta)
-            w.write_events("/ctxlog/failures", [(f.time_ns, f.end_ns, f.metadata()) for f in fails],
+                w.write_scalars(Analysis.ssim(cam), va.t_ns, va.ssim, meta)
+            w.write_events(Analysis.FAILURES, [(f.time_ns, f.end_ns, f.metadata()) for f in fails],
                            metadata={"vision": json.dumps(vinfo.get("ran", False))})
-            w.write_logs("/ctxlog/failure_log", [(f.time_ns, "ERROR", f.message(), "ctxlog.vision") for f in fails])
-            w.write_events("/ctxlog/time_to_react",
+            w.write_logs(Analysis.FAILURE_LOG, [(f.time_ns, "ERROR", f.message(), LogSource.VISION) for f in fails])
+            w.write_events(Analysis.TIME_TO_REACT,
                            sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
                                   key=lambda e: e[0]))
             # the same results as numbers (Foxglove's Plot panel): /ctxlog/plot/...
             write_plot_channels(w, int(track.t_ns[0]), int(track.t_ns[-1]), viols, reactions, alarm,
                                 Labels.from_samples(track.t_ns, ids["offline"], names, end_ns=int(track.t_ns[-1]) + 1),
                                 bounds_doc, risk=risk_model is not None)
-            w.add_metadata("ctxlog.annotation", {
+            w.add_metadata(Meta.ANNOTATION, {
                 "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
                 "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
                 "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..log import UNLABELLED, Kinematics, LogReader, Topic
+from ..log import UNLABELLED, Kinematics, LogReader, Meta, Topic
 
 ARMS = ("left", "right")
 LABEL_TOPICS = (Topic.LABEL_SUBTASK, Topic.LABEL_GESTURE)
@@ -116,7 +116,7 @@ def load_track(path: str | Path, label_topic: str | None = None) -> Track:
                 names = dict(lb.names)
                 kind = lt.rsplit("/", 1)[-1]
                 break
-        meta = r.metadata().get("ctxlog.provenance", {})
+        meta = r.metadata().get(Meta.PROVENANCE, {})
         cams = r.camera_topics()
         errors = r.labels(Topic.LABEL_ERROR).at(t_ns) if r.has(Topic.LABEL_ERROR) else None
     dt = np.diff(t_ns)

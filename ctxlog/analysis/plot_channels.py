@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from ..log import UNLABELLED, Labels, LogWriter
+from ..log import UNLABELLED, Analysis, Labels, LogWriter
 from .react import Reaction
 from .risk import RiskAlarm
 from .violations import Violation
 
-PLOT_PREFIX = "/ctxlog/plot/"
+PLOT_PREFIX = Analysis.PLOT_PREFIX
 
 
 def _edges(spans: Iterable[tuple[int, int, float]], t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ctxlog.log import Analysis, LogReader, Meta, inspect_log
+
 FAILURE_POINTS = 10.0
 VIOLATION_CAP = 20.0
 NO_WARNING_POINTS = 5.0
@@ -152,11 +154,10 @@ def _f(x: Any) -> float | None:
 
 def quality_from_info(info: Any) -> list[dict[str, Any]]:
     """Data-quality problems out of a ``ctxlog.log.LogInfo`` (gaps, clocks, sync, repairs)."""
-    from ctxlog.log.schemas import META_DAMAGE, META_REPAIRS
 
     out: list[dict[str, Any]] = []
     for c in info.channels:
-        if c.topic.startswith("/ctxlog/"):
+        if c.topic.startswith(Analysis.PREFIX):
             continue
         if c.before_2000:
             out.append({"kind": "clock-before-2000", "topic": c.topic,
@@ -187,13 +188,13 @@ def quality_from_info(info: Any) -> list[dict[str, Any]]:
         out.append({"kind": "no-crc", "topic": "",
                     "detail": f"{chunks.crc_not_computed} of {chunks.chunks} chunks carry no CRC: damage "
                               f"inside them cannot be detected"})
-    dmg = info.metadata.get(META_DAMAGE)
+    dmg = info.metadata.get(Meta.DAMAGE)
     if dmg:
         out.append({"kind": "damaged", "topic": "",
                     "detail": f"recovered from a damaged log: {dmg.get('chunks_lost', '?')} chunks and "
                               f"{dmg.get('messages_lost', '?')} messages lost "
                               f"({dmg.get('messages_lost_per_topic', '')})"})
-    rep = info.metadata.get(META_REPAIRS)
+    rep = info.metadata.get(Meta.REPAIRS)
     if rep:
         try:
             items = json.loads(rep.get("repairs", "[]"))
@@ -203,7 +204,7 @@ def quality_from_info(info: Any) -> list[dict[str, Any]]:
         detail = rep.get("summary", "") or ", ".join(f"{k} x{n}" for k, n in kinds.items())
         out.append({"kind": "repairs", "topic": "",
                     "detail": f"converter repaired the input: {detail}"})
-    if not any(c.count for c in info.channels if not c.topic.startswith("/ctxlog/")):
+    if not any(c.count for c in info.channels if not c.topic.startswith(Analysis.PREFIX)):
         out.append({"kind": "empty", "topic": "", "detail": "the log holds no messages"})
     return out
 
@@ -211,7 +212,6 @@ def quality_from_info(info: Any) -> list[dict[str, Any]]:
 def read_findings(annotated: Path, *, source: str, fmt: str,
                   annotation: dict[str, Any] | None = None) -> Findings:
     """Findings from an annotated canonical MCAP (``/ctxlog/...`` channels + inspect_log)."""
-    from ctxlog.log import LogReader, inspect_log
 
     info = inspect_log(annotated)
     f = Findings(source=source, format=fmt, start_ns=int(info.start_ns), end_ns=int(info.end_ns),
@@ -219,9 +219,9 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
     f.quality = quality_from_info(info)
     t0 = info.start_ns
     with LogReader(annotated) as r:
-        if r.has("/ctxlog/subtask_spans"):
+        if r.has(Analysis.SUBTASK_SPANS):
             agg: dict[tuple[str, str], dict[str, Any]] = {}
-            for ev in r.events("/ctxlog/subtask_spans"):
+            for ev in r.events(Analysis.SUBTASK_SPANS):
                 m = ev.metadata
                 if m.get("path", "offline") != "offline":
                     continue
@@ -230,15 +230,15 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                 a["count"] += 1
                 a["seconds"] += (ev.end_ns - ev.start_ns) / 1e9
             f.subtasks = sorted(agg.values(), key=_id_order)
-        elif r.has("/ctxlog/subtask"):
-            lab = r.labels("/ctxlog/subtask")
+        elif r.has(Analysis.SUBTASK):
+            lab = r.labels(Analysis.SUBTASK)
             ids = [int(i) for i in lab.ids.tolist() if int(i) >= 0]
             cnt = Counter(ids)
             f.subtasks = [{"id": str(i), "name": lab.names.get(i, str(i)), "count": n, "seconds": None}
                           for i, n in sorted(cnt.items())]
-        if r.has("/ctxlog/violations"):
+        if r.has(Analysis.VIOLATIONS):
             groups: dict[tuple[str, ...], dict[str, Any]] = {}
-            for ev in r.events("/ctxlog/violations"):
+            for ev in r.events(Analysis.VIOLATIONS):
                 m = ev.metadata
                 key = (m.get("subtask", ""), m.get("subtask_name", ""), m.get("parameter", "?"),
                        m.get("arm", ""), m.get("bound", ""), m.get("path", "offline"))
@@ -252,21 +252,21 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                 if lim is not None and ext is not None:
                     g["worst_excess"] = max(g["worst_excess"], abs(ext - lim))
             f.violations = sorted(groups.values(), key=lambda g: (-g["count"], g["subtask"], g["parameter"]))
-        if r.has("/ctxlog/failures"):
-            for ev in r.events("/ctxlog/failures"):
+        if r.has(Analysis.FAILURES):
+            for ev in r.events(Analysis.FAILURES):
                 m = ev.metadata
                 f.failures.append({"t_s": round((ev.start_ns - t0) / 1e9, 6),
                                    "end_s": round((ev.end_ns - t0) / 1e9, 6),
                                    "type": m.get("type", "failure"), "method": m.get("method", ""),
                                    "confidence": _f(m.get("confidence"))})
             f.failures = merge_failures(f.failures)
-        if r.has("/ctxlog/risk_alarms"):
-            for ev in r.events("/ctxlog/risk_alarms"):
+        if r.has(Analysis.RISK_ALARMS):
+            for ev in r.events(Analysis.RISK_ALARMS):
                 m = ev.metadata
                 f.predicted.append({"t_s": round((ev.start_ns - t0) / 1e9, 6), "failure": m.get("failure", ""),
                                     "rule": m.get("rule", ""), "subtask": m.get("subtask_name", "")})
-        if r.has("/ctxlog/time_to_react"):
-            for ev in r.events("/ctxlog/time_to_react"):
+        if r.has(Analysis.TIME_TO_REACT):
+            for ev in r.events(Analysis.TIME_TO_REACT):
                 m = ev.metadata
                 sec = _f(m.get("seconds"))
                 if sec is None:

@@ -127,7 +127,7 @@ def _replay(src: Path, seed: int, width: int, height: int, fps: float):  # type:
 
     import numpy as np
 
-    from ..log import Kinematics, LogReader, Topic
+    from ..log import Kinematics, LogReader, Meta, Topic
     from ..sim.motion import RIGHT_IDLE
     from ..sim.replay import FaultRecord, replay
     from ..sim.task import Scene
@@ -158,7 +158,7 @@ def _replay(src: Path, seed: int, width: int, height: int, fps: float):  # type:
             labels = r.labels(Topic.LABEL_SUBTASK) if r.has(Topic.LABEL_SUBTASK) else None
             faults = ([FaultRecord(e.start_ns, e.end_ns, e.metadata) for e in r.events(Topic.TRUTH_FAULT)]
                       if r.has(Topic.TRUTH_FAULT) else [])
-            prov = r.metadata().get("ctxlog.provenance", {})
+            prov = r.metadata().get(Meta.PROVENANCE, {})
     scene = None
     if "scene" in prov:
         try:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ..log import LogReader
+from ..log import Analysis, LogReader
 
 # Simulator ground-truth event types (ctxlog.sim.world.EVENT_TYPES) that are failures.
 FAILURE_EVENTS = {
@@ -19,9 +19,6 @@ FAILURE_EVENTS = {
     "collision_table": "collision",
     "collision_obstacle": "collision",
 }
-VIOLATIONS = "/ctxlog/violations"
-FAILURES = "/ctxlog/failures"
-REACT = "/ctxlog/time_to_react"
 
 
 def is_failure_event(ev: dict[str, Any]) -> bool:
@@ -121,9 +118,9 @@ def violations_of(summary: dict[str, Any]) -> list[Any]:
 def read_annotation(path: Path) -> dict[str, Any]:
     """Violations (per path: offline / causal), vision failures and time-to-react of a log."""
     with LogReader(path) as r:
-        viol = r.events(VIOLATIONS) if r.has(VIOLATIONS) else []
-        fails = r.events(FAILURES) if r.has(FAILURES) else []
-        react = r.events(REACT) if r.has(REACT) else []
+        viol = r.events(Analysis.VIOLATIONS) if r.has(Analysis.VIOLATIONS) else []
+        fails = r.events(Analysis.FAILURES) if r.has(Analysis.FAILURES) else []
+        react = r.events(Analysis.TIME_TO_REACT) if r.has(Analysis.TIME_TO_REACT) else []
     by_path: dict[str, list[int]] = {}
     params: dict[str, dict[str, int]] = {}
     for v in viol:

@@ -62,7 +62,7 @@ import numpy as np
 from .. import __version__
 from ..errors import CtxlogError, InputError, OutputError
 from ..faults import FaultSpec, Window, inject
-from ..log import LogReader, Topic
+from ..log import LogReader, Meta, Topic
 from . import analyzer
 
 CAMPAIGN_FORMAT = 2  # 2: summaries keep the causal violations with their steps (risk model)
@@ -239,7 +239,7 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
 def log_subject(path: Path) -> str:
     """Subject id of a log: provenance ``subject``, else the file-name prefix (S3_T1 -> S3)."""
     with LogReader(path) as r:
-        s = r.metadata().get("ctxlog.provenance", {}).get("subject", "")
+        s = r.metadata().get(Meta.PROVENANCE, {}).get("subject", "")
     if s:
         return str(s)
     stem = path.stem

@@ -33,7 +33,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from ..errors import InputError, OutputError
-from ..log import UNLABELLED, LogReader, Topic
+from ..log import UNLABELLED, Analysis, LogReader, Topic
 from ..log.schemas import readable_label
 
 FORMATS = ("csv", "parquet")
@@ -89,17 +89,17 @@ def export_tables(path: str | os.PathLike[str]) -> tuple[pa.Table, pa.Table]:
             if k.linear_velocity is not None:
                 for c, name in enumerate(("vx_mps", "vy_mps", "vz_mps")):
                     cols[f"{a}_{name}"] = pa.array(k.linear_velocity[j, c])
-        for p, topic in (("offline", "/ctxlog/subtask"), ("causal", "/ctxlog/subtask_causal")):
+        for p, topic in (("offline", Analysis.SUBTASK), ("causal", Analysis.SUBTASK_CAUSAL)):
             if r.has(topic):
                 _labels_columns(cols, r, topic, f"subtask_{p}", t)
-        events = r.events("/ctxlog/violations") if r.has("/ctxlog/violations") else []
+        events = r.events(Analysis.VIOLATIONS) if r.has(Analysis.VIOLATIONS) else []
         for p in ("offline", "causal"):
-            if r.has("/ctxlog/violations"):
+            if r.has(Analysis.VIOLATIONS):
                 spans = [(e.start_ns, e.end_ns) for e in events if e.metadata.get("path") == p]
                 cols[f"violation_{p}"] = pa.array(_spans_mask(t, spans))
-        for p, suffix in (("offline", ""), ("causal", "_causal")):
-            for kind, topic in (("error_probability", f"/ctxlog/error_probability{suffix}"),
-                                ("predicted_error", f"/ctxlog/predicted_error{suffix}")):
+        for p in Analysis.DECODINGS:
+            for kind, topic in (("error_probability", Analysis.error_probability(p)),
+                                ("predicted_error", Analysis.predicted_error(p))):
                 if r.has(topic):
                     ts, vs = r.scalars(topic)
                     v = vs[_nearest(ts, t)] if len(ts) else np.full(len(t), np.nan)

@@ -303,7 +303,7 @@ def plot_react(rows: Sequence[TableRow], path: Path, truth: str = "sim") -> Path
 def plot_trajectory(result: dict[str, Any], path: Path, arm: str = "left") -> Path | None:
     """One faulty run: position z, grasper (and x, y) with the constraint bands of the subtask
     the causal monitor believed it was in, the fault window, violations and the failure."""
-    from ..log import LogReader, Topic
+    from ..log import Analysis, Attachment, LogReader, Topic
 
     ann = result.get("annotated_log")
     if not ann or not Path(ann).exists():
@@ -311,10 +311,10 @@ def plot_trajectory(result: dict[str, Any], path: Path, arm: str = "left") -> Pa
     with LogReader(ann) as r:
         kin = r.kinematics(Topic.kinematics(arm))
         att = r.attachments()
-        seg_topic = "/ctxlog/subtask_causal" if r.has("/ctxlog/subtask_causal") else "/ctxlog/subtask"
+        seg_topic = Analysis.SUBTASK_CAUSAL if r.has(Analysis.SUBTASK_CAUSAL) else Analysis.SUBTASK
         seg = r.labels(seg_topic) if r.has(seg_topic) else None
-        viol = r.events("/ctxlog/violations") if r.has("/ctxlog/violations") else []
-    bounds = json.loads(att["ctxlog.bounds.json"]) if "ctxlog.bounds.json" in att else None
+        viol = r.events(Analysis.VIOLATIONS) if r.has(Analysis.VIOLATIONS) else []
+    bounds = json.loads(att[Attachment.BOUNDS]) if Attachment.BOUNDS in att else None
     plt = _plt()
     t0 = int(kin.t_ns[0])
     ts = (kin.t_ns - t0) / 1e9

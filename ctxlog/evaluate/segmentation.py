@@ -312,8 +312,9 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
     """
     from ..analysis.features import load_track
     from ..analysis.segment import make_segmenter
+    from ..log import Topic
 
-    tracks = [t for t in (load_track(p, "/labels/subtask") for p in paths) if t.labels is not None]
+    tracks = [t for t in (load_track(p, Topic.LABEL_SUBTASK) for p in paths) if t.labels is not None]
     subjects = sorted({t.subject for t in tracks})
     tol = max(1, round(tol_s * frame_rate_hz))
     results: list[LosoResult] = []

@@ -3,7 +3,7 @@
 Knows nothing of the detector (never imports ctxlog.analysis); may replay through ctxlog.sim.
 """
 
-from .inject import META_FAULT, FaultInjectionError, InjectionResult, fault_record, inject
+from .inject import FaultInjectionError, InjectionResult, fault_record, inject
 from .models import (
     FAULT_KINDS,
     FaultSpec,
@@ -19,7 +19,6 @@ from .models import (
 
 __all__ = [
     "FAULT_KINDS",
-    "META_FAULT",
     "FaultInjectionError",
     "FaultSpec",
     "FaultSpecError",

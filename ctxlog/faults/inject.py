@@ -26,11 +26,9 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError, OutputError
-from ..log import Kinematics, LogReader, LogWriter, Topic, rewrite
-from ..log.schemas import META_PROVENANCE
+from ..log import Kinematics, LogReader, LogWriter, Meta, Topic, rewrite
 from .models import FaultSpec, FaultSpecError, ResolvedWindow, apply_fault
 
-META_FAULT = "ctxlog.fault"
 UNITS = {"jump": "m", "grasper": "rad", "scale": "1"}
 
 
@@ -102,7 +100,7 @@ def read_for_injection(src: Path, arm: str) -> tuple[Kinematics, Any, dict[str, 
         kin = r.kinematics(topic)
         labels = r.labels(Topic.LABEL_SUBTASK) if r.has(Topic.LABEL_SUBTASK) else None
         meta = dict(r.channel(topic).metadata)
-        prov = r.metadata().get(META_PROVENANCE, {})
+        prov = r.metadata().get(Meta.PROVENANCE, {})
     return kin, labels, meta, prov
 
 
@@ -143,7 +141,7 @@ def inject(src: str | os.PathLike[str], dst: str | os.PathLike[str], spec: Fault
             w.write_kinematics(topic, faulty, ch_meta)
             w.write_events(Topic.TRUTH_FAULT, [(win.start_ns, win.end_ns - 1, rec)],
                            {"kind": "fault"})
-            w.add_metadata(META_FAULT, meta)
+            w.add_metadata(Meta.FAULT, meta)
 
         rewrite(src, dst, drop=lambda t: t in (topic, Topic.TRUTH_FAULT) or t.startswith(Topic.ANALYSIS_PREFIX),
                 add=add, overwrite=overwrite)
@@ -196,7 +194,7 @@ def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, s
         left = r.kinematics(Topic.KIN_LEFT)
         right = r.kinematics(Topic.KIN_RIGHT) if r.has(Topic.KIN_RIGHT) else left.copy()
         labels = r.labels(Topic.LABEL_SUBTASK) if r.has(Topic.LABEL_SUBTASK) else None
-        prov = r.metadata().get(META_PROVENANCE, {})
+        prov = r.metadata().get(Meta.PROVENANCE, {})
         ch_meta = dict(r.channel(Topic.KIN_LEFT).metadata)
         cams = r.camera_topics()
         cam_meta = {c: dict(r.channel(c).metadata) for c in cams}
@@ -215,7 +213,7 @@ def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, s
         w.write_events(Topic.TRUTH_EVENTS, [(e.start_ns, e.end_ns, e.metadata()) for e in res.events],
                        metadata={"source": "ctxlog.sim world model (replayed by ctxlog inject)"})
         w.write_events(Topic.TRUTH_FAULT, [(start, end - 1, rec)], {"kind": "fault"})
-        w.add_metadata(META_FAULT, meta)
+        w.add_metadata(Meta.FAULT, meta)
         with LogReader(src) as r:
             for cam in cams:
                 cm = cam_meta[cam]

@@ -22,10 +22,19 @@ import numpy as np
 
 from .. import __version__
 from ..errors import OutputError
-from ..log import Labels, LogWriter, Topic, recover, rewrite
+from ..log import (
+    ANNOTATION_RECORDS,
+    Analysis,
+    Attachment,
+    Labels,
+    LogSource,
+    LogWriter,
+    Meta,
+    Topic,
+    recover,
+    rewrite,
+)
 from .monitor import Monitor
-
-ANNOTATION_RECORDS = frozenset({"ctxlog.bounds.json", "ctxlog.model.json", "ctxlog.annotation"})
 
 
 def annotated_path(path: str | os.PathLike[str]) -> Path:
@@ -65,30 +74,30 @@ def add_channels(w: LogWriter, mon: Monitor) -> None:
     if mon.spans:
         t = np.array([s[0] for s in mon.spans], np.int64)
         ids = np.array([s[2] for s in mon.spans], np.int64)
-        w.write_labels("/ctxlog/subtask_causal", Labels.from_samples(t, ids, names, end_ns=mon.spans[-1][1] + 1),
+        w.write_labels(Analysis.SUBTASK_CAUSAL, Labels.from_samples(t, ids, names, end_ns=mon.spans[-1][1] + 1),
                        kind=model.label_kind, metadata={"path": "causal", "method": method, "source": "live monitor"})
-        w.write_events("/ctxlog/subtask_spans",
+        w.write_events(Analysis.SUBTASK_SPANS,
                        [(a, b, {"id": c, "name": names.get(c, str(c)), "path": "causal"}) for a, b, c in mon.spans],
                        metadata={"method": method})
     cfg = mon.cfg
-    w.write_events("/ctxlog/violations", [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
+    w.write_events(Analysis.VIOLATIONS, [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
                    metadata={"margin_sd": json.dumps({"causal": k}) if isinstance(k, dict) else f"{k:g}",
                              "persistence_ms": f"{cfg.persistence_ms:g}",
                              "tolerance_ms": json.dumps({"causal": cfg.tolerance_ms["causal"]}),
                              "boundary_rule": cfg.rule})
-    w.write_logs("/ctxlog/violation_log", [(v.start_ns, "WARNING", v.message(), "ctxlog.violations") for v in viols])
+    w.write_logs(Analysis.VIOLATION_LOG, [(v.start_ns, "WARNING", v.message(), LogSource.VIOLATIONS) for v in viols])
     rdoc = None if mon.risk is None else mon.risk.to_dict()
     a = mon.alarm
     if rdoc is not None and mon.risk is not None:
-        w.write_events("/ctxlog/risk_alarms", [(a.t_ns, a.t_ns, a.metadata())] if a else [],
+        w.write_events(Analysis.RISK_ALARMS, [(a.t_ns, a.t_ns, a.metadata())] if a else [],
                        metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(mon.risk.path),
                                  "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode()).hexdigest()})
-        w.write_logs("/ctxlog/risk_log", [(a.t_ns, "ERROR", a.message(), "ctxlog.risk")] if a else [])
+        w.write_logs(Analysis.RISK_LOG, [(a.t_ns, "ERROR", a.message(), LogSource.RISK)] if a else [])
     bounds = model.constraints.bounds_doc(k)
     bounds["path"] = "causal"
     model_json, sha = model.compact_json()
-    w.add_attachment("ctxlog.bounds.json", "application/json", json.dumps(bounds, indent=1, allow_nan=False).encode())
-    w.add_attachment("ctxlog.model.json", "application/json", model_json.encode())
+    w.add_attachment(Attachment.BOUNDS, "application/json", json.dumps(bounds, indent=1, allow_nan=False).encode())
+    w.add_attachment(Attachment.MODEL, "application/json", model_json.encode())
     meta: dict[str, Any] = {
         "model_sha256": sha, "method": method, "margin_sd": json.dumps(k) if isinstance(k, dict) else f"{k:g}",
         "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
@@ -99,7 +108,7 @@ def add_channels(w: LogWriter, mon: Monitor) -> None:
         "violations": str(len(viols)), "failures": "0",
         "risk": json.dumps(None if rdoc is None else {"alarm": a.to_dict() if a else None, "rules": rdoc["rules_text"]}),
         "ctxlog_version": __version__}
-    w.add_metadata("ctxlog.annotation", meta)
+    w.add_metadata(Meta.ANNOTATION, meta)
 
 
 __all__ = ["add_channels", "annotated_path", "write_annotated"]

@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from ..errors import InputError
+from ..log import Topic
 
 DEFAULT_CHUNK_SIZE = 64 * 1024  # bytes of messages per chunk (mcap's writer default is 1 MiB)
 
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunk-kib", type=int, default=DEFAULT_CHUNK_SIZE // 1024, help="chunk size (KiB)")
     ap.add_argument("--kinematics-only", action="store_true", help="only the /kinematics/ channels")
     a = ap.parse_args(argv)
-    topics = ["/kinematics/left", "/kinematics/right"] if a.kinematics_only else None
+    topics = [Topic.KIN_LEFT, Topic.KIN_RIGHT] if a.kinematics_only else None
     try:
         rep = replay_growing(a.src, a.dst, speed=a.speed, chunk_size=a.chunk_kib * 1024, topics=topics)
     except InputError as err:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CtxlogError
-from ..log import Kinematics
+from ..log import Analysis, Kinematics, Topic
 from .monitor import Alert
 
 LEVEL = {"subtask": "INFO", "violation_start": "WARNING", "violation_end": "INFO", "predicted_failure": "ERROR"}
@@ -62,8 +62,8 @@ class FoxgloveStream:
             raise StreamError(f"foxglove: cannot serve on {host}:{port}: {err}") from err
         self.port = int(self.server.port)
         self.kinematics_hz = kinematics_hz
-        self._log = LogChannel("/ctxlog/alerts", context=self.ctx)
-        self._events = fg.Channel("/ctxlog/alert_events", message_encoding="json", context=self.ctx,
+        self._log = LogChannel(Analysis.ALERTS, context=self.ctx)
+        self._events = fg.Channel(Analysis.ALERT_EVENTS, message_encoding="json", context=self.ctx,
                                   schema={"type": "object", "title": "ctxlog.Alert"})
         self._kin: dict[str, Any] = {}
         self._every = 1
@@ -76,7 +76,7 @@ class FoxgloveStream:
         for arm, k in arms.items():
             ch = self._kin.get(arm)
             if ch is None:
-                ch = self._kin[arm] = self._fg.Channel(f"/kinematics/{arm}", message_encoding="json", context=self.ctx,
+                ch = self._kin[arm] = self._fg.Channel(Topic.kinematics(arm), message_encoding="json", context=self.ctx,
                                                        schema={"type": "object", "title": "ctxlog.LiveKinematics"})
             for i in range(len(k)):
                 if (self._n + i) % self._every:

@@ -11,6 +11,7 @@ from .errors import (
     TruncatedLogError,
 )
 from .inspect import LogInfo, inspect_log
+from .names import ANNOTATION_RECORDS, Analysis, Attachment, LogSource, Meta, Topic
 from .reader import (
     ChannelInfo,
     ChunkCheck,
@@ -23,11 +24,14 @@ from .reader import (
 )
 from .recover import RecoveryReport, damage_found, data_quality, recover, salvage
 from .rewrite import rewrite
-from .schemas import UNLABELLED, Kinematics, KinLayout, Labels, Topic
+from .schemas import UNLABELLED, Kinematics, KinLayout, Labels
 from .writer import LogWriter, write_text_atomic
 
 __all__ = [
+    "ANNOTATION_RECORDS",
     "UNLABELLED",
+    "Analysis",
+    "Attachment",
     "ChannelInfo",
     "ChannelNotFoundError",
     "ChunkCheck",
@@ -43,8 +47,10 @@ __all__ = [
     "LogReadError",
     "LogReader",
     "LogRecord",
+    "LogSource",
     "LogWriteError",
     "LogWriter",
+    "Meta",
     "NotMcapError",
     "RecoveryReport",
     "SchemaMismatchError",

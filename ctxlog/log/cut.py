@@ -22,12 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from .names import Analysis, Meta, Topic
 from .reader import LogReader
 from .rewrite import rewrite
-from .schemas import EVENT_SCHEMA, LABEL_SCHEMA, UNLABELLED, Topic, encode_label, readable_label
+from .schemas import EVENT_SCHEMA, LABEL_SCHEMA, UNLABELLED, encode_label, readable_label
 
-META_CUT = "ctxlog.cut"
-VIOLATIONS_TOPIC = "/ctxlog/violations"
 _ABS_NS_DIGITS = 16  # a bare integer with this many digits or more is an absolute time in ns
 _TIME = re.compile(r"^\s*([-+]?\d+(?:\.\d*)?|[-+]?\.\d+)\s*(ns|us|ms|s|min)?\s*$")
 _UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000, "min": 60_000_000_000}
@@ -113,7 +112,7 @@ def window_from_label(r: LogReader, name: str, occurrence: int = 1) -> CutWindow
     ("G12 Reaching for needle with left hand") or the gesture code ("G12"), ignoring case.
     """
     want = name.strip().lower()
-    tracks = [t for t in (Topic.LABEL_SUBTASK, Topic.LABEL_GESTURE, "/ctxlog/subtask") if r.has(t)]
+    tracks = [t for t in (Topic.LABEL_SUBTASK, Topic.LABEL_GESTURE, Analysis.SUBTASK) if r.has(t)]
     if not tracks:
         raise InputError(f"{r.path}: no label track (/labels/subtask, /labels/gesture or /ctxlog/subtask) "
                          f"to find {name!r} in")
@@ -140,12 +139,12 @@ def window_from_label(r: LogReader, name: str, occurrence: int = 1) -> CutWindow
 def window_around_violation(r: LogReader, n: int, pad_ns: int, path: str = "offline") -> CutWindow:
     """The ``n``-th violation (1-based, by start time) of ``path`` on ``/ctxlog/violations``, with
     ``pad_ns`` before its start and after its end."""
-    if not r.has(VIOLATIONS_TOPIC):
-        raise InputError(f"{r.path}: no {VIOLATIONS_TOPIC} channel; run `ctxlog annotate` first")
-    viols = sorted((v for v in r.events(VIOLATIONS_TOPIC) if v.metadata.get("path", "offline") == path),
+    if not r.has(Analysis.VIOLATIONS):
+        raise InputError(f"{r.path}: no {Analysis.VIOLATIONS} channel; run `ctxlog annotate` first")
+    viols = sorted((v for v in r.events(Analysis.VIOLATIONS) if v.metadata.get("path", "offline") == path),
                    key=lambda v: v.start_ns)
     if not viols:
-        raise InputError(f"{r.path}: {VIOLATIONS_TOPIC} holds no {path} violation")
+        raise InputError(f"{r.path}: {Analysis.VIOLATIONS} holds no {path} violation")
     if not 1 <= n <= len(viols):
         raise InputError(f"{r.path}: --around {n}: the log has {len(viols)} {path} violation(s) "
                          f"(1..{len(viols)})")
@@ -199,12 +198,12 @@ def cut_log(src: str | os.PathLike[str], dst: str | os.PathLike[str], window: Cu
                 w.add_message(topic, t, data)
 
     def add(w: Any) -> None:
-        w.add_metadata(META_CUT, {"source": str(src), "start_ns": str(lo), "stop_ns": str(hi),
+        w.add_metadata(Meta.CUT, {"source": str(src), "start_ns": str(lo), "stop_ns": str(hi),
                                   "start_s": f"{(lo - t0) / 1e9:.9f}", "stop_s": f"{(hi - t0) / 1e9:.9f}",
                                   "reason": window.reason, "carried": ",".join(sorted(carry))})
 
     stats = rewrite(src, dst, add=add, first=first, overwrite=overwrite, window=(lo, hi),
-                    drop_record=lambda name: name == META_CUT)
+                    drop_record=lambda name: name == Meta.CUT)
     with LogReader(dst) as out:
         n_out = sum(out.channel(t).count for t in out.topics)
         n_ch = len(out.topics)

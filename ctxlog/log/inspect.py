@@ -9,8 +9,9 @@ from typing import Any
 
 import numpy as np
 
+from .names import Meta, Topic
 from .reader import ChunkCheck, LogReader
-from .schemas import IMAGE_SCHEMA, KINEMATICS_SCHEMA, META_REPAIRS, Topic
+from .schemas import IMAGE_SCHEMA, KINEMATICS_SCHEMA
 
 Y2000_NS = 946_684_800 * 10**9
 
@@ -131,8 +132,8 @@ def inspect_log(path: str | os.PathLike[str], *, verify: bool = True) -> LogInfo
             info.warnings.append(f"{a['video']} vs {a['kinematics']}: video starts "
                                  f"{a['start_offset_s']:+.3f} s / ends {a['end_offset_s']:+.3f} s "
                                  f"from kinematics")
-    if META_REPAIRS in info.metadata:
-        info.warnings.append(f"converter repairs recorded: {info.metadata[META_REPAIRS].get('summary', '')}")
+    if Meta.REPAIRS in info.metadata:
+        info.warnings.append(f"converter repairs recorded: {info.metadata[Meta.REPAIRS].get('summary', '')}")
     return info
 
 

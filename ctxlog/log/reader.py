@@ -36,6 +36,7 @@ from .errors import (
     TruncatedLogError,
 )
 from .lru import LRU
+from .names import Topic
 from .schemas import (
     EVENT_SCHEMA,
     IMAGE_SCHEMA,
@@ -344,7 +345,7 @@ class LogReader:
         return self.topics_with_schema(KINEMATICS_SCHEMA)
 
     def camera_topics(self) -> list[str]:
-        return self.topics_with_schema(IMAGE_SCHEMA, "/camera/")
+        return self.topics_with_schema(IMAGE_SCHEMA, Topic.CAMERA_PREFIX)
 
     @property
     def start_ns(self) -> int:

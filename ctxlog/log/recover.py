@@ -23,8 +23,8 @@ from mcap.records import Attachment, Channel, Chunk, Message, MessageIndex, Meta
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from .errors import LogReadError, NotMcapError
+from .names import Meta
 from .reader import MCAP_MAGIC
-from .schemas import META_DAMAGE
 from .writer import LogWriter
 
 # What a damaged record makes the mcap stream reader, the decompressors or the record parsers raise
@@ -196,7 +196,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             w.abort()
             raise LogReadError(f"{src}: nothing recoverable (no intact chunk); {rep.reason}")
         if rep.lost:
-            mw.add_metadata(META_DAMAGE, damage_metadata(src, rep))
+            mw.add_metadata(Meta.DAMAGE, damage_metadata(src, rep))
     return rep
 
 

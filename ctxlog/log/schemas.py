@@ -1,4 +1,4 @@
-"""Channel names, payload schemas and their units: the vocabulary of a canonical ctxlog log.
+"""Payload schemas and their units: the vocabulary of a canonical ctxlog log (names: names.py).
 
 Every layer (converters, analysis, viewers) imports this module; it imports nothing above
 ``ctxlog.log``. See docs/log-format.md for the full layout.
@@ -21,41 +21,6 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-# --------------------------------------------------------------------------------------------
-# Topics
-
-
-class Topic:
-    """Well-known topic names (plain strings, so other names stay legal)."""
-
-    KIN_LEFT = "/kinematics/left"  # patient-side left arm (Raven gold arm, JIGSAWS slave left)
-    KIN_RIGHT = "/kinematics/right"
-    KIN_MASTER_LEFT = "/kinematics/master_left"  # JIGSAWS master tool manipulators
-    KIN_MASTER_RIGHT = "/kinematics/master_right"
-    CAMERA_PREFIX = "/camera/"  # /camera/<name>: foxglove.CompressedImage (JPEG)
-    LABEL_PREFIX = "/labels/"  # ground truth from the source: /labels/subtask, /labels/gesture, ...
-    LABEL_SUBTASK = "/labels/subtask"
-    LABEL_GESTURE = "/labels/gesture"
-    # executional-error ground truth per labelled gesture clip: 0 error-free, 1 erroneous, -1 unlabelled
-    LABEL_ERROR = "/labels/error"
-    LABEL_ERROR_CLIPS = "/labels/error_clips"  # foxglove.Event per clip: gesture, error, error_types
-    TRUTH_EVENTS = "/truth/events"  # simulator / fault-injection ground truth (foxglove.Event)
-    TRUTH_FAULT = "/truth/fault"  # injected fault window (foxglove.Event)
-    ANALYSIS_PREFIX = "/ctxlog/"  # reserved for analysis results (see docs/log-format.md)
-
-    @staticmethod
-    def kinematics(arm: str) -> str:
-        return f"/kinematics/{arm}"
-
-    @staticmethod
-    def camera(name: str) -> str:
-        return f"/camera/{name}"
-
-    @staticmethod
-    def label(kind: str) -> str:
-        return f"/labels/{kind}"
-
-
 # Schema names (exactly as Foxglove expects for its own types).
 KINEMATICS_SCHEMA = "ctxlog.Kinematics"
 LABEL_SCHEMA = "ctxlog.Label"
@@ -64,10 +29,6 @@ IMAGE_SCHEMA = "foxglove.CompressedImage"
 EVENT_SCHEMA = "foxglove.Event"
 LOG_SCHEMA = "foxglove.Log"
 
-# Metadata record names.
-META_PROVENANCE = "ctxlog.provenance"
-META_REPAIRS = "ctxlog.repairs"
-META_DAMAGE = "ctxlog.damage"  # chunks `recover` left out of a damaged source (see recover.py)
 
 # --------------------------------------------------------------------------------------------
 # Kinematic fields: name, protobuf field number, width (doubles), unit, column names

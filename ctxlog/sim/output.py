@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..log import Labels, LogWriter, Topic
+from ..log import Labels, LogWriter, Meta, Topic
 from .kinematics import matrix_from_quat
 from .replay import SimResult
 from .task import CONTROL_HZ, ROBOT, VIDEO_FPS
@@ -83,7 +83,7 @@ def write_mcap(res: SimResult, path: str | os.PathLike[str], *, jpeg_quality: in
                             metadata=fmeta)
                 if video is not None:
                     video.write(img)
-            w.add_metadata("ctxlog.provenance", provenance(res, source_files))
+            w.add_metadata(Meta.PROVENANCE, provenance(res, source_files))
     except BaseException:
         if video is not None:
             video.abort()

@@ -64,7 +64,7 @@ def save_frame(log: Path, out: Path, at_s: float) -> Path:
 
     with LogReader(log) as r:
         t0 = r.start_ns
-        frame = next(f for f in r.frames("/camera/endoscope") if f.t_ns - t0 >= at_s * 1e9)
+        frame = next(f for f in r.frames(Topic.camera("endoscope")) if f.t_ns - t0 >= at_s * 1e9)
         img = frame.image()
     cv2.imwrite(str(out), img)
     return out

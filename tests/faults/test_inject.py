@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from ctxlog.errors import OutputError
-from ctxlog.faults import META_FAULT, FaultInjectionError, FaultSpec, Window, inject
-from ctxlog.log import LogReader, Topic
+from ctxlog.faults import FaultInjectionError, FaultSpec, Window, inject
+from ctxlog.log import LogReader, Meta, Topic
 
 
 def _sha(p: Path) -> str:
@@ -43,10 +43,10 @@ def test_inject_writes_faulty_log_and_ground_truth(clean_log: Path, tmp_path: Pa
         assert ev.metadata["arm"] == "left" and ev.metadata["subtask"] == "2"
         assert json.loads(ev.metadata["direction"]) == [1.0, 0.0, 0.0]
         md = r.metadata()
-        assert md[META_FAULT]["source_sha256"] == digest
-        assert md[META_FAULT]["consequences"] == "kinematics-only"
+        assert md[Meta.FAULT]["source_sha256"] == digest
+        assert md[Meta.FAULT]["consequences"] == "kinematics-only"
         assert md["ctxlog.provenance"]["subject"] == "1"  # provenance kept
-        assert FaultSpec.from_dict(json.loads(md[META_FAULT]["spec"])).digest() == spec.digest()
+        assert FaultSpec.from_dict(json.loads(md[Meta.FAULT]["spec"])).digest() == spec.digest()
 
 
 def test_inject_grasper_on_right_arm(clean_log: Path, tmp_path: Path):

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from ctxlog.log import LogReader
-from viewers.review import BOUNDS_ATTACHMENT, SUBTASK_TOPIC, export_review, parse_bounds
+from ctxlog.log import Analysis, Attachment, LogReader
+from viewers.review import export_review, parse_bounds
 
 SAMPLES = sorted((Path(__file__).resolve().parents[2] / "sample_logs").glob("*.mcap"))
 
@@ -36,10 +36,10 @@ def test_sample_log(log: Path, tmp_path: Path) -> None:
         for cam in r.camera_topics():
             assert rows[f"/camera/{cam.rsplit('/', 1)[-1]}"] == r.channel(cam).count
         atts = r.attachments()
-        if BOUNDS_ATTACHMENT not in atts or not r.has(SUBTASK_TOPIC):
+        if Attachment.BOUNDS not in atts or not r.has(Analysis.SUBTASK):
             return
-        specs, _ = parse_bounds(atts[BOUNDS_ATTACHMENT])
-        spans = r.labels(SUBTASK_TOPIC).spans()
+        specs, _ = parse_bounds(atts[Attachment.BOUNDS])
+        spans = r.labels(Analysis.SUBTASK).spans()
         t0 = r.start_ns
     for spec in specs:
         if f"{spec.arm}/{spec.parameter}" not in s.bounds_drawn:
