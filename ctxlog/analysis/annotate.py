@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import InputError, ModelError
+from ..errors import InputError, ModelError, OutputError
 from ..log import (
     ANNOTATION_RECORDS,
     Analysis,
@@ -28,7 +27,6 @@ from ..log import (
     LogSource,
     LogWriter,
     Meta,
-    Topic,
     rewrite,
 )
 from ..log.schemas import readable_label
@@ -55,8 +53,6 @@ from .vision import (
 # kinematic pipeline (forking costs ~7 ms; below this the serial path is as fast)
 PARALLEL_MIN_FRAMES = 60
 
-
-# The records an annotation writes; re-annotating replaces them (with the /ctxlog/ channels).
 
 
 @dataclass
@@ -249,6 +245,264 @@ def run_vision(in_path: str, track: Track, model: ContextModel, reference: str |
     return fails, info, va
 
 
+@dataclass(frozen=True)
+class VideoPlan:
+    """Which camera ``annotate`` analyses and how (``kwargs`` of :func:`analyse_video`)."""
+
+    camera: str
+    frames: int
+    kwargs: dict[str, Any]
+    stride: int
+    mode: str
+    reference: str | None
+    worker: bool  # analysed beside the kinematics (see PARALLEL_MIN_FRAMES)
+
+
+@dataclass(frozen=True)
+class AnnotationPlan:
+    """Everything ``annotate_log`` will do, checked before any analysis runs or any byte is
+    written: the inputs, the model, the violation settings per decoding, the video plan."""
+
+    in_path: Path
+    out_path: Path
+    model: ContextModel
+    settings: ViolationSettings
+    margin: float | str | None
+    risk: FailureRisk | None
+    risk_where: str
+    video: VideoPlan | None
+    video_skipped: str  # why there is no video plan ("" when there is one)
+    oracle_context: bool
+    overwrite: bool
+
+
+def plan_annotation(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
+                    model: ContextModel | str | os.PathLike[str], *, margin: float | str | None = None,
+                    vision: bool = True, overwrite: bool = False,
+                    reference: str | os.PathLike[str] | None = None, persistence_ms: float | None = None,
+                    vision_stride: int = 1, vision_mode: str = "full", vision_workers: int | None = None,
+                    risk: FailureRisk | str | os.PathLike[str] | None = None,
+                    oracle_context: bool = False) -> AnnotationPlan:
+    """The plan of :func:`annotate_log` (same arguments): loads the model and the risk model,
+    resolves the margins, checks the output and the vision mode, and finds the camera. Reads
+    only the log's summary; raises before anything is analysed or written."""
+    in_path, out_path = Path(in_path), Path(out_path)
+    if out_path.exists() and not overwrite:
+        raise OutputError(f"{out_path}: exists (pass --force to replace it)")
+    if not isinstance(model, ContextModel):
+        model = load_model(model)
+    risk_model = None if risk is None else risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
+    settings = ViolationSettings.of(model, margin, persistence_ms)
+    video, skipped = None, "disabled (--no-vision)"
+    if vision:
+        vkw = _vision_kwargs(model.vision or {}, vision_stride, vision_mode)  # a bad mode fails here
+        with LogReader(in_path) as r:
+            cam = _vision_camera(r.camera_topics(), model)
+            n_frames = len(r.message_times(cam)) if cam is not None else 0
+        if cam is None:
+            skipped = "the log has no /camera/ channel"
+        else:
+            worker = bool(vision_workers if vision_workers is not None
+                          else n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker())
+            video, skipped = VideoPlan(cam, n_frames, vkw, vision_stride, vision_mode,
+                                       None if reference is None else str(reference), worker), ""
+    return AnnotationPlan(in_path, out_path, model, settings, margin, risk_model,
+                          str(risk) if risk is not None and not isinstance(risk, FailureRisk) else "risk model",
+                          video, skipped, oracle_context, overwrite)
+
+
+@dataclass
+class KinematicAnalysis:
+    """The kinematic half of an annotation: context per decoding, violations, the
+    executional-error detector's output and the risk model's alarm (times ns)."""
+
+    track: Track
+    method: str  # the segmenter's name, or "oracle (ground-truth labels)"
+    contexts: dict[str, np.ndarray]  # decoding ("offline", "causal") -> subtask id per sample
+    names: dict[int, str]
+    spans: dict[str, list[dict[str, Any]]]
+    violations: list[Violation]
+    error_probability: dict[str, np.ndarray]
+    error_flag: dict[str, np.ndarray]
+    error_events: list[dict[str, Any]]
+    alarm: Any  # RiskAlarm | None
+    bounds_doc: dict[str, Any]
+    model_json: str
+    model_sha256: str
+
+
+@dataclass
+class VisionAnalysis:
+    """The video half: failures, what ran, the SSIM series, and the times to react."""
+
+    failures: list[Failure]
+    info: dict[str, Any]
+    video: VideoAnalysis | None
+    reactions: list[Reaction]
+
+
+def _contexts(plan: AnnotationPlan, track: Track) -> dict[str, np.ndarray]:
+    model = plan.model
+    if plan.oracle_context:
+        if track.labels is None or track.label_kind != model.label_kind:
+            raise InputError(f"{plan.in_path}: --oracle-context needs the log's ground-truth "
+                             f"/labels/{model.label_kind} (the model's label kind); the log has "
+                             f"{'/labels/' + track.label_kind if track.label_kind else 'no label channel'}")
+        return {"offline": track.labels.copy(), "causal": track.labels.copy()}
+    try:
+        off_ids, causal_ids = model.segmenter.predict_both(track)
+    except ModelError as err:
+        msg = str(err)
+        if msg.startswith(f"{track.path}: "):  # the segmenter names the log already
+            msg = msg[len(track.path) + 2:]
+        have = "; ".join(f"{a} arm: {', '.join(k.present)}" for a, k in track.arms.items())
+        raise InputError(f"{plan.in_path}: {msg}, against model {model.source or 'in memory'}; "
+                         f"the log has {have}") from err
+    return {"offline": off_ids, "causal": causal_ids}
+
+
+def analyse_kinematics(plan: AnnotationPlan) -> KinematicAnalysis:
+    """Context, violations, executional errors and the risk alarm of ``plan``'s log."""
+    model, cfg = plan.model, plan.settings
+    track = load_track(plan.in_path)
+    ids = _contexts(plan, track)
+    err_prob, err_flag, err_events = predicted_errors(track, model, ids)
+    viols: list[Violation] = []
+    for p, s in ids.items():
+        viols += detect_violations(track, s, model.constraints, **cfg.kwargs(p))
+    viols.sort(key=lambda v: (v.start_ns, v.path))
+    model_json, sha = model.compact_json()  # compact (the indented encoder is pure Python); sha == model.sha256
+    alarm = None
+    if plan.risk is not None:  # checked before anything is written
+        plan.risk.check_context(sha, margin_key(plan.margin), where=plan.risk_where)
+        alarm = plan.risk.alarm(viols)
+    names = {-1: "unlabelled", **model.subtasks}
+    bounds_doc = model.constraints.bounds_doc(cfg.margins["offline"])  # the offline bounds (the contract's keys)
+    causal_doc = model.constraints.bounds_doc(cfg.margins["causal"])
+    bounds_doc["path"] = "offline"
+    bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
+    method = "oracle (ground-truth labels)" if plan.oracle_context else model.segmenter.name
+    return KinematicAnalysis(track, method, ids, names, {p: _spans(track, s, names, p) for p, s in ids.items()},
+                             viols, err_prob, err_flag, err_events, alarm, bounds_doc, model_json, sha)
+
+
+def start_video(plan: AnnotationPlan) -> VideoJob | None:
+    """Start the video analysis beside the kinematics when the plan says so (else None: the
+    video is analysed after the kinematics, in :func:`analyse_vision`)."""
+    v = plan.video
+    if v is None or not v.worker:
+        return None
+    # the worker starts on the video now; once the kinematics are done, this process takes
+    # over half of the frames the worker has not reached (VideoJob.result)
+    return VideoJob(str(plan.in_path), v.camera, worker=True, **v.kwargs)
+
+
+def analyse_vision(plan: AnnotationPlan, kin: KinematicAnalysis, job: VideoJob | None) -> VisionAnalysis:
+    """Vision failures (from ``job`` when one runs) and the times to react to them."""
+    if plan.video is None:
+        fails, vinfo, va = [], {"ran": False, "reason": plan.video_skipped}, None
+    else:
+        v = plan.video
+        shared = job is not None and job.split is not None  # asked before result() ends the split
+        fails, vinfo, va = run_vision(str(plan.in_path), kin.track, plan.model, v.reference, stride=v.stride,
+                                      mode=v.mode, analysis=job.result() if job is not None else None)
+        vinfo["worker"] = shared
+    reactions = times_to_react(fails, kin.violations, start_ns=int(kin.track.t_ns[0]), merge_ns=int(2e9))
+    return VisionAnalysis(fails, vinfo, va, reactions)
+
+
+def _margin_text(margins: dict[str, Any]) -> str:
+    k = margins["offline"]
+    return json.dumps(margins) if isinstance(k, dict) else f"{k:g}"
+
+
+def write_kinematic_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicAnalysis) -> None:
+    """The context, violation, error and risk channels and the bounds/model attachments."""
+    model, cfg, track = plan.model, plan.settings, kin.track
+    end_ns = int(track.t_ns[-1]) + 1
+    for p in Analysis.DECODINGS:
+        w.write_labels(Analysis.subtask(p), Labels.from_samples(track.t_ns, kin.contexts[p], kin.names, end_ns=end_ns),
+                       kind=model.label_kind, metadata={"path": p, "method": kin.method})
+    w.write_events(Analysis.SUBTASK_SPANS,
+                   [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
+                    for s in sorted(kin.spans["offline"] + kin.spans["causal"], key=lambda x: x["start_ns"])],
+                   metadata={"method": kin.method})
+    w.write_events(Analysis.VIOLATIONS, [(v.start_ns, v.end_ns, v.metadata()) for v in kin.violations],
+                   metadata={"margin_sd": _margin_text(cfg.margins), "persistence_ms": f"{cfg.persistence_ms:g}",
+                             "tolerance_ms": json.dumps(cfg.tolerance_ms), "boundary_rule": cfg.rule})
+    w.write_logs(Analysis.VIOLATION_LOG, [(v.start_ns, "WARNING", v.message(), LogSource.VIOLATIONS)
+                                          for v in kin.violations])
+    if plan.risk is not None:
+        rdoc, alarm = plan.risk.to_dict(), kin.alarm
+        w.write_events(Analysis.RISK_ALARMS, [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
+                       metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(plan.risk.path),
+                                 "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode()).hexdigest()})
+        w.write_logs(Analysis.RISK_LOG, [(alarm.t_ns, "ERROR", alarm.message(), LogSource.RISK)] if alarm else [])
+    if model.errors is not None:
+        for p in kin.error_probability:
+            meta = {"unit": "1", "path": p, "context": kin.method, "threshold": f"{model.errors.threshold_[p]:g}"}
+            w.write_scalars(Analysis.error_probability(p), track.t_ns, kin.error_probability[p], meta)
+            w.write_scalars(Analysis.predicted_error(p), track.t_ns, kin.error_flag[p].astype(np.float64),
+                            {**meta, "unit": "0/1"})
+        w.write_events(Analysis.ERROR_EVENTS, [
+            (e["start_ns"], e["end_ns"], {**{k: v for k, v in e.items() if k != "reasons"},
+                                          "reasons": "; ".join(e["reasons"])}) for e in kin.error_events],
+            metadata={"detector": "ExecutionalErrorDetector", "context": kin.method})
+    w.add_attachment(Attachment.BOUNDS, "application/json",
+                     json.dumps(kin.bounds_doc, indent=1, allow_nan=False).encode())
+    w.add_attachment(Attachment.MODEL, "application/json", kin.model_json.encode())
+
+
+def write_vision_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicAnalysis, vis: VisionAnalysis) -> None:
+    """The SSIM, failure and time-to-react channels, the plot channels and ``ctxlog.annotation``."""
+    model, cfg, track, va, vinfo = plan.model, plan.settings, kin.track, vis.video, vis.info
+    if va is not None:
+        cam = va.camera.rsplit("/", 1)[-1]
+        meta = {"unit": "1", "camera": va.camera, "stride": str(vinfo.get("stride", 1))}
+        if va.mode == "coarse":  # which frames carry a value, and with which frame it was computed
+            meta.update({"mode": "coarse", "frames_analysed": str(len(va.t_ns)), "frames_total": str(va.frames_total),
+                         "pairs": "SSIM with the previous analysed frame: the previous video frame inside "
+                                  "refined gaps, the previous coarse frame (~1 / rate_hz earlier) elsewhere"})
+        w.write_scalars(Analysis.ssim(cam), va.t_ns, va.ssim, meta)
+    w.write_events(Analysis.FAILURES, [(f.time_ns, f.end_ns, f.metadata()) for f in vis.failures],
+                   metadata={"vision": json.dumps(vinfo.get("ran", False))})
+    w.write_logs(Analysis.FAILURE_LOG, [(f.time_ns, "ERROR", f.message(), LogSource.VISION) for f in vis.failures])
+    w.write_events(Analysis.TIME_TO_REACT,
+                   sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in vis.reactions),
+                          key=lambda e: e[0]))
+    # the same results as numbers (Foxglove's Plot panel): /ctxlog/plot/...
+    write_plot_channels(w, int(track.t_ns[0]), int(track.t_ns[-1]), kin.violations, vis.reactions, kin.alarm,
+                        Labels.from_samples(track.t_ns, kin.contexts["offline"], kin.names, end_ns=int(track.t_ns[-1]) + 1),
+                        kin.bounds_doc, risk=plan.risk is not None)
+    seg, auto = model.segmenter, isinstance(cfg.margins["offline"], dict)
+    rdoc = None if plan.risk is None else plan.risk.to_dict()
+    w.add_metadata(Meta.ANNOTATION, {
+        "model_sha256": kin.model_sha256, "method": kin.method, "margin_sd": _margin_text(cfg.margins),
+        "margin_mode": "auto (calibrated per parameter)" if auto else "uniform",
+        "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{cfg.persistence_ms:g}",
+        "tolerance_ms": json.dumps(cfg.tolerance_ms), "boundary_rule": cfg.rule,
+        "paths": json.dumps(list(Analysis.DECODINGS) if seg.causal_supported else ["offline"]),
+        "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
+        "vision": json.dumps(vinfo), "violations": str(len(kin.violations)), "failures": str(len(vis.failures)),
+        "risk": json.dumps(None if rdoc is None else {"alarm": kin.alarm.to_dict() if kin.alarm else None,
+                                                     "rules": rdoc["rules_text"]}),
+        "ctxlog_version": __version__})
+
+
+def summarise(plan: AnnotationPlan, kin: KinematicAnalysis, vis: VisionAnalysis) -> AnnotationSummary:
+    """The :class:`AnnotationSummary` of an annotation (what ``annotate --json`` prints)."""
+    margins = plan.settings.margins
+    k = margins["offline"]
+    extra: dict[str, Any] = ({} if plan.risk is None else
+                             {"risk_alarm": kin.alarm.to_dict() if kin.alarm else None})
+    if plan.model.errors is not None:
+        extra["predicted_errors"] = kin.error_events
+        extra["context"] = kin.method
+    return AnnotationSummary(str(plan.in_path), str(plan.out_path), kin.model_sha256, kin.method,
+                             margins if isinstance(k, dict) else k, kin.spans, kin.violations, vis.failures,
+                             vis.reactions, vis.info, int(kin.track.t_ns[0]), int(kin.track.t_ns[-1]), extra)
+
+
 def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
                  model: ContextModel | str | os.PathLike[str], *, margin: float | str | None = None,
                  vision: bool = True, overwrite: bool = False, reference: str | os.PathLike[str] | None = None,
@@ -257,6 +511,11 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                  risk: FailureRisk | str | os.PathLike[str] | None = None,
                  oracle_context: bool = False) -> AnnotationSummary:
     """Analyse ``in_path`` with ``model`` and write the annotated copy to ``out_path``.
+
+    Three steps: :func:`plan_annotation` (checks everything first), :func:`analyse_kinematics`
+    and :func:`analyse_vision` (the results), then the channel writers
+    (:func:`write_kinematic_channels`, :func:`write_vision_channels`) inside one
+    :func:`~ctxlog.log.rewrite` of the input.
 
     Args:
         margin: margin in sd, or None / "auto" for the model's calibrated default.
@@ -275,7 +534,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
             ``margin``: its first alarm on the causal violations (the predicted failure, the rule
             that fired) goes to ``/ctxlog/risk_alarms`` and ``/ctxlog/risk_log``.
         oracle_context: use the log's ground-truth labels (``/labels/gesture`` or
-            ``/labels/subtask``) as the context of both paths instead of the segmenter's, for
+            ``/labels/subtask``) as the context of both decodings instead of the segmenter's, for
             comparison; samples outside every labelled span get no context (no bounds apply).
 
     With a model learned from logs with executional-error labels, the error detector's
@@ -283,175 +542,44 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
     ``/ctxlog/error_probability[_causal]``, ``/ctxlog/predicted_error[_causal]`` and
     ``/ctxlog/error_events``.
     """
-    in_path, out_path = Path(in_path), Path(out_path)
-    if not isinstance(model, ContextModel):
-        model = load_model(model)
-    risk_model = None if risk is None else risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
-    rdoc = None if risk_model is None else risk_model.to_dict()
-    if out_path.exists() and not overwrite:
-        from ..errors import OutputError
-
-        raise OutputError(f"{out_path}: exists (pass --force to replace it)")
-    job: VideoJob | None = None
-    ref = None if reference is None else str(reference)
-    if vision:
-        vkw = _vision_kwargs(model.vision or {}, vision_stride, vision_mode)  # a bad mode fails here, before any work
-        with LogReader(in_path) as r:
-            cam = _vision_camera(r.camera_topics(), model)
-            n_frames = len(r.message_times(cam)) if cam is not None else 0
-        use_worker = (vision_workers if vision_workers is not None
-                      else int(n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker()))
-        if cam is not None and use_worker:
-            # the worker starts on the video now; once the kinematics are done, this process takes
-            # over half of the frames the worker has not reached (VideoJob.result)
-            job = VideoJob(str(in_path), cam, worker=True, **vkw)
-    # the kinematic analysis, then the copy-through of the input, run here while the worker (if
-    # any) analyses the video; its results are written last
-    def analyse() -> tuple[Callable[[LogWriter], None], Callable[[], AnnotationSummary]]:
-        track = load_track(in_path)
-        cfg = ViolationSettings.of(model, margin, persistence_ms)
-        margins, pers, tols, rule = cfg.margins, cfg.persistence_ms, cfg.tolerance_ms, cfg.rule
-        k = margins["offline"]
-        seg = model.segmenter
-        if oracle_context:
-            if track.labels is None or track.label_kind != model.label_kind:
-                raise InputError(f"{in_path}: --oracle-context needs the log's ground-truth "
-                                 f"/labels/{model.label_kind} (the model's label kind); the log has "
-                                 f"{'/labels/' + track.label_kind if track.label_kind else 'no label channel'}")
-            ids = {"offline": track.labels.copy(), "causal": track.labels.copy()}
-        else:
-            try:
-                off_ids, causal_ids = seg.predict_both(track)
-                ids = {"offline": off_ids, "causal": causal_ids}
-            except ModelError as err:
-                msg = str(err)
-                if msg.startswith(f"{track.path}: "):  # the segmenter names the log already
-                    msg = msg[len(track.path) + 2:]
-                have = "; ".join(f"{a} arm: {', '.join(k.present)}" for a, k in track.arms.items())
-                raise InputError(f"{in_path}: {msg}, against model {model.source or 'in memory'}; the log has {have}") from err
-        err_prob, err_flag, err_events = predicted_errors(track, model, ids)
-        viols: list[Violation] = []
-        for p, s in ids.items():
-            viols += detect_violations(track, s, model.constraints, **cfg.kwargs(p))
-        viols.sort(key=lambda v: (v.start_ns, v.path))
-        model_json, sha = model.compact_json()  # compact (the indented encoder is pure Python); sha == model.sha256
-        alarm = None
-        if risk_model is not None:  # checked before anything is written
-            risk_model.check_context(sha, margin_key(margin),
-                                     where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
-            alarm = risk_model.alarm(viols)
-        names = {-1: "unlabelled", **model.subtasks}
-        spans = {p: _spans(track, s, names, p) for p, s in ids.items()}
-        bounds_doc = model.constraints.bounds_doc(k)  # the offline path's bounds (the contract's keys)
-        causal_doc = model.constraints.bounds_doc(margins["causal"])
-        bounds_doc["path"] = "offline"
-        bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
-        method = "oracle (ground-truth labels)" if oracle_context else seg.name
-
-        def add_kinematic(w: LogWriter) -> None:
-            end_ns = int(track.t_ns[-1]) + 1
-            for p, topic in (("offline", Analysis.SUBTASK), ("causal", Analysis.SUBTASK_CAUSAL)):
-                w.write_labels(topic, Labels.from_samples(track.t_ns, ids[p], names, end_ns=end_ns),
-                               kind=model.label_kind, metadata={"path": p, "method": method})
-            w.write_events(Analysis.SUBTASK_SPANS,
-                           [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
-                            for s in sorted(spans["offline"] + spans["causal"], key=lambda x: x["start_ns"])],
-                           metadata={"method": method})
-            w.write_events(Analysis.VIOLATIONS, [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
-                           metadata={"margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
-                                      "persistence_ms": f"{pers:g}",
-                                      "tolerance_ms": json.dumps(tols), "boundary_rule": rule})
-            w.write_logs(Analysis.VIOLATION_LOG, [(v.start_ns, "WARNING", v.message(), LogSource.VIOLATIONS)
-                                                   for v in viols])
-            if risk_model is not None and rdoc is not None:
-                w.write_events(Analysis.RISK_ALARMS, [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
-                               metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(risk_model.path),
-                                         "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode())
-                                         .hexdigest()})
-                w.write_logs(Analysis.RISK_LOG, [(alarm.t_ns, "ERROR", alarm.message(), LogSource.RISK)] if alarm else [])
-            if model.errors is not None:
-                for p in err_prob:
-                    meta = {"unit": "1", "path": p, "context": method,
-                            "threshold": f"{model.errors.threshold_[p]:g}"}
-                    w.write_scalars(Analysis.error_probability(p), track.t_ns, err_prob[p], meta)
-                    w.write_scalars(Analysis.predicted_error(p), track.t_ns,
-                                    err_flag[p].astype(np.float64), {**meta, "unit": "0/1"})
-                w.write_events(Analysis.ERROR_EVENTS, [
-                    (e["start_ns"], e["end_ns"], {**{k: v for k, v in e.items() if k != "reasons"},
-                                                  "reasons": "; ".join(e["reasons"])}) for e in err_events],
-                    metadata={"detector": "ExecutionalErrorDetector", "context": method})
-            w.add_attachment(Attachment.BOUNDS, "application/json",
-                             json.dumps(bounds_doc, indent=1, allow_nan=False).encode())
-            w.add_attachment(Attachment.MODEL, "application/json", model_json.encode())
-
-        def add_vision(w: LogWriter) -> None:
-            # after the chunk copy: the worker has had the copy's time too
-            if vision:
-                shared = job is not None and job.split is not None
-                fails, vinfo, va = run_vision(str(in_path), track, model, ref, stride=vision_stride, mode=vision_mode,
-                                              analysis=job.result() if job is not None else None)
-                vinfo["worker"] = shared
-            else:
-                fails, vinfo, va = [], {"ran": False, "reason": "disabled (--no-vision)"}, None
-            reactions = times_to_react(fails, viols, start_ns=int(track.t_ns[0]), merge_ns=int(2e9))
-
-            res.update(fails=fails, vinfo=vinfo, reactions=reactions)
-            if va is not None:
-                cam = va.camera.rsplit("/", 1)[-1]
-                meta = {"unit": "1", "camera": va.camera, "stride": str(vinfo.get("stride", 1))}
-                if va.mode == "coarse":  # which frames carry a value, and with which frame it was computed
-                    meta.update({"mode": "coarse", "frames_analysed": str(len(va.t_ns)),
-                                 "frames_total": str(va.frames_total),
-                                 "pairs": "SSIM with the previous analysed frame: the previous video frame inside "
-                                          "refined gaps, the previous coarse frame (~1 / rate_hz earlier) elsewhere"})
-                w.write_scalars(Analysis.ssim(cam), va.t_ns, va.ssim, meta)
-            w.write_events(Analysis.FAILURES, [(f.time_ns, f.end_ns, f.metadata()) for f in fails],
-                           metadata={"vision": json.dumps(vinfo.get("ran", False))})
-            w.write_logs(Analysis.FAILURE_LOG, [(f.time_ns, "ERROR", f.message(), LogSource.VISION) for f in fails])
-            w.write_events(Analysis.TIME_TO_REACT,
-                           sorted(((r.violation.start_ns, r.failure.time_ns, r.metadata()) for r in reactions),
-                                  key=lambda e: e[0]))
-            # the same results as numbers (Foxglove's Plot panel): /ctxlog/plot/...
-            write_plot_channels(w, int(track.t_ns[0]), int(track.t_ns[-1]), viols, reactions, alarm,
-                                Labels.from_samples(track.t_ns, ids["offline"], names, end_ns=int(track.t_ns[-1]) + 1),
-                                bounds_doc, risk=risk_model is not None)
-            w.add_metadata(Meta.ANNOTATION, {
-                "model_sha256": sha, "method": method, "margin_sd": json.dumps(margins) if isinstance(k, dict) else f"{k:g}",
-                "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
-                "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{pers:g}",
-                "tolerance_ms": json.dumps(tols), "boundary_rule": rule, "paths": json.dumps(["offline", "causal"] if seg.causal_supported else ["offline"]),
-                "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
-                "vision": json.dumps(vinfo), "violations": str(len(viols)), "failures": str(len(fails)),
-                "risk": json.dumps(None if rdoc is None else {"alarm": alarm.to_dict() if alarm else None,
-                                                             "rules": rdoc["rules_text"]}),
-                "ctxlog_version": __version__})
+    plan = plan_annotation(in_path, out_path, model, margin=margin, vision=vision, overwrite=overwrite,
+                           reference=reference, persistence_ms=persistence_ms, vision_stride=vision_stride,
+                           vision_mode=vision_mode, vision_workers=vision_workers, risk=risk,
+                           oracle_context=oracle_context)
+    job = start_video(plan)
+    try:
+        kin = analyse_kinematics(plan)  # the video (if started) is analysed meanwhile
+        vis: list[VisionAnalysis] = []  # known once the copy-through has run
 
         def add(w: LogWriter) -> None:
-            add_kinematic(w)
+            write_kinematic_channels(w, plan, kin)
             w.sync_in_background()  # everything but the vision channels reaches the disk meanwhile
-            add_vision(w)
+            vis.append(analyse_vision(plan, kin, job))  # after the chunk copy: the video had that time too
+            write_vision_channels(w, plan, kin, vis[0])
 
-        def summary() -> AnnotationSummary:
-            auto = isinstance(k, dict)
-            extra: dict[str, Any] = {} if risk_model is None else {"risk_alarm": alarm.to_dict() if alarm else None}
-            if model.errors is not None:
-                extra["predicted_errors"] = err_events
-                extra["context"] = method
-            return AnnotationSummary(str(in_path), str(out_path), sha, method, margins if auto else k, spans, viols,
-                                     res["fails"], res["reactions"], res["vinfo"], int(track.t_ns[0]), int(track.t_ns[-1]),
-                                     extra)
-
-        return add, summary
-
-    res: dict[str, Any] = {}  # the vision results, known once add() has run
-    try:
-        add, summary = analyse()
-        rewrite(in_path, out_path, drop=lambda t: t.startswith(Topic.ANALYSIS_PREFIX), add=add, overwrite=overwrite,
-                drop_record=lambda name: name in ANNOTATION_RECORDS)
+        rewrite(plan.in_path, plan.out_path, drop=lambda t: t.startswith(Analysis.PREFIX), add=add,
+                overwrite=overwrite, drop_record=lambda name: name in ANNOTATION_RECORDS)
     finally:
         if job is not None:
             job.cancel()  # a failure before the vision result was asked for frees the worker
-    return summary()
+    return summarise(plan, kin, vis[0])
 
 
-__all__ = ["AnnotationSummary", "ViolationSettings", "annotate_log", "resolve_margin", "run_vision"]
+__all__ = [
+    "AnnotationPlan",
+    "AnnotationSummary",
+    "KinematicAnalysis",
+    "VideoPlan",
+    "ViolationSettings",
+    "VisionAnalysis",
+    "analyse_kinematics",
+    "analyse_vision",
+    "annotate_log",
+    "plan_annotation",
+    "resolve_margin",
+    "run_vision",
+    "start_video",
+    "summarise",
+    "write_kinematic_channels",
+    "write_vision_channels",
+]
