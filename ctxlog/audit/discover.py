@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from converters.api import discover as converters_discover
+
 MARKER = ".ctxlog-audit"  # written into every audit output directory
 _CHUNK = 1 << 20
 #: suffixes of files that are listed even when no converter recognises them
@@ -185,16 +187,6 @@ def _fallback_discover(root: Path) -> list[tuple[str, Any]]:
     return found
 
 
-def _converters_discover() -> Any | None:
-    # converters.api, not converters: an editable install made before converters/__init__.py
-    # existed maps the package as a namespace package (the lead knows; reinstall fixes it)
-    try:
-        from converters import api
-    except ImportError:
-        return None
-    return getattr(api, "discover", None)
-
-
 def _walk(root: Path, exclude: Sequence[Path]) -> tuple[list[Path], list[Path], list[Path]]:
     """(files, linked directories to search, broken links) under ``root``, following directory
     links once each: a link into an already searched directory (or back into the archive) is
@@ -272,18 +264,16 @@ def discover(archive: str | os.PathLike[str], *, exclude: Iterable[str | os.Path
         walked: list[Path] = []
         broken: list[Path] = []
     else:
-        fn = _converters_discover()
         walked, linked, broken = _walk(root, ex)
         base = root
         items = []
         for top in [root, *linked]:
-            found = list(fn(top)) if fn is not None else _fallback_discover(top)
-            if fn is not None:  # log-like files the converters do not recognise: report them as bad
-                listed = {real_path(Path(x)) for _, p in found
-                          for x in (p if isinstance(p, (list, tuple)) else [p])}
-                found += [(fmt, f) for fmt, f in _fallback_discover(top)
-                          if fmt != "rosbag2" and real_path(f) not in listed
-                          and not any(d in listed for d in real_path(f).parents)]
+            found = list(converters_discover(top))
+            # log-like files the converters do not recognise: report them as bad
+            listed = {real_path(Path(x)) for _, p in found for x in (p if isinstance(p, (list, tuple)) else [p])}
+            found += [(fmt, f) for fmt, f in _fallback_discover(top)
+                      if fmt != "rosbag2" and real_path(f) not in listed
+                      and not any(d in listed for d in real_path(f).parents)]
             items += found
     out: dict[tuple[Path, ...], Source] = {}
     for fmt, p in items:

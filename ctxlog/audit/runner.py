@@ -192,13 +192,7 @@ def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = 
             return src, quality, {}
     conv = convert
     if conv is None:
-        try:
-            from converters.api import convert as conv  # type: ignore[no-redef]
-        except ImportError:
-            conv = None
-    if conv is None:
-        raise ConversionError(f"{paths[0]}: format {fmt!r} needs a converter, but the converters "
-                              f"package has no convert() in this installation")
+        from converters.api import convert as conv  # type: ignore[no-redef]
     dst = out / "converted.mcap"
     # several files only for ROS bags; a Raven CSV finds its video siblings, a JIGSAWS trial
     # its transcription and video, from the primary path
@@ -555,12 +549,9 @@ class Audit:
             raise InputError(f"{self.archive}: no such archive directory or file")
         mh = model_hash(self.model)
         if self.validate_model:
-            try:
-                from ctxlog.analysis import load_model
-            except ImportError:
-                load_model = None
-            if load_model is not None:
-                load_model(self.model)  # raises ModelError on a bad file, before any work
+            from ctxlog.analysis import load_model
+
+            load_model(self.model)  # raises ModelError on a bad file, before any work
         try:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / MARKER).write_text("ctxlog audit output; discovery skips this directory\n")

@@ -137,11 +137,8 @@ def _replay(src: Path, seed: int, width: int, height: int, fps: float):  # type:
     with tempfile.TemporaryDirectory() as tmp:
         path = src
         if src.suffix.lower() == ".csv":
-            try:
-                import converters  # type: ignore[import-not-found]
-            except ImportError:
-                raise InputError(f"{src}: replaying a Raven CSV needs the converters package; "
-                                 "convert it with `ctxlog convert` first") from None
+            import converters
+
             path = Path(tmp) / (src.stem + ".mcap")
             converters.convert(src, path)
         with LogReader(path) as r:

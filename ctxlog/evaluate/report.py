@@ -20,7 +20,12 @@ from typing import Any
 
 import numpy as np
 
+from ..log import Analysis, Attachment, LogReader, Topic, write_text_atomic
+from ..sim.task import SUBTASKS
+from . import analyzer
+from . import risk as risk_eval
 from .detection import Confusion, Outcome, VisionScore, confusion, score_vision
+from .results import margins_of, models_of, run_margins, scenarios_of
 
 # The study's published tables (Yasar & Alemzadeh, DSN 2020), for side-by-side reporting.
 STUDY = {
@@ -59,23 +64,6 @@ def _vision_first(m: dict[str, Any]) -> tuple[int | None, str]:
     return int(first["t_ns"]), str(first.get("type", ""))
 
 
-def run_margins(r: dict[str, Any], model: str | None) -> dict[str, Any]:
-    """A run's annotate summaries per margin, for ``model`` (None: the campaign's primary)."""
-    if model is None:
-        return r.get("margins") or {}
-    return (r.get("by_model") or {}).get(model) or {}
-
-
-def models_of(results: Sequence[dict[str, Any]]) -> list[str]:
-    """Model names in campaign results, the primary model first."""
-    seen: list[str] = []
-    for r in results:
-        for m in r.get("by_model") or {}:
-            if m not in seen:
-                seen.append(m)
-    return seen
-
-
 def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
              path: str = "causal", model: str | None = None,
              alarms: dict[str, int | None] | None = None) -> list[Outcome]:
@@ -108,23 +96,6 @@ def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
             after = min(ts) if ts else None
         out.append(Outcome(r["run_id"], r["scenario"], fail, _first_violation(m, path), ftype, onset, after))
     return out
-
-
-def scenarios_of(results: Sequence[dict[str, Any]]) -> list[str]:
-    seen: list[str] = []
-    for r in results:
-        if r["scenario"] not in seen:
-            seen.append(r["scenario"])
-    return sorted(seen, key=lambda s: (s == "none", s))
-
-
-def margins_of(results: Sequence[dict[str, Any]]) -> list[str]:
-    seen: list[str] = []
-    for r in results:
-        for m in r.get("margins") or {}:
-            if m not in seen:
-                seen.append(m)
-    return seen
 
 
 RISK_PATH = "causal, risk-graded"
@@ -228,12 +199,6 @@ def csv_rows(rows: Sequence[TableRow]) -> str:
     return buf.getvalue()
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    part = path.with_name(path.name + ".part")
-    part.write_text(text)
-    os.replace(part, path)
-
-
 # ------------------------------------------------------------------------------------------
 # Plots
 
@@ -303,7 +268,6 @@ def plot_react(rows: Sequence[TableRow], path: Path, truth: str = "sim") -> Path
 def plot_trajectory(result: dict[str, Any], path: Path, arm: str = "left") -> Path | None:
     """One faulty run: position z, grasper (and x, y) with the constraint bands of the subtask
     the causal monitor believed it was in, the fault window, violations and the failure."""
-    from ..log import Analysis, Attachment, LogReader, Topic
 
     ann = result.get("annotated_log")
     if not ann or not Path(ann).exists():
@@ -409,9 +373,6 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
                  paths: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
     """results.md, detection.csv, segmentation.json, evaluation.json and eval_*.png into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    from . import analyzer
-    from . import risk as risk_eval
-
     models = models_of(results) if results else []
     cvs: dict[str, dict[str, Any]] = {}
     finals: dict[str, dict[str, tuple[Path, Any]]] = {}  # model name -> margin -> (file, FailureRisk)
@@ -432,13 +393,7 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
     md = ["# ctxlog evaluation\n"]
     if seg:
         md += ["## Segmentation (leave one subject out)\n", markdown_segmentation(seg)]
-        names = None
-        try:
-            from ..sim.task import SUBTASKS
-
-            names = dict(SUBTASKS)
-        except ImportError:  # pragma: no cover
-            pass
+        names = dict(SUBTASKS)
         best = max(seg, key=lambda r: r.mean()["coverage"])
         md += [f"\nJitter per transition ({best.method}, {best.decoding}; predicted minus true "
                f"boundary, frames at {best.frame_rate_hz:g} Hz):\n", markdown_jitter(best, names)]

@@ -19,7 +19,7 @@ from typing import Any
 
 from ..errors import CtxlogError
 from . import analyzer
-from .report import run_margins
+from .results import run_margins
 
 DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, "path": "causal"}
 

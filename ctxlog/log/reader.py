@@ -21,6 +21,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 import zstandard
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import ChunkIndex
@@ -63,12 +64,7 @@ _PARSE_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, Value
                                                   zstandard.ZstdError, RuntimeError, KeyError,
                                                   IndexError, OverflowError, MemoryError)
 _DECODE_ERRORS: tuple[type[BaseException], ...] = (ValueError, TypeError, RuntimeError, IndexError, KeyError)
-try:  # protobuf's DecodeError is an Exception subclass of its own
-    from google.protobuf.message import DecodeError as _PbDecodeError
-
-    _DECODE_ERRORS += (_PbDecodeError,)
-except ImportError:  # pragma: no cover - protobuf is a dependency
-    pass
+_DECODE_ERRORS += (DecodeError,)  # protobuf's DecodeError is an Exception subclass of its own
 _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
 
 # Parsed summary sections by file identity and footer (LogReader._summary_key): one annotate
