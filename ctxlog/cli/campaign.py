@@ -114,7 +114,7 @@ def campaign(
         def on_start(total: int) -> None:  # known once the grid is expanded (models learned)
             bar.update(task, total=total, description="runs")
 
-        def on_run(res: dict[str, Any]) -> None:
+        def on_run(res: object) -> None:
             bar.advance(task)
 
         summ = run_campaign(cfg, out, workers=workers, retry_failed=retry_failed, limit=limit,

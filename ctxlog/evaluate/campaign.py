@@ -64,8 +64,9 @@ from ..errors import CtxlogError, InputError, OutputError
 from ..faults import FaultSpec, Window, inject
 from ..log import LogReader, Meta, Topic
 from . import analyzer
+from .results import RESULT_FORMAT, RunResult
 
-CAMPAIGN_FORMAT = 2  # 2: summaries keep the causal violations with their steps (risk model)
+CAMPAIGN_FORMAT = RESULT_FORMAT  # 2: summaries keep the causal violations with their steps (risk model)
 
 
 class CampaignError(InputError):
@@ -339,7 +340,7 @@ def truth_outcome(path: Path) -> dict[str, Any]:
             "t_ns": analyzer.failure_time(first) if first else None, "events": events}
 
 
-def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:
+def execute_run(run: dict[str, Any], out_dir: str) -> RunResult:
     """Do one run (in a worker process) and write its result file; returns the result."""
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -364,6 +365,7 @@ def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:
         res["truth"] = truth_outcome(faulty)
         model = analyzer.load(run["model"]) if run["margins"] else None
         res["margins"] = {}
+        res["annotated_log"] = ""  # the first margin's annotated log, when there is a margin
         vision_seen = None
         for i, margin in enumerate(run["margins"]):
             annotated = logs / f"{rid}.m{margin}.annotated.mcap"
@@ -398,15 +400,22 @@ def execute_run(run: dict[str, Any], out_dir: str) -> dict[str, Any]:
         res["error"] = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=6)}"
     res["seconds"] = time.perf_counter() - t0
     write_json_atomic(out / "runs" / f"{rid}.json", res)
-    return res
+    return RunResult.from_json(res)
 
 
-def load_result(path: Path) -> dict[str, Any] | None:
+def load_result(path: Path) -> RunResult | None:
+    """A run's result file, or None when it is unreadable or of another campaign format (the run
+    is then done again: its id includes the format)."""
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return doc if isinstance(doc, dict) and doc.get("format") == CAMPAIGN_FORMAT else None
+    if not isinstance(doc, dict) or doc.get("format") != CAMPAIGN_FORMAT:
+        return None
+    try:
+        return RunResult.from_json(doc, where=str(path))
+    except (InputError, KeyError, TypeError, ValueError):
+        return None
 
 
 @dataclass
@@ -426,7 +435,7 @@ class CampaignSummary:
 def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: int = 2,
                  retry_failed: bool = False, limit: int | None = None,
                  on_progress: Callable[[str], None] | None = None,
-                 on_run: Callable[[dict[str, Any]], None] | None = None,
+                 on_run: Callable[[RunResult], None] | None = None,
                  on_start: Callable[[int], None] | None = None) -> CampaignSummary:
     """Run every pending run of ``cfg`` into ``out`` (see the module docstring).
 
@@ -451,9 +460,9 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
     pending, skipped, failed = [], 0, []
     for r in runs:
         prev = load_result(out / "runs" / f"{r.run_id}.json")
-        if prev is not None and not (retry_failed and prev.get("error")):
+        if prev is not None and not (retry_failed and prev.error):
             skipped += 1
-            if prev.get("error"):
+            if prev.error:
                 failed.append(r.run_id)
             if on_run:
                 on_run(prev)
@@ -467,8 +476,8 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
             for r in pending:
                 res = execute_run(r, str(out))
                 done += 1
-                if res.get("error"):
-                    failed.append(res["run_id"])
+                if res.error:
+                    failed.append(res.run_id)
                 if on_run:
                     on_run(res)
         else:
@@ -479,15 +488,15 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
                     for f in fin:
                         res = f.result()
                         done += 1
-                        if res.get("error"):
-                            failed.append(res["run_id"])
+                        if res.error:
+                            failed.append(res.run_id)
                         if on_run:
                             on_run(res)
     return CampaignSummary(out, len(runs), done, skipped, failed, time.perf_counter() - t0,
                            [r.run_id for r in runs])
 
 
-def load_results(out: str | os.PathLike[str], run_ids: Sequence[str] | None = None) -> list[dict[str, Any]]:
+def load_results(out: str | os.PathLike[str], run_ids: Sequence[str] | None = None) -> list[RunResult]:
     """Every result file of a campaign directory (optionally only ``run_ids``), sorted by id."""
     out = Path(out)
     rdir = out / "runs"
@@ -497,5 +506,5 @@ def load_results(out: str | os.PathLike[str], run_ids: Sequence[str] | None = No
     res = [d for d in docs if d is not None]
     if run_ids is not None:
         keep = set(run_ids)
-        res = [d for d in res if d["run_id"] in keep]
+        res = [d for d in res if d.run_id in keep]
     return res

@@ -25,7 +25,7 @@ from ..sim.task import SUBTASKS
 from . import analyzer
 from . import risk as risk_eval
 from .detection import Confusion, Outcome, VisionScore, confusion, score_vision
-from .results import margins_of, models_of, run_margins, scenarios_of
+from .results import RunResult, margins_of, models_of, run_margins, scenarios_of
 
 # The study's published tables (Yasar & Alemzadeh, DSN 2020), for side-by-side reporting.
 STUDY = {
@@ -64,7 +64,7 @@ def _vision_first(m: dict[str, Any]) -> tuple[int | None, str]:
     return int(first["t_ns"]), str(first.get("type", ""))
 
 
-def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
+def outcomes(results: Sequence[RunResult], margin: str, truth: str = "sim",
              path: str = "causal", model: str | None = None,
              alarms: dict[str, int | None] | None = None) -> list[Outcome]:
     """One :class:`Outcome` per successful run for ``margin`` and truth source (and model:
@@ -73,35 +73,35 @@ def outcomes(results: Sequence[dict[str, Any]], margin: str, truth: str = "sim",
     out = []
     for r in results:
         ms = run_margins(r, model)
-        if r.get("error") or margin not in ms:
+        if r.error or margin not in ms:
             continue
         m = ms[margin]
         if truth == "sim":
-            if not r["truth"]["available"]:
+            if not r.truth.available:
                 continue
-            fail, ftype = r["truth"]["t_ns"], r["truth"]["type"]
+            fail, ftype = r.truth.t_ns, r.truth.type
         else:
             fail, ftype = _vision_first(m)
-        onset = r["window"]["start_ns"] if r.get("window") else None
+        onset = r.window.start_ns if r.window is not None else None
         after = None
         if alarms is not None:
-            if r["run_id"] not in alarms:
+            if r.run_id not in alarms:
                 continue
-            a = alarms[r["run_id"]]
+            a = alarms[r.run_id]
             after = a if a is not None and onset is not None and a >= onset else None
-            out.append(Outcome(r["run_id"], r["scenario"], fail, a, ftype, onset, after))
+            out.append(Outcome(r.run_id, r.scenario, fail, a, ftype, onset, after))
             continue
         if onset is not None and path in m.get("violations", {}):
             ts = [t for t in m["violations"][path].get("times_ns", []) if t >= onset]
             after = min(ts) if ts else None
-        out.append(Outcome(r["run_id"], r["scenario"], fail, _first_violation(m, path), ftype, onset, after))
+        out.append(Outcome(r.run_id, r.scenario, fail, _first_violation(m, path), ftype, onset, after))
     return out
 
 
 RISK_PATH = "causal, risk-graded"
 
 
-def detection_tables(results: Sequence[dict[str, Any]], truths: Sequence[str] = ("sim", "vision"),
+def detection_tables(results: Sequence[RunResult], truths: Sequence[str] = ("sim", "vision"),
                      paths: Sequence[str] = ("causal",), model: str | None = None,
                      risk: dict[str, Any] | None = None) -> list[TableRow]:
     """Rows per scenario x margin x truth x path; ``risk`` (margin -> RiskCV of this model) adds
@@ -109,7 +109,7 @@ def detection_tables(results: Sequence[dict[str, Any]], truths: Sequence[str] = 
     rows = []
     name = model or (models_of(results) or [""])[0]
     for sc in scenarios_of(results):
-        rs = [r for r in results if r["scenario"] == sc]
+        rs = [r for r in results if r.scenario == sc]
         for m in margins_of(results):
             for tr in truths:
                 for p in paths:
@@ -123,21 +123,21 @@ def detection_tables(results: Sequence[dict[str, Any]], truths: Sequence[str] = 
     return rows
 
 
-def has_steps(results: Sequence[dict[str, Any]]) -> bool:
+def has_steps(results: Sequence[RunResult]) -> bool:
     """Whether the campaign's summaries carry the causal violations the risk model needs."""
-    return any("causal_violations" in m for r in results for m in (r.get("margins") or {}).values())
+    return any("causal_violations" in m for r in results for m in r.margins.values())
 
 
-def vision_scores(results: Sequence[dict[str, Any]]) -> dict[str, VisionScore]:
+def vision_scores(results: Sequence[RunResult]) -> dict[str, VisionScore]:
     """Vision vs simulator truth, per scenario (vision does not depend on the margin)."""
     out = {}
     for sc in [*scenarios_of(results), "all"]:
-        rs = [r for r in results if (sc == "all" or r["scenario"] == sc) and not r.get("error")
-              and r["truth"]["available"] and r.get("margins")]
+        rs = [r for r in results if (sc == "all" or r.scenario == sc) and not r.error
+              and r.truth.available and r.margins]
         if not rs:
             continue
-        first_m = [next(iter(r["margins"].values())) for r in rs]
-        out[sc] = score_vision([r["truth"]["t_ns"] for r in rs], [_vision_first(m)[0] for m in first_m])
+        first_m = [next(iter(r.margins.values())) for r in rs]
+        out[sc] = score_vision([r.truth.t_ns for r in rs], [_vision_first(m)[0] for m in first_m])
     return out
 
 
@@ -265,11 +265,11 @@ def plot_react(rows: Sequence[TableRow], path: Path, truth: str = "sim") -> Path
     return path
 
 
-def plot_trajectory(result: dict[str, Any], path: Path, arm: str = "left") -> Path | None:
+def plot_trajectory(result: RunResult, path: Path, arm: str = "left") -> Path | None:
     """One faulty run: position z, grasper (and x, y) with the constraint bands of the subtask
     the causal monitor believed it was in, the fault window, violations and the failure."""
 
-    ann = result.get("annotated_log")
+    ann = result.annotated_log
     if not ann or not Path(ann).exists():
         return None
     with LogReader(ann) as r:
@@ -304,17 +304,17 @@ def plot_trajectory(result: dict[str, Any], path: Path, arm: str = "left") -> Pa
         for v in viol:
             if v.metadata.get("parameter") == p and v.metadata.get("path", "causal") == "causal":
                 ax.axvline((v.start_ns - t0) / 1e9, color="tab:orange", lw=0.6, alpha=0.7)
-        w = result.get("window")
-        if w:
-            ax.axvspan((w["start_ns"] - t0) / 1e9, (w["end_ns"] - t0) / 1e9, color="tab:red", alpha=0.12)
-        tf = result["truth"].get("t_ns")
+        w = result.window
+        if w is not None:
+            ax.axvspan((w.start_ns - t0) / 1e9, (w.end_ns - t0) / 1e9, color="tab:red", alpha=0.12)
+        tf = result.truth.t_ns
         if tf:
             ax.axvline((tf - t0) / 1e9, color="tab:red", lw=1.5)
         ax.set_ylabel(f"{p} ({'mm' if scale == 1e3 else 'rad'})")
     ax.set_xlabel("time (s)")
-    title = f"{Path(result['log']).stem}: {result['scenario']}"
-    if result["truth"].get("type"):
-        title += f" -> {result['truth']['type']} (red line)"
+    title = f"{Path(result.log).stem}: {result.scenario}"
+    if result.truth.type:
+        title += f" -> {result.truth.type} (red line)"
     np.atleast_1d(axes)[0].set_title(title + "; fault window shaded, violations orange", fontsize=9)
     fig.tight_layout()
     _save(fig, path)
@@ -354,22 +354,22 @@ def markdown_jitter(r: Any, names: dict[int, str] | None = None) -> str:
     return out
 
 
-def pick_trajectory(results: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+def pick_trajectory(results: Sequence[RunResult]) -> RunResult | None:
     """A faulty run that ended in a failure the monitor predicted (else any failure)."""
-    cands = [r for r in results if not r.get("error") and r.get("fault") and r["truth"].get("failure")
-             and r.get("annotated_log") and Path(r["annotated_log"]).exists()]
+    cands = [r for r in results if not r.error and r.fault and r.truth.failure
+             and r.annotated_log and Path(r.annotated_log).exists()]
     if not cands:
         return None
 
-    def score(r: dict[str, Any]) -> tuple[int, int, str]:
-        m = next(iter(r["margins"].values()))
+    def score(r: RunResult) -> tuple[int, int, str]:
+        m = next(iter(r.margins.values()))
         pred = int(_first_violation(m, "causal") is not None)
-        return (-int(r["scenario"] == "block drop"), -pred, r["run_id"])
+        return (-int(r.scenario == "block drop"), -pred, r.run_id)
 
     return sorted(cands, key=score)[0]
 
 
-def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any] = (),
+def write_report(out: Path, results: Sequence[RunResult], seg: Sequence[Any] = (),
                  paths: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
     """results.md, detection.csv, segmentation.json, evaluation.json and eval_*.png into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -400,7 +400,7 @@ def write_report(out: Path, results: Sequence[dict[str, Any]], seg: Sequence[Any
         write_text_atomic(out / "segmentation.json", json.dumps([r.to_dict() for r in seg], indent=1))
         files["segmentation"] = str(out / "segmentation.json")
     if rows:
-        errs = [r for r in results if r.get("error")]
+        errs = [r for r in results if r.error]
         md += [f"\n## Detection ({len(results) - len(errs)} runs" + (f", {len(errs)} failed" if errs else "")
                + ")\n"]
         for mname in models or [""]:

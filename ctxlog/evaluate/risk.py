@@ -19,26 +19,25 @@ from typing import Any
 
 from ..errors import CtxlogError
 from . import analyzer
-from .results import run_margins
+from .results import RunResult, run_margins
 
 DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, "path": "causal"}
 
 
-def _usable(results: Sequence[dict[str, Any]], margin: str, model: str | None) -> list[dict[str, Any]]:
-    return [r for r in results if not r.get("error") and margin in run_margins(r, model)
-            and r["truth"]["available"]]
+def _usable(results: Sequence[RunResult], margin: str, model: str | None) -> list[RunResult]:
+    return [r for r in results if not r.error and margin in run_margins(r, model) and r.truth.available]
 
 
-def _violations(runs: Sequence[dict[str, Any]], margin: str, model: str | None) -> dict[str, list[Any]]:
+def _violations(runs: Sequence[RunResult], margin: str, model: str | None) -> dict[str, list[Any]]:
     """Run id -> its causal violations at ``margin`` (converted once per run)."""
-    return {r["run_id"]: analyzer.violations_of(run_margins(r, model)[margin]) for r in runs}
+    return {r.run_id: analyzer.violations_of(run_margins(r, model)[margin]) for r in runs}
 
 
-def _fit(runs: Sequence[dict[str, Any]], viols: dict[str, list[Any]], params: dict[str, Any]) -> Any:
+def _fit(runs: Sequence[RunResult], viols: dict[str, list[Any]], params: dict[str, Any]) -> Any:
     from ..analysis.risk import FailureRisk
 
-    return FailureRisk(**params).fit([viols[r["run_id"]] for r in runs], [r["truth"]["t_ns"] for r in runs],
-                                     [r["truth"]["type"] for r in runs])
+    return FailureRisk(**params).fit([viols[r.run_id] for r in runs], [r.truth.t_ns for r in runs],
+                                     [r.truth.type for r in runs])
 
 
 @dataclass
@@ -56,30 +55,29 @@ class RiskCV:
                 "rules": self.rules}
 
 
-def cross_validate(results: Sequence[dict[str, Any]], margin: str, model: str | None = None,
+def cross_validate(results: Sequence[RunResult], margin: str, model: str | None = None,
                    params: dict[str, Any] | None = None) -> RiskCV:
     """Leave-one-subject-out alarms of the failure-risk model for ``margin`` (and campaign model)."""
     params = {**DEFAULT_PARAMS, **(params or {})}
     runs = _usable(results, margin, model)
     viols = _violations(runs, margin, model)
-    subjects = sorted({str(r["subject"]) for r in runs})
+    subjects = sorted({r.subject for r in runs})
     cv = RiskCV(margin, model, {}, {})
     for s in subjects:
-        train = [r for r in runs if str(r["subject"]) != s]
-        test = [r for r in runs if str(r["subject"]) == s]
+        train = [r for r in runs if r.subject != s]
+        test = [r for r in runs if r.subject == s]
         fr = _fit(train, viols, params)
         cv.rules[s] = fr.to_dict()["rules_text"]
         for r in test:
-            a = fr.alarm(viols[r["run_id"]])
-            cv.alarms[r["run_id"]] = None if a is None else a.t_ns
-            cv.failure[r["run_id"]] = "" if a is None else a.failure
+            a = fr.alarm(viols[r.run_id])
+            cv.alarms[r.run_id] = None if a is None else a.t_ns
+            cv.failure[r.run_id] = "" if a is None else a.failure
     return cv
 
 
-def _model_shas(runs: Sequence[dict[str, Any]], model: str | None) -> list[str]:
+def _model_shas(runs: Sequence[RunResult], model: str | None) -> list[str]:
     """Content hashes (ContextModel.sha256) of the context models the runs were annotated with."""
-    paths = sorted({r.get("model", "") if model is None else (r.get("extra_models") or {}).get(model, "")
-                    for r in runs} - {""})
+    paths = sorted({r.model if model is None else r.extra_models.get(model, "") for r in runs} - {""})
     out = []
     for p in paths:
         try:
@@ -89,14 +87,14 @@ def _model_shas(runs: Sequence[dict[str, Any]], model: str | None) -> list[str]:
     return out
 
 
-def fit_final(results: Sequence[dict[str, Any]], margin: str, model: str | None = None,
+def fit_final(results: Sequence[RunResult], margin: str, model: str | None = None,
               params: dict[str, Any] | None = None) -> Any:
     """One failure-risk model fitted on every usable run of ``margin``, bound to the context
     model(s) and the margin the runs were annotated with."""
     runs = _usable(results, margin, model)
     fr = _fit(runs, _violations(runs, margin, model), {**DEFAULT_PARAMS, **(params or {})})
     fr.context_ = {"margin": margin, "model_sha256": _model_shas(runs, model), "runs": len(runs),
-                   "scenarios": sorted({str(r["scenario"]) for r in runs})}
+                   "scenarios": sorted({r.scenario for r in runs})}
     return fr
 
 

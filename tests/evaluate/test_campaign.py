@@ -7,7 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from ctxlog.errors import InputError
 from ctxlog.evaluate.campaign import CampaignConfig, CampaignError, load_results, run_campaign
+from ctxlog.evaluate.report import has_steps
+from ctxlog.evaluate.results import RunResult
 from ctxlog.log import LogReader, Topic
 
 GRID = """
@@ -53,30 +56,42 @@ def test_campaign_runs_in_parallel_and_resumes(grid: Path, tmp_path: Path):
     cfg = CampaignConfig.from_toml(grid)
     out = tmp_path / "camp"
     seen: list[str] = []
-    s1 = run_campaign(cfg, out, workers=2, on_run=lambda r: seen.append(r["run_id"]))
+    s1 = run_campaign(cfg, out, workers=2, on_run=lambda r: seen.append(r.run_id))
     # per log: 1 control + (2 jumps + 1 drop) x 2 seeds = 7; two logs
     assert (s1.total, s1.done, s1.skipped, s1.failed) == (14, 14, 0, [])
     assert len(set(seen)) == 14
     res = load_results(out)
     assert len(res) == 14
-    jump = next(r for r in res if r["scenario"] == "sudden jump")
-    with LogReader(jump["faulty_log"]) as r:
+    jump = next(r for r in res if r.scenario == "sudden jump")
+    with LogReader(jump.faulty_log) as r:
         (ev,) = r.events(Topic.TRUTH_FAULT)
         assert ev.metadata["type"] == "jump"
-    assert jump["window"]["subtask"] == 2 and jump["truth"]["available"] is False
-    ctrl = next(r for r in res if r["scenario"] == "none")
-    assert ctrl["fault"] is None and ctrl["faulty_log"] == ctrl["log"]
+    assert jump.window is not None and jump.window.subtask == 2 and jump.truth.available is False
+    # the result file reads back as the same record, and a format-1 file (before the causal
+    # violations' steps) still loads; a newer format or a non-result is refused by name
+    doc = json.loads((out / "runs" / f"{jump.run_id}.json").read_text())
+    assert RunResult.from_json(doc).to_json() == doc
+    old = {**doc, "format": 1, "margins": {k: {kk: vv for kk, vv in m.items() if not kk.startswith("causal_violations")}
+                                           for k, m in doc["margins"].items()}}
+    r1 = RunResult.from_json(old)
+    assert r1.format == 1 and r1.truth == jump.truth and r1.window == jump.window and not has_steps([r1])
+    with pytest.raises(InputError, match="newer than this ctxlog"):
+        RunResult.from_json({**doc, "format": 99}, where="x.json")
+    with pytest.raises(InputError, match=r"x\.json: not a campaign run result"):
+        RunResult.from_json({"margins": {}}, where="x.json")
+    ctrl = next(r for r in res if r.scenario == "none")
+    assert ctrl.fault is None and ctrl.faulty_log == ctrl.log
     mtimes = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
     # a second identical call does no work
     s2 = run_campaign(cfg, out, workers=2)
     assert (s2.done, s2.skipped) == (0, 14)
     assert mtimes == {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
     # an interrupted run (result missing, stale .part left behind) is redone, only it
-    victim = out / "runs" / f"{jump['run_id']}.json"
+    victim = out / "runs" / f"{jump.run_id}.json"
     victim.rename(victim.with_name(victim.name + ".part"))
     s3 = run_campaign(cfg, out, workers=1)
     assert (s3.done, s3.skipped) == (1, 13)
-    assert json.loads(victim.read_text())["run_id"] == jump["run_id"]
+    assert json.loads(victim.read_text())["run_id"] == jump.run_id
 
 
 def test_campaign_records_errors_and_rejects_bad_grids(tmp_path: Path, small_logs: list[Path]):
@@ -88,7 +103,7 @@ def test_campaign_records_errors_and_rejects_bad_grids(tmp_path: Path, small_log
     s = run_campaign(cfg, tmp_path / "c", workers=1)
     assert s.done == 1 and len(s.failed) == 1
     (r,) = load_results(tmp_path / "c")
-    assert "Dropping" in r["error"]
+    assert r.error is not None and "Dropping" in r.error
     assert run_campaign(cfg, tmp_path / "c", workers=1).done == 0  # deterministic error: not redone
     assert run_campaign(cfg, tmp_path / "c", workers=1, retry_failed=True).done == 1
     with pytest.raises(CampaignError, match="matches no file"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from ctxlog.evaluate.report import (
@@ -11,19 +12,20 @@ from ctxlog.evaluate.report import (
     vision_scores,
     write_report,
 )
+from ctxlog.evaluate.results import RunResult
 
 S = 1_000_000_000
 
 
 def _run(rid: str, scenario: str, fail: int | None, viol: int | None, vision: int | None,
-         onset: int | None = 1 * S) -> dict:
+         onset: int | None = 1 * S) -> RunResult:
     m = {"violations": ({"causal": {"count": 1, "first_ns": viol, "times_ns": [viol]}} if viol else {}),
          "vision_failures": ([{"t_ns": vision, "type": "drop"}] if vision else []), "vision_ran": True}
-    return {"run_id": rid, "scenario": scenario, "log": f"/x/{rid}.mcap", "error": None,
+    return RunResult.from_json({"run_id": rid, "scenario": scenario, "log": f"/x/{rid}.mcap", "error": None,
             "fault": {"kind": "grasper"} if onset else None,
             "window": {"start_ns": onset, "end_ns": onset + S} if onset else None,
             "truth": {"available": True, "failure": fail is not None, "t_ns": fail, "type": "x" if fail else ""},
-            "margins": {"0": m, "1": m}}
+            "margins": {"0": m, "1": m}})
 
 
 RESULTS = [
@@ -67,10 +69,8 @@ def test_write_report(tmp_path: Path):
 def test_tables_per_model():
     res = []
     for r in RESULTS:
-        r = dict(r)
         strict = {"0": {"violations": {}, "vision_failures": []}}  # a second model that never alarms
-        r["by_model"] = {"all": r["margins"], "loso": strict}
-        res.append(r)
+        res.append(dataclasses.replace(r, by_model={"all": r.margins, "loso": strict}))
     rows = detection_tables(res, model="loso")
     sim0 = next(x for x in rows if (x.scenario, x.margin, x.truth) == ("block drop", "0", "sim"))
     assert sim0.model == "loso" and (sim0.table.tp, sim0.table.fp, sim0.table.fn, sim0.table.tn) == (0, 0, 2, 2)

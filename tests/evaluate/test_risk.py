@@ -11,6 +11,7 @@ from ctxlog.analysis.risk import FailureRisk
 from ctxlog.analysis.violations import Violation, excess_steps
 from ctxlog.evaluate import analyzer
 from ctxlog.evaluate.report import RISK_PATH, detection_tables, write_report
+from ctxlog.evaluate.results import RunResult
 from ctxlog.evaluate.risk import cross_validate, fit_final
 
 S = 1_000_000_000
@@ -25,7 +26,7 @@ def _grip(start_ns: int, to: float) -> dict:
     return v.to_dict(steps=True)
 
 
-def _run(rid: str, subject: str, to: float | None) -> dict:
+def _run(rid: str, subject: str, to: float | None) -> RunResult:
     """A block-drop run: the grasper opens to ``to`` rad of excess from 1 s (None: no violation);
     above 0.38 rad the block slips (the failure) at the sample the ramp reaches it."""
     viol = [_grip(1 * S, to)] if to is not None else []
@@ -34,11 +35,11 @@ def _run(rid: str, subject: str, to: float | None) -> dict:
         fail = 1 * S + int(np.argmax(np.linspace(0.0, to, 100) >= 0.38)) * MS
     m = {"violations": ({"causal": {"count": 1, "first_ns": 1 * S, "times_ns": [1 * S]}} if viol else {}),
          "vision_failures": [], "vision_ran": False, "causal_violations": viol}
-    return {"run_id": rid, "scenario": "block drop", "subject": subject, "log": f"/x/{rid}.mcap",
+    return RunResult.from_json({"run_id": rid, "scenario": "block drop", "subject": subject, "log": f"/x/{rid}.mcap",
             "error": None, "fault": {"kind": "grasper"}, "window": {"start_ns": 1 * S, "end_ns": 2 * S},
             "truth": {"available": True, "failure": fail is not None, "t_ns": fail,
                       "type": "block_dropped_unintended" if fail else ""},
-            "margins": {"0": m}}
+            "margins": {"0": m}})
 
 
 RESULTS = [_run(f"{s}-{i}", s, to) for s in ("1", "2", "3")
@@ -46,14 +47,14 @@ RESULTS = [_run(f"{s}-{i}", s, to) for s in ("1", "2", "3")
 
 
 def test_summary_violations_round_trip():
-    vs = analyzer.violations_of(RESULTS[2]["margins"]["0"])
+    vs = analyzer.violations_of(RESULTS[2].margins["0"])
     assert len(vs) == 1 and vs[0].key == "left grasper upper" and vs[0].steps[0] == (1 * S, 0.0)
     assert analyzer.violations_of({}) == []
 
 
 def test_cross_validation_holds_out_each_subject():
     cv = cross_validate(RESULTS, "0")
-    assert set(cv.rules) == {"1", "2", "3", "4"} and set(cv.alarms) == {r["run_id"] for r in RESULTS}
+    assert set(cv.rules) == {"1", "2", "3", "4"} and set(cv.alarms) == {r.run_id for r in RESULTS}
     # subject 4 is judged by a rule learned on subjects 1-3 only: harmless up to 0.3 rad there,
     # so the threshold sits midway to the failing grips (~0.34) and 4's harmless 0.35 rad alarms;
     # the final model, which has seen 4's runs, places it above 0.35 (no leakage into the CV)
@@ -61,12 +62,12 @@ def test_cross_validation_holds_out_each_subject():
     assert key == "left grasper upper" and 0.35 < thr < 0.38
     assert len(cv.rules["4"]) == 1 and cv.rules["4"][0].startswith("block_dropped_unintended: left grasper upper excess >= 0.33")
     assert cv.alarms["4-0"] is not None and fit_final(RESULTS, "0").alarm(
-        analyzer.violations_of(RESULTS[-2]["margins"]["0"])) is None
-    assert cv.alarms["4-1"] is not None and cv.alarms["4-1"] < RESULTS[-1]["truth"]["t_ns"]
+        analyzer.violations_of(RESULTS[-2].margins["0"])) is None
+    assert cv.alarms["4-1"] is not None and cv.alarms["4-1"] < RESULTS[-1].truth.t_ns
     for r in RESULTS[:-2]:
-        a = cv.alarms[r["run_id"]]
-        assert (a is not None) == r["truth"]["failure"]
-        assert cv.failure[r["run_id"]] == ("block_dropped_unintended" if a is not None else "")
+        a = cv.alarms[r.run_id]
+        assert (a is not None) == r.truth.failure
+        assert cv.failure[r.run_id] == ("block_dropped_unintended" if a is not None else "")
     rows = detection_tables(RESULTS, truths=("sim",), risk={"0": cv})
     raw = next(x for x in rows if x.path == "causal").table
     risk = next(x for x in rows if x.path == RISK_PATH).table
