@@ -53,9 +53,7 @@ from .discover import (
 from .findings import read_findings
 from .index import Index
 
-Task = dict[str, Any]
 Result = dict[str, Any]
-LogFn = Callable[[Task], Result]
 
 
 @dataclass(frozen=True)
@@ -86,6 +84,36 @@ class AuditOptions:
 
         FailureRisk.load(path)  # a bad file fails here, before any log is processed
         return replace(self, risk=str(Path(path).resolve()), risk_sha256=sha256_file(Path(path)).hexdigest())
+
+
+@dataclass(frozen=True)
+class AuditTask:
+    """One log to audit: what a worker process (or a Dask worker) needs, and nothing else."""
+
+    key: str  # index key: input content hash + model hash + options
+    input_hash: str
+    name: str  # the source's name inside the archive
+    format: str  # discover's format name (mcap, raven-csv, rosbag1, ...)
+    paths: tuple[str, ...]  # absolute; the primary path first
+    out_dir: str
+    model_path: str
+    model_hash: str
+    options: AuditOptions
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "paths": list(self.paths)}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> AuditTask:
+        """A task from its JSON object; options missing from older tasks take their defaults."""
+        known = AuditOptions.__dataclass_fields__
+        opts = AuditOptions(**{k: v for k, v in (doc.get("options") or {}).items() if k in known})
+        return cls(str(doc["key"]), str(doc.get("input_hash", "")), str(doc["name"]), str(doc["format"]),
+                   tuple(str(p) for p in doc["paths"]), str(doc["out_dir"]), str(doc["model_path"]),
+                   str(doc["model_hash"]), opts)
+
+
+LogFn = Callable[[AuditTask], Result]
 
 
 def result_key(input_hash: str, model_hash: str, options: AuditOptions,
@@ -152,13 +180,13 @@ def _is_canonical(path: Path) -> bool:
         return r.header()[0] == "ctxlog"
 
 
-def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = None
+def canonical_input(task: AuditTask, out: Path, convert: Callable[..., Any] | None = None
                     ) -> tuple[Path, list[dict[str, Any]], dict[str, Any]]:
     """A canonical MCAP for the task's source: (path, extra quality problems, conversion report)."""
     from ctxlog.log import check_mcap, damage_found, recover
 
-    paths = [Path(p) for p in task["paths"]]
-    fmt = task["format"]
+    paths = [Path(p) for p in task.paths]
+    fmt = task.format
     quality: list[dict[str, Any]] = []
     for p in paths:
         why = link_problem(p)
@@ -168,7 +196,7 @@ def canonical_input(task: Task, out: Path, convert: Callable[..., Any] | None = 
         _unknown(paths[0])
     if fmt in MCAP_FORMATS and len(paths) == 1 and paths[0].is_file():
         src = paths[0]
-        if not task["options"].get("recover"):
+        if not task.options.recover:
             check_mcap(src)  # truncated: exit 4; damaged chunks: the analysis refuses them (exit 3)
         elif damage_found(src) is not None:
             truncated = True
@@ -224,37 +252,36 @@ def _unknown(path: Path) -> None:
                           f"rostopic CSV with %time and field.* columns, a JIGSAWS trial or a COMPASS CSV)")
 
 
-def _model(task: Task) -> Any:
+def _model(task: AuditTask) -> Any:
     from ctxlog.analysis import load_model
 
-    h = task["model_hash"]
+    h = task.model_hash
     if h not in _MODELS:
         _MODELS.clear()
-        _MODELS[h] = load_model(task["model_path"])
+        _MODELS[h] = load_model(task.model_path)
     return _MODELS[h]
 
 
-def default_annotate(src: Path, dst: Path, task: Task) -> Any:
+def default_annotate(src: Path, dst: Path, task: AuditTask) -> Any:
     """Annotate with the real analyzer (``ctxlog.analysis.annotate_log``)."""
     from ctxlog.analysis import annotate_log
 
-    opts = task["options"]
-    extra = {"risk": opts["risk"]} if opts.get("risk") else {}
-    return annotate_log(src, dst, _model(task), margin=opts.get("margin"),
-                        vision=opts.get("vision", True), vision_mode=opts.get("vision_mode", "full"),
-                        overwrite=True, **extra)
+    opts = task.options
+    extra = {"risk": opts.risk} if opts.risk else {}
+    return annotate_log(src, dst, _model(task), margin=opts.margin, vision=opts.vision,
+                        vision_mode=opts.vision_mode, overwrite=True, **extra)
 
 
-def default_export(src: Path, dst: Path, task: Task) -> Any:
+def default_export(src: Path, dst: Path, task: AuditTask) -> Any:
     """Export the Rerun review (``viewers.export_review``)."""
     from viewers.review import export_review
 
     return export_review(src, dst, **_accepted(export_review, overwrite=True,
-                                               recording_id=Path(task["name"]).stem))
+                                               recording_id=Path(task.name).stem))
 
 
-def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | None = None,
-                export: Callable[[Path, Path, Task], Any] | None = None,
+def process_log(task: AuditTask, *, annotate: Callable[[Path, Path, AuditTask], Any] | None = None,
+                export: Callable[[Path, Path, AuditTask], Any] | None = None,
                 convert: Callable[..., Any] | None = None) -> Result:
     """Audit one log; never raises for a bad log (the error comes back in the result).
 
@@ -263,8 +290,8 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
     ``error``, ``error_class``, ``exit_code``.
     """
     t0 = time.perf_counter()
-    out = Path(task["out_dir"])
-    res: Result = {"key": task["key"], "name": task["name"], "status": "error",
+    out = Path(task.out_dir)
+    res: Result = {"key": task.key, "name": task.name, "status": "error",
                    "worker": f"{socket.gethostname()}:{os.getpid()}", "out_dir": str(out)}
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -277,14 +304,14 @@ def process_log(task: Task, *, annotate: Callable[[Path, Path, Task], Any] | Non
                 v = ann.pop(heavy)
                 ann[f"n_{heavy}"] = ({k: len(x) for k, x in v.items()} if isinstance(v, dict)
                                      else len(v))
-        f = read_findings(annotated, source=task["name"], fmt=task["format"], annotation=ann)
+        f = read_findings(annotated, source=task.name, fmt=task.format, annotation=ann)
         if extra_q:  # this audit's recovery says it already (the recovered log's ctxlog.damage record)
             f.quality = [q for q in f.quality if not str(q.get("detail", "")).startswith("recovered from")]
         f.quality = extra_q + f.quality
         if conv_rep:
             f.annotation["conversion"] = conv_rep
         f.outputs = {"annotated": str(annotated)}
-        if task["options"].get("review"):
+        if task.options.review:
             rrd = out / "review.rrd"
             try:
                 (export or default_export)(annotated, rrd, task)
@@ -324,13 +351,13 @@ def _worker_init() -> None:
         pass
 
 
-def _crash_result(task: Task, why: str) -> Result:
-    return {"key": task["key"], "name": task["name"], "status": "error", "error_class": "crash",
-            "exit_code": EXIT_INTERNAL, "out_dir": task["out_dir"], "seconds": None,
+def _crash_result(task: AuditTask, why: str) -> Result:
+    return {"key": task.key, "name": task.name, "status": "error", "error_class": "crash",
+            "exit_code": EXIT_INTERNAL, "out_dir": task.out_dir, "seconds": None,
             "error": f"the worker process died while auditing this log ({why})"}
 
 
-def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result]:
+def run_local(tasks: Iterable[AuditTask], fn: LogFn, workers: int) -> Iterator[Result]:
     """Run ``fn`` over tasks in a process pool, ``workers`` logs in flight at most.
 
     A worker that dies (segfault, OOM kill) breaks the pool: the pool is rebuilt and the logs that
@@ -338,10 +365,10 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
     ``crash`` error and the audit goes on.
     """
     it = iter(tasks)
-    suspects: collections.deque[Task] = collections.deque()
+    suspects: collections.deque[AuditTask] = collections.deque()
     strikes: dict[str, int] = {}
     pool: ProcessPoolExecutor | None = None
-    inflight: dict[Future[Result], Task] = {}
+    inflight: dict[Future[Result], AuditTask] = {}
     exhausted = rebuild = False
     try:
         while True:
@@ -381,8 +408,8 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
                     yield fut.result()
                 except BrokenProcessPool:
                     broken = True
-                    strikes[task["key"]] = strikes.get(task["key"], 0) + 1
-                    if strikes[task["key"]] >= 2:
+                    strikes[task.key] = strikes.get(task.key, 0) + 1
+                    if strikes[task.key] >= 2:
                         yield _crash_result(task, "it was the only log in flight, twice")
                     else:
                         suspects.append(task)
@@ -391,7 +418,7 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
                            "error_class": "internal"}
             if broken:
                 for fut, task in list(inflight.items()):
-                    strikes[task["key"]] = strikes.get(task["key"], 0) + 1
+                    strikes[task.key] = strikes.get(task.key, 0) + 1
                     suspects.append(task)
                     inflight.pop(fut)
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -405,7 +432,7 @@ def run_local(tasks: Iterable[Task], fn: LogFn, workers: int) -> Iterator[Result
                     p.terminate()
 
 
-def run_dask(tasks: Iterable[Task], fn: LogFn, scheduler: Any) -> Iterator[Result]:
+def run_dask(tasks: Iterable[AuditTask], fn: LogFn, scheduler: Any) -> Iterator[Result]:
     """Run ``fn`` over tasks on a Dask distributed cluster (address ``tcp://HOST:PORT`` or a
     ``Client``); as many logs in flight as the cluster has worker threads.
 
@@ -426,13 +453,13 @@ def run_dask(tasks: Iterable[Task], fn: LogFn, scheduler: Any) -> Iterator[Resul
                            client.scheduler_info().get("workers", {}).values()))
         it = iter(tasks)
         ac = as_completed(loop=client.loop)
-        owner: dict[str, Task] = {}
+        owner: dict[str, AuditTask] = {}
 
         def submit() -> bool:
             task = next(it, None)
             if task is None:
                 return False
-            fut = client.submit(fn, task, pure=False, key=f"ctxlog-audit-{task['key'][:16]}-"
+            fut = client.submit(fn, task, pure=False, key=f"ctxlog-audit-{task.key[:16]}-"
                                                           f"{time.monotonic_ns()}")
             owner[fut.key] = task
             ac.add(fut)
@@ -455,7 +482,7 @@ def run_dask(tasks: Iterable[Task], fn: LogFn, scheduler: Any) -> Iterator[Resul
             client.close()
 
 
-def run_tasks(tasks: Iterable[Task], fn: LogFn = process_log, *, workers: int = 1,
+def run_tasks(tasks: Iterable[AuditTask], fn: LogFn = process_log, *, workers: int = 1,
               scheduler: Any = None) -> Iterator[Result]:
     """Dispatch to the Dask cluster when ``scheduler`` is given, else a local process pool."""
     if scheduler is not None:
@@ -472,7 +499,7 @@ class Plan:
     """What a run will do: tasks to run, and how many sources are already up to date."""
 
     sources: int = 0
-    todo: list[Task] = field(default_factory=list)
+    todo: list[AuditTask] = field(default_factory=list)
     skipped: int = 0
     duplicates: int = 0
 
@@ -598,12 +625,11 @@ class Audit:
             if not redo:
                 plan.skipped += 1
                 continue
-            plan.todo.append({
-                "key": key, "input_hash": h, "name": s.name, "format": s.format,
-                "paths": [os.path.abspath(p) for p in s.paths],  # links are followed on open
-                "out_dir": str((self.out / "logs" / f"{_safe_name(s.name)}-{key[:12]}").resolve()),
-                "model_path": str(self.model.resolve()), "model_hash": mh,
-                "options": asdict(self.options)})
+            plan.todo.append(AuditTask(
+                key, h, s.name, s.format,
+                tuple(os.path.abspath(p) for p in s.paths),  # links are followed on open
+                str((self.out / "logs" / f"{_safe_name(s.name)}-{key[:12]}").resolve()),
+                str(self.model.resolve()), mh, self.options))
         self.counts["skipped"] = plan.skipped
         self.counts["sources"] = plan.sources
         return plan
@@ -632,13 +658,13 @@ class Audit:
             fh.close()
             _LOCKED.discard(str(self.out.resolve()))
 
-    def _handout(self, tasks: list[Task]) -> Iterator[Task]:
+    def _handout(self, tasks: list[AuditTask]) -> Iterator[AuditTask]:
         assert self.index is not None
         for t in tasks:  # marked 'started' only when a worker is about to get it
-            self.index.mark_started(t["key"], run_id=self.run_id, input_hash=t["input_hash"],
-                                    model_hash=t["model_hash"], ctxlog_version=__version__,
-                                    options=self.options.key_json(), source=t["name"],
-                                    format=t["format"], out_dir=t["out_dir"])
+            self.index.mark_started(t.key, run_id=self.run_id, input_hash=t.input_hash,
+                                    model_hash=t.model_hash, ctxlog_version=__version__,
+                                    options=self.options.key_json(), source=t.name,
+                                    format=t.format, out_dir=t.out_dir)
             yield t
 
     def execute(self, plan: Plan) -> Iterator[Result]:
@@ -699,8 +725,8 @@ def run_audit(archive: str | os.PathLike[str], model: str | os.PathLike[str],
     return a.finish(report=report)
 
 
-def with_stages(annotate: Callable[[Path, Path, Task], Any] | None = None,
-                export: Callable[[Path, Path, Task], Any] | None = None,
+def with_stages(annotate: Callable[[Path, Path, AuditTask], Any] | None = None,
+                export: Callable[[Path, Path, AuditTask], Any] | None = None,
                 convert: Callable[..., Any] | None = None) -> LogFn:
     """``process_log`` with some stages replaced (picklable if the stages are module functions)."""
     return functools.partial(process_log, annotate=annotate, export=export, convert=convert)

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ctxlog.audit import AuditTask
 from ctxlog.log import Kinematics, Labels, LogWriter, Topic
 
 T0 = 1_700_000_000_000_000_000
@@ -100,26 +101,26 @@ def model_file(path: Path) -> Path:
     return path
 
 
-def fake_annotate(src: Path, dst: Path, task: dict[str, Any]) -> dict[str, Any]:
+def fake_annotate(src: Path, dst: Path, task: AuditTask) -> dict[str, Any]:
     """Stand-in analyzer: the fixture already carries its analysis channels; copy atomically."""
     part = dst.with_name(dst.name + ".part")
     shutil.copyfile(src, part)
     os.replace(part, dst)
-    return {"annotator": "fake", "margin": task["options"].get("margin")}
+    return {"annotator": "fake", "margin": task.options.margin}
 
 
-def fake_export(src: Path, dst: Path, task: dict[str, Any]) -> None:
+def fake_export(src: Path, dst: Path, task: AuditTask) -> None:
     dst.write_bytes(b"RRF2 fake review")
 
 
-def crashing_annotate(src: Path, dst: Path, task: dict[str, Any]) -> dict[str, Any]:
+def crashing_annotate(src: Path, dst: Path, task: AuditTask) -> dict[str, Any]:
     """Kills its worker process on a log named *crash* (a segfault stand-in)."""
-    if "crash" in task["name"]:
+    if "crash" in task.name:
         os._exit(77)
     return fake_annotate(src, dst, task)
 
 
-def slow_annotate(src: Path, dst: Path, task: dict[str, Any]) -> dict[str, Any]:
+def slow_annotate(src: Path, dst: Path, task: AuditTask) -> dict[str, Any]:
     import time
 
     time.sleep(float(os.environ.get("CTXLOG_TEST_SLEEP", "0.3")))

@@ -13,6 +13,7 @@ from ctxlog.audit import (
     MARKER,
     Audit,
     AuditOptions,
+    AuditTask,
     Index,
     Plan,
     content_hash,
@@ -434,3 +435,21 @@ def test_cli_usage_and_input_errors(tmp_path):
     assert r.exit_code == 3
     r = cli.invoke(app, ["audit", "--query", "v_risky_logs", "-o", str(tmp_path / "none")])
     assert r.exit_code == 5
+
+
+def test_planned_tasks_survive_json_and_older_tasks_get_default_options(archive, tmp_path):
+    arch, model, _ = archive
+    a = Audit(arch, model, tmp_path / "out", options=AuditOptions(margin=2.0), log_fn=FN, validate_model=False)
+    plan = a.plan()
+    try:
+        assert plan.todo and all(Path(p).is_absolute() for t in plan.todo for p in t.paths)
+        t = plan.todo[0]
+        assert AuditTask.from_json(json.loads(json.dumps(t.to_json()))) == t
+        old = t.to_json()
+        del old["options"]["vision_mode"], old["options"]["risk_sha256"]  # a task from before those options
+        back = AuditTask.from_json(old)
+        assert back.options.margin == 2.0 and back.options.vision_mode == "full" and back.key == t.key
+    finally:
+        for _ in a.execute(Plan()):
+            pass
+        a.finish()
