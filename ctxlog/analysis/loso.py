@@ -1,16 +1,22 @@
 """Leave-one-subject-out evaluation of the segmenters.
 
     python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--exclude grasper] [--normalize log] [--json]
+    python -m ctxlog.analysis.loso LOGS... --nested "normalize=none,log;emission_weight=0.2,0.4,0.8"
 
 For every subject, each method is fitted on the other subjects' labelled logs and scored on the
 held-out subject's logs (segment overlap = the study's "Jaccard", frame accuracy, mean IoU),
 for the offline and (where defined) the causal decoder. Prints one line per method and the
 mean over logs.
+
+``--nested GRID`` chooses the hmm's hyper-parameters per held-out subject by an inner
+leave-one-subject-out over the other subjects only (the best mean causal overlap on the grid),
+so no figure is tuned on the subject it scores; every log's row names the parameters it got.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from collections.abc import Sequence
@@ -24,9 +30,10 @@ from .segment import make_segmenter, scores, transition_errors_s
 
 
 def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = None,
-         causal: bool = True) -> dict[str, Any]:
-    """Leave-one-subject-out scores of ``method`` over labelled ``tracks``."""
-    subjects = sorted({t.subject for t in tracks})
+         causal: bool = True, folds: Sequence[str] | None = None) -> dict[str, Any]:
+    """Leave-one-subject-out scores of ``method`` over labelled ``tracks`` (every subject held out
+    in turn, or only those of ``folds``)."""
+    subjects = sorted({t.subject for t in tracks}) if folds is None else list(folds)
     per_log: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     for s in subjects:
@@ -48,6 +55,48 @@ def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = N
             "seconds": time.perf_counter() - t0}
 
 
+def parse_grid(text: str) -> list[dict[str, Any]]:
+    """``"normalize=none,log;emission_weight=0.2,0.4"`` -> every combination, as keyword dicts."""
+    axes: list[tuple[str, list[Any]]] = []
+    for part in filter(None, (p.strip() for p in text.split(";"))):
+        name, sep, values = part.partition("=")
+        if not sep or not values:
+            raise ValueError(f"grid part {part!r}: expected name=value,value,...")
+        vals: list[Any] = []
+        for v in values.split(","):
+            try:
+                vals.append(float(v))
+            except ValueError:
+                vals.append(v.strip())
+        axes.append((name.strip(), vals))
+    return [dict(zip([n for n, _ in axes], combo, strict=True)) for combo in itertools.product(*[v for _, v in axes])]
+
+
+def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
+                base: dict[str, Any] | None = None, metric: str = "causal_overlap") -> dict[str, Any]:
+    """Leave-one-subject-out scores of ``method`` with its parameters chosen per held-out subject
+    from ``grid`` by an inner leave-one-subject-out on the other subjects (best mean ``metric``)."""
+    subjects = sorted({t.subject for t in tracks})
+    if len(subjects) < 3:
+        raise ValueError(f"nested leave one subject out needs >= 3 subjects, got {len(subjects)}")
+    per_log: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    for s in subjects:
+        train = [t for t in tracks if t.subject != s]
+        test = [t for t in tracks if t.subject == s]
+        inner = [(loso(train, method, {**(base or {}), **g})["mean"].get(metric, float("nan")), i)
+                 for i, g in enumerate(grid)]
+        best = grid[max(inner, key=lambda x: (np.nan_to_num(x[0], nan=-1.0), -x[1]))[1]]
+        res = loso([*train, *test], method, {**(base or {}), **best}, folds=[s])
+        for row in res["logs"]:
+            row["params"] = best
+            per_log.append(row)
+    keys = [k for k in per_log[0] if k not in ("log", "subject", "params")]
+    mean = {k: float(np.nanmean([r[k] for r in per_log if k in r])) for k in keys}
+    return {"method": method, "nested": True, "grid": list(grid), "subjects": subjects, "mean": mean,
+            "logs": per_log, "seconds": time.perf_counter() - t0}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ctxlog.analysis.loso", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,6 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--normalize", default="none", choices=("none", "log"),
                     help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd)")
     ap.add_argument("--paper-max-iter", type=int, default=None, help="variational EM iterations of paper")
+    ap.add_argument("--nested", default="", metavar="GRID",
+                    help='choose the hmm parameters per held-out subject by inner leave one subject out '
+                         'over GRID, e.g. "normalize=none,log;emission_weight=0.2,0.4,0.8"')
     ap.add_argument("--json", action="store_true", help="print the full result as JSON")
     a = ap.parse_args(argv)
     tracks = [load_track(p) for p in a.logs]
@@ -67,7 +119,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         excl += [f"joint:{j}" for j in grasper_joints(tracks)]
     params = {"hmm": {"exclude": excl, "normalize": a.normalize},
               "paper": {"max_iter": a.paper_max_iter} if a.paper_max_iter else {}}
-    out = [loso(tracks, m, params.get(m)) for m in a.methods.split(",")]
+    grid = parse_grid(a.nested) if a.nested else None
+    out = [nested_loso(tracks, m, grid, params.get(m)) if grid and m == "hmm" else loso(tracks, m, params.get(m))
+           for m in a.methods.split(",")]
     if a.json:
         print(json.dumps(out, indent=1))
     else:
@@ -80,6 +134,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                   + f"  ({len(r['logs'])} logs, {len(r['subjects'])} folds, {r['seconds']:.1f} s)")
             worst = min(r["logs"], key=lambda x: x["overlap"])
             print(f"       worst log {worst['log']}: overlap {worst['overlap']:.3f}", flush=True)
+            if r.get("nested"):
+                for row in r["logs"]:
+                    print(f"       {row['log']:28s} subject {row['subject']:4s} overlap {row['overlap']:.3f}"
+                          f"  causal {row.get('causal_overlap', float('nan')):.3f}  params {row['params']}")
     return 0
 
 
