@@ -546,6 +546,16 @@ class HSMMSegmenter(Segmenter):
         return (expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False),
                 expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True))
 
+    def predict_both_posterior(self, track: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``predict_both(track)`` plus ``posterior(track, False)`` and ``posterior(track, True)``
+        (float[n, S], columns in ``states_`` order), from one feature / emission pass."""
+        idx, ll = self.frame_loglik(track)
+        frames = np.arange(len(idx))
+        j_off = expand_to_samples(idx, frames, len(track), causal=False)
+        j_cau = expand_to_samples(idx, frames, len(track), causal=True)
+        return (self.states_[self._viterbi(ll)][j_off], self.states_[self._filter(ll)][j_cau],
+                self._posterior(ll, False)[j_off], self._posterior(ll, True)[j_cau])
+
 
 class RunningNormalizer:
     """``normalize="log"``: each feature standardized by the log's own running mean and sd up

@@ -784,16 +784,20 @@ class LogReader:
         return out
 
     def labels(self, topic: str) -> Labels:
-        """A label track (``ctxlog.Label`` state changes)."""
+        """A label track (``ctxlog.Label`` state changes); ``confidence`` is filled (NaN where a
+        message has none) when any message carries one."""
         ch = self._channel(topic)
         names = {int(k): v for k, v in json.loads(ch.metadata.get("names", "{}")).items()}
-        ts, ids = [], []
+        ts, ids, conf = [], [], []
         for t, lb in self._decoded(topic, LABEL_SCHEMA):
             ts.append(t)
             ids.append(lb.id)
+            conf.append(lb.confidence if lb.HasField("confidence") else np.nan)
             if lb.name:
                 names.setdefault(int(lb.id), lb.name)
-        return Labels(np.array(ts, np.int64), np.array(ids, np.int64), names)
+        c = np.array(conf, np.float64)
+        return Labels(np.array(ts, np.int64), np.array(ids, np.int64), names,
+                      c if np.isfinite(c).any() else None)
 
     def events(self, topic: str) -> list[EventRecord]:
         out = []

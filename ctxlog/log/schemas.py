@@ -367,7 +367,9 @@ _PROTO_FILE = "ctxlog/kinematics.proto"
 _F = descriptor_pb2.FieldDescriptorProto
 
 
-def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+def _file_descriptor(label_confidence: bool = True) -> descriptor_pb2.FileDescriptorProto:
+    """The ctxlog.* types; ``label_confidence=False`` leaves ``Label.confidence`` out (the schema
+    data of logs without it stays byte for byte what it was before the field was added)."""
     fdp = descriptor_pb2.FileDescriptorProto(name=_PROTO_FILE, package="ctxlog", syntax="proto3")
     fdp.options.java_package = "ctxlog"
 
@@ -396,6 +398,11 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     msg("Label", [("timestamp_ns", 1, _F.TYPE_SFIXED64, opt, None),
                   ("id", 2, _F.TYPE_SINT32, opt, None),
                   ("name", 3, _F.TYPE_STRING, opt, None)])
+    if label_confidence:  # proto3 `optional double confidence = 4` (explicit presence)
+        lab = next(m for m in fdp.message_type if m.name == "Label")
+        lab.oneof_decl.add(name="_confidence")
+        lab.field.add(name="confidence", number=4, type=_F.TYPE_DOUBLE, label=opt, oneof_index=0,
+                      proto3_optional=True)
     msg("Scalar", [("timestamp_ns", 1, _F.TYPE_SFIXED64, opt, None),
                    ("value", 2, _F.TYPE_DOUBLE, opt, None)])
     # Units and meaning as leading comments (SourceCodeInfo), shown by schema-aware tools.
@@ -405,6 +412,11 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     for fi, f in enumerate(fdp.message_type[kin_index].field):
         loc = fdp.source_code_info.location.add(path=[4, kin_index, 2, fi], span=[0, 0, 0])
         loc.leading_comments = " " + docs[f.name]
+    if label_confidence:
+        li = [m.name for m in fdp.message_type].index("Label")
+        loc = fdp.source_code_info.location.add(path=[4, li, 2, 3], span=[0, 0, 0])
+        loc.leading_comments = (" how sure the segmenter is of this label: mean posterior probability of the "
+                                "decoded label over the segment [1, in 0..1]; absent on ground-truth labels")
     return fdp
 
 
@@ -423,10 +435,14 @@ LabelPB = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(LABEL_SCHE
 ScalarPB = message_factory.GetMessageClass(_POOL.FindMessageTypeByName(SCALAR_SCHEMA))
 
 
-def file_descriptor_set_bytes() -> bytes:
-    """The schema data of the ctxlog.* types: a FileDescriptorSet (no dependencies)."""
+def file_descriptor_set_bytes(label_confidence: bool = False) -> bytes:
+    """The schema data of the ctxlog.* types: a FileDescriptorSet (no dependencies).
+
+    ``label_confidence=True`` declares ``Label.confidence`` (field 4); label channels that carry
+    it (the segmenter's ``/ctxlog/subtask``) get a ``ctxlog.Label`` schema record of their own
+    with this data, so every other channel keeps the original schema bytes."""
     fds = descriptor_pb2.FileDescriptorSet()
-    fds.file.append(_file_descriptor())
+    fds.file.append(_file_descriptor(label_confidence))
     return fds.SerializeToString()
 
 
@@ -493,15 +509,24 @@ class Labels:
 
     ``names`` maps an id to its name (e.g. 2 -> "Grabbing the block", 13 -> "G13").
     The last message closes the track (its id is usually ``UNLABELLED``, -1).
+    ``confidence`` (optional, float[len(ids)], unit 1 in 0..1, NaN where absent): how sure the
+    segmenter that produced the track is of each label (``Label.confidence``); None for
+    ground-truth tracks.
     """
 
     t_ns: np.ndarray
     ids: np.ndarray
     names: dict[int, str]
+    confidence: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
         self.ids = np.asarray(self.ids, dtype=np.int64)
+        if self.confidence is not None:
+            self.confidence = np.asarray(self.confidence, dtype=np.float64)
+            if self.confidence.shape != self.ids.shape:
+                raise ValueError(f"Labels: {self.confidence.shape[0] if self.confidence.ndim else 0} confidence "
+                                 f"values for {len(self.ids)} labels (expected one per label)")
 
     def at(self, t_ns: np.ndarray) -> np.ndarray:
         """The label id in force at each time (``UNLABELLED`` before the first change)."""
@@ -528,8 +553,12 @@ class Labels:
         return Labels(np.r_[t_ns[change], end_ns], np.r_[ids[change], UNLABELLED], dict(names))
 
 
-def encode_label(t_ns: int, label_id: int, name: str) -> bytes:
-    return LabelPB(timestamp_ns=int(t_ns), id=int(label_id), name=name).SerializeToString()
+def encode_label(t_ns: int, label_id: int, name: str, confidence: float | None = None) -> bytes:
+    """One ``ctxlog.Label``; ``confidence`` (unit 1, 0..1) is written when given and finite."""
+    msg = LabelPB(timestamp_ns=int(t_ns), id=int(label_id), name=name)
+    if confidence is not None and np.isfinite(confidence):
+        msg.confidence = float(confidence)
+    return msg.SerializeToString()
 
 
 def encode_scalars(t_ns: np.ndarray, values: np.ndarray) -> np.ndarray:

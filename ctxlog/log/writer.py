@@ -564,12 +564,30 @@ class LogWriter:
 
     def write_labels(self, topic: str, labels: Labels, *, kind: str = "",
                      metadata: Mapping[str, str] | None = None) -> None:
-        """A label track as state changes (``ctxlog.Label``), names kept on the channel too."""
+        """A label track as state changes (``ctxlog.Label``), names kept on the channel too.
+
+        With ``labels.confidence`` each message carries its ``confidence`` (NaN: left out), and the
+        channel gets a ``ctxlog.Label`` schema record that declares the field (other channels
+        keep the original schema bytes)."""
         meta = {"names": json.dumps({str(k): v for k, v in sorted(labels.names.items())}),
                 "kind": kind, **(metadata or {})}
-        self.channel_id(topic, LABEL_SCHEMA, meta)
-        for t, i in zip(labels.t_ns.tolist(), labels.ids.tolist(), strict=True):
-            self.add_message(topic, t, encode_label(t, i, labels.names.get(i, "")))
+        if labels.confidence is None:
+            self.channel_id(topic, LABEL_SCHEMA, meta)
+            for t, i in zip(labels.t_ns.tolist(), labels.ids.tolist(), strict=True):
+                self.add_message(topic, t, encode_label(t, i, labels.names.get(i, "")))
+            return
+        if topic not in self._channels:
+            key = LABEL_SCHEMA + "+confidence"
+            if key not in self._schemas:
+                sid = self.writer.register_schema(LABEL_SCHEMA, SchemaEncoding.Protobuf,
+                                                  file_descriptor_set_bytes(label_confidence=True))
+                self._schemas[key] = sid
+                self._schema_records[sid] = Schema(id=sid, name=LABEL_SCHEMA, encoding=SchemaEncoding.Protobuf,
+                                                   data=file_descriptor_set_bytes(label_confidence=True))
+            self.register_channel(topic, MessageEncoding.Protobuf, self._schemas[key],
+                                  {str(k): str(v) for k, v in meta.items()})
+        for t, i, c in zip(labels.t_ns.tolist(), labels.ids.tolist(), labels.confidence.tolist(), strict=True):
+            self.add_message(topic, t, encode_label(t, i, labels.names.get(i, ""), c))
 
     def write_events(self, topic: str, events: Iterable[tuple[int, int, Mapping[str, Any]]],
                      metadata: Mapping[str, str] | None = None) -> None:
