@@ -19,6 +19,8 @@ events and monitor series also on ``frame`` = index of the latest video frame):
   (JIGSAWS executional errors); ``6_violations`` ("left z upper
   (offline)" while a violation lasts) and ``7_time_to_react`` ("time to react 1.50 s (offline)"
   from the first violation to the failure), empty (null state) elsewhere.
+- ``/monitor/confidence/<path>``: the segmenter's confidence in each segment (unit 1, 0..1, from
+  the ``confidence`` field of /ctxlog/subtask and /ctxlog/subtask_causal), a step per segment;
 - ``/monitor/violation/<path>``: 0/1 step; ``/monitor/failure``: points at 1;
   ``/monitor/time_to_react/<i>``: 0.5 over [first violation, failure] with the seconds in its name;
   ``/monitor/ssim/<camera>``.
@@ -403,6 +405,13 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         names = {**bound_names, **lb.names} if topic.startswith(Topic.ANALYSIS_PREFIX) else lb.names
         states = [readable_label(names.get(i, f"subtask {i}"), i) for i in lb.ids.tolist()]
         snd.send(f"{LANES_ROOT}/{name}", lb.t_ns, rr.StateChange.columns(state=states))
+        if lb.confidence is not None and len(lb.t_ns) > 1:  # the segmenter's confidence, a step per segment
+            path = "causal" if topic == SUBTASK_CAUSAL_TOPIC else "offline"
+            ok = np.isfinite(lb.confidence[:-1])
+            tt = np.stack([lb.t_ns[:-1], lb.t_ns[1:] - 1], axis=1)[ok].reshape(-1)
+            style = rr.SeriesLines(names=f"confidence ({path})", widths=1.0,
+                                   colors=[(60, 160, 200) if path == "offline" else (40, 100, 160)])
+            snd.scalars(f"{MONITOR_ROOT}/confidence/{path}", tt, np.repeat(lb.confidence[:-1][ok], 2), style)
         if topic == track_topic:
             track = lb
             summary.subtask_track = topic
