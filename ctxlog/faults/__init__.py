@@ -3,7 +3,13 @@
 Knows nothing of the detector (never imports ctxlog.analysis); may replay through ctxlog.sim.
 """
 
-from .inject import FaultInjectionError, InjectionResult, fault_record, inject
+from .inject import (
+    FaultInjectionError,
+    InjectionResult,
+    fault_record,
+    faulty_kinematics,
+    inject,
+)
 from .models import (
     FAULT_KINDS,
     FaultSpec,
@@ -27,6 +33,7 @@ __all__ = [
     "Window",
     "apply_fault",
     "fault_record",
+    "faulty_kinematics",
     "grasper_force",
     "inject",
     "resolve_window",

@@ -148,6 +148,22 @@ def inject(src: str | os.PathLike[str], dst: str | os.PathLike[str], spec: Fault
     return InjectionResult(dst, spec, win, meta["consequences"], _changed(kin, faulty), events)
 
 
+def faulty_kinematics(src: str | os.PathLike[str], spec: FaultSpec) -> tuple[Kinematics, ResolvedWindow]:
+    """The faulty ``/kinematics/<spec.arm>`` of ``src`` and the fault window, in memory, as
+    :func:`inject` writes them (for a simulated log: joints and orientation of the perturbed
+    samples recomputed by the simulator's inverse kinematics), without the world's replay.
+    For studies that run many faults on one log; ``src`` is only read."""
+    src = Path(src)
+    kin, labels, _, prov = read_for_injection(src, spec.arm)
+    try:
+        faulty, win = apply_fault(kin, spec, labels)
+    except FaultSpecError as err:
+        raise FaultInjectionError(f"{src}: {err}") from None
+    if prov.get("source_format") == "sim" and spec.arm == "left":
+        faulty = _with_ik(src, kin, faulty, prov.get("scene"))
+    return faulty, win
+
+
 def _with_ik(src: Path, orig: Kinematics, faulty: Kinematics, scene_json: str | None) -> Kinematics:
     """Recompute joints and orientation of the perturbed samples with the simulator's RCM
     inverse kinematics, so every channel stays consistent; other samples keep their values."""
