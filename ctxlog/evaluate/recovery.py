@@ -11,6 +11,8 @@ subtask span. Per run:
 
 - ``diverged``: the faulty log's causal context differs from the fault-free one somewhere;
 - ``disturbed_s``: how long it differs in all (s);
+- ``lead_s``: from the fault's start to the first difference (s; NaN without one); never < 0
+  on the causal path, which cannot see the fault coming;
 - ``resync_s``: from the end of the fault to the end of the last difference (s; 0 when the
   context agrees again by the time the fault ends). The causal filter is deterministic, so any
   later difference is the fault's doing;
@@ -71,6 +73,7 @@ class RecoveryRun:
     end_ns: int
     diverged: bool
     disturbed_s: float
+    lead_s: float
     resync_s: float
     resynced: bool
     observed_s: float
@@ -80,16 +83,27 @@ class RecoveryRun:
 
 
 def resync_time(t_ns: np.ndarray, clean: np.ndarray, faulty: np.ndarray, end_ns: int
-                ) -> tuple[bool, float, float, bool]:
-    """(diverged, disturbed s, re-sync s after ``end_ns``, re-synchronised by the log's end)
-    of a faulty causal context against the fault-free one (per-sample ids, times ``t_ns``)."""
+                ) -> tuple[bool, float, float, bool, int | None]:
+    """(diverged, disturbed s, re-sync s after ``end_ns``, re-synchronised by the log's end,
+    time of the first difference in ns or None) of a faulty causal context against the
+    fault-free one (per-sample ids, times ``t_ns``)."""
     diff = np.asarray(clean) != np.asarray(faulty)
     dt = float(np.median(np.diff(t_ns))) / 1e9 if len(t_ns) > 1 else 0.0
     if not diff.any():
-        return False, 0.0, 0.0, True
-    last = int(np.flatnonzero(diff)[-1])
+        return False, 0.0, 0.0, True, None
+    where = np.flatnonzero(diff)
+    last = int(where[-1])
     resync = max(0.0, (float(t_ns[last]) - end_ns) / 1e9 + dt)
-    return True, float(diff.sum()) * dt, resync, last < len(diff) - 1
+    return True, float(diff.sum()) * dt, resync, last < len(diff) - 1, int(t_ns[where[0]])
+
+
+def _observed_s(t_ns: np.ndarray, end_ns: int) -> float:
+    """Log left after a fault ending at ``end_ns`` (s, to the end of the last sample); 0 when
+    the fault lasts to the end."""
+    if end_ns > t_ns[-1]:
+        return 0.0
+    dt = float(np.median(np.diff(t_ns))) / 1e9 if len(t_ns) > 1 else 0.0
+    return (int(t_ns[-1]) - end_ns) / 1e9 + dt
 
 
 def _specs(track: Track, faults: Sequence[tuple[str, str, float, float, str]], offsets: Sequence[float]
@@ -133,10 +147,11 @@ def recovery_study(paths: Sequence[str | Path], *, faults: Sequence[tuple[str, s
                 kin, win = faulty_kinematics(t.path, spec)
                 ft = dataclasses.replace(t, arms={**t.arms, spec.arm: kin})
                 for name, seg in segs.items():
-                    d, dist, rs, ok = resync_time(t.t_ns, clean[name], seg.predict_causal(ft), win.end_ns)
+                    d, dist, rs, ok, first = resync_time(t.t_ns, clean[name], seg.predict_causal(ft), win.end_ns)
+                    lead = float("nan") if first is None else (first - win.start_ns) / 1e9
                     out.append(RecoveryRun(Path(t.path).stem, s, name, label, sid, t.label_names.get(sid, str(sid)),
-                                           off, win.start_ns, win.end_ns, d, dist, rs, ok,
-                                           max(0.0, (int(t.t_ns[-1]) - win.end_ns) / 1e9)))
+                                           off, win.start_ns, win.end_ns, d, dist, lead, rs, ok,
+                                           _observed_s(t.t_ns, win.end_ns)))
             if on_progress:
                 on_progress(f"{Path(t.path).stem}: {sum(r.log == Path(t.path).stem for r in out)} runs")
     return out
