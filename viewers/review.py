@@ -406,7 +406,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         states = [readable_label(names.get(i, f"subtask {i}"), i) for i in lb.ids.tolist()]
         snd.send(f"{LANES_ROOT}/{name}", lb.t_ns, rr.StateChange.columns(state=states))
         if lb.confidence is not None and len(lb.t_ns) > 1:  # the segmenter's confidence, a step per segment
-            path = "causal" if topic == SUBTASK_CAUSAL_TOPIC else "offline"
+            path = "causal" if topic == Analysis.SUBTASK_CAUSAL else "offline"
             ok = np.isfinite(lb.confidence[:-1])
             tt = np.stack([lb.t_ns[:-1], lb.t_ns[1:] - 1], axis=1)[ok].reshape(-1)
             style = rr.SeriesLines(names=f"confidence ({path})", widths=1.0,
