@@ -30,6 +30,12 @@ from ..log import (
     rewrite,
 )
 from ..log.schemas import readable_label
+from .confidence import (
+    ContextReliability,
+    PathConfidence,
+    context_reliability,
+    decode_with_confidence,
+)
 from .errors import context_features
 from .features import Track, load_track, runs
 from .model import ContextModel, load_model
@@ -329,6 +335,10 @@ class KinematicAnalysis:
     bounds_doc: dict[str, Any]
     model_json: str
     model_sha256: str
+    # how sure the segmenter is, per decoding, and the verdict (ctxlog.analysis.confidence); None
+    # for the oracle context and for segmenters without a posterior (paper)
+    confidence: dict[str, PathConfidence] | None = None
+    reliability: ContextReliability | None = None
 
 
 @dataclass
@@ -341,16 +351,17 @@ class VisionAnalysis:
     reactions: list[Reaction]
 
 
-def _contexts(plan: AnnotationPlan, track: Track) -> dict[str, np.ndarray]:
+def _contexts(plan: AnnotationPlan, track: Track
+              ) -> tuple[dict[str, np.ndarray], dict[str, PathConfidence] | None]:
     model = plan.model
     if plan.oracle_context:
         if track.labels is None or track.label_kind != model.label_kind:
             raise InputError(f"{plan.in_path}: --oracle-context needs the log's ground-truth "
                              f"/labels/{model.label_kind} (the model's label kind); the log has "
                              f"{'/labels/' + track.label_kind if track.label_kind else 'no label channel'}")
-        return {"offline": track.labels.copy(), "causal": track.labels.copy()}
+        return {"offline": track.labels.copy(), "causal": track.labels.copy()}, None
     try:
-        off_ids, causal_ids = model.segmenter.predict_both(track)
+        return decode_with_confidence(model.segmenter, track)
     except ModelError as err:
         msg = str(err)
         if msg.startswith(f"{track.path}: "):  # the segmenter names the log already
@@ -358,14 +369,13 @@ def _contexts(plan: AnnotationPlan, track: Track) -> dict[str, np.ndarray]:
         have = "; ".join(f"{a} arm: {', '.join(k.present)}" for a, k in track.arms.items())
         raise InputError(f"{plan.in_path}: {msg}, against model {model.source or 'in memory'}; "
                          f"the log has {have}") from err
-    return {"offline": off_ids, "causal": causal_ids}
 
 
 def analyse_kinematics(plan: AnnotationPlan) -> KinematicAnalysis:
     """Context, violations, executional errors and the risk alarm of ``plan``'s log."""
     model, cfg = plan.model, plan.settings
     track = load_track(plan.in_path)
-    ids = _contexts(plan, track)
+    ids, conf = _contexts(plan, track)
     err_prob, err_flag, err_events = predicted_errors(track, model, ids)
     viols: list[Violation] = []
     for p, s in ids.items():
@@ -383,7 +393,8 @@ def analyse_kinematics(plan: AnnotationPlan) -> KinematicAnalysis:
     bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
     method = "oracle (ground-truth labels)" if plan.oracle_context else model.segmenter.name
     return KinematicAnalysis(track, method, ids, names, {p: _spans(track, s, names, p) for p, s in ids.items()},
-                             viols, err_prob, err_flag, err_events, alarm, bounds_doc, model_json, sha)
+                             viols, err_prob, err_flag, err_events, alarm, bounds_doc, model_json, sha,
+                             conf, None if conf is None else context_reliability(track.t_ns, conf))
 
 
 def start_video(plan: AnnotationPlan) -> VideoJob | None:
@@ -421,7 +432,8 @@ def write_kinematic_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicA
     model, cfg, track = plan.model, plan.settings, kin.track
     end_ns = int(track.t_ns[-1]) + 1
     for p in Analysis.DECODINGS:
-        w.write_labels(Analysis.subtask(p), Labels.from_samples(track.t_ns, kin.contexts[p], kin.names, end_ns=end_ns),
+        w.write_labels(Analysis.subtask(p), kin.confidence[p].labels(track.t_ns, kin.names, end_ns) if kin.confidence
+                       else Labels.from_samples(track.t_ns, kin.contexts[p], kin.names, end_ns=end_ns),
                        kind=model.label_kind, metadata={"path": p, "method": kin.method})
     w.write_events(Analysis.SUBTASK_SPANS,
                    [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
@@ -486,6 +498,7 @@ def write_vision_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicAnal
         "vision": json.dumps(vinfo), "violations": str(len(kin.violations)), "failures": str(len(vis.failures)),
         "risk": json.dumps(None if rdoc is None else {"alarm": kin.alarm.to_dict() if kin.alarm else None,
                                                      "rules": rdoc["rules_text"]}),
+        "context_reliability": json.dumps(kin.reliability.to_dict() if kin.reliability else None),
         "ctxlog_version": __version__})
 
 
@@ -495,6 +508,7 @@ def summarise(plan: AnnotationPlan, kin: KinematicAnalysis, vis: VisionAnalysis)
     k = margins["offline"]
     extra: dict[str, Any] = ({} if plan.risk is None else
                              {"risk_alarm": kin.alarm.to_dict() if kin.alarm else None})
+    extra["context_reliability"] = kin.reliability.to_dict() if kin.reliability else None
     if plan.model.errors is not None:
         extra["predicted_errors"] = kin.error_events
         extra["context"] = kin.method

@@ -92,6 +92,9 @@ def annotate(
                               highlight=False)
     else:
         s = annotate_log(log, output, m, **kw)  # type: ignore[arg-type]
+    cr = s.extra.get("context_reliability")
+    if cr and not cr["reliable"]:  # the monitor's per-subtask bounds mean little on this log
+        err_console.print(f"[yellow]warning:[/] {s.input}: {cr['message']}", highlight=False, soft_wrap=True)
     if as_json:
         typer.echo(json.dumps(s.to_dict(), indent=1))
         return
