@@ -267,6 +267,7 @@ class FrameFeatures:
             if "position" in sig:
                 p = sig["position"]
                 pos[arm] = p
+            if "position" in sig and "path" not in self.exclude:
                 last = st.get((arm, "path"))
                 if last is None:
                     step = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1)]
@@ -294,7 +295,8 @@ def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str
     velocities over 1 and 5 frames (per s), trailing means of the speeds over 0.5 s and 2 s, the
     trailing min/max of the grasper over 1 s; and across arms the tool-tip separation (m), the
     elapsed time (s) and the cumulative path length of each arm (m). ``exclude`` drops signal
-    groups ("grasper", "joints", "orientation", "position") or single joints ("joint:6").
+    groups ("grasper", "joints", "orientation", "position", "path": the cumulative path length, which
+    keeps a position fault's extra distance for the rest of the log) or single joints ("joint:6").
     :class:`FrameFeatures` computes the same rows frame by frame (the live monitor).
     """
     idx = track.frame_index(frame_rate_hz)

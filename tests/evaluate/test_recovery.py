@@ -96,3 +96,28 @@ def test_faulty_kinematics_is_what_inject_writes(sample_logs: Path, tmp_path: Pa
     m = win.mask(kin.t_ns)
     assert not np.array_equal(kin.joint_positions[m], written.joint_positions[m])  # IK-consistent joints
     assert np.array_equal(kin.joint_positions[~m], written.joint_positions[~m])
+
+
+def test_only_the_path_length_remembers_a_jump(sample_logs: Path) -> None:
+    """After a jump and the trailing windows (2 s), every feature is back to its fault-free value
+    except the cumulative path length, which keeps the jump's extra distance for the rest of the
+    log; ``exclude=("path",)`` leaves it out."""
+    import dataclasses
+
+    from ctxlog.analysis.features import frame_features
+
+    t = load_track(sample_logs / "S1_T1.mcap")
+    spec = FaultSpec("jump", 0.02, Window(subtask="Moving to the block", offset_frac=0.5, duration_s=0.35), seed=2)
+    kin, win = faulty_kinematics(t.path, spec)
+    ft = dataclasses.replace(t, arms={**t.arms, "left": kin})
+    for exclude, same in ((("grasper",), False), (("grasper", "path"), True)):
+        idx, a = frame_features(t, exclude=exclude)
+        _, b = frame_features(ft, exclude=exclude)
+        late = t.t_ns[idx] > win.end_ns + 2.2e9
+        assert late.sum() > 30
+        assert np.allclose(a[late], b[late]) == same
+        if not same:  # the one column that differs: the left arm's path, longer by about twice the jump
+            cols = np.flatnonzero(~np.isclose(a[late], b[late]).all(axis=0))
+            assert len(cols) == 1
+            extra = b[late][:, cols[0]] - a[late][:, cols[0]]
+            assert extra.min() > 0.02 and extra.max() < 0.045
