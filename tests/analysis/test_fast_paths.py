@@ -133,7 +133,7 @@ def test_analysis_error_leaves_no_output(model, sample_logs, tmp_path, monkeypat
     def broken(track):  # type: ignore[no-untyped-def]
         raise ModelError("features do not match")
 
-    monkeypatch.setattr(model.segmenter, "predict_both", broken)
+    monkeypatch.setattr(model.segmenter, "frame_loglik", broken)  # under every decoding annotate uses
     out = tmp_path / "out.mcap"
     with pytest.raises(InputError, match="features do not match"):
         annotate_log(sample_logs / "F1_grasper_open.mcap", out, model, vision_workers=1)
