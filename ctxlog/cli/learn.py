@@ -58,7 +58,8 @@ def learn(
     no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
     exclude: str = typer.Option("grasper", "--segment-exclude",
                                 help="Signals the hmm segmenter ignores (comma-separated: grasper, joints, "
-                                "orientation; '' for none). Default grasper, so a grasper fault cannot "
+                                "orientation, path = the cumulative path length, which keeps a position "
+                                "fault for the rest of the log; '' for none). Default grasper, so a grasper fault cannot "
                                 "re-segment the log around itself."),
     normalize: str = typer.Option("none", "--segment-normalize",
                                   help="hmm features: none (raw) or log (each feature standardized by the "
