@@ -49,16 +49,10 @@ from .vision import (
     VideoAnalysis,
     VideoJob,
     analyse_video,
-    can_fork_worker,
     dtw_failures,
     resample_track,
     ssim_failures,
 )
-
-# A log with at least this many frames has its video analysed in a worker process beside the
-# kinematic pipeline (forking costs ~7 ms; below this the serial path is as fast)
-PARALLEL_MIN_FRAMES = 60
-
 
 
 @dataclass
@@ -216,7 +210,7 @@ def run_vision(in_path: str, track: Track, model: ContextModel, reference: str |
 
     ``mode`` "full" analyses every ``stride``-th frame, "coarse" the coarse-to-fine subset
     (:func:`ctxlog.analysis.vision.analyse_video`); ``analysis`` is an already computed
-    :class:`VideoAnalysis` of that camera (e.g. from a worker process)."""
+    :class:`VideoAnalysis` of that camera (e.g. from a :class:`VideoJob`)."""
     cam = _vision_camera(track.cameras, model)
     if cam is None:
         return [], {"ran": False, "reason": "the log has no /camera/ channel"}, None
@@ -261,7 +255,7 @@ class VideoPlan:
     stride: int
     mode: str
     reference: str | None
-    worker: bool  # analysed beside the kinematics (see PARALLEL_MIN_FRAMES)
+    worker: bool  # analysed on a thread beside the kinematics (VideoJob)
 
 
 @dataclass(frozen=True)
@@ -308,8 +302,7 @@ def plan_annotation(in_path: str | os.PathLike[str], out_path: str | os.PathLike
         if cam is None:
             skipped = "the log has no /camera/ channel"
         else:
-            worker = bool(vision_workers if vision_workers is not None
-                          else n_frames >= PARALLEL_MIN_FRAMES and can_fork_worker())
+            worker = vision_workers is None or vision_workers > 0
             video, skipped = VideoPlan(cam, n_frames, vkw, vision_stride, vision_mode,
                                        None if reference is None else str(reference), worker), ""
     return AnnotationPlan(in_path, out_path, model, settings, margin, risk_model,
@@ -403,9 +396,7 @@ def start_video(plan: AnnotationPlan) -> VideoJob | None:
     v = plan.video
     if v is None or not v.worker:
         return None
-    # the worker starts on the video now; once the kinematics are done, this process takes
-    # over half of the frames the worker has not reached (VideoJob.result)
-    return VideoJob(str(plan.in_path), v.camera, worker=True, **v.kwargs)
+    return VideoJob(str(plan.in_path), v.camera, **v.kwargs)  # on a thread of its own from now on
 
 
 def analyse_vision(plan: AnnotationPlan, kin: KinematicAnalysis, job: VideoJob | None) -> VisionAnalysis:
@@ -414,7 +405,7 @@ def analyse_vision(plan: AnnotationPlan, kin: KinematicAnalysis, job: VideoJob |
         fails, vinfo, va = [], {"ran": False, "reason": plan.video_skipped}, None
     else:
         v = plan.video
-        shared = job is not None and job.split is not None  # asked before result() ends the split
+        shared = job is not None
         fails, vinfo, va = run_vision(str(plan.in_path), kin.track, plan.model, v.reference, stride=v.stride,
                                       mode=v.mode, analysis=job.result() if job is not None else None)
         vinfo["worker"] = shared
@@ -540,9 +531,9 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
         vision_mode: "full" (every ``vision_stride``-th frame) or "coarse" (coarse to fine: the
             frames the block track reads plus full-rate gaps where needed; same DTW track, see
             :func:`ctxlog.analysis.vision.analyse_video`).
-        vision_workers: 1 analyses the video in a worker process while the kinematics are
-            processed here, 0 runs it here afterwards; None (default) uses the worker for logs
-            with at least ``PARALLEL_MIN_FRAMES`` frames where a worker can be forked.
+        vision_workers: 1 or None (default) analyses the video on a thread of its own while the
+            kinematics are processed (:class:`~ctxlog.analysis.vision.VideoJob`), 0 afterwards in
+            the calling thread; the results are the same.
         risk: a failure-risk model (:class:`~ctxlog.analysis.risk.FailureRisk` or its JSON file,
             written by ``ctxlog evaluate``) fitted on violations of this ``model`` at this
             ``margin``: its first alarm on the causal violations (the predicted failure, the rule
@@ -575,7 +566,7 @@ def annotate_log(in_path: str | os.PathLike[str], out_path: str | os.PathLike[st
                 overwrite=overwrite, drop_record=lambda name: name in ANNOTATION_RECORDS)
     finally:
         if job is not None:
-            job.cancel()  # a failure before the vision result was asked for frees the worker
+            job.cancel()  # a failure before the vision result was asked for stops the video job
     return summarise(plan, kin, vis[0])
 
 

@@ -1,7 +1,7 @@
 """The annotate step's fast paths give the results of the plain ones.
 
 - one feature / emission pass for both decodings (``predict_both``),
-- the video analysed in a worker process beside the kinematics (``vision_workers=1``),
+- the video analysed on a thread beside the kinematics (``vision_workers=1``),
 - coarse-to-fine vision (``vision_mode="coarse"``): the same block track (so the same DTW
   failures) and the same SSIM failures, within one frame, as analysing every frame,
 - the chunk copy on a thread: an analysis error leaves no output behind,
@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import cv2
@@ -111,7 +112,7 @@ def test_coarse_to_fine_locates_a_sudden_scene_change(model, sample_logs, tmp_pa
     assert any(f.method == "ssim" and f.peak_ns == t_change for f in s.failures)
 
 
-def test_worker_and_serial_vision_write_the_same_channels(model, sample_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_threaded_and_serial_vision_write_the_same_channels(model, sample_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
     src = sample_logs / "F3_jump.mcap"
     a = annotate_log(src, tmp_path / "a.mcap", model, vision_workers=1)
     b = annotate_log(src, tmp_path / "b.mcap", model, vision_workers=0)
@@ -138,10 +139,8 @@ def test_analysis_error_leaves_no_output(model, sample_logs, tmp_path, monkeypat
     with pytest.raises(InputError, match="features do not match"):
         annotate_log(sample_logs / "F1_grasper_open.mcap", out, model, vision_workers=1)
     assert list(tmp_path.iterdir()) == []
-    from ctxlog.analysis import worker
-
-    assert worker._SPLIT_LOCK.acquire(blocking=False)  # the abandoned video job freed its slot
-    worker._SPLIT_LOCK.release()
+    # the abandoned video job was stopped and its thread has ended
+    assert not [t for t in threading.enumerate() if t.name.startswith(("ctxlog-video", "ctxlog-decode"))]
 
 
 @pytest.mark.parametrize("hidden", [(0, 12), (40, 47), (0, 200)])
@@ -165,44 +164,6 @@ def test_coarse_block_track_holds_what_the_full_rate_track_holds(tmp_path, hidde
         fast = analyse_video(str(log), CAM, mode="coarse", ssim_thresholds=th)
         assert np.array_equal(resample_track(full), resample_track(fast))
         assert np.array_equal(full.block[fast.frame_index], fast.block)
-
-
-def test_vision_worker_leaves_with_its_parent(sample_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """A process that exits without shutting its pools down (``os._exit``, as pool workers do)
-    leaves no vision worker behind; inside a pool worker none is forked at all."""
-    import subprocess
-    import sys
-    import time
-
-    script = tmp_path / "leave.py"
-    script.write_text(
-        "import os, sys\n"
-        "from ctxlog.analysis import vision as V, worker as W\n"
-        f"V.analyse_video_async({str(sample_logs / 'S1_T1.mcap')!r}, {CAM!r}, mode='coarse').result()\n"
-        "print(next(iter(W._POOL._processes)), flush=True)\n"
-        "os._exit(0)\n")
-    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=True)
-    pid = int(out.stdout.split()[0])
-
-    def alive() -> bool:
-        try:
-            with open(f"/proc/{pid}/status") as f:
-                return "\nState:\tZ" not in f.read()
-        except FileNotFoundError:
-            return False
-
-    for _ in range(100):
-        if not alive():
-            break
-        time.sleep(0.1)
-    assert not alive()
-    from concurrent.futures import ProcessPoolExecutor
-
-    from ctxlog.analysis.vision import can_fork_worker
-
-    assert can_fork_worker() == sys.platform.startswith("linux")
-    with ProcessPoolExecutor(1) as ex:
-        assert ex.submit(can_fork_worker).result() is False
 
 
 def _dtw_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ctxlog.analysis.vision import _FrameSource, analyse_video
+from ctxlog.analysis.vision import FrameSource, analyse_video
 from ctxlog.log import LogReader, LogWriter
 
 T0 = 1_767_225_600_000_000_000
@@ -39,7 +39,7 @@ def test_frames_by_index_are_the_written_ones(tmp_path: Path):
     p = tmp_path / "v.mcap"
     data = _video(p, 90, dup_at=41)
     with LogReader(p) as r:
-        src = _FrameSource(r, CAM)
+        src = FrameSource(r, CAM)
         assert len(src) == 90
         got = src.read([0, 3, 40, 41, 42, 89])
         assert {i: got[i] == data[i] for i in got} == dict.fromkeys([0, 3, 40, 41, 42, 89], True)
