@@ -1,18 +1,26 @@
-"""Benchmark: the whole `annotate` step (read, segment offline + causal, violations, vision, write).
+"""Benchmark: the whole `annotate` step (read, segment offline + causal, violations, vision, write)
+against this machine's floor for the same work, measured in the same run.
 
-    python bench/annotate.py [--log sample_logs/S1_T1.mcap] [--repeat 7]
+    python bench/annotate.py [--log sample_logs/S1_T1.mcap] [--repeat 7] [--code DIR]
 
 Builds a 640x480 / 30 fps version of a 1 kHz sample log (the sample set stores 192x144 frames:
 each frame is decoded, upscaled with cv2.resize and re-encoded as JPEG quality 90, the rest of
-the log is copied), learns a model from the fault-free sample logs, and times
-``annotate_log`` with the default segmenter (``hmm``) and with the study's baseline (``paper``)
-in the same run: video analysed at full rate here after the kinematics (the baseline), or
-shared between the vision worker process (from the front, while the kinematics run here) and
-this process (half of the rest, once the kinematics are done), at full rate, coarse to fine,
-every third frame, or not at all. Prints median wall time (best; first call), samples/s,
-frames/s, real-time factor (log duration / wall time), the ratio to the baseline and
-hmm / paper. Target: >= 200x real time on 2 cores, judged on the exact modes (full rate and
-coarse to fine give the same failures; every third frame does not).
+the log is copied), learns a model from the fault-free sample logs, and times ``annotate_log``
+with the default segmenter (``hmm``) and with the study's baseline (``paper``): video analysed
+after the kinematics in the same thread (the baseline row), on a thread beside them (the
+default), at full rate, coarse to fine, every third frame, or not at all.
+
+The floor of a row is the work no analysis of it can skip, spread over 2 threads (so 2 cores):
+reading and decoding once, at the reduced scale the analysis uses, every frame the row's mode
+analyses (``cv2.imdecode``, which releases the GIL), plus reading the kinematics
+(``load_track``); for the rows without video, ``load_track`` alone. Every round times the floors
+and every row once (round robin: drifting machine load hits all alike). Prints per row the
+median wall time (best; first round), the real-time factor (log duration / wall), the ratio to
+the baseline row and the fraction of the floor reached (floor / wall: 1.0 would be the floor).
+Target: full-rate annotate with video >= 0.5 of its 2-core floor.
+
+``--code DIR`` runs another checkout's ctxlog (e.g. ``git archive <commit> | tar -x -C DIR``)
+with this same bench, for before / after comparisons run back to back.
 """
 
 from __future__ import annotations
@@ -23,21 +31,34 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+_ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+_ap.add_argument("--log", type=Path, default=REPO / "sample_logs" / "S1_T1.mcap")
+_ap.add_argument("--train", type=Path, default=REPO / "sample_logs")
+_ap.add_argument("--repeat", type=int, default=7)
+_ap.add_argument("--code", type=Path, default=REPO, help="the ctxlog checkout to time (default: this one)")
+ARGS = _ap.parse_args()
+sys.path.insert(0, str(ARGS.code.resolve()))
 
 from ctxlog.analysis import annotate_log, learn  # noqa: E402
 from ctxlog.analysis.features import load_track  # noqa: E402
 from ctxlog.analysis.segment import PaperSegmenter  # noqa: E402
+from ctxlog.analysis.vision import analyse_video, auto_reduce  # noqa: E402
 from ctxlog.log import LogReader, LogWriter, rewrite  # noqa: E402
 
+CAM = "/camera/endoscope"
+REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+           8: cv2.IMREAD_REDUCED_COLOR_8}
 
-def build_640(src: Path, dst: Path, camera: str = "/camera/endoscope") -> int:
+
+def build_640(src: Path, dst: Path, camera: str = CAM) -> int:
     with LogReader(src) as r:
         frames = [(f.t_ns, f.image()) for f in r.frames(camera)]
         meta = r.channel(camera).metadata
@@ -53,38 +74,64 @@ def build_640(src: Path, dst: Path, camera: str = "/camera/endoscope") -> int:
     return len(frames)
 
 
-# (label, segmenter, annotate_log keyword arguments); the first row is the baseline
+def floor_call(path: Path, frames: np.ndarray | None, flag: int, threads: int) -> Callable[[], None]:
+    """The floor's work: ``load_track`` plus reading and decoding ``frames`` (None: no video) once
+    with the imdecode ``flag``, on ``threads`` threads (the kinematics read is submitted first,
+    the decodes go to whichever thread is free)."""
+    idx = [] if frames is None else [int(i) for i in frames]
+
+    def decode(data: bytes) -> None:
+        cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+
+    def run() -> None:
+        if threads == 1:
+            load_track(path)
+            with LogReader(path) as r:
+                for f in r.frames_at(CAM, idx) if idx else []:
+                    decode(f.data)
+            return
+        with ThreadPoolExecutor(threads) as ex:
+            kin = ex.submit(load_track, path)
+            if idx:
+                with LogReader(path) as r:
+                    data = [f.data for f in r.frames_at(CAM, idx)]
+                list(ex.map(decode, data))
+            kin.result()
+
+    return run
+
+
+# (label, segmenter, annotate_log keyword arguments, floor key); the first row is the baseline
 RUNS = (
-    ("hmm   full, serial (baseline)", "hmm", {"vision_workers": 0}),
-    ("hmm   full, worker", "hmm", {"vision_workers": 1}),
-    ("hmm   coarse, serial", "hmm", {"vision_mode": "coarse", "vision_workers": 0}),
-    ("hmm   coarse, worker", "hmm", {"vision_mode": "coarse", "vision_workers": 1}),
-    ("hmm   stride 3, worker", "hmm", {"vision_stride": 3, "vision_workers": 1}),
-    ("hmm   vision off", "hmm", {"vision": False}),
-    ("paper full, serial", "paper", {"vision_workers": 0}),
-    ("paper coarse, worker", "paper", {"vision_mode": "coarse", "vision_workers": 1}),
-    ("paper vision off", "paper", {"vision": False}),
+    ("hmm   full, serial (baseline)", "hmm", {"vision_workers": 0}, "full"),
+    ("hmm   full, beside (default)", "hmm", {"vision_workers": 1}, "full"),
+    ("hmm   coarse, serial", "hmm", {"vision_mode": "coarse", "vision_workers": 0}, "coarse"),
+    ("hmm   coarse, beside", "hmm", {"vision_mode": "coarse", "vision_workers": 1}, "coarse"),
+    ("hmm   stride 3, beside", "hmm", {"vision_stride": 3, "vision_workers": 1}, "stride3"),
+    ("hmm   vision off", "hmm", {"vision": False}, "none"),
+    ("paper full, serial", "paper", {"vision_workers": 0}, "full"),
+    ("paper coarse, beside", "paper", {"vision_mode": "coarse", "vision_workers": 1}, "coarse"),
+    ("paper vision off", "paper", {"vision": False}, "none"),
 )
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--log", type=Path, default=REPO / "sample_logs" / "S1_T1.mcap")
-    ap.add_argument("--train", type=Path, default=REPO / "sample_logs")
-    ap.add_argument("--repeat", type=int, default=7)
-    a = ap.parse_args()
+    a = ARGS
     train = sorted(a.train.glob("S*_T*.mcap"))
     if not train:
         print(f"no fault-free sample logs in {a.train}", file=sys.stderr)
         return 2
+    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                if ln.startswith("model name")), "?") if Path("/proc/cpuinfo").exists() else "?"
     with tempfile.TemporaryDirectory() as td:
         big = Path(td) / "log640.mcap"
         n_frames = build_640(a.log, big)
         tr = load_track(big)
         dur = (tr.t_ns[-1] - tr.t_ns[0]) / 1e9
         n = len(tr)
+        print(f"code: {a.code.resolve()}")
         print(f"log: {a.log.name} re-rendered 640x480: {n} samples/arm at {tr.rate_hz:.0f} Hz, {n_frames} frames, "
-              f"{dur:.2f} s, {big.stat().st_size / 1e6:.1f} MB; {os.cpu_count()} cores, "
+              f"{dur:.2f} s, {big.stat().st_size / 1e6:.1f} MB; {os.cpu_count()} cores ({cpu}), "
               f"load average {os.getloadavg()[0]:.2f}")
         t0 = time.perf_counter()
         model = learn(train)
@@ -93,36 +140,55 @@ def main() -> int:
         paper = dataclasses.replace(model, segmenter=PaperSegmenter().fit(
             [load_track(p) for p in train], [load_track(p).labels for p in train]))
         models = {"hmm": model, "paper": paper}
+        # the frames each mode analyses, at the scale it decodes them
+        with LogReader(big) as r:
+            first = r.frames_at(CAM, [0])[0].data
+        red = auto_reduce(cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_GRAYSCALE).shape[1])
+        flag = REDUCED[red]
+        vm = model.vision or {}
+        coarse = analyse_video(str(big), CAM, mode="coarse",
+                               ssim_thresholds=(float(vm.get("ssim_z", 12.0)), float(vm.get("ssim_min_drop", 0.05))))
+        sel = {"full": np.arange(n_frames), "coarse": coarse.frame_index, "stride3": np.arange(0, n_frames, 3),
+               "none": None}
+        floors = {(k, th): floor_call(big, f, flag, th) for k, f in sel.items() for th in (1, 2)}
         out = Path(td) / "out.mcap"
-        calls = [lambda seg=seg, kw=kw: annotate_log(big, out, models[seg], overwrite=True, **kw) for _, seg, kw in RUNS]
+        calls = [lambda seg=seg, kw=kw: annotate_log(big, out, models[seg], overwrite=True, **kw)
+                 for _, seg, kw, _ in RUNS]
         times: list[list[float]] = [[] for _ in RUNS]
-        # round robin (every configuration once per round) so that drifting machine load
-        # affects all rows alike; the first round's worker call forks the worker process
+        ftimes: dict[tuple[str, int], list[float]] = {k: [] for k in floors}
         for _ in range(a.repeat):
+            for k, call in floors.items():
+                t0 = time.perf_counter()
+                call()
+                ftimes[k].append(time.perf_counter() - t0)
             for i, call in enumerate(calls):
                 t0 = time.perf_counter()
                 call()
                 times[i].append(time.perf_counter() - t0)
+        fmed = {k: float(np.median(v)) for k, v in ftimes.items()}
+        print(f"floors, median of {a.repeat} rounds (load_track + reading and decoding each mode's frames once "
+              f"at 1/{red} scale; 2 threads, 1 thread in brackets):")
+        for k in sel:
+            nf = 0 if sel[k] is None else len(sel[k])
+            print(f"  {k:8s} {nf:4d} frames  {fmed[k, 2] * 1e3:6.1f} ms ({fmed[k, 1] * 1e3:6.1f})")
         print(f"annotate_log, {a.repeat} rounds over all rows: median wall (best; first round)")
         rows: dict[str, float] = {}
-        for (label, _, _), call, ts in zip(RUNS, calls, times, strict=True):
-            med, best, first = float(np.median(ts)), min(ts), ts[0]
+        for (label, _, _, fk), call, ts in zip(RUNS, calls, times, strict=True):
+            med, best, first_t = float(np.median(ts)), min(ts), ts[0]
             fa = call().vision.get("frames_analysed")
             rows[label] = med
-            print(f"  {label:30s} {med * 1e3:6.1f} ms ({best * 1e3:5.1f}; {first * 1e3:5.1f})  "
-                  f"{2 * n / med:>9,.0f} samples/s  "
-                  + (f"{n_frames / med:>6,.0f} frames/s ({fa} analysed)  " if fa else " " * 29)
-                  + f"{dur / med:4.0f}x real time  {rows[RUNS[0][0]] / med:4.2f}x baseline")
-        # the target is judged on the exact modes (every frame, or coarse to fine: same failures);
-        # "stride 3" skips frames and is shown for comparison only
-        best_label = min((r for r in rows if "off" not in r and "stride" not in r and r.startswith("hmm")),
-                         key=rows.get)
-        r_full = rows["paper full, serial"] / rows[RUNS[0][0]]
-        r_fast = rows["paper coarse, worker"] / rows["hmm   coarse, worker"]
-        print(f"hmm / paper: {r_full:.2f}x (full, serial), {r_fast:.2f}x (coarse, worker), same run")
-        x = dur / rows[best_label]
-        print(f"fastest exact mode with video: {best_label.strip()} {x:.0f}x real time; target >= 200x: "
-              f"{'met' if x >= 200 else 'NOT met'}; load average now {os.getloadavg()[0]:.2f}")
+            print(f"  {label:30s} {med * 1e3:6.1f} ms ({best * 1e3:5.1f}; {first_t * 1e3:5.1f})  "
+                  + (f"{fa:4d} frames  " if fa else " " * 13)
+                  + f"{dur / med:4.0f}x real time  {rows[RUNS[0][0]] / med:4.2f}x baseline  "
+                  f"{fmed[fk, 2] / med:4.2f} of the 2-core floor")
+        full_beside = rows["hmm   full, beside (default)"]
+        r_floor = fmed["full", 2] / full_beside
+        print(f"beside / serial (full rate): {rows[RUNS[0][0]] / full_beside:.2f}x; "
+              f"coarse: {rows['hmm   coarse, serial'] / rows['hmm   coarse, beside']:.2f}x; "
+              f"hmm / paper {rows['paper full, serial'] / rows[RUNS[0][0]]:.2f}x (full, serial)")
+        print(f"full-rate annotate with video: {r_floor:.2f} of the 2-core floor "
+              f"({fmed['full', 2] * 1e3:.0f} ms / {full_beside * 1e3:.0f} ms); target >= 0.5: "
+              f"{'met' if r_floor >= 0.5 else 'NOT met'}; load average now {os.getloadavg()[0]:.2f}")
     return 0
 
 
