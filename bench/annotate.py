@@ -51,9 +51,9 @@ from ctxlog.analysis import annotate_log, learn  # noqa: E402
 from ctxlog.analysis.features import load_track  # noqa: E402
 from ctxlog.analysis.segment import PaperSegmenter  # noqa: E402
 from ctxlog.analysis.vision import analyse_video, auto_reduce  # noqa: E402
-from ctxlog.log import LogReader, LogWriter, rewrite  # noqa: E402
+from ctxlog.log import LogReader, LogWriter, Topic, rewrite  # noqa: E402
 
-CAM = "/camera/endoscope"
+CAM = Topic.camera("endoscope")
 REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
            8: cv2.IMREAD_REDUCED_COLOR_8}
 

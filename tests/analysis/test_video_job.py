@@ -15,11 +15,11 @@ import pytest
 from ctxlog.analysis import annotate_log
 from ctxlog.analysis import vision as V
 from ctxlog.analysis.vision import plan
-from ctxlog.log import LogWriter
+from ctxlog.log import LogWriter, Topic
 from ctxlog.log.errors import DamagedChunkError
 from tests.damaged.mutate import chunks, flip
 
-CAM = "/camera/endoscope"
+CAM = Topic.camera("endoscope")
 MODES = [{"mode": "full"}, {"mode": "full", "stride": 3}, {"mode": "coarse"},
          {"mode": "coarse", "ssim_thresholds": (12.0, 0.05)}, {"mode": "coarse", "ssim_thresholds": (2.0, 0.01)}]
 T0 = 1_767_225_600_000_000_000
