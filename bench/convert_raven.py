@@ -1,15 +1,22 @@
-"""Benchmark: Raven `rostopic echo -p` CSV -> canonical MCAP, ctxlog's converter vs a naive one.
+"""Benchmark: Raven `rostopic echo -p` CSV -> canonical MCAP, against this machine's floor for it.
 
 Generates a realistic 1 kHz raven_state CSV in a temp dir (default 120 s, the columns the
 simulator and ContextMonitor exports carry: %time, hdr, runlevel, sublevel, pos, ori, pos_d,
 jpos, grasp_d, seg_label; ``--full`` adds every other raven_state array column), then times in
-the same run:
+the same run, interleaved (one call of each per round, so drifting load hits both alike):
 
-* ctxlog: ``converters.convert`` (Arrow block parser, numpy transforms, bulk chunk writer);
-* baseline: pandas.read_csv (csv module if pandas is missing) + one protobuf message built,
-  serialized and written with the mcap writer per row and arm.
+* the floor: pyarrow.csv's parse of the same CSV alone (the converter's own streaming read:
+  the same block size, column types and columns, iterated to the end; nothing converted or
+  written);
+* ctxlog: ``converters.convert`` (Arrow block parser, numpy transforms, bulk chunk writer, the
+  output fsynced);
 
-Prints best-of-N wall time (and the median), CPU time (time.process_time, all threads) and rows\nper CPU second, the naive baseline's, and the ratio. Usage:\npython bench/convert_raven.py [--seconds 120] [--full] [--repeat 5]
+and, once, a naive converter: pandas.read_csv (csv module if pandas is missing) + one protobuf
+message built, serialized and written with the mcap writer per row and arm.
+
+Prints best-of-N and median wall time, CPU time (time.process_time, all threads), rows/s, the
+converter's fraction of the parse-only rate (target >= 0.6) and the speed-up over the naive one.
+Usage: python bench/convert_raven.py [--seconds 120] [--full] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -75,7 +82,8 @@ def _rows(src: Path):
 
 
 def parse_only(src: Path) -> None:
-    """The converter's own Arrow read (typed columns), nothing else: a ceiling for this machine."""
+    """pyarrow.csv's parse of the CSV alone, as the converter calls it (streaming, typed columns,
+    the used columns only), iterated to the end: the floor of a conversion on this machine."""
     from converters.raven import _arrow_read, layout, read_header
 
     lay = layout(src, read_header(src))
@@ -129,17 +137,12 @@ def naive(src: Path, dst: Path) -> int:
     return n
 
 
-def best_of(fn: Any, repeat: int) -> tuple[float, float, float]:
-    """(best wall s, median wall s, CPU s of the best run); CPU is time.process_time (all
-    threads of this process: the parse, write and compression threads count too)."""
-    runs = []
-    for _ in range(repeat):
-        t, c = time.perf_counter(), time.process_time()
-        fn()
-        runs.append((time.perf_counter() - t, time.process_time() - c))
-    walls = sorted(w for w, _ in runs)
-    best = min(runs)
-    return best[0], walls[len(walls) // 2], best[1]
+def timed(fn: Any) -> tuple[float, float]:
+    """(wall s, CPU s) of one call; CPU is time.process_time (all threads of this process: the
+    parse, write and compression threads count too)."""
+    t, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def main() -> None:
@@ -156,9 +159,11 @@ def main() -> None:
         t = time.perf_counter()
         n = generate(src, args.seconds, args.full)
         ncol = len(src.open().readline().split(","))
+        cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                    if ln.startswith("model name")), "?") if Path("/proc/cpuinfo").exists() else "?"
         print(f"generated {n} rows x {ncol} columns ({src.stat().st_size / 1e6:.1f} MB) "
               f"in {time.perf_counter() - t:.1f} s; load average {os.getloadavg()[0]:.1f} on "
-              f"{os.cpu_count()} cores")
+              f"{os.cpu_count()} cores ({cpu})")
         reps: list[Any] = []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -167,26 +172,33 @@ def main() -> None:
             small.write_text("".join(src.open().readline() for _ in range(1))
                              + "".join(line for _, line in zip(range(2000), _rows(src), strict=False)))
             converters.convert(small, Path(d) / "small.mcap")
-            w_ours, med_ours, c_ours = best_of(
-                lambda: reps.append(converters.convert(src, Path(d) / "ctxlog.mcap", force=True)),
-                args.repeat)
+            parse_only(small)
+            runs: dict[str, list[tuple[float, float]]] = {"parse": [], "ours": []}
+            for _ in range(args.repeat):  # interleaved rounds
+                runs["parse"].append(timed(lambda: parse_only(src)))
+                runs["ours"].append(timed(lambda: reps.append(converters.convert(src, Path(d) / "ctxlog.mcap",
+                                                                                  force=True))))
         rep = reps[-1]
-        w_parse, med_parse, c_parse = best_of(lambda: parse_only(src), args.repeat)
-        print(f"context: Arrow CSV parse alone (no conversion, no writing), best of {args.repeat}: "
+        (w_parse, c_parse), med_parse = min(runs["parse"]), float(np.median([w for w, _ in runs["parse"]]))
+        (w_ours, c_ours), med_ours = min(runs["ours"]), float(np.median([w for w, _ in runs["ours"]]))
+        print(f"floor: Arrow CSV parse alone (no conversion, no writing), best of {args.repeat}: "
               f"{n / w_parse:,.0f} rows/s [{c_parse:.2f} CPU s, {n / c_parse:,.0f} rows per CPU s] "
-              f"(median {n / med_parse:,.0f} rows/s; shared cores: compare runs by ratio)")
+              f"(median {n / med_parse:,.0f} rows/s)")
         print(f"ctxlog converter, best of {args.repeat}: {w_ours:.3f} s, {n / w_ours:,.0f} rows/s "
               f"(median {n / med_ours:,.0f} rows/s) [{c_ours:.2f} CPU s, {n / c_ours:,.0f} rows per "
               f"CPU s] ({rep.rows['/kinematics/left']} samples/arm written, fields: position, "
               f"orientation, joints, grasper, position_desired, subtask labels)")
+        frac = w_parse / w_ours
+        print(f"converter / parse-only rate: {frac:.2f} best, {med_parse / med_ours:.2f} median, "
+              f"{c_parse / c_ours:.2f} per CPU s; target >= 0.6: {'met' if frac >= 0.6 else 'NOT met'}")
         t, c = time.perf_counter(), time.process_time()
         naive(src, Path(d) / "naive.mcap")
         t_naive, c_naive = time.perf_counter() - t, time.process_time() - c
         print(f"naive baseline (pandas/csv + per-row protobuf + mcap writer, fewer fields), 1 run: "
               f"{t_naive:.2f} s, {n / t_naive:,.0f} rows/s [{c_naive:.2f} CPU s, "
               f"{n / c_naive:,.0f} rows per CPU s]")
-        print(f"ratio: {t_naive / w_ours:.1f}x faster (wall, best run), {c_naive / c_ours:.1f}x less CPU")
-
+        print(f"ratio: {t_naive / w_ours:.1f}x faster (wall, best run), {c_naive / c_ours:.1f}x less CPU; "
+              f"load average now {os.getloadavg()[0]:.1f}")
 
 if __name__ == "__main__":
     main()
