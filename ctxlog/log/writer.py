@@ -4,14 +4,14 @@ Kinematics and scalar series are written in bulk: each call encodes its samples 
 one MCAP chunk per ~``chunk_size`` bytes (with its message index), so a 1 kHz log costs no Python
 work per sample. Video frames are gathered per camera into chunks of their own, stored
 uncompressed where compression would gain little (see :meth:`LogWriter.add_frame`). Everything
-else (labels, events, logs) goes through ``mcap.writer.Writer``.
+else (labels, events, logs) goes message by message through :class:`ctxlog.log.mcapio.McapWriter`,
+which writes ``mcap.writer.Writer``'s bytes and takes the bulk chunks too.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import struct
 import threading
 import time
 import zlib
@@ -26,15 +26,24 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Event_pb2 import Event
 from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
 from foxglove_schemas_protobuf.Log_pb2 import Log
-from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from .. import __version__
 from ..errors import OutputError
 from .errors import LogWriteError
+from .mcapio import (
+    MESSAGE_FIXED,
+    MESSAGE_HEAD,
+    McapWriter,
+    chunk_head,
+    encode_records,
+    message_head,
+    message_head_dtype,
+    message_index_record,
+)
 from .schemas import (
     EVENT_SCHEMA,
     IMAGE_SCHEMA,
@@ -50,7 +59,6 @@ from .schemas import (
     file_descriptor_set_bytes,
 )
 
-_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x05, 0x06, 0x07
 _FOXGLOVE = {IMAGE_SCHEMA: CompressedImage, EVENT_SCHEMA: Event, LOG_SCHEMA: Log}
 
 
@@ -74,14 +82,6 @@ class _KinRows:
 _MAX_PENDING = 8  # bulk chunks (~1 MiB each) compressing at once, bounds memory
 # A frame chunk is stored compressed only when that makes it at most this fraction of its size
 FRAME_STORE_RATIO = 0.9
-
-
-def _msg_header(record_len: int) -> np.dtype:
-    """Structured view of one Message record's 31-byte head (opcode, length, channel id,
-    sequence, log/publish time) within a ``record_len``-byte record."""
-    return np.dtype({"names": ["op", "len", "cid", "seq", "log", "pub"],
-                     "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
-                     "offsets": [0, 1, 9, 11, 15, 23], "itemsize": record_len})
 
 
 LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
@@ -153,7 +153,7 @@ class LogWriter:
         self.compression = compression
         self.library = library or f"ctxlog/{__version__}"
         self.frame_chunks = frame_chunks
-        self._w: Writer | None = None
+        self._w: McapWriter | None = None
         self._schemas: dict[str, int] = {}
         self._schema_records: dict[int, Schema] = {}
         self._channels: dict[str, int] = {}
@@ -179,12 +179,8 @@ class LogWriter:
             raise LogWriteError(f"{self.path}: directory {self.path.parent} does not exist")
         self._part = part_path(self.path)
         self._fh = open(self._part, "wb")  # noqa: SIM115 - closed in close()/abort()
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE}[self.compression]
-        self._w = Writer(self._fh, chunk_size=self.chunk_size, compression=comp)
-        for attr in ("_Writer__stream", "_Writer__statistics", "_Writer__chunk_indices"):
-            if not hasattr(self._w, attr):  # bulk chunks rely on mcap 1.6's writer state
-                raise LogWriteError(f"unsupported mcap version: Writer lacks {attr}; pin mcap==1.6.0")
+        comp = {"zstd": "zstd", "lz4": "lz4", "none": ""}[self.compression]
+        self._w = McapWriter(self._fh, chunk_size=self.chunk_size, compression=comp)
         self._w.start(profile="ctxlog", library=self.library)
         return self
 
@@ -247,7 +243,7 @@ class LogWriter:
             self.abort()
 
     @property
-    def writer(self) -> Writer:
+    def writer(self) -> McapWriter:
         if self._w is None:
             raise LogWriteError(f"{self.path}: writer is not open (use `with LogWriter(...)`)")
         self._drain()  # bulk chunks still compressing go first: records stay in call order
@@ -328,7 +324,7 @@ class LogWriter:
         """Write pre-encoded messages (uint8[n, L]) on a registered channel as whole chunks."""
         cid = self._channels[topic]
         n, length = rows.shape
-        per_chunk = max(1, self.chunk_size // (31 + length))
+        per_chunk = max(1, self.chunk_size // (MESSAGE_HEAD + length))
         spans = [(s, min(n, s + per_chunk)) for s in range(0, n, per_chunk)]
         if self.compression == "zstd" and self._threads > 1:
             # zstd and crc32 release the GIL: chunks are compressed on the pool (one
@@ -382,16 +378,16 @@ class LogWriter:
         """The uncompressed chunk records (schema + channel, then one Message record per row) in
         one uint8 buffer, and each message's offset in it."""
         n, length = rows.shape
-        rl = 31 + length
+        rl = MESSAGE_HEAD + length
         head = self._chunk_head(cid)
         hl = len(head)
         payload = np.empty(hl + n * rl, np.uint8)
         payload[:hl] = np.frombuffer(head, np.uint8)
         rec = payload[hl:].reshape(n, rl)
         if n:
-            hdr = rec.view(_msg_header(rl)).reshape(n)
-            hdr["op"] = _OP_MESSAGE
-            hdr["len"] = 22 + length
+            hdr = rec.view(message_head_dtype(rl)).reshape(n)
+            hdr["op"] = Opcode.MESSAGE
+            hdr["len"] = MESSAGE_FIXED + length
             hdr["cid"] = cid
             seq0 = self._seq[cid]
             hdr["seq"] = (np.arange(seq0, seq0 + n, dtype=np.int64) & 0xFFFFFFFF).astype("<u4")
@@ -399,9 +395,9 @@ class LogWriter:
             hdr["log"] = tu
             hdr["pub"] = tu
             if isinstance(rows, _KinRows):
-                rows.fill(rec[:, 31:])
+                rows.fill(rec[:, MESSAGE_HEAD:])
             else:
-                rec[:, 31:] = rows
+                rec[:, MESSAGE_HEAD:] = rows
         self._seq[cid] = self._seq[cid] + n
         offsets = hl + np.arange(n, dtype=np.uint64) * np.uint64(rl)
         return payload, offsets
@@ -409,12 +405,10 @@ class LogWriter:
     def _chunk_head(self, cid: int) -> bytes:
         """The Schema and Channel records a chunk of ``cid`` starts with: each chunk ctxlog
         writes stands alone for streaming readers and for `ctxlog recover`."""
-        rb = RecordBuilder()
         ch = self._channel_records[cid]
         if ch.schema_id:
-            self._schema_records[ch.schema_id].write(rb)
-        ch.write(rb)
-        return rb.end()
+            return encode_records(self._schema_records[ch.schema_id], ch)
+        return encode_records(ch)
 
     def _compressed(self, data: Any, store_ratio: float | None = None) -> tuple[str, bytes]:
         """(compression name, bytes) of a chunk payload with this writer's compression; with
@@ -442,32 +436,14 @@ class LogWriter:
         w = self._w
         if w is None:
             raise LogWriteError(f"{self.path}: writer is not open (use `with LogWriter(...)`)")
-        w.flush()  # close the chunk in progress so records stay in file order
-        n = len(offsets)
         t_start, t_end = int(t_ns.min()), int(t_ns.max())
-        cb = comp_name.encode()
         if crc is None:
             crc = zlib.crc32(payload.data)
-        body = struct.pack("<QQQI", t_start, t_end, len(payload), crc)
-        body += struct.pack("<I", len(cb)) + cb + struct.pack("<Q", len(data))
-        chunk_rec = struct.pack("<BQ", _OP_CHUNK, len(body) + len(data)) + body
-        stream = w._Writer__stream  # type: ignore[attr-defined]
-        chunk_start = stream.tell()
-        stream.write(chunk_rec)
-        stream.write(data)
-        chunk_len = len(chunk_rec) + len(data)
-        pairs = np.empty((n, 2), "<u8")
-        pairs[:, 0] = np.asarray(t_ns, np.int64).astype("<u8")
-        pairs[:, 1] = offsets
-        idx_body = struct.pack("<HI", cid, n * 16) + pairs.tobytes()
-        mi_start = stream.tell()
-        stream.write(struct.pack("<BQ", _OP_MESSAGE_INDEX, len(idx_body)) + idx_body)
-        mi_len = stream.tell() - mi_start
-        self._account_chunk(ChunkIndex(
-            message_start_time=t_start, message_end_time=t_end, chunk_start_offset=chunk_start,
-            chunk_length=chunk_len, message_index_offsets={cid: mi_start},
-            message_index_length=mi_len, compression=comp_name, compressed_size=len(data),
-            uncompressed_size=len(payload)), {cid: n})
+        head = chunk_head(t_start, t_end, len(payload), crc, comp_name, len(data))
+        # the open per-message chunk is written first (add_chunk), so records stay in call order
+        w.add_chunk((head, data), message_index_record(cid, t_ns, offsets), start_ns=t_start, end_ns=t_end,
+                    uncompressed_size=len(payload), compression=comp_name, compressed_size=len(data),
+                    index_offsets={cid: 0}, counts={cid: len(offsets)})
 
     def append_raw_chunk(self, ci: ChunkIndex, chunk_record: bytes, index_records: bytes,
                          counts: Mapping[int, int]) -> None:
@@ -475,33 +451,11 @@ class LogWriter:
         MCAP (``ci`` is its index there; ``counts`` messages per channel id). The channel ids
         inside must be this file's; offsets are re-based to where the bytes land here."""
         w = self.writer  # writes any pending bulk chunk first
-        w.flush()
-        stream = w._Writer__stream  # type: ignore[attr-defined]
-        start = stream.tell()
-        stream.write(chunk_record)
-        mi_new = stream.tell()
-        stream.write(index_records)
         mi_old = min(ci.message_index_offsets.values())
-        self._account_chunk(ChunkIndex(
-            message_start_time=ci.message_start_time, message_end_time=ci.message_end_time,
-            chunk_start_offset=start, chunk_length=ci.chunk_length,
-            message_index_offsets={c: mi_new + (o - mi_old) for c, o in ci.message_index_offsets.items()},
-            message_index_length=ci.message_index_length, compression=ci.compression,
-            compressed_size=ci.compressed_size, uncompressed_size=ci.uncompressed_size), counts)
-
-    def _account_chunk(self, ci: ChunkIndex, counts: Mapping[int, int]) -> None:
-        """Record a chunk written straight to the stream in mcap's summary state (index and
-        statistics), as mcap 1.6's own chunk writer does."""
-        w = self._w
-        w._Writer__chunk_indices.append(ci)  # type: ignore[union-attr]
-        st = w._Writer__statistics  # type: ignore[union-attr]
-        st.message_start_time = (ci.message_start_time if st.message_count == 0
-                                 else min(st.message_start_time, ci.message_start_time))
-        st.message_end_time = max(st.message_end_time, ci.message_end_time)
-        st.message_count += sum(counts.values())
-        for c, k in counts.items():
-            st.channel_message_counts[c] += k
-        st.chunk_count += 1
+        w.add_chunk((chunk_record,), index_records, start_ns=ci.message_start_time, end_ns=ci.message_end_time,
+                    uncompressed_size=ci.uncompressed_size, compression=ci.compression,
+                    compressed_size=ci.compressed_size,
+                    index_offsets={c: o - mi_old for c, o in ci.message_index_offsets.items()}, counts=counts)
 
     # -- per-message channels ----------------------------------------------------------------
 
@@ -533,7 +487,7 @@ class LogWriter:
         self._seq[cid] = seq + 1
         buf = self._frame_bufs.setdefault(cid, [])
         buf.append((int(t_ns), seq & 0xFFFFFFFF, payload))
-        self._frame_bytes[cid] = self._frame_bytes.get(cid, 0) + len(payload) + 31
+        self._frame_bytes[cid] = self._frame_bytes.get(cid, 0) + len(payload) + MESSAGE_HEAD
         if self._frame_bytes[cid] >= self.chunk_size:
             self._flush_frames(cid)
 
@@ -548,9 +502,9 @@ class LogWriter:
         pos = len(parts[0])
         for k, (t, seq, payload) in enumerate(buf):
             offsets[k] = pos
-            parts.append(struct.pack("<BQHIQQ", _OP_MESSAGE, 22 + len(payload), cid, seq, t, t))
+            parts.append(message_head(cid, seq, t, t, len(payload)))
             parts.append(payload)
-            pos += 31 + len(payload)
+            pos += MESSAGE_HEAD + len(payload)
         raw = b"".join(parts)
         comp_name, data = self._compressed(raw, FRAME_STORE_RATIO)
         self._drain()  # bulk chunks still compressing go first: records stay in call order
