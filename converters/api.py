@@ -18,6 +18,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ctxlog.log.mcapio import MCAP_MAGIC
+
 from .common import ConversionReport, Repairs
 from .errors import (
     BadInputError,
@@ -29,7 +31,6 @@ from .errors import (
 
 FORMATS = ("raven-csv", "rosbag", "jigsaws", "compass")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
 
 

@@ -25,18 +25,17 @@ from typing import Any
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
 
 from ..errors import InputError
 from ..log import Kinematics, Topic
-from ..log.reader import MCAP_MAGIC
+from ..log.mcapio import MCAP_MAGIC
 from ..log.schemas import KINEMATICS_SCHEMA, KinematicsPB, KinLayout, kinematics_from_messages
 from .monitor import Alert, Monitor
 
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
-_KEEP = {_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK}
+_KEEP = {Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK}
 _HEAD = struct.Struct("<BQ")
 ARM_TOPICS = {Topic.kinematics(a): a for a in ("left", "right")}
 
@@ -96,7 +95,7 @@ class McapTail:
                 break  # incomplete: the recorder is still writing it (or stopped inside it)
             if op in _KEEP:
                 keep.append(self.buf[pos:end])
-            elif op in (_OP_DATA_END, _OP_FOOTER):
+            elif op in (Opcode.DATA_END, Opcode.FOOTER):
                 self.ended = True
             pos = end
         self.buf = self.buf[pos:]
@@ -107,10 +106,10 @@ class McapTail:
                 for k in keep:
                     body = ReadDataStream(io.BytesIO(k[_HEAD.size:]))
                     op = k[0]
-                    if op == _OP_CHUNK:
+                    if op == Opcode.CHUNK:
                         recs += breakup_chunk(Chunk.read(body), validate_crc=True)
                     else:
-                        recs.append({_OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_MESSAGE: Message}[op].read(body))
+                        recs.append({Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.MESSAGE: Message}[op].read(body))
             except (McapError, ValueError, struct.error, EOFError) as err:
                 raise InputError(f"{self.path}: unreadable record before byte {self.offset}: "
                                  f"{type(err).__name__}: {err}") from err
@@ -123,7 +122,7 @@ class McapTail:
                     ch = self.channels.get(r.channel_id)
                     if ch is not None:
                         out.append((ch, r))
-            self.chunks += sum(1 for k in keep if k[0] == _OP_CHUNK)
+            self.chunks += sum(1 for k in keep if k[0] == Opcode.CHUNK)
         return out
 
 

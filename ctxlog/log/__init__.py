@@ -11,6 +11,7 @@ from .errors import (
     TruncatedLogError,
 )
 from .inspect import LogInfo, inspect_log
+from .mcapio import MCAP_MAGIC, McapWriter
 from .names import ANNOTATION_RECORDS, Analysis, Attachment, LogSource, Meta, Topic
 from .reader import (
     ChannelInfo,
@@ -29,6 +30,7 @@ from .writer import LogWriter, write_text_atomic
 
 __all__ = [
     "ANNOTATION_RECORDS",
+    "MCAP_MAGIC",
     "UNLABELLED",
     "Analysis",
     "Attachment",
@@ -50,6 +52,7 @@ __all__ = [
     "LogSource",
     "LogWriteError",
     "LogWriter",
+    "McapWriter",
     "Meta",
     "NotMcapError",
     "RecoveryReport",

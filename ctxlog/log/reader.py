@@ -12,7 +12,6 @@ import contextlib
 import json
 import os
 import struct
-import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,8 +22,9 @@ import numpy as np
 import zstandard
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader, make_reader
-from mcap.records import ChunkIndex
+from mcap.records import Attachment, ChunkIndex, Metadata
 from mcap.summary import Summary
 
 from .errors import (
@@ -37,6 +37,19 @@ from .errors import (
     TruncatedLogError,
 )
 from .lru import LRU
+from .mcapio import (
+    MCAP_MAGIC,
+    MESSAGE_FIXED,
+    MESSAGE_HEAD,
+    ChunkFormatError,
+    IndexFormatError,
+    UnsupportedCompressionError,
+    read_chunk,
+    read_header,
+    read_message_index,
+    read_record_at,
+    read_summary_section,
+)
 from .names import Topic
 from .schemas import (
     EVENT_SCHEMA,
@@ -54,10 +67,6 @@ from .schemas import (
     kinematics_from_messages,
 )
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_FOOTER = 0x05, 0x06, 0x07, 0x02
-_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, summary CRC
-_CHUNK_HEAD = 9 + 8 + 8 + 8 + 4 + 4  # opcode, length, start, end, uncompressed size, CRC, compression length
 # What the mcap library, protobuf and the decompressors raise on bytes that are not what they
 # claim to be; the reader turns them into LogReadError subclasses that name file and offset.
 _PARSE_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, ValueError, EOFError,
@@ -67,8 +76,8 @@ _DECODE_ERRORS: tuple[type[BaseException], ...] = (ValueError, TypeError, Runtim
 _DECODE_ERRORS += (DecodeError,)  # protobuf's DecodeError is an Exception subclass of its own
 _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
 
-# Parsed summary sections by file identity and footer (LogReader._summary_key): one annotate
-# opens its input five times, and the mcap reader parses the summary record by record in Python
+# Parsed summary sections by file identity and footer (see LogReader.open): one annotate
+# opens its input five times, and the summary is parsed record by record in Python
 # (~0.4 ms each time). Modification times are not used: they tick in milliseconds, and inode
 # numbers are reused, so a rewritten file could look unchanged; the summary's CRC changes.
 _SUMMARIES: LRU[tuple[int, int, int, bytes], Summary] = LRU(16)
@@ -214,27 +223,14 @@ class LogReader:
     def open(self) -> LogReader:
         check_mcap(self.path)
         self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        # the mcap reader (it reads the magic here), for what the message indexes do not cover;
+        # it parses the summary itself, only when asked
         self._reader = make_reader(self._fh, validate_crcs=True)
         try:
-            self._check_summary_crc()
+            summary = self._read_summary()
         except BaseException:
             self.close()
             raise
-        key = self._summary_key()
-        summary = _SUMMARIES.get(key) if key is not None else None
-        if summary is not None and hasattr(self._reader, "_summary"):
-            self._reader._summary = summary  # the mcap reader's own cache: iter_* skip the parse too
-        else:
-            try:
-                summary = self._reader.get_summary()
-            except _PARSE_ERRORS as err:
-                self.close()
-                raise TruncatedLogError(self.path, f"summary unreadable: {type(err).__name__}: {err}") from err
-            if summary is not None and key is not None:
-                _SUMMARIES.put(key, summary)
-        if summary is None:
-            self.close()
-            raise TruncatedLogError(self.path, "the file has no summary section")
         self.summary: Summary = summary
         self._by_topic = {c.topic: c for c in summary.channels.values()}
         self._times: dict[int, np.ndarray] = {}
@@ -244,46 +240,51 @@ class LogReader:
         self._unverified: set[int] = set()  # offsets of chunks read whose CRC was never computed
         return self
 
-    def _check_summary_crc(self) -> None:
-        """Compare the footer's summary CRC-32 with the summary bytes (0 = not computed).
+    def _read_summary(self) -> Summary:
+        """The summary section, after comparing the footer's summary CRC-32 with its bytes (0 =
+        not computed). Parsed summaries are kept by file identity (device, inode, size) and
+        footer (where the summary starts and its CRC, which changes when a file is rewritten;
+        modification times tick in milliseconds and inode numbers are reused).
 
         Raises:
             DamagedLogError: the summary section (the file's index) does not match its CRC.
+            TruncatedLogError: no footer, no summary section, or one that does not parse.
         """
         f = self.fh
-        size = os.fstat(f.fileno()).st_size
-        at = size - _FOOTER_LEN - len(MCAP_MAGIC)
-        if at < len(MCAP_MAGIC):
-            return
-        f.seek(at)
-        footer = f.read(_FOOTER_LEN)
-        if len(footer) != _FOOTER_LEN or footer[0] != _OP_FOOTER:
-            return  # the mcap reader says what is wrong with the footer
-        start, _, crc = struct.unpack_from("<QQI", footer, 9)
-        if crc == 0 or start == 0:
-            return
-        if not len(MCAP_MAGIC) <= start <= at:
-            raise DamagedLogError(self.path, "footer", f"the summary start {start} lies outside the file "
-                                  f"({size} bytes)")
-        f.seek(start)
-        got = zlib.crc32(f.read(at - start) + footer[:-4])
-        if got != crc:
-            raise DamagedLogError(self.path, f"summary section (bytes {start}..{at})",
-                                  f"CRC mismatch: the footer says 0x{crc:08x}, the bytes give 0x{got:08x}")
-
-    def _summary_key(self) -> tuple[int, int, int, bytes] | None:
-        """What identifies this file's summary section: device, inode and size, and the footer
-        record (where the summary starts and its CRC-32, which the writer computes over the
-        whole summary). None when the footer carries no CRC: then the summary is parsed anew."""
-        f = self.fh
         st = os.fstat(f.fileno())
-        if st.st_size < _FOOTER_LEN + len(MCAP_MAGIC):
-            return None
-        f.seek(st.st_size - _FOOTER_LEN - len(MCAP_MAGIC))
-        footer = f.read(_FOOTER_LEN)
-        if len(footer) != _FOOTER_LEN or footer[0] != _OP_FOOTER or footer[-4:] == b"\0\0\0\0":
-            return None
-        return (st.st_dev, st.st_ino, st.st_size, footer)
+        try:
+            sec = read_summary_section(f, st.st_size)
+        except IndexFormatError as err:
+            raise DamagedLogError(self.path, "footer", str(err)) from None
+        if sec is None:
+            raise TruncatedLogError(self.path, "summary unreadable: no footer record before the closing magic")
+        crc = int(sec.footer.summary_crc)
+        if crc != 0 and sec.start != 0:
+            got = sec.crc()
+            if got != crc:
+                at = st.st_size - len(sec.footer_bytes) - len(MCAP_MAGIC)
+                raise DamagedLogError(self.path, f"summary section (bytes {sec.start}..{at})",
+                                      f"CRC mismatch: the footer says 0x{crc:08x}, the bytes give 0x{got:08x}")
+        key = (st.st_dev, st.st_ino, st.st_size, sec.footer_bytes) if crc != 0 else None
+        self._key = key
+        summary = _SUMMARIES.get(key) if key is not None else None
+        if summary is None:
+            try:
+                summary = sec.parse()
+            except _PARSE_ERRORS as err:
+                raise TruncatedLogError(self.path, f"summary unreadable: {type(err).__name__}: {err}") from err
+            if summary is None:
+                raise TruncatedLogError(self.path, "the file has no summary section")
+            if key is not None:
+                _SUMMARIES.put(key, summary)
+        return summary
+
+    @property
+    def summary_key(self) -> tuple[int, int, int, bytes] | None:
+        """What identifies this file's parsed summary in the cache: device, inode and size, and
+        the footer record (where the summary starts and its CRC-32). None when the footer
+        carries no CRC: then the summary is parsed at every open."""
+        return self._key
 
     def close(self) -> None:
         if self._fh is not None:
@@ -360,33 +361,43 @@ class LogReader:
     def attachments(self) -> dict[str, bytes]:
         return {a.name: a.data for a in self.attachment_records()}
 
-    def metadata_records(self) -> list[Any]:
-        """The ``mcap`` Metadata records in file order.
+    def metadata_records(self) -> list[Metadata]:
+        """The ``mcap`` Metadata records in file order (by the summary's metadata indexes).
 
         Raises:
             DamagedLogError: a record (or its index) cannot be parsed.
         """
-        try:
-            return list(self._reader.iter_metadata())
-        except _PARSE_ERRORS as err:
-            raise DamagedLogError(self.path, "metadata record", f"{type(err).__name__}: {err}") from None
+        return self._indexed_records(self.summary.metadata_indexes, Metadata, "metadata record")
 
-    def attachment_records(self) -> list[Any]:
-        """The ``mcap`` Attachment records in file order.
+    def attachment_records(self) -> list[Attachment]:
+        """The ``mcap`` Attachment records in file order (by the summary's attachment indexes).
 
         Raises:
-            DamagedLogError: a record (or its index) cannot be parsed or fails its CRC.
+            DamagedLogError: a record (or its index) cannot be parsed.
         """
-        try:
-            return list(self._reader.iter_attachments())
-        except _PARSE_ERRORS as err:
-            raise DamagedLogError(self.path, "attachment record", f"{type(err).__name__}: {err}") from None
+        return self._indexed_records(self.summary.attachment_indexes, Attachment, "attachment record")
+
+    def _indexed_records(self, indexes: Sequence[Any], kind: type, what: str) -> list[Any]:
+        out = []
+        for ix in indexes:
+            if not len(MCAP_MAGIC) <= ix.offset < self._size:
+                raise DamagedLogError(self.path, what, f"its index points at byte {ix.offset}, outside "
+                                      f"the file ({self._size} bytes)")
+            try:
+                rec = read_record_at(self.fh, ix.offset)
+            except _PARSE_ERRORS as err:
+                raise DamagedLogError(self.path, what, f"{type(err).__name__}: {err}") from None
+            if not isinstance(rec, kind):
+                raise DamagedLogError(self.path, what, f"expected {kind.__name__} at byte {ix.offset}, "
+                                      f"found {type(rec).__name__}")
+            out.append(rec)
+        return out
 
     def header(self) -> tuple[str, str]:
         """The header record's (profile, library)."""
         try:
-            h = self._reader.get_header()
-        except _PARSE_ERRORS as err:
+            h = read_header(self.fh)
+        except (*_PARSE_ERRORS, IndexFormatError) as err:
             raise DamagedLogError(self.path, "header record", f"{type(err).__name__}: {err}") from None
         return h.profile, h.library
 
@@ -401,32 +412,22 @@ class LogReader:
     def _chunks_for(self, cid: int) -> list[ChunkIndex]:
         return [ci for ci in self.summary.chunk_indexes if cid in ci.message_index_offsets]
 
-    def _read_index(self, ci: ChunkIndex, cid: int) -> tuple[np.ndarray, np.ndarray]:
-        f = self.fh
+    def read_index(self, ci: ChunkIndex, cid: int) -> tuple[np.ndarray, np.ndarray]:
+        """The message index of channel ``cid`` in chunk ``ci``: (log times int64 ns, byte
+        offsets of the Message records in the decompressed chunk), in the index's order.
+
+        Raises:
+            LogReadError: the index is outside the file, not a message index, cut short, or
+                points past its chunk.
+        """
         at = ci.message_index_offsets[cid]
         chans = self.summary.channels
         topic = chans[cid].topic if cid in chans else f"channel {cid}"
-        size = os.fstat(f.fileno()).st_size
-        if not 0 <= at <= size - 9:
+        try:
+            return read_message_index(self.fh, at, os.fstat(self.fh.fileno()).st_size, ci.uncompressed_size)
+        except IndexFormatError as err:
             raise LogReadError(f"{self.path}: {topic}: message index of the chunk at byte offset "
-                               f"{ci.chunk_start_offset} points at byte {at}, outside the file ({size} bytes)")
-        f.seek(at)
-        head = f.read(9)
-        op, length = struct.unpack("<BQ", head) if len(head) == 9 else (None, 0)
-        if op != _OP_MESSAGE_INDEX or length > size - at - 9:
-            raise LogReadError(f"{self.path}: {topic}: bad message index at offset {at} (opcode {op}, "
-                               f"length {length})")
-        body = f.read(length)
-        n_bytes = struct.unpack_from("<I", body, 2)[0] if len(body) >= 6 else -1
-        if n_bytes < 0 or n_bytes % 16 or 6 + n_bytes > len(body):
-            raise LogReadError(f"{self.path}: message index at offset {at} is cut short or malformed "
-                               f"({len(body)} bytes, records of {n_bytes} bytes)")
-        pairs = np.frombuffer(body, "<u8", count=n_bytes // 8, offset=6).reshape(-1, 2)
-        off = pairs[:, 1]
-        if len(off) and ci.uncompressed_size and int(off.max()) >= ci.uncompressed_size:
-            raise LogReadError(f"{self.path}: message index at offset {at} points beyond its chunk "
-                               f"({int(off.max())} >= {ci.uncompressed_size} bytes)")
-        return pairs[:, 0].astype(np.int64), off.astype(np.int64)
+                               f"{ci.chunk_start_offset}: {err}") from None
 
     def message_times(self, topic: str) -> np.ndarray:
         """Log times (int64 ns) of every message on ``topic``, in file order, without decoding.
@@ -438,7 +439,7 @@ class LogReader:
             chunks = self._chunks_for(ch.id)
             expected = self.summary.statistics.channel_message_counts.get(ch.id, 0) \
                 if self.summary.statistics else None
-            parts = [self._read_index(ci, ch.id)[0] for ci in chunks]
+            parts = [self.read_index(ci, ch.id)[0] for ci in chunks]
             t = np.concatenate(parts) if parts else np.zeros(0, np.int64)
             if expected is not None and len(t) != expected:
                 t = np.array([m.log_time for _, _, m in
@@ -454,12 +455,14 @@ class LogReader:
     def _damaged(self, ci: ChunkIndex, reason: str) -> DamagedChunkError:
         return DamagedChunkError(self.path, ci.chunk_start_offset, self._chunk_topics(ci), reason)
 
-    def _chunk_data(self, ci: ChunkIndex) -> bytes:
-        """The decompressed records of chunk ``ci``, after checking its CRC-32.
+    def chunk_data(self, ci: ChunkIndex) -> bytes:
+        """The decompressed records of chunk ``ci``, after checking its CRC-32 (the last few
+        chunks read are kept).
 
         Raises:
             DamagedChunkError: the chunk lies outside the file, is not a chunk record, does not
                 decompress to its declared size, or its CRC does not match.
+            LogReadError: the chunk is compressed with a method ctxlog does not read.
         """
         hit = self._chunk_cache.get(ci.chunk_start_offset)
         if hit is not None:
@@ -469,55 +472,15 @@ class LogReader:
         return out
 
     def _decompress(self, ci: ChunkIndex) -> bytes:
-        """Read, decompress and CRC-check one chunk (see :meth:`_chunk_data`); nothing cached."""
-        at, n = int(ci.chunk_start_offset), int(ci.chunk_length)
-        if at < len(MCAP_MAGIC) or n < _CHUNK_HEAD or at + n > self._size:
-            raise self._damaged(ci, f"the chunk index gives bytes {at}..{at + n}, outside the file's data "
-                                f"({self._size} bytes)")
-        f = self.fh
-        f.seek(at)
-        raw = memoryview(f.read(n))  # slices below are views, not copies
-        op, length = struct.unpack_from("<BQ", raw, 0)
-        if op != _OP_CHUNK:
-            raise self._damaged(ci, f"no chunk record here (opcode 0x{op:02x})")
-        if length + 9 != n:
-            raise self._damaged(ci, f"the chunk record says {length + 9} bytes, its index {n}")
-        _, _, usize, crc, clen = struct.unpack_from("<QQQII", raw, 9)
-        pos = _CHUNK_HEAD
-        if pos + clen + 8 > n:
-            raise self._damaged(ci, f"compression name of {clen} bytes runs past the chunk")
+        """Read, decompress and CRC-check one chunk (see :meth:`chunk_data`); nothing cached."""
         try:
-            comp = bytes(raw[pos:pos + clen]).decode()
-        except UnicodeDecodeError:
-            raise self._damaged(ci, "the compression name is not UTF-8") from None
-        pos += clen
-        (dlen,) = struct.unpack_from("<Q", raw, pos)
-        if pos + 8 + dlen > n:
-            raise self._damaged(ci, f"compressed data of {dlen} bytes runs past the chunk")
-        if usize != ci.uncompressed_size:
-            raise self._damaged(ci, f"the chunk says {usize} uncompressed bytes, its index {ci.uncompressed_size}")
-        data = raw[pos + 8:pos + 8 + dlen]
-        try:
-            if comp == "zstd":
-                out = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-            elif comp == "lz4":
-                import lz4.frame
-
-                out = lz4.frame.decompress(bytes(data))
-            elif comp == "":
-                out = bytes(data)
-            else:
-                raise LogReadError(f"{self.path}: chunk at byte offset {at}: unsupported compression {comp!r}")
-        except (zstandard.ZstdError, RuntimeError, ValueError, MemoryError) as err:
-            raise self._damaged(ci, f"{comp} data does not decompress ({type(err).__name__}: {err})") from None
-        if len(out) != usize:
-            raise self._damaged(ci, f"decompresses to {len(out)} bytes, expected {usize}")
-        if crc == 0:
-            self._unverified.add(at)
-        else:
-            got = zlib.crc32(out)
-            if got != crc:
-                raise self._damaged(ci, f"CRC mismatch: stored 0x{crc:08x}, data gives 0x{got:08x}")
+            out, checked = read_chunk(self.fh, ci, self._size)
+        except UnsupportedCompressionError as err:
+            raise LogReadError(f"{self.path}: chunk at byte offset {ci.chunk_start_offset}: {err}") from None
+        except ChunkFormatError as err:
+            raise self._damaged(ci, err.reason) from None
+        if not checked:
+            self._unverified.add(int(ci.chunk_start_offset))
         return out
 
     def verify_chunks(self) -> ChunkCheck:
@@ -535,7 +498,7 @@ class LogReader:
                 n, t0, t1 = 0, int(ci.message_start_time), int(ci.message_end_time)
                 for cid in ci.message_index_offsets:
                     with contextlib.suppress(LogReadError):
-                        n += len(self._read_index(ci, cid)[0])
+                        n += len(self.read_index(ci, cid)[0])
                 check.damaged.append(ChunkDamage(err.offset, err.topics, err.reason, n, t0, t1))
                 continue
             if ci.chunk_start_offset in self._unverified:
@@ -553,7 +516,7 @@ class LogReader:
         ch = self._channel(topic)
         if ch.id not in self._index:
             cis = [(k, ci) for k, ci in enumerate(self.summary.chunk_indexes) if ch.id in ci.message_index_offsets]
-            parts = [(self._read_index(ci, ch.id), k, ci.chunk_start_offset) for k, ci in cis]
+            parts = [(self.read_index(ci, ch.id), k, ci.chunk_start_offset) for k, ci in cis]
             t = np.concatenate([p[0][0] for p in parts]) if parts else np.zeros(0, np.int64)
             off = np.concatenate([p[0][1] for p in parts]) if parts else np.zeros(0, np.int64)
             k = np.concatenate([np.full(len(p[0][0]), p[1]) for p in parts]) if parts else np.zeros(0, np.int64)
@@ -581,10 +544,10 @@ class LogReader:
         chunks = self.summary.chunk_indexes
         for j in np.argsort(chunk[sel], kind="stable").tolist():  # chunk by chunk
             i = int(sel[j])
-            data = self._chunk_data(chunks[int(chunk[i])])
+            data = self.chunk_data(chunks[int(chunk[i])])
             o = int(off[i])
             op, length = struct.unpack_from("<BQ", data, o) if o >= 0 and o + 9 <= len(data) else (None, 0)
-            ok = op == _OP_MESSAGE and length >= 22 and o + 9 + length <= len(data)
+            ok = op == Opcode.MESSAGE and length >= MESSAGE_FIXED and o + 9 + length <= len(data)
             if ok and struct.unpack_from("<H", data, o + 9)[0] != cid:
                 ok = False
             if ok and struct.unpack_from("<q", data, o + 15)[0] != int(index[0][i]):
@@ -593,7 +556,7 @@ class LogReader:
             if not ok:
                 raise LogReadError(f"{self.path}: {topic}: the message index points at offset {o} of the chunk "
                                    f"at {chunks[int(chunk[i])].chunk_start_offset}, where no message record is")
-            out[j] = data[o + 31:o + 9 + length]
+            out[j] = data[o + MESSAGE_HEAD:o + 9 + length]
         return out
 
     def _payload_iter(self, topic: str, start_ns: int | None, stop_ns: int | None,
@@ -630,7 +593,7 @@ class LogReader:
                 continue
             if stop_ns is not None and ci.message_start_time >= stop_ns:
                 continue
-            t, off = self._read_index(ci, ch.id)
+            t, off = self.read_index(ci, ch.id)
             keep = np.ones(len(t), bool)
             if start_ns is not None:
                 keep &= t >= start_ns
@@ -639,14 +602,14 @@ class LogReader:
             t, off = t[keep], off[keep]
             if len(t) == 0:
                 continue
-            buf = np.frombuffer(self._chunk_data(ci), np.uint8)
+            buf = np.frombuffer(self.chunk_data(ci), np.uint8)
             # Message record: opcode(1) length(8) channel(2) sequence(4) log(8) publish(8) data
             step = _even_step(off)
-            if int(off.max()) + 31 > len(buf):
+            if int(off.max()) + MESSAGE_HEAD > len(buf):
                 raise self._damaged(ci, f"{topic}: the message index points past the chunk's {len(buf)} bytes")
             lengths = _record_lengths(buf, off, step)
             cids = np.ascontiguousarray(buf[off[:, None] + np.arange(9, 11)]).view("<u2").reshape(-1)
-            if ((buf[off] != _OP_MESSAGE) | (lengths < 22) | (lengths > len(buf) - off - 9)
+            if ((buf[off] != Opcode.MESSAGE) | (lengths < MESSAGE_FIXED) | (lengths > len(buf) - off - 9)
                     | (cids != ch.id)).any():
                 raise self._damaged(ci, f"{topic}: the message index points at bytes that are not "
                                     f"message records of this channel")
@@ -657,17 +620,17 @@ class LogReader:
                 raise self._damaged(ci, f"{topic}: the message index gives t={int(t[i])} ns for the record "
                                     f"at offset {int(off[i])}, which says t={int(rec_t[i])} ns")
             if (lengths == lengths[0]).all():
-                dl = int(lengths[0]) - 22
+                dl = int(lengths[0]) - MESSAGE_FIXED
                 rec = int(lengths[0]) + 9
                 if step == rec:
                     # back-to-back records (what LogWriter writes): a strided view, no gather
-                    rows = np.lib.stride_tricks.as_strided(buf[int(off[0]) + 31:], (len(off), dl), (rec, 1),
+                    rows = np.lib.stride_tricks.as_strided(buf[int(off[0]) + MESSAGE_HEAD:], (len(off), dl), (rec, 1),
                                                            writeable=False)
                 else:
-                    rows = buf[(off + 31)[:, None] + np.arange(dl)]
+                    rows = buf[(off + MESSAGE_HEAD)[:, None] + np.arange(dl)]
                 yield ci, t, rows, None
             else:
-                raws = [bytes(buf[o + 31:o + 31 + int(n) - 22]) for o, n in zip(off, lengths, strict=True)]
+                raws = [bytes(buf[o + MESSAGE_HEAD:o + 9 + int(n)]) for o, n in zip(off, lengths, strict=True)]
                 yield ci, t, None, raws
 
     # -- typed reads -------------------------------------------------------------------------
@@ -741,13 +704,10 @@ class LogReader:
             for t, data in fast:
                 yield t, self._parse(cls, data, topic, t)
             return
-        kw: dict[str, Any] = {}
-        if start_ns is not None:
-            kw["starting_at"] = int(start_ns)
-        if stop_ns is not None:
-            kw["ending_before"] = int(stop_ns)
-        for _, _, m in self._mcap_messages(topics=[topic], log_time_order=True, **kw):
-            yield m.log_time, self._parse(cls, m.data, topic, m.log_time)
+        # the window is applied here: mcap's own window arguments changed names in 1.6
+        for _, _, m in self._mcap_messages(topics=[topic], log_time_order=True):
+            if (start_ns is None or m.log_time >= start_ns) and (stop_ns is None or m.log_time < stop_ns):
+                yield m.log_time, self._parse(cls, m.data, topic, m.log_time)
 
     def _parse(self, cls: Any, data: bytes, topic: str, t_ns: int) -> Any:
         try:

@@ -23,8 +23,8 @@ from mcap.records import Attachment, Channel, Chunk, Message, MessageIndex, Meta
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from .errors import LogReadError, NotMcapError
+from .mcapio import MCAP_MAGIC
 from .names import Meta
-from .reader import MCAP_MAGIC
 from .writer import LogWriter
 
 # What a damaged record makes the mcap stream reader, the decompressors or the record parsers raise

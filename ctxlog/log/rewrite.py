@@ -13,11 +13,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from mcap.opcode import Opcode
 
+from .mcapio import iter_record_heads
 from .reader import LogReader
 from .writer import LogWriter
-
-_OP_SCHEMA, _OP_CHANNEL = 0x03, 0x04
 
 
 def _inline_channel_ids(data: bytes, msg_offsets: np.ndarray, msg_lengths: np.ndarray) -> set[int]:
@@ -32,12 +32,9 @@ def _inline_channel_ids(data: bytes, msg_offsets: np.ndarray, msg_lengths: np.nd
     gap_ends = np.r_[starts, len(data)]
     ids: set[int] = set()
     for g0, g1 in zip(gap_starts.tolist(), gap_ends.tolist(), strict=True):
-        pos = g0
-        while pos + 9 <= g1:
-            op, length = struct.unpack_from("<BQ", data, pos)
-            if op == _OP_CHANNEL:
+        for op, pos, _ in iter_record_heads(data, g0, g1):
+            if op == Opcode.CHANNEL:
                 ids.add(struct.unpack_from("<H", data, pos + 9)[0])
-            pos += 9 + length
     return ids
 
 
@@ -89,10 +86,10 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
             inside = lo is None or hi is None or (ci.message_start_time >= lo and ci.message_end_time < hi)
             same_ids = identity_s and all(cid_map.get(c) == c for c in cids - dropped)
             raw_ok = same_ids and not (cids & dropped) and inside
-            idx = {c: r._read_index(ci, c) for c in cids}
+            idx = {c: r.read_index(ci, c) for c in cids}
             data: bytes | None = None
             if raw_ok and dropped:
-                data = r._chunk_data(ci)
+                data = r.chunk_data(ci)
                 buf = np.frombuffer(data, np.uint8)
                 offs = np.concatenate([o for _, o in idx.values()])
                 lens = np.ascontiguousarray(buf[offs[:, None] + np.arange(1, 9)]).view("<u8").reshape(-1)
@@ -105,7 +102,7 @@ def rewrite(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                 w.append_raw_chunk(ci, chunk_bytes, mi_bytes, {c: len(t) for c, (t, _) in idx.items()})
                 stats["chunks_copied"] += 1
                 continue
-            data = data if data is not None else r._chunk_data(ci)
+            data = data if data is not None else r.chunk_data(ci)
             stats["chunks_repacked"] += 1
             for c in sorted(cids - dropped):
                 t, offs = idx[c]

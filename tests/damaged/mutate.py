@@ -48,7 +48,7 @@ def chunks(path: Path) -> list[ChunkAt]:
 
 def _count(path: Path, ci: object) -> int:
     with LogReader(path) as r:
-        return sum(len(r._read_index(ci, c)[0]) for c in ci.message_index_offsets)  # type: ignore[attr-defined]
+        return sum(len(r.read_index(ci, c)[0]) for c in ci.message_index_offsets)
 
 
 def first_chunk(path: Path, topic: str) -> ChunkAt:
@@ -100,7 +100,7 @@ def stale_crc_edit(src: Path, dst: Path, topic: str, n_messages: int = 500) -> t
     with LogReader(src) as r:
         ci = next(ci for ci in r.summary.chunk_indexes if ci.chunk_start_offset == c.offset)
         ch = r._channel(topic)
-        _, offs = r._read_index(ci, ch.id)
+        _, offs = r.read_index(ci, ch.id)
         slots = KinLayout.from_channel_metadata(ch.metadata).slots["position"]
     for o in offs[:n_messages].tolist():
         for s in slots:

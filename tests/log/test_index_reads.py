@@ -166,7 +166,7 @@ def test_summaries_are_kept_by_footer_not_by_mtime(tmp_path: Path) -> None:
             for i in range(n):
                 w.add_frame(CAM, T0 + i, b"x" * 10)
     with LogReader(a) as ra, LogReader(b) as rb:
-        ka, kb = ra._summary_key(), rb._summary_key()
+        ka, kb = ra.summary_key, rb.summary_key
         assert ka is not None and kb is not None and ka[3] != kb[3]
     plain = tmp_path / "nocrc.mcap"
     with open(plain, "wb") as f:
@@ -174,7 +174,7 @@ def test_summaries_are_kept_by_footer_not_by_mtime(tmp_path: Path) -> None:
         w.start()
         w.finish()
     with LogReader(plain) as r:
-        assert r._summary_key() is None
+        assert r.summary_key is None
 
 
 def _corrupt_first_index_entry(tmp_path: Path, name: str, patch) -> Path:  # type: ignore[no-untyped-def]
@@ -217,8 +217,8 @@ def test_an_index_entry_pointing_at_another_channel_is_reported(tmp_path: Path) 
     with LogReader(path) as r:
         cam, ev = r._channel(CAM).id, r._channel("/events/x").id
         ci = next(c for c in r.summary.chunk_indexes if {cam, ev} <= set(c.message_index_offsets))
-        t_cam, _ = r._read_index(ci, cam)
-        _, o_ev = r._read_index(ci, ev)
+        t_cam, _ = r.read_index(ci, cam)
+        _, o_ev = r.read_index(ci, ev)
         pos = int(np.flatnonzero(r.message_index(CAM)[0] == t_cam[0])[0])
         mi = ci.message_index_offsets[cam]
     struct.pack_into("<Q", raw, mi + 9 + 6 + 8, int(o_ev[0]))  # the camera's first entry -> an event record
