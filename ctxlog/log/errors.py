@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..errors import EXIT_TRUNCATED, InputError, OutputError
+from .mcapio import MCAP_MAGIC
 
 
 class LogReadError(InputError):
@@ -14,7 +15,7 @@ class NotMcapError(LogReadError):
 
     def __init__(self, path: object, head: bytes) -> None:
         super().__init__(
-            f"{path}: not an MCAP file (first bytes {head[:8]!r}, expected b'\\x89MCAP0\\r\\n')"
+            f"{path}: not an MCAP file (first bytes {head[:8]!r}, expected {MCAP_MAGIC!r})"
         )
 
 
