@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import tempfile
 from pathlib import Path
 
@@ -35,6 +36,8 @@ def simulate(
                                             "canonical log (or Raven CSV): new video and /truth/events; "
                                             "kinematics, labels and /truth/fault are kept."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite existing outputs."),
+    as_json: bool = typer.Option(False, "--json", help="Print a summary as JSON on stdout instead of the text "
+                                 "(times in ns; with --sample-logs the manifest)."),
 ) -> None:
     """Simulate the Raven II debridement (block transfer) task: a two-arm demonstration at 1 kHz
     with a 30 fps endoscope video, subtask labels (/labels/subtask) and ground-truth events
@@ -46,6 +49,7 @@ def simulate(
       ctxlog simulate --subject 2 --trial 3 --seed 7 -o S2_T3.mcap --raw-dir raw/
       ctxlog simulate --sample-logs sample_logs/ --force
       ctxlog simulate --replay injected.mcap -o replayed.mcap
+      ctxlog simulate -o S1_T1.mcap --json
     """
     from ..sim.output import write_mcap, write_truth_json
     from ..sim.replay import generate
@@ -54,7 +58,7 @@ def simulate(
     if modes > 1:
         raise typer.BadParameter("use either --sample-logs or --replay, not both")
     if sample_logs is not None:
-        _samples(sample_logs, only, force)
+        _samples(sample_logs, only, force, as_json)
         return
     if output is None:
         raise typer.BadParameter("-o/--output is required (except with --sample-logs)")
@@ -83,6 +87,18 @@ def simulate(
             raise OutputError(str(err)) from None
     write_truth_json(res, truth, name=output.stem, overwrite=force)
     t0 = int(res.left.t_ns[0])
+    if as_json:
+        typer.echo(json.dumps({
+            "output": str(output), "truth": str(truth), "bytes": output.stat().st_size,
+            "raw_dir": str(raw_dir) if raw_dir is not None and replay_from is None else None,
+            "replay_of": str(replay_from) if replay_from is not None else None,
+            "subject": subject, "trial": trial, "seed": seed,
+            "start_ns": t0, "end_ns": int(res.left.t_ns[-1]), "duration_s": round(res.duration_s, 4),
+            "samples_per_arm": len(res.left), "frames": len(res.frame_t_ns), "width": res.width,
+            "height": res.height,
+            "events": [e.to_dict() | {"t_s": round((e.start_ns - t0) / 1e9, 4)} for e in res.events],
+        }, indent=2))
+        return
     console.print(f"[bold]{output}[/]: {res.duration_s:.2f} s, {len(res.left)} samples/arm, "
                   f"{len(res.frame_t_ns)} frames {res.width}x{res.height}; ground truth {truth}")
     for e in res.events:
@@ -90,7 +106,7 @@ def simulate(
                       + " ".join(f"{k}={v}" for k, v in e.meta.items()), highlight=False)
 
 
-def _samples(out: Path, only: list[str], force: bool) -> None:
+def _samples(out: Path, only: list[str], force: bool, as_json: bool = False) -> None:
     from ..sim.samples import SAMPLES, build_samples
 
     names = only or None
@@ -109,6 +125,9 @@ def _samples(out: Path, only: list[str], force: bool) -> None:
         if isinstance(err, LogWriteError):
             raise OutputError(str(err)) from None
         raise
+    if as_json:
+        typer.echo(json.dumps({"output_dir": str(out), **m}, indent=2))
+        return
     for e in m["logs"]:
         size = sum(f["bytes"] for f in e["files"].values())
         console.print(f"{e['name']:24s} {e['duration_s']:6.2f} s  {size / 1e6:5.2f} MB  "
@@ -123,7 +142,6 @@ def _source(path: Path) -> dict[str, object]:
 
 def _replay(src: Path, seed: int, width: int, height: int, fps: float):  # type: ignore[no-untyped-def]
     """Read a canonical log (converting a Raven CSV first) and replay its trajectory."""
-    import json
 
     import numpy as np
 

@@ -28,12 +28,12 @@ CAM = "/camera/endoscope"
 
 def _mcap_payloads(path: Path, topic: str, start: int | None = None, stop: int | None = None
                    ) -> list[tuple[int, bytes]]:
-    kw = {} if start is None else {"starting_at": start}
-    if stop is not None:
-        kw["ending_before"] = stop
+    """The mcap reader's messages of ``topic`` in log-time order within [start, stop) (the
+    window applied here: mcap's window arguments changed names in 1.6)."""
     with open(path, "rb") as f:
         return [(m.log_time, bytes(m.data)) for _, _, m in
-                make_reader(f).iter_messages(topics=[topic], log_time_order=True, **kw)]
+                make_reader(f).iter_messages(topics=[topic], log_time_order=True)
+                if (start is None or m.log_time >= start) and (stop is None or m.log_time < stop)]
 
 
 def _foreign(path: Path, *, index: bool = True, chunk_size: int = 4096) -> None:
