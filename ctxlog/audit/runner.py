@@ -14,6 +14,7 @@ they finish, and the parent keeps only counters (findings go straight to the SQL
 from __future__ import annotations
 
 import collections
+import contextlib
 import functools
 import hashlib
 import inspect
@@ -351,6 +352,22 @@ def _worker_init() -> None:
         pass
 
 
+def remove_partial_outputs(out_dirs: Iterable[str | os.PathLike[str]]) -> list[Path]:
+    """Delete what a stopped worker leaves half written in its logs' output directories: the
+    ``*.part`` files of atomic writes and the hidden ``.NAME.replaced-*`` links LogWriter holds
+    while it replaces a file. Returns the paths removed."""
+    gone = []
+    for d in out_dirs:
+        root = Path(d)
+        if not root.is_dir():
+            continue
+        for p in [*root.rglob("*.part"), *root.rglob(".*.replaced-*")]:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                gone.append(p)
+    return gone
+
+
 def _crash_result(task: AuditTask, why: str) -> Result:
     return {"key": task.key, "name": task.name, "status": "error", "error_class": "crash",
             "exit_code": EXIT_INTERNAL, "out_dir": task.out_dir, "seconds": None,
@@ -430,6 +447,12 @@ def run_local(tasks: Iterable[AuditTask], fn: LogFn, workers: int) -> Iterator[R
             for p in procs:  # Ctrl-C / error in the parent: stop the work now, rows stay 'started'
                 if p.is_alive():
                     p.terminate()
+            for p in procs:  # gone before their half-written outputs are removed
+                p.join(timeout=10)
+                if p.is_alive():
+                    p.kill()
+                    p.join()
+        remove_partial_outputs(t.out_dir for t in inflight.values())
 
 
 def run_dask(tasks: Iterable[AuditTask], fn: LogFn, scheduler: Any) -> Iterator[Result]:
@@ -671,9 +694,10 @@ class Audit:
         """Run the tasks; yields each log's result as it finishes (already in the index)."""
         assert self.index is not None
         status = "interrupted"
+        results = run_tasks(self._handout(plan.todo), self.log_fn, workers=self.workers,
+                            scheduler=self.scheduler)
         try:
-            for res in run_tasks(self._handout(plan.todo), self.log_fn, workers=self.workers,
-                                 scheduler=self.scheduler):
+            for res in results:
                 self.index.record(res["key"], res)
                 self.counts["processed"] += 1
                 if res["status"] == "error":
@@ -681,6 +705,7 @@ class Audit:
                 yield res
             status = "done"
         finally:
+            results.close()  # an interrupted run stops its workers and removes their partial outputs now
             if status != "done":
                 self._unlock()
                 self.index.finish_run(self.run_id, status=status,

@@ -86,10 +86,19 @@ def audit(
                       f"{len(plan.todo)} to audit"
                       + (f", {plan.duplicates} duplicate copies" if plan.duplicates else ""),
                       highlight=False)
-    for res in progress(a.execute(plan), total=len(plan.todo), description="auditing"):
-        if res["status"] == "error":
-            err_console.print(f"[yellow]{res['name']}:[/] {res.get('error_class')}: "
-                              f"{res.get('error')}", highlight=False, soft_wrap=True)
+    results = a.execute(plan)
+    try:
+        for res in progress(results, total=len(plan.todo), description="auditing"):
+            if res["status"] == "error":
+                err_console.print(f"[yellow]{res['name']}:[/] {res.get('error_class')}: "
+                                  f"{res.get('error')}", highlight=False, soft_wrap=True)
+    except KeyboardInterrupt:
+        results.close()  # workers stopped, their partial (.part) outputs removed, the run marked interrupted
+        err_console.print(f"[yellow]interrupted:[/] {a.counts['processed']} of {len(plan.todo)} logs audited "
+                          f"in this run; the logs in flight were stopped and their partial outputs removed. "
+                          f"Run the same command again to resume (the index {out / 'audit.sqlite'} keeps "
+                          f"what is done).", highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     summary = a.finish()
     if as_json:
         typer.echo(json.dumps(summary.to_dict(), indent=2))
