@@ -53,6 +53,7 @@ CHUNK_HEAD = RECORD_HEAD + 8 + 8 + 8 + 4 + 4  # + start, end, uncompressed size,
 FOOTER_RECORD = RECORD_HEAD + 8 + 8 + 4  # + summary start, summary offset start, summary CRC
 FOOTER_AT_END = FOOTER_RECORD + len(MCAP_MAGIC)  # where the footer starts, counted from the end
 COMPRESSIONS = ("zstd", "lz4", "")  # chunk compressions read and written ("" = stored)
+_OP_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)  # a plain int: compared once per message index read
 
 
 class ChunkFormatError(ValueError):
@@ -226,8 +227,8 @@ def read_message_index(f: BinaryIO, at: int, file_size: int, chunk_size: int = 0
         raise IndexFormatError(f"points at byte {at}, outside the file ({file_size} bytes)")
     f.seek(at)
     head = f.read(RECORD_HEAD)
-    op, length = unpack_record_head(head) if len(head) == RECORD_HEAD else (None, 0)
-    if op != Opcode.MESSAGE_INDEX or length > file_size - at - RECORD_HEAD:
+    op, length = struct.unpack("<BQ", head) if len(head) == RECORD_HEAD else (None, 0)
+    if op != _OP_MESSAGE_INDEX or length > file_size - at - RECORD_HEAD:
         raise IndexFormatError(f"bad message index at offset {at} (opcode {op}, length {length})")
     body = f.read(length)
     n_bytes = struct.unpack_from("<I", body, 2)[0] if len(body) >= 6 else -1

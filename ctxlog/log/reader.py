@@ -424,7 +424,7 @@ class LogReader:
         chans = self.summary.channels
         topic = chans[cid].topic if cid in chans else f"channel {cid}"
         try:
-            return read_message_index(self.fh, at, os.fstat(self.fh.fileno()).st_size, ci.uncompressed_size)
+            return read_message_index(self.fh, at, self._size, ci.uncompressed_size)
         except IndexFormatError as err:
             raise LogReadError(f"{self.path}: {topic}: message index of the chunk at byte offset "
                                f"{ci.chunk_start_offset}: {err}") from None

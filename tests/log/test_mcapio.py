@@ -236,7 +236,7 @@ def test_no_private_name_of_mcap_is_touched() -> None:
     in the shipped packages; opcodes come from mcap.opcode and the magic from mcapio."""
     bad = re.compile(r"_Writer__|_Reader__|\._summary\b|\._read_index|\._chunk_data|from mcap\._|"
                      r"from mcap[\w.]* import[^\n]*\b_[a-z]|mcap\.\w+\._\w")
-    magic = re.compile(r"MCAP_MAGIC\s*=|\\x89MCAP0|_OP_[A-Z]+\s*=")
+    magic = re.compile(r"MCAP_MAGIC\s*=|\\x89MCAP0|_OP_[A-Z_]+\s*=")
     hits = []
     for pkg in ("ctxlog", "converters", "viewers"):
         for p in sorted((REPO / pkg).rglob("*.py")):
