@@ -19,6 +19,7 @@ import functools
 import hashlib
 import inspect
 import json
+import multiprocessing
 import os
 import signal
 import socket
@@ -442,7 +443,9 @@ def run_local(tasks: Iterable[AuditTask], fn: LogFn, workers: int) -> Iterator[R
                 pool, rebuild = None, False
     finally:
         if pool is not None:
-            procs = list(getattr(pool, "_processes", {}).values())
+            # the pool's workers are this process's only children while it runs (public API, not
+            # the pool's private process table)
+            procs = multiprocessing.active_children()
             pool.shutdown(wait=False, cancel_futures=True)
             for p in procs:  # Ctrl-C / error in the parent: stop the work now, rows stay 'started'
                 if p.is_alive():
