@@ -41,8 +41,13 @@ class ModelError(InputError):
     """A model file is missing, malformed, or does not fit the log it is applied to."""
 
 
-class NotFittedError(ValueError, AttributeError):
-    """An estimator was used before ``fit`` (same contract as scikit-learn's)."""
+class NotFittedError(ModelError):
+    """A learner (segmenter, constraints, error detector, risk model) was used before ``fit``.
+
+    The analysis layer raises :class:`ctxlog.analysis.estimator.NotFittedError`, a subclass that
+    is also scikit-learn's ``NotFittedError`` (a ``ValueError`` and an ``AttributeError``); this
+    base keeps scikit-learn out of ``ctxlog.errors``, which every layer imports. As a
+    ``ModelError`` the CLI reports it in one line with exit code 3."""
 
 
 class CtxlogWarning(UserWarning):

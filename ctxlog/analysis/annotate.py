@@ -161,20 +161,10 @@ class ViolationSettings:
            ) -> ViolationSettings:
         margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
         pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
-        cal_tol = model.calibration.get("tolerance_ms")
-        if isinstance(cal_tol, dict):
-            tols = {p: float(cal_tol.get(p, 300.0)) for p in ("offline", "causal")}
-        else:
-            t_par = model.params.get("tolerance_ms")
-            tols = {p: float(300.0 if t_par is None else t_par) for p in ("offline", "causal")}
+        cal = model.calibration  # older model files' rules are migrated by Calibration.from_json
         seq = model.reference.get("sequence") or [None]
-        # models calibrated with per-transition windows use them with the subtasks' edge envelopes;
-        # older model files keep the former rule (the neighbour's whole envelope within tolerance_ms)
-        dur = model.calibration.get("subtask_duration_s") or {}
-        d_min = {int(k): float(v["min"]) for k, v in dur.items() if isinstance(v, dict)} or None
-        return cls(margins, pers, tols, list(seq), model.calibration.get("transition_windows"),
-                   "boundary_rule" in model.calibration,
-                   model.calibration.get("boundary_rule", "whole neighbour envelope, fixed window"), d_min)
+        return cls(margins, pers, dict(cal.tolerance_ms), list(seq), cal.transition_windows, cal.edges, cal.rule,
+                   cal.min_duration_s)
 
     def kwargs(self, path: str) -> dict[str, Any]:
         """Keywords of :func:`~ctxlog.analysis.violations.detect_violations` for ``path``."""

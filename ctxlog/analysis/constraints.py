@@ -20,12 +20,14 @@ from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
-from ..errors import ModelError, NotFittedError
+from ..errors import ModelError
 from ..log import Kinematics
+from .estimator import check_fitted
 from .features import UNLABELLED, Track
 
-FORMAT = 1
+FORMAT = 2  # 1: stats_ as a list of dicts per feature and subtask (read and migrated)
 # Lengths (s) of the head / tail of a subtask whose own envelopes are learned: near a predicted
 # boundary a -> b the samples the segmenter may have mislabelled are the *end* of a or the *start*
 # of b, so only that part's envelope is borrowed (see ctxlog.analysis.violations).
@@ -178,7 +180,13 @@ def margin_for(margin_sd: float | dict[str, float], arm: str, parameter: str) ->
     return k
 
 
-class SubtaskConstraints:
+# Columns of SubtaskConstraints.stats_ (units: the parameter's, except n and demos, counts)
+STATS = ("min", "max", "mean", "sd", "n", "demos", "sd_min", "sd_max", "sd_floor")
+MIN, MAX, MEAN, SD, N, DEMOS, SD_MIN, SD_MAX, SD_FLOOR = range(len(STATS))
+EDGE_SIDES = ("head", "tail")
+
+
+class SubtaskConstraints(BaseEstimator):
     """Per-subtask, per-parameter statistics of fault-free demonstrations.
 
     Args:
@@ -189,11 +197,24 @@ class SubtaskConstraints:
             perfectly still (the closed grasper) gets a tolerance of the order of the sensor's
             quantisation and the source's rounding instead of zero width (0.002 = 0.2 % of range).
 
-    Learned state: ``subtasks_`` (label ids), ``names_``, ``stats_`` (list of
-    ``{"arm", "parameter", "unit", "stats": {subtask id: {"min", "max", "mean", "sd", "n"}}}``).
+    Learned state (arrays; S subtasks, F monitored ``arm.parameter`` features, W edge windows):
+
+    - ``subtasks_`` int64[S] (sorted label ids) and ``subtask_names_`` str[S];
+    - ``arms_``, ``parameters_``, ``units_`` str[F]: feature f is ``arms_[f].parameters_[f]``
+      in ``units_[f]`` (features absent from a training log are left out);
+    - ``stats_`` float[S, F, len(STATS)]: per subtask and feature the columns of :data:`STATS`
+      (min, max, mean, sd in the parameter's unit; n samples; demos with samples; sd over the
+      demonstrations of their own min / max; the sd floor), NaN rows where the subtask has no
+      finite sample of the feature;
+    - ``edges_`` float[S, F, 2, W, 3]: (min, max, sd) of the subtask's first (``[..., 0, ...]``)
+      / last (``[..., 1, ...]``) ``EDGE_WINDOWS_S[w]`` seconds over the demonstrations.
+
+    JSON (nested lists, ``null`` for NaN) only at the file boundary: :meth:`to_json` /
+    :meth:`from_json`, which also reads the format-1 layout (dicts per feature and subtask).
     """
 
-    _state: ClassVar[tuple[str, ...]] = ("subtasks_", "names_", "stats_")
+    _state: ClassVar[tuple[str, ...]] = ("subtasks_", "subtask_names_", "arms_", "parameters_", "units_",
+                                         "stats_", "edges_")
 
     def __init__(self, parameters: tuple[str, ...] | list[str] = DEFAULT_PARAMETERS,
                  arms: tuple[str, ...] | list[str] = ("left", "right"),
@@ -202,21 +223,20 @@ class SubtaskConstraints:
         self.arms = arms
         self.sd_floor_frac = sd_floor_frac
 
-    def get_params(self) -> dict[str, Any]:
-        return {"parameters": list(self.parameters), "arms": list(self.arms),
-                "sd_floor_frac": self.sd_floor_frac}
-
     def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> SubtaskConstraints:
         """Statistics per subtask over every sample of ``tracks`` labelled with it."""
         if not tracks:
             raise ModelError("no training logs")
         ys = np.concatenate([np.asarray(y) for y in labels])
-        subtasks = [int(s) for s in np.unique(ys) if s != UNLABELLED]
+        subtasks = np.array([int(s) for s in np.unique(ys) if s != UNLABELLED], np.int64)
         names: dict[int, str] = {}
         for t in tracks:
             names.update(t.label_names)
-        stats = []
+        feats: list[tuple[str, str]] = []
+        stats: list[np.ndarray] = []  # per feature: [S, len(STATS)]
+        edges: list[np.ndarray] = []  # per feature: [S, 2, W, 3]
         shared: dict[tuple[int, str], Any] = {}
+        W = len(EDGE_WINDOWS_S)
         for arm in self.arms:
             for p in self.parameters:
                 vals = [parameter_values(t, arm, p, shared) for t in tracks]
@@ -225,8 +245,9 @@ class SubtaskConstraints:
                 v_all = np.concatenate(vals)  # type: ignore[arg-type]
                 fin = v_all[np.isfinite(v_all)]
                 floor = float(self.sd_floor_frac * (fin.max() - fin.min())) if len(fin) else 0.0
-                per: dict[str, dict[str, float]] = {}
-                for s in subtasks:
+                st = np.full((len(subtasks), len(STATS)), np.nan)
+                ed = np.full((len(subtasks), 2, W, 3), np.nan)
+                for i, s in enumerate(subtasks.tolist()):
                     x = v_all[ys == s]
                     x = x[np.isfinite(x)]
                     if len(x) == 0:
@@ -240,115 +261,203 @@ class SubtaskConstraints:
                     edge = _edge_stats(vals, labels, tracks, s)  # type: ignore[arg-type]
                     whole = np.array([x.min(), x.max(), sd])
                     edge = np.where(np.isfinite(edge), edge, whole)  # windows no demonstration reaches
-                    per[str(s)] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()),
-                                   "sd": sd, "n": len(x), "demos": len(ext),
-                                   "sd_min": float(mins.std()) if len(ext) > 1 else 0.0,
-                                   "sd_max": float(maxs.std()) if len(ext) > 1 else 0.0,
-                                   "sd_floor": floor,
-                                   # [[min, max, sd] per EDGE_WINDOWS_S] of the subtask's first / last w s
-                                   "head": edge[0].round(9).tolist(), "tail": edge[1].round(9).tolist()}
-                stats.append({"arm": arm, "parameter": p, "unit": PARAMETERS[p][0], "stats": per})
-        if not stats:
+                    st[i] = (x.min(), x.max(), x.mean(), sd, len(x), len(ext),
+                             float(mins.std()) if len(ext) > 1 else 0.0,
+                             float(maxs.std()) if len(ext) > 1 else 0.0, floor)
+                    ed[i] = edge.round(9)
+                feats.append((arm, p))
+                stats.append(st)
+                edges.append(ed)
+        if not feats:
             raise ModelError(f"none of the monitored parameters {list(self.parameters)} is present on "
                              f"arms {list(self.arms)}")
         self.subtasks_ = subtasks
-        self.names_ = {s: names.get(s, str(s)) for s in subtasks}
-        self.stats_ = stats
-        self.__dict__.pop("_edge_arrays", None)  # edge tables of an earlier fit
+        self.subtask_names_ = np.array([names.get(int(s), str(s)) for s in subtasks], dtype=object)
+        self.arms_ = np.array([a for a, _ in feats], dtype=object)
+        self.parameters_ = np.array([p for _, p in feats], dtype=object)
+        self.units_ = np.array([PARAMETERS[p][0] for _, p in feats], dtype=object)
+        self.stats_ = np.stack(stats, axis=1)
+        self.edges_ = np.stack(edges, axis=1)
         return self
 
-    def _check(self) -> None:
-        if not all(hasattr(self, k) for k in self._state):
-            raise NotFittedError("SubtaskConstraints is not fitted")
+    # -- views of the learned state --------------------------------------------------------
 
-    def bounds(self, margin_sd: float | dict[str, float]) -> list[dict[str, Any]]:
-        """Per (arm, parameter): ``{subtask id: (lower, upper)}`` with ``k = margin_sd``.
+    @property
+    def names_(self) -> dict[int, str]:
+        """Subtask id -> name."""
+        check_fitted(self)
+        return {int(s): str(n) for s, n in zip(self.subtasks_, self.subtask_names_, strict=True)}
+
+    @property
+    def keys(self) -> list[str]:
+        """``"arm.parameter"`` of each feature (column f of :attr:`stats_`)."""
+        check_fitted(self)
+        return [f"{a}.{p}" for a, p in zip(self.arms_, self.parameters_, strict=True)]
+
+    def rows(self, subtask_ids: np.ndarray) -> np.ndarray:
+        """Row of each id in :attr:`subtasks_` (int64, -1 where the subtask was not learned)."""
+        check_fitted(self)
+        ids = np.asarray(subtask_ids, np.int64)
+        if not len(self.subtasks_):
+            return np.full(ids.shape, -1, np.int64)
+        j = np.clip(np.searchsorted(self.subtasks_, ids), 0, len(self.subtasks_) - 1)
+        return np.where(self.subtasks_[j] == ids, j, -1)
+
+    def margins(self, margin_sd: float | dict[str, float]) -> np.ndarray:
+        """float[F]: the k (sd) applying to each feature (:func:`margin_for`)."""
+        check_fitted(self)
+        return np.array([margin_for(margin_sd, a, p) for a, p in zip(self.arms_, self.parameters_, strict=True)])
+
+    def entries(self, margin_sd: float | dict[str, float]) -> list[dict[str, Any]]:
+        """Per feature: ``{"arm", "parameter", "unit", "margin_sd"}`` (the k applied)."""
+        k = self.margins(margin_sd)
+        return [{"arm": str(a), "parameter": str(p), "unit": str(u), "margin_sd": float(kk)}
+                for a, p, u, kk in zip(self.arms_, self.parameters_, self.units_, k, strict=True)]
+
+    # -- envelopes ---------------------------------------------------------------------------
+
+    def bounds(self, margin_sd: float | dict[str, float]) -> np.ndarray:
+        """float[S, F, 2]: (lower, upper) of subtask ``subtasks_[s]`` and feature f with
+        ``k = margin_sd``: ``[min - k sd_lo, max + k sd_hi]`` (see the module docstring), NaN
+        where the subtask has no statistics for the feature.
 
         ``margin_sd`` is one k for every parameter, or a map ``"arm.parameter" -> k`` (as
         calibrated per parameter by ``ctxlog learn``; missing keys use the largest k given).
         """
-        self._check()
-        out = []
-        for e in self.stats_:
-            k = margin_for(margin_sd, e["arm"], e["parameter"])
-            b = {s: (st["min"] - k * max(st["sd"], st.get("sd_min", 0.0), st.get("sd_floor", 0.0)),
-                     st["max"] + k * max(st["sd"], st.get("sd_max", 0.0), st.get("sd_floor", 0.0)))
-                 for s, st in e["stats"].items()}
-            out.append({"arm": e["arm"], "parameter": e["parameter"], "unit": e["unit"], "margin_sd": k,
-                        "bounds": b})
-        return out
+        k = self.margins(margin_sd)
+        st = self.stats_
+        sd_lo = np.maximum(np.maximum(st[..., SD], st[..., SD_MIN]), st[..., SD_FLOOR])
+        sd_hi = np.maximum(np.maximum(st[..., SD], st[..., SD_MAX]), st[..., SD_FLOOR])
+        return np.stack([st[..., MIN] - k * sd_lo, st[..., MAX] + k * sd_hi], axis=-1)
 
     def edge_tables(self, margin_sd: float | dict[str, float], side: str, keys: np.ndarray
                     ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per (arm, parameter), in the order of :meth:`bounds`: (lower, upper), each
+        """Per feature, in the order of :meth:`bounds`: (lower, upper), each
         float[len(EDGE_WINDOWS_S) + 1, len(keys)]. Row i is the envelope of the subtask's first
         (``side="head"``) or last (``"tail"``) ``EDGE_WINDOWS_S[i]`` seconds,
         ``[min - k sd_e, max + k sd_e]`` with ``sd_e`` the sd of the samples in that edge (at
-        least ``sd_floor``); the last row, and a window without edge statistics, is the whole
-        subtask (:meth:`bounds`). NaN for subtasks in ``keys`` without statistics. The
-        margin-free edge statistics are gathered into arrays once per side and keys."""
-        self._check()
-        cache = self.__dict__.setdefault("_edge_arrays", {})
-        ck = (side, tuple(int(x) for x in keys))
-        if ck not in cache:
-            nw, npar = len(EDGE_WINDOWS_S), len(self.stats_)
-            elo, ehi, esd = (np.full((npar, nw, len(keys)), np.nan) for _ in range(3))
-            for pi, e in enumerate(self.stats_):
-                for j, sub in enumerate(keys):
-                    st = e["stats"].get(str(int(sub)))
-                    edge = None if st is None else st.get(side)
-                    if edge is None or len(edge) != nw:
-                        continue
-                    for i, r in enumerate(edge):
-                        r = np.asarray(r, float)
-                        if r.size >= 2 and np.all(np.isfinite(r)):
-                            # the edge's own spread: the whole subtask's sd (the grasper closing
-                            # during "Grabbing") would widen a closed-jaw tail by the whole motion
-                            elo[pi, i, j], ehi[pi, i, j] = r[0], r[1]
-                            esd[pi, i, j] = max(r[2] if r.size > 2 else st["sd"], st.get("sd_floor", 0.0))
-            cache[ck] = (elo, ehi, esd)
-        elo, ehi, esd = cache[ck]
-        k = np.array([margin_for(margin_sd, e["arm"], e["parameter"]) for e in self.stats_])[:, None, None]
-        whole = np.full((len(self.stats_), 2, len(keys)), np.nan)
-        for pi, b in enumerate(self.bounds(margin_sd)):
-            for j, sub in enumerate(keys):
-                if str(int(sub)) in b["bounds"]:
-                    whole[pi, :, j] = b["bounds"][str(int(sub))]
-        ok = np.isfinite(elo)
-        lo = np.concatenate([np.where(ok, elo - k * esd, whole[:, :1]), whole[:, :1]], axis=1)
-        hi = np.concatenate([np.where(ok, ehi + k * esd, whole[:, 1:]), whole[:, 1:]], axis=1)
-        return [(lo[i], hi[i]) for i in range(len(self.stats_))]
+        least ``sd_floor``; the whole subtask's sd would widen a closed-jaw tail by the grasper's
+        whole closing motion); the last row, and a window without edge statistics, is the whole
+        subtask (:meth:`bounds`). NaN for subtasks in ``keys`` without statistics."""
+        if side not in EDGE_SIDES:
+            raise ValueError(f"side must be one of {EDGE_SIDES}, got {side!r}")
+        rows = self.rows(keys)
+        known = (rows >= 0)[:, None]
+        r = np.where(rows >= 0, rows, 0)
+        E = np.where(known[:, :, None, None], self.edges_[r, :, EDGE_SIDES.index(side)], np.nan)  # [K, F, W, 3]
+        ok = np.isfinite(E).all(axis=-1)
+        floor = np.where(known, self.stats_[r, :, SD_FLOOR], np.nan)[:, :, None]
+        elo = np.where(ok, E[..., 0], np.nan)
+        ehi = np.where(ok, E[..., 1], np.nan)
+        esd = np.where(ok, np.maximum(E[..., 2], floor), np.nan)
+        whole = np.where(known[:, :, None], self.bounds(margin_sd)[r], np.nan)  # [K, F, 2]
+        k = self.margins(margin_sd)[None, :, None]
+        w_lo, w_hi = whole[:, :, :1], whole[:, :, 1:]
+        lo = np.concatenate([np.where(ok, elo - k * esd, w_lo), w_lo], axis=2)  # [K, F, W + 1]
+        hi = np.concatenate([np.where(ok, ehi + k * esd, w_hi), w_hi], axis=2)
+        lo, hi = lo.transpose(1, 2, 0), hi.transpose(1, 2, 0)
+        return [(lo[f], hi[f]) for f in range(lo.shape[0])]
 
     def bounds_doc(self, margin_sd: float | dict[str, float]) -> dict[str, Any]:
         """The ``ctxlog.bounds.json`` attachment (docs/log-format.md). With per-parameter
         margins the top-level ``margin_sd`` is the largest one and ``margin_mode`` says so."""
         per = isinstance(margin_sd, dict)
         top = max(margin_sd.values()) if per and margin_sd else margin_sd
+        B = self.bounds(margin_sd)
+        subs = [str(int(s)) for s in self.subtasks_]
+        params = []
+        for f, e in enumerate(self.entries(margin_sd)):
+            fin = np.isfinite(B[:, f]).all(axis=1)
+            params.append({**e, "bounds": {subs[i]: B[i, f].tolist() for i in np.flatnonzero(fin)}})
         return {"margin_sd": float(top),  # type: ignore[arg-type]
                 "margin_mode": "calibrated per parameter" if per else "uniform",
                 "subtasks": {str(s): n for s, n in self.names_.items()},
-                "parameters": [{**b, "bounds": {s: [lo, hi] for s, (lo, hi) in b["bounds"].items()}}
-                               for b in self.bounds(margin_sd)]}
+                "parameters": params}
+
+    # -- the file boundary -------------------------------------------------------------------
 
     def to_json(self) -> dict[str, Any]:
-        self._check()
-        return {"format": FORMAT, "kind": type(self).__name__, "params": self.get_params(),
-                "state": {"subtasks_": self.subtasks_, "names_": {str(k): v for k, v in self.names_.items()},
-                          "stats_": self.stats_}}
+        """The format-2 layout: the arrays as nested lists, ``null`` for NaN."""
+        check_fitted(self)
+        return {"format": FORMAT, "kind": type(self).__name__,
+                "params": {"parameters": list(self.parameters), "arms": list(self.arms),
+                           "sd_floor_frac": self.sd_floor_frac},
+                "state": {"subtasks_": self.subtasks_.tolist(), "subtask_names_": self.subtask_names_.tolist(),
+                          "arms_": self.arms_.tolist(), "parameters_": self.parameters_.tolist(),
+                          "units_": self.units_.tolist(), "stat_columns": list(STATS),
+                          "edge_windows_s": list(EDGE_WINDOWS_S),
+                          "stats_": _nan_to_null(self.stats_), "edges_": _nan_to_null(self.edges_)}}
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> SubtaskConstraints:
-        if doc.get("kind") != cls.__name__ or doc.get("format") != FORMAT:
-            raise ModelError(f"expected {cls.__name__} v{FORMAT}, got {doc.get('kind')!r} v{doc.get('format')!r}")
+        """Read the format-2 layout, or migrate format 1 (see :func:`_state_from_format1`)."""
+        fmt = doc.get("format")
+        if doc.get("kind") != cls.__name__ or fmt not in (1, FORMAT):
+            raise ModelError(f"expected {cls.__name__} v1 or v{FORMAT}, got {doc.get('kind')!r} v{fmt!r}")
         c = cls(**doc.get("params", {}))
         st = doc.get("state", {})
         try:
-            c.subtasks_ = [int(s) for s in st["subtasks_"]]
-            c.names_ = {int(k): v for k, v in st["names_"].items()}
-            c.stats_ = list(st["stats_"])
+            state = _state_from_format1(st) if fmt == 1 else {
+                "subtasks_": np.asarray(st["subtasks_"], np.int64).reshape(-1),
+                "subtask_names_": np.array([str(x) for x in st["subtask_names_"]], dtype=object),
+                **{k: np.array([str(x) for x in st[k]], dtype=object) for k in ("arms_", "parameters_", "units_")},
+                "stats_": np.array(st["stats_"], dtype=float),
+                "edges_": np.array(st["edges_"], dtype=float)}
         except (KeyError, TypeError, ValueError) as err:
             raise ModelError(f"constraints state malformed: {err}") from err
+        S, F = len(state["subtasks_"]), len(state["arms_"])
+        want = {"subtask_names_": (S,), "parameters_": (F,), "units_": (F,), "stats_": (S, F, len(STATS)),
+                "edges_": (S, F, 2, len(EDGE_WINDOWS_S), 3)}
+        for k, shape in want.items():
+            if state[k].shape != shape:
+                raise ModelError(f"constraints state malformed: {k} has shape {state[k].shape}, expected {shape}")
+        for k, v in state.items():
+            setattr(c, k, v)
         return c
 
 
-__all__ = ["DEFAULT_PARAMETERS", "EDGE_WINDOWS_S", "PARAMETERS", "SubtaskConstraints", "margin_for", "parameter_values", "register_parameter"]
+def _nan_to_null(a: np.ndarray) -> list[Any]:
+    """Nested lists of ``a`` with None (JSON null) for NaN."""
+    if np.isfinite(a).all():
+        return a.tolist()  # type: ignore[no-any-return]
+    return np.where(np.isfinite(a), a, None).tolist()  # type: ignore[no-any-return]
+
+
+def _state_from_format1(st: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The learned arrays from a format-1 state (``stats_``: a list of ``{"arm", "parameter",
+    "unit", "stats": {subtask id: {"min", "max", "mean", "sd", "n", ...}}}``). Keys that older
+    files lack take the value the former code read for them: ``sd_min`` / ``sd_max`` /
+    ``sd_floor`` 0, ``n`` / ``demos`` unknown (NaN); an edge table without W rows is no edge
+    (the whole subtask applies) and an edge row of (min, max) takes the subtask's sd."""
+    entries = list(st["stats_"])
+    ids = {int(s) for s in st["subtasks_"]} | {int(s) for e in entries for s in e["stats"]}
+    subtasks = np.array(sorted(ids), np.int64)
+    names = {int(k): str(v) for k, v in st["names_"].items()}
+    row = {int(s): i for i, s in enumerate(subtasks)}
+    W = len(EDGE_WINDOWS_S)
+    stats = np.full((len(subtasks), len(entries), len(STATS)), np.nan)
+    edges = np.full((len(subtasks), len(entries), 2, W, 3), np.nan)
+    for f, e in enumerate(entries):
+        for s, x in e["stats"].items():
+            i = row[int(s)]
+            stats[i, f] = [float(x["min"]), float(x["max"]), float(x["mean"]), float(x["sd"]),
+                           float(x.get("n", np.nan)), float(x.get("demos", np.nan)), float(x.get("sd_min", 0.0)),
+                           float(x.get("sd_max", 0.0)), float(x.get("sd_floor", 0.0))]
+            for j, side in enumerate(EDGE_SIDES):
+                table = x.get(side)
+                if table is None or len(table) != W:
+                    continue
+                for w, r in enumerate(table):
+                    r = np.asarray(r, float)
+                    if r.size >= 2 and np.isfinite(r).all():
+                        edges[i, f, j, w] = (r[0], r[1], r[2] if r.size > 2 else float(x["sd"]))
+    return {"subtasks_": subtasks,
+            "subtask_names_": np.array([names.get(int(s), str(s)) for s in subtasks], dtype=object),
+            "arms_": np.array([str(e["arm"]) for e in entries], dtype=object),
+            "parameters_": np.array([str(e["parameter"]) for e in entries], dtype=object),
+            "units_": np.array([str(e["unit"]) for e in entries], dtype=object),
+            "stats_": stats, "edges_": edges}
+
+
+__all__ = ["DEFAULT_PARAMETERS", "EDGE_SIDES", "EDGE_WINDOWS_S", "PARAMETERS", "STATS", "SubtaskConstraints",
+           "margin_for", "parameter_values", "register_parameter"]

@@ -23,7 +23,7 @@ comparison, from ground-truth gestures ("oracle context"). Frames are decimated 
 Training uses labelled clips only: frames outside every clip are unlabelled, not error-free.
 
 scikit-learn conventions: ``fit(tracks, gestures, errors)``, learned state ends in ``_``,
-``check_is_fitted``; JSON persistence with ``to_json`` / ``from_json`` (the forests as node arrays).
+``check_fitted`` (scikit-learn's ``check_is_fitted``); JSON persistence with ``to_json`` / ``from_json`` (the forests as node arrays).
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ from typing import Any, ClassVar
 import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.ensemble import RandomForestClassifier
-from sklearn.utils.validation import check_is_fitted
 
 from ..errors import ModelError
-from .constraints import SubtaskConstraints, parameter_values
+from .constraints import MAX, MIN, SD, SD_FLOOR, SubtaskConstraints, parameter_values
+from .estimator import check_fitted
 from .features import UNLABELLED, Track, runs
 
 FORMAT = 1
@@ -95,15 +95,11 @@ class Envelope:
             raise ModelError("no error-free labelled clip in the training logs: the error-free "
                              "envelope needs at least one")
         cons = SubtaskConstraints(parameters=parameters, arms=ARMS).fit(tracks, safe)
-        gs = np.array(sorted(int(s) for s in cons.subtasks_), np.int64)
-        keys = [f"{e['arm']}.{e['parameter']}" for e in cons.stats_]
-        lo, hi, sd = (np.full((len(gs), len(keys)), np.nan) for _ in range(3))
-        for j, e in enumerate(cons.stats_):
-            for i, g in enumerate(gs):
-                st = e["stats"].get(str(int(g)))
-                if st:
-                    lo[i, j], hi[i, j] = st["min"], st["max"]
-                    sd[i, j] = max(st["sd"], st["sd_floor"], 1e-9)
+        gs = cons.subtasks_
+        keys = cons.keys
+        st = cons.stats_
+        lo, hi = st[:, :, MIN], st[:, :, MAX]
+        sd = np.maximum(np.maximum(st[:, :, SD], st[:, :, SD_FLOOR]), 1e-9)  # NaN where no statistics
         durs: dict[int, list[float]] = {}
         n_clips: dict[int, list[int]] = {}
         for t, g, e in zip(tracks, gestures, errors, strict=True):
@@ -422,7 +418,7 @@ class ExecutionalErrorDetector(BaseEstimator):
     def frame_proba(self, track: Track, ctx: np.ndarray, *, causal: bool,
                     features: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(frame sample indices, probability of an executional error per frame) at 30 Hz."""
-        check_is_fitted(self, "forests_")
+        check_fitted(self, ["envelope_", "forests_", "threshold_"])
         idx, f = features if features is not None else context_features(track, ctx, self.envelope_, causal=causal)
         return idx, self._compiled["causal" if causal else "offline"].proba(f)
 
@@ -444,7 +440,7 @@ class ExecutionalErrorDetector(BaseEstimator):
         """Plain reasons for a predicted error in samples [a, b) of one gesture: what exceeds the
         gesture's error-free envelope (duration, parameters by sd). ``features``: the track's
         ``context_features`` for ``ctx`` when the caller has them already."""
-        check_is_fitted(self, "forests_")
+        check_fitted(self, ["envelope_", "forests_", "threshold_"])
         env = self.envelope_
         idx, f = features if features is not None else context_features(track, ctx, env, causal=causal)
         sel = (idx >= a) & (idx < b)
@@ -467,7 +463,7 @@ class ExecutionalErrorDetector(BaseEstimator):
         return out
 
     def to_json(self) -> dict[str, Any]:
-        check_is_fitted(self, "forests_")
+        check_fitted(self, ["envelope_", "forests_", "threshold_"])
         return {"format": FORMAT, "kind": self._kind,
                 "params": {"parameters": list(self.parameters), "n_estimators": self.n_estimators,
                            "min_samples_leaf": self.min_samples_leaf, "max_depth": self.max_depth,
@@ -522,7 +518,7 @@ class MinMaxErrorMonitor(BaseEstimator):
         """bool[n]: flagged samples. The rule is causal by nature (a sample's flag uses the
         sample and the time since its gesture began); ``causal=False`` flags a whole gesture
         in which any sample is flagged."""
-        check_is_fitted(self, "envelope_")
+        check_fitted(self, ["envelope_"])
         env = self.envelope_
         idx = track.frame_index(FRAME_RATE_HZ)
         c = np.asarray(ctx, np.int64)[idx]

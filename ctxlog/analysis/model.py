@@ -32,9 +32,8 @@ import datetime as dt
 import hashlib
 import json
 import os
-import pickle
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +42,6 @@ import numpy as np
 from .. import __version__
 from ..errors import ModelError
 from ..log import LogReader, Topic, write_text_atomic
-from ..log.lru import LRU
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
 from .features import UNLABELLED, Track, grasper_joints, load_track, sha256_file
@@ -63,10 +61,91 @@ from .segment import (
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
-FORMAT = 1
+FORMAT = 2  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated)
 KIND = "ctxlog.ContextModel"
-_JSON_CACHE: LRU[bytes, tuple[str, str]] = LRU(4)  # content fingerprint -> compact JSON, its sha256
+FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calibrations without one
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
+
+
+PATHS = ("offline", "causal")
+
+
+@dataclass
+class Calibration:
+    """What ``learn``'s leave-one-out calibration measured (see the module docstring); the
+    ``state.calibration`` object of a model file, read by :meth:`from_json`.
+
+    Margins in sd, durations in s, tolerances and windows in ms; rates are fractions of the
+    held-out fault-free logs. Per path means ``{"offline": ..., "causal": ...}``.
+    """
+
+    margins: list[float]  # the margin grid measured
+    false_alarm_rate: dict[str, list[float]] | None = None  # per path and "any": one rate per margin
+    default_margin_sd: float = 1.0  # the smallest uniform margin free of false alarms
+    uniform_margin_free_of_alarms: bool = True
+    per_parameter: dict[str, dict[str, float]] = field(default_factory=dict)  # path -> arm.parameter -> k
+    per_parameter_false_alarm_rate: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    safety: float | None = None
+    tolerance_ms: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PATHS, 300.0))
+    boundary_rule: str | None = None  # None: the former rule (the neighbour's whole envelope, fixed window)
+    transition_windows: dict[str, dict[str, dict[str, Any]]] | None = None  # path -> "a->b" -> window
+    subtask_duration_s: dict[int, dict[str, float]] = field(default_factory=dict)  # id -> median, min, max
+    window_cap_frac: float | None = None
+    folds: str | None = None
+    held_out_logs: list[str] = field(default_factory=list)
+    loo_overlap: float | None = None
+    note: str = ""
+    segmentation: dict[str, Any] | None = None  # held-out segmentation figures per segmenter
+    error_labels: dict[str, int] | None = None  # clips with executional-error labels used / left out
+
+    @property
+    def edges(self) -> bool:
+        """The boundary rule with edge envelopes and per-transition windows (False: the former rule)."""
+        return self.boundary_rule is not None
+
+    @property
+    def rule(self) -> str:
+        """The boundary rule's name, as the annotation metadata states it."""
+        return self.boundary_rule if self.boundary_rule is not None else FORMER_RULE
+
+    @property
+    def min_duration_s(self) -> dict[int, float] | None:
+        """Shortest demonstrated duration (s) of each subtask (None: not calibrated)."""
+        return {k: float(v["min"]) for k, v in self.subtask_duration_s.items()} or None
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object (keys in field order; optional keys left out while unset)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "subtask_duration_s":
+                v = {str(k): x for k, x in v.items()}
+            if v is None and f.name not in ("false_alarm_rate",):
+                continue
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any], *, tolerance_ms: float | None = None) -> Calibration:
+        """Read a calibration object. Older model files (format 1) are migrated to what the
+        former code applied for a missing key: ``tolerance_ms`` absent or a single number
+        -> ``tolerance_ms`` (the model's ``params.tolerance_ms``, else 300 ms) on both paths, a
+        path missing from it 300 ms; no ``boundary_rule`` -> the former rule; no
+        ``subtask_duration_s`` -> no overstay rule; no ``default_margin_sd`` -> 1 sd."""
+        d = dict(doc)
+        tol = d.pop("tolerance_ms", None)
+        if isinstance(tol, dict):
+            tols = {p: float(tol.get(p, 300.0)) for p in PATHS}
+        else:
+            tols = dict.fromkeys(PATHS, float(300.0 if tolerance_ms is None else tolerance_ms))
+        known = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in d.items() if k in known}
+        kw["margins"] = [float(m) for m in d.get("margins", [])]
+        kw["default_margin_sd"] = float(d.get("default_margin_sd", 1.0))
+        kw["per_parameter"] = {p: {k: float(x) for k, x in m.items()} for p, m in (d.get("per_parameter") or {}).items()}
+        kw["subtask_duration_s"] = {int(k): dict(v) for k, v in (d.get("subtask_duration_s") or {}).items()
+                                    if isinstance(v, dict)}
+        return cls(**{**kw, "tolerance_ms": tols})
 
 
 @dataclass
@@ -79,7 +158,7 @@ class ContextModel:
     reference: dict[str, Any]
     segmenter: Segmenter
     constraints: SubtaskConstraints
-    calibration: dict[str, Any]
+    calibration: Calibration
     vision: dict[str, Any] | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
     errors: ExecutionalErrorDetector | None = None  # learned when the logs carry /labels/error
@@ -88,12 +167,12 @@ class ContextModel:
     @property
     def default_margin_sd(self) -> float:
         """The smallest uniform margin (sd) free of false alarms in the calibration."""
-        return float(self.calibration.get("default_margin_sd", 1.0))
+        return self.calibration.default_margin_sd
 
     def auto_margin(self, path: str = "offline") -> float | dict[str, float]:
         """What ``--margin auto`` applies on ``path``: per-parameter calibrated margins when
         available, else the smallest uniform margin free of false alarms."""
-        per = (self.calibration.get("per_parameter") or {}).get(path) or {}
+        per = self.calibration.per_parameter.get(path) or {}
         return {k: float(v) for k, v in per.items()} if per else self.default_margin_sd
 
     def to_json(self) -> dict[str, Any]:
@@ -103,7 +182,7 @@ class ContextModel:
                           "reference_transitions": self.reference,
                           "segmenter": self.segmenter.to_json(),
                           "constraints": self.constraints.to_json(),
-                          "calibration": self.calibration, "vision": self.vision,
+                          "calibration": self.calibration.to_json(), "vision": self.vision,
                           **({"error_detector": self.errors.to_json()} if self.errors is not None else {})},
                 "provenance": self.provenance}
 
@@ -121,26 +200,9 @@ class ContextModel:
         return self.compact_json()[1]
 
     def compact_json(self) -> tuple[str, str]:
-        """(the compact JSON of :meth:`dumps`, its sha256), computed once per content: encoding
-        the floats takes ~2 ms, so a fingerprint of the document (BLAKE2b of its pickle, ~0.3 ms,
-        exact: any changed value changes it) finds an earlier encoding of the same content, also
-        after the model was changed and changed back, never a stale one."""
-        doc = self.to_json()
-        try:
-            fp: bytes | None = hashlib.blake2b(pickle.dumps(doc, protocol=5), digest_size=32).digest()
-        except (pickle.PicklingError, TypeError, AttributeError):
-            fp = None
-        hit = _JSON_CACHE.get(fp) if fp is not None else None
-        if hit is not None:
-            return hit
-        try:
-            text = json.dumps(doc, indent=None, allow_nan=False, separators=(",", ":"))
-        except ValueError as err:
-            raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
-        out = (text, hashlib.sha256(text.encode()).hexdigest())
-        if fp is not None:
-            _JSON_CACHE.put(fp, out)
-        return out
+        """(the compact JSON of :meth:`dumps`, its sha256), from the model's current content."""
+        text = self.dumps(indent=None)
+        return text, hashlib.sha256(text.encode()).hexdigest()
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write atomically (``path.part`` then rename)."""
@@ -148,20 +210,23 @@ class ContextModel:
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], source: str = "<model>") -> ContextModel:
+        """The model of a parsed model file: format 2, or format 1 migrated (the constraints'
+        dicts to arrays, :meth:`Calibration.from_json`'s defaults for keys older files lack)."""
         if not isinstance(doc, dict) or doc.get("kind") != KIND:
             raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
                              f"expected {KIND!r})")
-        if doc.get("format") != FORMAT:
-            raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads format {FORMAT}")
+        if doc.get("format") not in (1, FORMAT):
+            raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads formats 1 and {FORMAT}")
         try:
             st = doc["state"]
-            return cls(params=dict(doc.get("params", {})), label_kind=st["label_kind"],
+            params = dict(doc.get("params", {}))
+            return cls(params=params, label_kind=st["label_kind"],
                        subtasks={int(k): v for k, v in st["subtasks"].items()},
                        reference=st["reference_transitions"],
                        segmenter=segmenter_from_json(st["segmenter"]),
                        constraints=SubtaskConstraints.from_json(st["constraints"]),
-                       calibration=st["calibration"], vision=st.get("vision"),
-                       provenance=doc.get("provenance", {}),
+                       calibration=Calibration.from_json(st["calibration"], tolerance_ms=params.get("tolerance_ms")),
+                       vision=st.get("vision"), provenance=doc.get("provenance", {}),
                        errors=ExecutionalErrorDetector.from_json(st["error_detector"])
                        if st.get("error_detector") is not None else None)
         except KeyError as err:
@@ -206,7 +271,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
               tolerance_ms: float | None = None, safety: float = 1.5, cap_frac: float = 0.5,
               on_progress: Callable[[str], None] | None = None,
-              constraint_labels: list[np.ndarray] | None = None) -> dict[str, Any]:
+              constraint_labels: list[np.ndarray] | None = None) -> Calibration:
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
     Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
@@ -225,8 +290,9 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     safe = constraint_labels if constraint_labels is not None else labels
     margins = sorted(float(m) for m in margins)
     if n < 2:
-        return {"margins": margins, "false_alarm_rate": None, "default_margin_sd": 1.0, "per_parameter": {},
-                "note": "a single demonstration: no leave-one-out calibration, default 1 sd"}
+        return Calibration(margins, None, 1.0, tolerance_ms=dict.fromkeys(PATHS, float(
+            DEFAULT_TOLERANCE_MS if tolerance_ms is None else tolerance_ms)),
+            note="a single demonstration: no leave-one-out calibration, default 1 sd")
     alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
     par_alarm: dict[tuple[str, str], np.ndarray] = {}
     overlaps = []
@@ -257,9 +323,9 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
             alls = make_segmenter(method, **all_signals).fit(tr, ys)
             seg_rows["all_signals"].append(_segmentation_row(held, dict(zip(("offline", "causal"), alls.predict_both(held),
                                                                            strict=True)), labels[i]))
-        for e in cons.stats_:
+        for key in cons.keys:
             for p in ("offline", "causal"):
-                par_alarm.setdefault((p, f"{e['arm']}.{e['parameter']}"), np.zeros((n, len(margins)), bool))
+                par_alarm.setdefault((p, key), np.zeros((n, len(margins)), bool))
         folds.append((held, cons, seq, preds))
         for p in ("offline", "causal"):
             errs[p] += transition_errors_s(preds[p], labels[i], held.t_ns)
@@ -318,19 +384,17 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
             + f"; auto = per-parameter margins, {safety:g} x the smallest alarm-free margin + 0.5")
     if stuck:
         note += f"; still alarming at the largest margin: {', '.join(stuck)}"
-    return {"margins": margins, "false_alarm_rate": rate, "default_margin_sd": float(uniform),
-            "uniform_margin_free_of_alarms": bool(ok), "per_parameter": per,
-            "per_parameter_false_alarm_rate": per_rate, "safety": safety, "tolerance_ms": tol,
-            "boundary_rule": "edge envelopes, per-transition windows" if not fixed
-            else "edge envelopes, fixed window",
-            "transition_windows": windows,
-            "subtask_duration_s": {str(k): {"median": v, "min": d_min[k], "max": d_max[k]} for k, v in durations.items()},
-            "window_cap_frac": cap_frac,
-            "folds": "leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
-            "held_out_logs": [Path(t.path).name for t in tracks],
-            "loo_overlap": float(np.nanmean(overlaps)), "note": note,
-            "segmentation": {k: {"per_log": [_finite_or_none(r) for r in v], **_finite_or_none(_mean_rows(v))}
-                             for k, v in seg_rows.items() if v}}
+    return Calibration(
+        margins=margins, false_alarm_rate=rate, default_margin_sd=float(uniform),
+        uniform_margin_free_of_alarms=bool(ok), per_parameter=per, per_parameter_false_alarm_rate=per_rate,
+        safety=safety, tolerance_ms=tol,
+        boundary_rule="edge envelopes, per-transition windows" if not fixed else "edge envelopes, fixed window",
+        transition_windows=windows,
+        subtask_duration_s={int(k): {"median": v, "min": d_min[k], "max": d_max[k]} for k, v in durations.items()},
+        window_cap_frac=cap_frac, folds="leave-one-subject-out" if by_subject else "leave-one-demonstration-out",
+        held_out_logs=[Path(t.path).name for t in tracks], loo_overlap=float(np.nanmean(overlaps)), note=note,
+        segmentation={k: {"per_log": [_finite_or_none(r) for r in v], **_finite_or_none(_mean_rows(v))}
+                      for k, v in seg_rows.items() if v})
 
 
 def _segmentation_row(held: Track, preds: dict[str, np.ndarray], gt: np.ndarray) -> dict[str, Any]:
@@ -452,7 +516,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     det = None
     if has_errors:
         det = ExecutionalErrorDetector().fit(lab, labels, [t.errors for t in lab])
-        cal["error_labels"] = _error_clip_counts(lab)
+        cal.error_labels = _error_clip_counts(lab)
     vis = learn_vision(lab) if vision else None
     inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
     params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
@@ -507,5 +571,5 @@ def learn_vision(tracks: list[Track], rate_hz: float = 10.0) -> dict[str, Any] |
             "ssim_fault_free_max": {"z": z_max, "dissimilarity": d_max}, "logs": used}
 
 
-__all__ = ["DEFAULT_MARGINS", "ContextModel", "calibrate", "learn", "learn_vision", "load_model",
+__all__ = ["DEFAULT_MARGINS", "Calibration", "ContextModel", "calibrate", "learn", "learn_vision", "load_model",
            "transition_windows"]

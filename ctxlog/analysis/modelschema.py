@@ -6,7 +6,10 @@ so every model file is validated against :data:`SCHEMA_VERSION` of this schema f
 names the file and the offending key path, e.g. ``state.constraints.state.stats_[3].stats.2.sd``,
 and what was expected there.
 
-Schema version 1 covers model format 1 (:data:`ctxlog.analysis.model.FORMAT`). Keys not listed
+Schema version 2 covers model formats 1 and 2 (:data:`ctxlog.analysis.model.FORMAT`); they
+differ in the constraints' state: format 1 holds a list of objects per feature and subtask,
+format 2 the learned arrays (``stats_`` [S, F, columns], ``edges_`` [S, F, 2, W, 3], ``null``
+where a subtask has no statistics), checked as arrays. Keys not listed
 here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
 the listed type and range. Numbers must be finite everywhere in the document (the writer uses
 ``allow_nan=False``, so NaN or Infinity only appear in a damaged or hand-edited file).
@@ -20,7 +23,7 @@ from typing import Any
 
 from ..errors import ModelError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
 
 Check = Callable[[Any, str], None]
@@ -243,11 +246,12 @@ SUBTASK_STATS = obj({"min": FINITE, "max": FINITE, "mean": FINITE, "sd": NONNEG}
                     {"n": number(0, integer=True), "demos": number(0, integer=True), "sd_min": NONNEG,
                      "sd_max": NONNEG, "sd_floor": NONNEG, "head": EDGE, "tail": EDGE}, extra=_stat_bounds)
 
+CONSTRAINTS_PARAMS = obj({}, {"parameters": array(string, min_len=1, what="parameter names"),
+                              "arms": array(string, min_len=1, what="arm names"), "sd_floor_frac": NONNEG},
+                         closed=_init_params(".constraints", "SubtaskConstraints"))
 CONSTRAINTS = obj({
     "format": const(1), "kind": const("SubtaskConstraints"),
-    "params": obj({}, {"parameters": array(string, min_len=1, what="parameter names"),
-                       "arms": array(string, min_len=1, what="arm names"), "sd_floor_frac": NONNEG},
-                   closed=_init_params(".constraints", "SubtaskConstraints")),
+    "params": CONSTRAINTS_PARAMS,
     "state": obj({
         "subtasks_": array(number(integer=True), min_len=1, what="subtask ids"),
         "names_": mapping(string, key=int_key, what="subtask names"),
@@ -257,6 +261,67 @@ CONSTRAINTS = obj({
                         min_len=1, what="monitored parameters (an empty list switches the monitor off)"),
     }),
 })
+
+def _constraints_v2_state(x: dict[str, Any], path: str) -> None:
+    """The format-2 arrays: shapes agree, a row of statistics is all null (no samples) or all
+    finite (counts may be null) with 0 <= sd and min <= max, edge rows likewise."""
+    import numpy as np
+
+    from .constraints import EDGE_WINDOWS_S, STATS
+
+    st = x["state"]
+    p = f"{path}.state"
+    S, F = len(st["subtasks_"]), len(st["arms_"])
+    for k, n in (("subtask_names_", S), ("parameters_", F), ("units_", F)):
+        if len(st[k]) != n:
+            raise _Invalid(f"{p}.{k}", f"{n} entries (one per {'subtask' if n == S else 'feature'})", st[k])
+    for k, want in (("stats_", (S, F, len(STATS))), ("edges_", (S, F, 2, len(EDGE_WINDOWS_S), 3))):
+        try:
+            a = np.array(st[k], dtype=float)
+        except (TypeError, ValueError):
+            raise _Invalid(f"{p}.{k}", f"a rectangular array {list(want)} of numbers or null", st[k]) from None
+        if a.shape != want:
+            raise _Invalid(f"{p}.{k}", f"an array of shape {list(want)} (subtasks, features, ...)", list(a.shape))
+        if k == "stats_":
+            core = np.delete(a, [STATS.index("n"), STATS.index("demos")], axis=-1)
+            empty = np.isnan(core).all(axis=-1)
+            bad = ~empty & np.isnan(core).any(axis=-1)
+            if bad.any():
+                i, j = np.argwhere(bad)[0]
+                raise _Invalid(f"{p}.{k}[{i}][{j}]", "a row of numbers or all null", a[i, j].tolist())
+            for col, lo in (("sd", 0.0), ("sd_min", 0.0), ("sd_max", 0.0), ("sd_floor", 0.0), ("n", 0.0),
+                            ("demos", 0.0)):
+                v = a[..., STATS.index(col)]
+                neg = ~np.isnan(v) & (v < lo)
+                if neg.any():
+                    i, j = np.argwhere(neg)[0]
+                    raise _Invalid(f"{p}.{k}[{i}][{j}].{col}", f"a number >= {lo:g}", float(v[i, j]))
+            mn, mx = a[..., STATS.index("min")], a[..., STATS.index("max")]
+            inv = ~empty & (mn > mx)
+            if inv.any():
+                i, j = np.argwhere(inv)[0]
+                raise _Invalid(f"{p}.{k}[{i}][{j}].min", f"min <= max ({mx[i, j]!r})", float(mn[i, j]))
+        else:
+            part = np.isnan(a).any(axis=-1) & ~np.isnan(a).all(axis=-1)
+            neg = ~np.isnan(a[..., 2]) & (a[..., 2] < 0)
+            if (part | neg).any():
+                i, j, side, w = np.argwhere(part | neg)[0]
+                raise _Invalid(f"{p}.{k}[{i}][{j}][{side}][{w}]", "[min, max, sd >= 0] or all null",
+                               a[i, j, side, w].tolist())
+
+
+CONSTRAINTS_V2 = obj({
+    "format": const(2), "kind": const("SubtaskConstraints"),
+    "params": CONSTRAINTS_PARAMS,
+    "state": obj({
+        "subtasks_": array(number(integer=True), min_len=1, what="subtask ids"),
+        "subtask_names_": array(string, what="subtask names"),
+        "arms_": array(string, min_len=1, what="arms (an empty list switches the monitor off)"),
+        "parameters_": array(string, min_len=1, what="parameter names"),
+        "units_": array(string, what="units"),
+        "stats_": lambda x, p: None, "edges_": lambda x, p: None,  # arrays: checked as a whole below
+    }),
+}, extra=_constraints_v2_state)
 
 SEGMENTER_PARAMS = obj({}, {
     "frame_rate_hz": number(1e-9), "emission_weight": NONNEG, "max_substates": number(1, integer=True),
@@ -294,16 +359,20 @@ VISION = optional(obj({}, {"camera": string, "rate_hz": number(1e-9), "dtw_thres
                            "reference_track": optional(array(either(FINITE, array(FINITE),
                                                                     what="a number or a list of numbers")))}))
 
-MODEL = obj({
-    "format": const(1), "kind": const("ctxlog.ContextModel"), "params": PARAMS,
-    "state": obj({
-        "label_kind": optional(string),
-        "subtasks": mapping(string, key=int_key, min_len=1, what="subtask names by id"),
-        "reference_transitions": obj({"sequence": array(number(integer=True), what="subtask ids")},
-                                     {"fractions": array(FINITE)}),
-        "segmenter": SEGMENTER, "constraints": CONSTRAINTS, "calibration": CALIBRATION,
-    }, {"vision": VISION}),
-}, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
+def _model(fmt: int, constraints: Check) -> Check:
+    return obj({
+        "format": const(fmt), "kind": const("ctxlog.ContextModel"), "params": PARAMS,
+        "state": obj({
+            "label_kind": optional(string),
+            "subtasks": mapping(string, key=int_key, min_len=1, what="subtask names by id"),
+            "reference_transitions": obj({"sequence": array(number(integer=True), what="subtask ids")},
+                                         {"fractions": array(FINITE)}),
+            "segmenter": SEGMENTER, "constraints": constraints, "calibration": CALIBRATION,
+        }, {"vision": VISION}),
+    }, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
+
+
+MODELS = {1: _model(1, CONSTRAINTS), 2: _model(2, CONSTRAINTS_V2)}
 
 
 def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:
@@ -325,12 +394,13 @@ def validate_model(doc: Any, source: str = "<model>") -> None:
     Raises:
         ModelError: naming ``source``, the key path and what was expected there.
     """
-    if isinstance(doc, dict) and doc.get("kind") == "ctxlog.ContextModel" and doc.get("format") not in (1, None):
-        raise ModelError(f"{source}: model format {doc.get('format')!r}; this ctxlog reads format 1 "
+    fmt = doc.get("format") if isinstance(doc, dict) else None
+    if isinstance(doc, dict) and doc.get("kind") == "ctxlog.ContextModel" and fmt not in (*MODELS, None):
+        raise ModelError(f"{source}: model format {fmt!r}; this ctxlog reads formats {', '.join(map(str, MODELS))} "
                          f"(model schema v{SCHEMA_VERSION})")
     try:
         _finite_everywhere(doc, "")
-        MODEL(doc, "")
+        MODELS[fmt if fmt in MODELS else max(MODELS)](doc, "")
     except _Invalid as err:
         raise ModelError(f"{source}: invalid model file (schema v{SCHEMA_VERSION}): {err}") from None
     except RecursionError:

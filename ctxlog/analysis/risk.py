@@ -25,12 +25,14 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
 from ..errors import ModelError
 from ..log import write_text_atomic
+from .estimator import check_fitted
 from .jsonfile import read_json
 from .violations import Violation
 
@@ -132,7 +134,7 @@ def excess_features(violations: Sequence[Violation], keys: Sequence[str], *, unt
     return out
 
 
-class FailureRisk:
+class FailureRisk(BaseEstimator):
     """Which violations predict a failure (a monotone decision tree, kept as rules).
 
     Args:
@@ -154,7 +156,10 @@ class FailureRisk:
     Learned state: ``keys_`` (feature names, ``arm parameter bound``), ``units_``, ``rules_``
     (list of ``(failure type, conditions)``, the conditions a list of ``(key, threshold)``
     meaning excess >= threshold, all of which must hold), ``n_runs_`` and ``n_failures_`` seen in :meth:`fit`.
+    Before :meth:`fit` (or :meth:`from_dict`) every method that needs it raises ``NotFittedError``.
     """
+
+    _state: ClassVar[tuple[str, ...]] = ("keys_", "units_", "context_", "n_runs_", "n_failures_", "rules_")
 
     def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, path: str | None = "causal",
                  unit_margin: float = 0.5, per_subtask: bool = False, failure_weight: float = 1.0,
@@ -268,8 +273,7 @@ class FailureRisk:
             raise ModelError(f"{where}: fitted at margin {m!r}, not {margin!r}: annotate with --margin {m}")
 
     def _check(self) -> None:
-        if not hasattr(self, "rules_"):
-            raise ModelError("FailureRisk is not fitted (call fit() or load a risk model)")
+        check_fitted(self, self._state)
 
     def predict(self, runs: Sequence[Sequence[Violation]]) -> np.ndarray:
         """bool[len(runs)]: will the run fail (did any rule hold at some time)."""

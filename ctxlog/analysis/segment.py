@@ -41,11 +41,13 @@ from collections import Counter
 from typing import Any, ClassVar
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
-from ..errors import ModelError, NotFittedError
+from ..errors import ModelError
+from .estimator import check_fitted
 from .features import UNLABELLED, Track, expand_to_samples, frame_features, runs
 
-FORMAT = 1
+FORMAT = 2  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated)
 
 
 # --------------------------------------------------------------------------------------------
@@ -158,29 +160,19 @@ def reference_transitions(labels: list[np.ndarray]) -> dict[str, Any]:
 # Base
 
 
-class Segmenter:
-    """Interface: ``fit(tracks, labels) -> self``, ``predict(track)``, ``predict_causal(track)``."""
+class Segmenter(BaseEstimator):
+    """Interface: ``fit(tracks, labels) -> self``, ``predict(track)``, ``predict_causal(track)``.
+
+    scikit-learn's estimator contract (:mod:`ctxlog.analysis.estimator`): ``get_params`` /
+    ``set_params`` / ``clone`` from the ``__init__`` signature, learned state (the ``_state``
+    names, all ending in ``_``) set by ``fit`` or ``from_json``, ``NotFittedError`` before."""
 
     name: ClassVar[str] = ""
     causal_supported: ClassVar[bool] = True
     _state: ClassVar[tuple[str, ...]] = ()
 
-    def get_params(self) -> dict[str, Any]:
-        import inspect
-
-        return {k: getattr(self, k) for k in inspect.signature(type(self).__init__).parameters if k != "self"}
-
-    def set_params(self, **params: Any) -> Segmenter:
-        for k, v in params.items():
-            setattr(self, k, v)
-        return self
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
-
     def _check_fitted(self) -> None:
-        if not all(hasattr(self, k) for k in self._state):
-            raise NotFittedError(f"{type(self).__name__} is not fitted: call fit(tracks, labels) first")
+        check_fitted(self, self._state)
 
     def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> Segmenter:
         raise NotImplementedError
@@ -204,14 +196,17 @@ class Segmenter:
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
-        if doc.get("kind") != cls.__name__ or doc.get("format") != FORMAT:
-            raise ModelError(f"expected a {cls.__name__} v{FORMAT} segmenter, got {doc.get('kind')!r} "
+        """The segmenter of a model file's ``segmenter`` part (format 2, or 1: see the subclasses)."""
+        if doc.get("kind") != cls.__name__ or doc.get("format") not in (1, FORMAT):
+            raise ModelError(f"expected a {cls.__name__} v1 or v{FORMAT} segmenter, got {doc.get('kind')!r} "
                              f"v{doc.get('format')!r}")
         seg = cls(**doc.get("params", {}))
         for k in cls._state:
             if k not in doc.get("state", {}):
                 raise ModelError(f"{cls.__name__}: state key {k!r} missing from the model file")
             setattr(seg, k, _from_jsonable(doc["state"][k]))
+        if isinstance(getattr(seg, "names_", None), dict):  # JSON object keys are strings
+            seg.names_ = {int(k): str(v) for k, v in seg.names_.items()}
         return seg
 
 
@@ -659,8 +654,8 @@ class PaperSegmenter(Segmenter):
 
     def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> PaperSegmenter:
         ref = reference_transitions(labels)
-        self.sequence_ = [int(s) for s in ref["sequence"]]
-        self.fractions_ = [float(f) for f in ref["fractions"]]
+        self.sequence_ = np.asarray(ref["sequence"], np.int64).reshape(-1)
+        self.fractions_ = np.asarray(ref["fractions"], float).reshape(-1)
         names: dict[int, str] = {}
         for tr in tracks:
             names.update(tr.label_names)
@@ -701,7 +696,7 @@ class PaperSegmenter(Segmenter):
         cand = self.boundaries(track)
         chosen: list[int] = []
         avail = list(cand.tolist())
-        for f in self.fractions_:
+        for f in self.fractions_.tolist():
             target = f * n
             if avail:
                 j = int(np.argmin([abs(c - target) for c in avail]))
@@ -710,7 +705,14 @@ class PaperSegmenter(Segmenter):
                 chosen.append(int(target))
         b = np.sort(np.asarray(chosen, np.int64))
         seg = np.searchsorted(b, np.arange(n), side="right")
-        return np.asarray(self.sequence_, np.int64)[np.clip(seg, 0, len(self.sequence_) - 1)]
+        return self.sequence_[np.clip(seg, 0, len(self.sequence_) - 1)]
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> Segmenter:
+        seg: Any = super().from_json(doc)
+        seg.sequence_ = np.asarray(seg.sequence_, np.int64).reshape(-1)  # lists in format 1
+        seg.fractions_ = np.asarray(seg.fractions_, float).reshape(-1)
+        return seg
 
 
 METHODS: dict[str, type[Segmenter]] = {"hmm": HSMMSegmenter, "paper": PaperSegmenter}

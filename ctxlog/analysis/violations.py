@@ -113,19 +113,14 @@ def excess_steps(t_ns: np.ndarray, excess: np.ndarray, step: float) -> list[tupl
 
 def sample_bounds(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], subtask_ids: np.ndarray
                   ) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
-    """Per (arm, parameter) entry: (entry, lower[n], upper[n]) for the subtask of each sample
-    (NaN where the subtask has no statistics, so nothing is flagged there)."""
-    out = []
-    for b in constraints.bounds(margin_sd):
-        keys = np.array(sorted(int(s) for s in b["bounds"]), np.int64)
-        lo_t = np.array([b["bounds"][str(s)][0] for s in keys])
-        hi_t = np.array([b["bounds"][str(s)][1] for s in keys])
-        if len(keys) == 0:
-            continue
-        j = np.clip(np.searchsorted(keys, subtask_ids), 0, len(keys) - 1)
-        known = keys[j] == subtask_ids
-        out.append((b, np.where(known, lo_t[j], np.nan), np.where(known, hi_t[j], np.nan)))
-    return out
+    """Per feature (:meth:`SubtaskConstraints.entries`): (entry, lower[n], upper[n]) for the
+    subtask of each sample (NaN where the subtask has no statistics, so nothing is flagged
+    there); features without statistics in any subtask are left out."""
+    B = constraints.bounds(margin_sd)  # [subtask row, feature, (lower, upper)]
+    rows = constraints.rows(subtask_ids)
+    r = np.where(rows >= 0, rows, 0)
+    return [(e, np.where(rows >= 0, B[r, f, 0], np.nan), np.where(rows >= 0, B[r, f, 1], np.nan))
+            for f, e in enumerate(constraints.entries(margin_sd)) if np.isfinite(B[:, f]).any()]
 
 
 def neighbour_subtask(t_ns: np.ndarray, ids: np.ndarray, tolerance_ms: float,

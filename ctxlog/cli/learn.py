@@ -112,20 +112,20 @@ def learn(
     model.save(output, overwrite=force)
     cal = model.calibration
     if as_json:
-        typer.echo(json.dumps(cal, indent=1))
+        typer.echo(json.dumps(cal.to_json(), indent=1))
         return
     console.print(f"[bold]{output}[/]: {len(model.subtasks)} {model.label_kind}s "
                   f"({', '.join(model.subtasks.values())}), method {method}")
-    rate = cal.get("false_alarm_rate")
+    rate = cal.false_alarm_rate
     if rate:
         t = Table(show_edge=False, header_style="bold", title="false alarms on held-out fault-free logs")
         for c in ("margin sd", "offline", "causal", "any"):
             t.add_column(c, justify="right")
-        for i, m in enumerate(cal["margins"]):
+        for i, m in enumerate(cal.margins):
             t.add_row(f"{m:g}", *(f"{rate[p][i]:.0%}" for p in ("offline", "causal", "any")))
         console.print(t)
-        console.print(f"leave-one-out segment overlap: {cal.get('loo_overlap', float('nan')):.3f}")
-    segs = cal.get("segmentation") or {}
+        console.print(f"leave-one-out segment overlap: {cal.loo_overlap if cal.loo_overlap is not None else float('nan'):.3f}")
+    segs = cal.segmentation or {}
     if segs:
         t = Table(show_edge=False, header_style="bold",
                   title="segmentation of held-out logs (each scored by a segmenter fitted without it)")
@@ -139,15 +139,15 @@ def learn(
                       "–" if m["max_abs_jitter_s_causal"] is None else f"{m['max_abs_jitter_s_causal']:.2f}")
         console.print(t)
     console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
-                  + ("" if cal.get("uniform_margin_free_of_alarms", True) else " (none in the grid: largest)"))
-    console.print(_margin_sentence(model.default_margin_sd, bool(cal.get("uniform_margin_free_of_alarms", True))),
+                  + ("" if cal.uniform_margin_free_of_alarms else " (none in the grid: largest)"))
+    console.print(_margin_sentence(model.default_margin_sd, cal.uniform_margin_free_of_alarms),
                   highlight=False)
-    per = cal.get("per_parameter") or {}
+    per = cal.per_parameter
     for p, d in per.items():
         console.print(f"default (--margin auto), {p} path: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
                       + " sd", highlight=False)
-    console.print(f"({cal.get('note', '')})", highlight=False)
-    el = cal.get("error_labels")
+    console.print(f"({cal.note})", highlight=False)
+    el = cal.error_labels
     if el and model.errors is not None:
         thr = model.errors.threshold_
         console.print(f"executional-error labels in {el['logs_with_error_labels']} logs: constraints learned from "

@@ -90,9 +90,9 @@ def test_causal_path_accepts_from_past_samples_only(model, fault_free_logs) -> N
     tr = load_track(fault_free_logs[0])
     ids = model.segmenter.predict_causal(tr)
     cal = model.calibration
-    d_min = {int(k): v["min"] for k, v in cal["subtask_duration_s"].items()}
+    d_min = cal.min_duration_s
     seq = model.reference["sequence"]
-    kw = {"windows": cal["transition_windows"]["causal"], "default_ms": cal["tolerance_ms"]["causal"],
+    kw = {"windows": cal.transition_windows["causal"], "default_ms": cal.tolerance_ms["causal"],
           "first": seq[0], "last": seq[-1], "sequence": seq, "min_duration_s": d_min, "causal": True}
     full = context_bounds(tr.t_ns, ids, model.constraints, 1.0, **kw)
     for k in (len(ids) // 3, len(ids) // 2, len(ids) - 7):
@@ -109,12 +109,12 @@ def test_left_grasper_false_alarms_on_held_out_demos(model) -> None:  # type: ig
     """Calibration on the sample logs: the left grasper no longer alarms on most held-out
     fault-free logs at every margin (former rule: 90 % offline / 70 % causal at 1 sd)."""
     cal = model.calibration
-    i = cal["margins"].index(1.0)
-    rate = cal["per_parameter_false_alarm_rate"]
+    i = cal.margins.index(1.0)
+    rate = cal.per_parameter_false_alarm_rate
     assert rate["offline"]["left.grasper"][i] <= 0.2
     assert rate["causal"]["left.grasper"][i] <= 0.2
-    assert cal["boundary_rule"].startswith("edge envelopes")
-    w = cal["transition_windows"]["causal"]
+    assert cal.boundary_rule is not None and cal.boundary_rule.startswith("edge envelopes")
+    w = cal.transition_windows["causal"]
     assert all(set(v) >= {"late_ms", "early_ms", "n"} for v in w.values())
 
 
@@ -142,7 +142,7 @@ def test_old_model_files_keep_the_former_rule(model, faulty_logs, tmp_path) -> N
     seq = old.reference["sequence"]
     want = []
     for path, ids in (("offline", old.segmenter.predict(tr)), ("causal", old.segmenter.predict_causal(tr))):
-        want += detect_violations(tr, ids, old.constraints, 1.0, tolerance_ms=old.calibration["tolerance_ms"][path],
+        want += detect_violations(tr, ids, old.constraints, 1.0, tolerance_ms=old.calibration.tolerance_ms[path],
                                   first=seq[0], last=seq[-1], path=path, edges=False)
     assert sorted((v.start_ns, v.path, v.parameter) for v in s.violations) == \
         sorted((v.start_ns, v.path, v.parameter) for v in want)

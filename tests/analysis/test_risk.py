@@ -170,11 +170,11 @@ def test_learn_cli_monitors_chosen_parameters(fault_free_logs, tmp_path) -> None
     res = runner.invoke(app, ["learn", *map(str, fault_free_logs[:3]), "-o", str(mp), "--margins", "0,1",
                               "--no-vision", "--parameters", "z,vz"])
     assert res.exit_code == 0, res.output
-    stats = load_model(mp).constraints.stats_
-    assert sorted({(e["parameter"], e["unit"]) for e in stats}) == [("vz", "m/s"), ("z", "m")]
-    vz = next(e for e in stats if e["parameter"] == "vz" and e["arm"] == "left")["stats"]
+    cons = load_model(mp).constraints
+    assert sorted(set(zip(cons.parameters_, cons.units_, strict=True))) == [("vz", "m/s"), ("z", "m")]
+    vz = cons.stats_[:, cons.keys.index("left.vz")]
     # the demonstrations move at a few cm/s: the learned vertical-speed envelopes say so
-    assert all(-0.5 < s["min"] < 0 < s["max"] < 0.5 for s in vz.values())
+    assert np.all((vz[:, 0] > -0.5) & (vz[:, 0] < 0) & (vz[:, 1] > 0) & (vz[:, 1] < 0.5))
     res = runner.invoke(app, ["learn", *map(str, fault_free_logs[:3]), "-o", str(tmp_path / "n.json"),
                               "--parameters", "z,warp"])
     assert res.exit_code != 0 and "--parameters: unknown ['warp']" in res.output

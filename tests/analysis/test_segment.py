@@ -94,7 +94,7 @@ def test_default_beats_paper_on_jigsaws_knot_tying_loso(jigsaws_logs) -> None:  
 def test_paper_prunes_to_the_known_number_of_subtasks(tracks) -> None:  # type: ignore[no-untyped-def]
     seg = PaperSegmenter(**PAPER_TEST_PARAMS).fit(tracks[:-1], [t.labels for t in tracks[:-1]])
     pred = seg.predict(tracks[-1])
-    assert [int(v) for v in runs(pred)[2]] == seg.sequence_
+    assert [int(v) for v in runs(pred)[2]] == seg.sequence_.tolist()
 
 
 def test_sparse_viterbi_equals_the_dense_recursion(model, tracks) -> None:  # type: ignore[no-untyped-def]

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -19,13 +20,9 @@ from ctxlog.errors import EXIT_INPUT, ModelError
 runner = CliRunner()
 
 
-def _stats(doc: dict[str, Any]) -> list[dict[str, Any]]:
+def _stats(doc: dict[str, Any]) -> list[Any]:
+    """The constraints' statistics [subtask][feature][column] (model format 2)."""
     return doc["state"]["constraints"]["state"]["stats_"]
-
-
-def _first_subtask(doc: dict[str, Any]) -> tuple[str, dict[str, Any]]:
-    k, v = next(iter(_stats(doc)[0]["stats"].items()))
-    return k, v
 
 
 def _nan_everywhere(x: Any) -> Any:
@@ -41,16 +38,16 @@ def _nan_everywhere(x: Any) -> Any:
 def _edit(name: str, doc: dict[str, Any]) -> tuple[dict[str, Any] | str, str]:
     """(the damaged document or raw text, the key path the error must name)."""
     d = copy.deepcopy(doc)
-    k, st = _first_subtask(d)
+    st = _stats(d)[0][0]  # subtask row 0, feature 0: min, max, mean, sd, ...
     if name == "empty-stats":
         d["state"]["constraints"]["state"]["stats_"] = []
         return d, "state.constraints.state.stats_"
     if name == "min-above-max":
-        st["min"], st["max"] = st["max"] + 1.0, st["min"]
-        return d, f"state.constraints.state.stats_[0].stats.{k}.min"
+        st[0], st[1] = st[1] + 1.0, st[0]
+        return d, "state.constraints.state.stats_[0][0].min"
     if name == "negative-sd":
-        st["sd"] = -0.5
-        return d, f"state.constraints.state.stats_[0].stats.{k}.sd"
+        st[3] = -0.5
+        return d, "state.constraints.state.stats_[0][0].sd"
     if name == "margins-text":
         d["params"]["margins"] = "abc"
         return d, "params.margins"
@@ -64,8 +61,8 @@ def _edit(name: str, doc: dict[str, Any]) -> tuple[dict[str, Any] | str, str]:
         d["params"]["persistence_ms"] = "ten"
         return d, "params.persistence_ms"
     if name == "nan-bound":
-        st["max"] = float("nan")
-        return d, f"state.constraints.state.stats_[0].stats.{k}.max"
+        st[1] = float("nan")
+        return d, "state.constraints.state.stats_[0][0][1]"
     if name == "all-nan":
         return _nan_everywhere(d), "params.segmenter_params"
     if name == "deeply-nested":
@@ -107,4 +104,5 @@ def test_annotate_exits_3_on_a_damaged_model(model_file: Path, sample_logs: Path
 
 
 def test_the_learned_model_passes(model_file: Path) -> None:
-    assert load_model(model_file).constraints.stats_
+    cons = load_model(model_file).constraints
+    assert cons.stats_.shape[:2] == (len(cons.subtasks_), len(cons.keys)) and np.isfinite(cons.bounds(1.0)).any()

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 import converters
 from converters import BadInputError
 from ctxlog.analysis import annotate_log, learn
+from ctxlog.analysis.constraints import STATS
 from ctxlog.analysis.errors import (
     ExecutionalErrorDetector,
     _Forest,
@@ -129,7 +130,8 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
     task, out = suturing
     train = [out / f"Suturing_{t}.mcap" for t in ("B002", "B003", "C001", "C002", "D001", "D002")]
     model = learn(train, margins=(0.0, 1.0, 5.0), vision=False)
-    counts = model.calibration["error_labels"]
+    counts = model.calibration.error_labels
+    assert counts is not None
     csvs = [_csv_clips(task / "errors" / f"{p.stem}.csv") for p in train]
     assert counts["erroneous_clips_left_out"] == sum(c[3] for cs in csvs for c in cs)
     assert counts["error_free_clips"] == sum(1 - c[3] for cs in csvs for c in cs)
@@ -142,8 +144,9 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
         for s_, e_, g, err, _ in cs:
             if not err:
                 expect[g[1:]] = expect.get(g[1:], 0) + min(e_, n_rows[p.stem]) - s_ + 1
-    grasper = next(e for e in model.constraints.stats_ if e["arm"] == "left" and e["parameter"] == "grasper")
-    assert {k: v["n"] for k, v in grasper["stats"].items()} == expect
+    cons = model.constraints
+    n = cons.stats_[:, cons.keys.index("left.grasper"), STATS.index("n")]
+    assert {str(s): int(c) for s, c in zip(cons.subtasks_, n, strict=True) if np.isfinite(c)} == expect
     mpath = tmp_path / "m.json"
     model.save(mpath)
     runner = CliRunner()
