@@ -41,7 +41,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ModelError
-from ..log import LogReader, Topic, write_text_atomic
+from ..log import Analysis, LogReader, Topic, write_text_atomic
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
 from .features import UNLABELLED, Track, grasper_joints, load_track, sha256_file
@@ -67,7 +67,7 @@ FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calib
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
 
 
-PATHS = ("offline", "causal")
+PATHS = Analysis.DECODINGS  # the calibration's per-path keys
 
 
 @dataclass

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from ctxlog.analysis import annotate_log, learn, load_model
-from ctxlog.analysis.constraints import SubtaskConstraints
+from ctxlog.analysis.constraints import SubtaskConstraints, parameter_values
 from ctxlog.analysis.features import Track, load_track
 from ctxlog.analysis.violations import detect_violations
 from ctxlog.errors import ModelError
-from ctxlog.log import Kinematics, LogReader
+from ctxlog.log import Analysis, Kinematics, LogReader
 
 from .conftest import truth_failures, truth_fault
 
@@ -24,19 +24,71 @@ def test_learned_constraints_contain_every_training_sample(model, tracks) -> Non
         assert vs == [], f"{t.path}: {vs[:3]}"
 
 
-def test_bounds_move_outward_by_k_sd(model) -> None:  # type: ignore[no-untyped-def]
-    b0 = model.constraints.bounds(0.0)
-    b1 = model.constraints.bounds(1.0)
-    for e0, e1, st in zip(b0, b1, model.constraints.stats_, strict=True):
-        for s, (lo, hi) in e0["bounds"].items():
-            x = st["stats"][s]
-            assert (lo, hi) == (x["min"], x["max"])
-            assert e1["bounds"][s][0] == pytest.approx(lo - max(x["sd"], x["sd_min"], x["sd_floor"]))
-            assert e1["bounds"][s][1] == pytest.approx(hi + max(x["sd"], x["sd_max"], x["sd_floor"]))
-        # the floor is 0.2 % of the parameter's range over the whole task
-        lo_all = min(x["min"] for x in st["stats"].values())
-        hi_all = max(x["max"] for x in st["stats"].values())
-        assert next(iter(st["stats"].values()))["sd_floor"] == pytest.approx(0.002 * (hi_all - lo_all))
+def _raw_samples(tracks: list[Track], arm: str, parameter: str, subtask: int) -> np.ndarray:
+    """Every finite training sample of ``arm.parameter`` labelled ``subtask``, from the logs."""
+    x = np.concatenate([parameter_values(t, arm, parameter)[t.labels == subtask] for t in tracks])
+    return x[np.isfinite(x)]
+
+
+def test_zero_margin_bounds_are_the_demonstrated_extremes(model, tracks) -> None:  # type: ignore[no-untyped-def]
+    cons = model.constraints
+    b0 = cons.bounds(0.0)
+    assert b0.shape == (len(cons.subtasks_), len(cons.keys), 2)
+    for f, key in enumerate(cons.keys):
+        arm, par = key.split(".")
+        for i, s in enumerate(cons.subtasks_):
+            x = _raw_samples(tracks, arm, par, int(s))
+            assert (b0[i, f, 0], b0[i, f, 1]) == (x.min(), x.max()), (key, s)
+
+
+def test_each_sd_of_margin_widens_the_bounds_by_at_least_the_sample_sd(model, tracks) -> None:  # type: ignore[no-untyped-def]
+    """k sd of margin move both bounds outward, linearly in k, by at least the pooled sd of the
+    subtask's samples and at least 0.2 % of the parameter's range over the task."""
+    cons = model.constraints
+    b0, b1, b3 = cons.bounds(0.0), cons.bounds(1.0), cons.bounds(3.0)
+    np.testing.assert_allclose(b3 - b0, 3 * (b1 - b0), rtol=1e-9, atol=1e-15)
+    for f, key in enumerate(cons.keys):
+        arm, par = key.split(".")
+        every = np.concatenate([_raw_samples(tracks, arm, par, int(s)) for s in cons.subtasks_])
+        for i, s in enumerate(cons.subtasks_):
+            sd = _raw_samples(tracks, arm, par, int(s)).std()
+            floor = 0.002 * (every.max() - every.min())
+            lo_step, hi_step = b0[i, f, 0] - b1[i, f, 0], b1[i, f, 1] - b0[i, f, 1]
+            assert lo_step >= max(sd, floor) * (1 - 1e-9) and hi_step >= max(sd, floor) * (1 - 1e-9), (key, s)
+    # a per-parameter margin moves that parameter's bounds only
+    per = cons.bounds({"left.z": 3.0, "left.x": 0.0})
+    z, x = cons.keys.index("left.z"), cons.keys.index("left.x")
+    np.testing.assert_array_equal(per[:, z], b3[:, z])
+    np.testing.assert_array_equal(per[:, x], b0[:, x])
+
+
+@pytest.fixture(scope="module")
+def held_out(fault_free_logs):  # type: ignore[no-untyped-def]
+    """(a model learned without the last subject, that subject's logs)."""
+    held_subject = fault_free_logs[-1].stem.split("_T")[0]
+    train = [p for p in fault_free_logs if not p.stem.startswith(held_subject + "_")]
+    return learn(train, vision=False), [p for p in fault_free_logs if p.stem.startswith(held_subject + "_")]
+
+
+def test_an_injected_jump_is_flagged_from_its_onset_to_its_end(held_out, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A 2 cm step of the left tool, up (z) or sideways (x), for 0.5 s at t = 6 s of a held-out
+    fault-free log: at 1 sd both paths flag exactly that parameter's upper bound from the first
+    faulty sample to the last, and nothing else (the clean log raises nothing at 1 sd)."""
+    from ctxlog.faults import FaultSpec, Window, inject
+
+    m, held = held_out
+    log = held[0]
+    assert annotate_log(log, tmp_path / "clean.mcap", m, margin=1.0, vision=False).violations == []
+    for par, direction in (("z", (0.0, 0.0, 1.0)), ("x", (1.0, 0.0, 0.0))):
+        faulty = tmp_path / f"jump_{par}.mcap"
+        inject(log, faulty, FaultSpec("jump", 0.02, Window(start_s=6.0, duration_s=0.5), direction=direction),
+               replay=False)
+        on, off = truth_fault(faulty)  # type: ignore[misc]
+        kin = load_track(faulty).t_ns
+        last = int(kin[kin < off].max())  # the window's last sample
+        s = annotate_log(faulty, tmp_path / f"jump_{par}_ann.mcap", m, margin=1.0, vision=False)
+        got = sorted((v.path, v.arm, v.parameter, v.bound, v.start_ns, v.end_ns) for v in s.violations)
+        assert got == [(p, "left", par, "upper", on, last) for p in ("causal", "offline")], got
 
 
 def test_persistence_filter_and_run_length_events() -> None:
@@ -121,6 +173,7 @@ def test_violation_with_the_collision_at_one_sd(model, sample_logs, tmp_path) ->
 
 def test_vision_locates_failures_and_time_to_react(model, faulty_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
     found = 0
+    reacted: dict[str, set[str]] = {}
     for log in faulty_logs:
         fails = truth_failures(log)
         if not fails:
@@ -129,17 +182,24 @@ def test_vision_locates_failures_and_time_to_react(model, faulty_logs, tmp_path)
         t_fail = fails[0][1]
         near = [f for f in s.failures if abs(f.time_ns - t_fail) < 1.5e9]
         found += bool(near)
+        # time to react against the injector's own fault onset: the warning comes within 10 ms
+        # of it, so the lead time is the detected failure's time minus that onset (to 10 ms)
+        on, _ = truth_fault(log)  # type: ignore[misc]
         for r in s.reactions:
-            assert r.seconds >= 0
-            assert r.violation.start_ns <= r.failure.time_ns
+            assert 0 <= r.violation.start_ns - on <= 10e6, (log.name, r.path, (r.violation.start_ns - on) / 1e9)
+            assert r.seconds == pytest.approx((r.failure.time_ns - on) / 1e9, abs=0.010), (log.name, r.path)
+        if s.reactions:
+            reacted[log.stem] = {r.path for r in s.reactions}
+            with LogReader(tmp_path / f"{log.stem}_v.mcap") as rd:  # the channel carries the same figures
+                ev = rd.events(Analysis.TIME_TO_REACT)
+            assert sorted(float(e.metadata["seconds"]) for e in ev) == \
+                pytest.approx(sorted(r.seconds for r in s.reactions), abs=1e-4)
     assert found >= 1
+    assert reacted == {"F1_grasper_open": {"offline", "causal"}, "F3_jump": {"offline", "causal"}}
 
 
-def test_held_out_fault_free_log_raises_no_alarm(fault_free_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    held_subject = fault_free_logs[-1].stem.split("_T")[0]
-    train = [p for p in fault_free_logs if not p.stem.startswith(held_subject + "_")]
-    held = [p for p in fault_free_logs if p.stem.startswith(held_subject + "_")]
-    m = learn(train, vision=False)
+def test_held_out_fault_free_log_raises_no_alarm(held_out, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    m, held = held_out
     for p in held:
         s = annotate_log(p, tmp_path / f"{p.stem}_ann.mcap", m, vision=False)
         assert s.violations == [], f"{p.name}: {[v.message() for v in s.violations[:3]]}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -111,3 +112,122 @@ def test_sparse_viterbi_equals_the_dense_recursion(model, tracks) -> None:  # ty
         for v in [*variants, blocked]:
             dense = lab[HSMMSegmenter._viterbi_dense(logA, logs, loge, v[:, lab])]
             assert np.array_equal(seg._viterbi(v), dense)
+
+
+# --------------------------------------------------------------------------------------------
+# The estimator contract (scikit-learn's), over every learner: segmenters, constraints, risk
+
+
+def _risk_runs() -> tuple[list[list[Any]], list[int | None], list[list[Any]], list[int | None]]:
+    """Two sets of (violation runs, failure times): grips loosened without harm and grips that
+    open until the block slips (at 0.38 rad of excess), with different harmless levels."""
+    from .test_risk import DROPS, drop_time, ramp, viol
+
+    harmless_a = [[viol("grasper", "upper", 1000, ramp(x))] for x in (0.2, 0.25, 0.33, 0.3)]
+    harmless_b = [[viol("grasper", "upper", 1000, ramp(x))] for x in (0.05, 0.1, 0.12)]
+    fails = [drop_time(x) for x in (0.8, 1.0, 1.2)]
+    return harmless_a + DROPS, [None] * 4 + fails, harmless_b + DROPS, [None] * 3 + fails
+
+
+def _estimators(tracks: list[Any]) -> list[tuple[Any, Any, Any, Any]]:
+    """(unfitted estimator, fit on A, fit on B, predictions) per learner."""
+    from ctxlog.analysis.constraints import SubtaskConstraints
+    from ctxlog.analysis.risk import FailureRisk
+
+    a, b, test = tracks[:3], tracks[3:6], tracks[-1]
+    ra, fa, rb, fb = _risk_runs()
+
+    def seg_pred(s: Any) -> Any:
+        return (s.predict(test), s.predict_causal(test)) if s.causal_supported else (s.predict(test),)
+
+    def cons_pred(c: Any) -> Any:
+        keys = np.array([0, 1, 2, 3, 4, 99], np.int64)
+        return (c.bounds(1.0), c.bounds({"left.z": 2.0}), *[x for t in c.edge_tables(1.0, "head", keys) for x in t])
+
+    def risk_pred(r: Any) -> Any:
+        return tuple(-1 if (al := r.alarm(run)) is None else al.t_ns for run in ra + rb)
+
+    return [
+        (HSMMSegmenter(), lambda e: e.fit(a, [t.labels for t in a]), lambda e: e.fit(b, [t.labels for t in b]),
+         seg_pred),
+        (PaperSegmenter(**PAPER_TEST_PARAMS), lambda e: e.fit(a, [t.labels for t in a]),
+         lambda e: e.fit(b, [t.labels for t in b]), seg_pred),
+        (SubtaskConstraints(), lambda e: e.fit(a, [t.labels for t in a]), lambda e: e.fit(b, [t.labels for t in b]),
+         cons_pred),
+        (FailureRisk(), lambda e: e.fit(ra, fa), lambda e: e.fit(rb, fb), risk_pred),
+    ]
+
+
+def _round_trip(est: Any) -> Any:
+    from ctxlog.analysis.constraints import SubtaskConstraints
+    from ctxlog.analysis.risk import FailureRisk
+
+    if isinstance(est, FailureRisk):
+        return FailureRisk.from_dict(json.loads(json.dumps(est.to_dict(), allow_nan=False)))
+    doc = json.loads(json.dumps(est.to_json(), allow_nan=False))
+    return SubtaskConstraints.from_json(doc) if isinstance(est, SubtaskConstraints) else segmenter_from_json(doc)
+
+
+def _same(p: Any, q: Any) -> None:
+    assert len(p) == len(q)
+    for x, y in zip(p, q, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_every_learner_keeps_the_estimator_contract(tracks) -> None:  # type: ignore[no-untyped-def]
+    from sklearn.base import BaseEstimator, clone
+    from sklearn.exceptions import NotFittedError as SklearnNotFitted
+
+    for est, fit_a, fit_b, pred in _estimators(tracks):
+        name = type(est).__name__
+        assert isinstance(est, BaseEstimator), name
+        # unfitted: scikit-learn's NotFittedError, which is also ctxlog's ModelError (exit code 3)
+        with pytest.raises(SklearnNotFitted) as ei:
+            pred(est)
+        assert isinstance(ei.value, ModelError) and isinstance(ei.value, NotFittedError)
+        assert f"{name} is not fitted" in str(ei.value)
+        assert fit_a(est) is est, name
+        p_a = pred(est)
+        # clone: same parameters, no learned state
+        c = clone(est)
+        assert c.get_params() == est.get_params() and not any(k.endswith("_") for k in vars(c)), name
+        with pytest.raises(SklearnNotFitted):
+            pred(c)
+        # a JSON round trip predicts the same
+        _same(pred(_round_trip(est)), p_a)
+        # a second fit forgets the first: refitted on B it predicts what a fresh fit on B does
+        p_b = pred(fit_b(est))
+        _same(p_b, pred(fit_b(clone(est))))
+        assert any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(p_a, p_b, strict=True)), \
+            f"{name}: data sets A and B should give different predictions"
+
+
+def test_set_params_changes_what_is_learned(tracks) -> None:  # type: ignore[no-untyped-def]
+    from ctxlog.analysis.constraints import SubtaskConstraints
+
+    c = SubtaskConstraints()
+    assert c.set_params(parameters=("z",), arms=("left",)) is c
+    c.fit(tracks[:3], [t.labels for t in tracks[:3]])
+    assert c.keys == ["left.z"] and c.bounds(0.0).shape == (len(c.subtasks_), 1, 2)
+    assert repr(c) == "SubtaskConstraints(arms=('left',), parameters=('z',))"
+
+
+def test_an_unfitted_learner_at_the_cli_is_a_one_line_error_with_exit_3() -> None:
+    import typer
+    from typer.testing import CliRunner
+
+    from ctxlog.analysis.constraints import SubtaskConstraints
+    from ctxlog.cli.output import handle_errors
+    from ctxlog.errors import EXIT_INPUT
+
+    app = typer.Typer()
+
+    @app.command()
+    @handle_errors
+    def bounds() -> None:
+        SubtaskConstraints().bounds(1.0)
+
+    res = CliRunner().invoke(app, [])
+    assert res.exit_code == EXIT_INPUT, res.output
+    assert "error: SubtaskConstraints is not fitted: call fit() first" in res.output
+    assert "internal error" not in res.output and "Traceback" not in res.output
