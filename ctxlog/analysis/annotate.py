@@ -367,7 +367,7 @@ def analyse_kinematics(plan: AnnotationPlan) -> KinematicAnalysis:
     model_json, sha = model.compact_json()  # compact (the indented encoder is pure Python); sha == model.sha256
     alarm = None
     if plan.risk is not None:  # checked before anything is written
-        plan.risk.check_context(sha, margin_key(plan.margin), where=plan.risk_where)
+        plan.risk.check_context([sha, model.read_sha256], margin_key(plan.margin), where=plan.risk_where)
         alarm = plan.risk.alarm(viols)
     names = {-1: "unlabelled", **model.subtasks}
     bounds_doc = model.constraints.bounds_doc(cfg.margins["offline"])  # the offline bounds (the contract's keys)

@@ -163,6 +163,9 @@ class ContextModel:
     provenance: dict[str, Any] = field(default_factory=dict)
     errors: ExecutionalErrorDetector | None = None  # learned when the logs carry /labels/error
     source: str = field(default="", compare=False)  # the file it was read from (not stored in it)
+    # sha256 of a format-1 file's compact JSON, the model's sha256 as the former code computed it
+    # (risk models fitted on its annotations record that one)
+    read_sha256: str = field(default="", compare=False)
 
     @property
     def default_margin_sd(self) -> float:
@@ -198,6 +201,13 @@ class ContextModel:
     def sha256(self) -> str:
         """sha256 of the model's compact JSON (independent of the file's indentation)."""
         return self.compact_json()[1]
+
+    @property
+    def identities(self) -> list[str]:
+        """The hashes this model is known by: :attr:`sha256`, and for a model read from a
+        format-1 file the sha256 the former code gave it (see :meth:`FailureRisk.check_context`)."""
+        sha = self.sha256
+        return [sha] + ([self.read_sha256] if self.read_sha256 and self.read_sha256 != sha else [])
 
     def compact_json(self) -> tuple[str, str]:
         """(the compact JSON of :meth:`dumps`, its sha256), from the model's current content."""
@@ -243,6 +253,9 @@ def load_model(path: str | os.PathLike[str]) -> ContextModel:
     try:
         model = ContextModel.from_json(doc, str(path))
         model.source = str(path)
+        if doc.get("format") == 1:
+            legacy = json.dumps(doc, indent=None, allow_nan=False, separators=(",", ":"))
+            model.read_sha256 = hashlib.sha256(legacy.encode()).hexdigest()
         return model
     except ModelError as err:  # errors of the parts (segmenter, constraints) name the file too
         if str(path) in str(err):

@@ -259,14 +259,16 @@ class FailureRisk(BaseEstimator):
         return uniq
 
     # -- prediction ----------------------------------------------------------------------
-    def check_context(self, model_sha256: str, margin: str, where: str = "risk model") -> None:
+    def check_context(self, model_sha256: str | Sequence[str], margin: str, where: str = "risk model") -> None:
         """Raise ModelError unless this risk model was fitted on violations of the context model
-        ``model_sha256`` at ``margin`` (nothing is checked for what ``context_`` does not record)."""
+        ``model_sha256`` (its hash, or every hash it is known by: :attr:`ContextModel.identities`)
+        at ``margin`` (nothing is checked for what ``context_`` does not record)."""
         self._check()
         shas = self.context_.get("model_sha256") or []
-        if shas and model_sha256 not in shas:
+        mine = [model_sha256] if isinstance(model_sha256, str) else list(model_sha256)
+        if shas and not set(mine) & set(shas):
             raise ModelError(f"{where}: fitted on violations of context model(s) {', '.join(s[:12] for s in shas)}, "
-                             f"not {model_sha256[:12]}: its thresholds are excesses beyond those models' "
+                             f"not {mine[0][:12]}: its thresholds are excesses beyond those models' "
                              "bounds (annotate with the campaign's model)")
         m = self.context_.get("margin")
         if m is not None and str(m) != str(margin):

@@ -138,7 +138,7 @@ class Monitor:
         self.risk: FailureRisk | None = None
         if risk is not None:
             self.risk = risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
-            self.risk.check_context(self.model.sha256, margin_key(margin),
+            self.risk.check_context(self.model.identities, margin_key(margin),
                                     where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
             if self.risk.path != "causal":
                 raise ModelError(f"risk model reads {self.risk.path or 'both'} violations; a live monitor "

@@ -1,0 +1,109 @@
+"""Model files across formats: a format-1 file written by the former ``ctxlog learn`` (1ec0e16)
+loads, migrates and annotates exactly as that code did; its calibration's missing keys take the
+former rules; risk models fitted on its annotations still apply."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ctxlog.analysis import annotate_log, load_model
+from ctxlog.analysis.model import FORMAT, FORMER_RULE, Calibration
+from ctxlog.analysis.risk import FailureRisk
+from ctxlog.errors import ModelError
+
+from .test_risk import DROPS, HARMLESS, drop_time
+
+DATA = Path(__file__).parent / "data"
+FORMAT1 = DATA / "model_format1.json"  # ctxlog learn S1_T1 S2_T1 S3_T1 --no-vision --margins 0,1,3, at 1ec0e16
+EXPECTED = json.loads((DATA / "model_format1.expected.json").read_text())
+
+
+def _summary(s) -> dict:  # type: ignore[no-untyped-def]
+    d = json.loads(json.dumps(s.to_dict()))
+    for k in ("input", "output", "model_sha256"):
+        d.pop(k)
+    return d
+
+
+@pytest.mark.parametrize("run", sorted(EXPECTED["runs"]))
+def test_a_format1_file_annotates_as_the_code_that_wrote_it(sample_logs: Path, tmp_path: Path, run: str) -> None:
+    assert json.loads(FORMAT1.read_text())["format"] == 1
+    model = load_model(FORMAT1)
+    log, margin = run.split("@")
+    s = annotate_log(sample_logs / f"{log}.mcap", tmp_path / "a.mcap", model,
+                     margin=margin if margin == "auto" else float(margin), vision=False)
+    assert _summary(s) == EXPECTED["runs"][run]
+    # it is known by the hash the former code gave it, and by its own (format-2) content hash
+    assert model.read_sha256 == EXPECTED["model_sha256"] != model.sha256
+    assert model.identities == [model.sha256, EXPECTED["model_sha256"]]
+
+
+def test_a_format1_file_migrates_to_format2_and_round_trips(sample_logs: Path, tmp_path: Path) -> None:
+    old = load_model(FORMAT1)
+    p = old.save(tmp_path / "m2.json")
+    doc = json.loads(p.read_text())
+    assert doc["format"] == FORMAT == 2 and doc["state"]["constraints"]["format"] == 2
+    cons = doc["state"]["constraints"]["state"]
+    assert np.asarray(cons["stats_"], float).shape[:2] == (len(cons["subtasks_"]), len(cons["arms_"]))
+    new = load_model(p)
+    assert new.read_sha256 == "" and new.sha256 == old.sha256 and new.identities == [old.sha256]
+    assert new.calibration == old.calibration
+    for k in (0.0, 1.0, {"left.grasper": 2.0}):
+        np.testing.assert_array_equal(new.constraints.bounds(k), old.constraints.bounds(k))
+        for side in ("head", "tail"):
+            for (a, b), (c, d) in zip(new.constraints.edge_tables(k, side, new.constraints.subtasks_),
+                                      old.constraints.edge_tables(k, side, old.constraints.subtasks_), strict=True):
+                np.testing.assert_array_equal(a, c)
+                np.testing.assert_array_equal(b, d)
+    log = sample_logs / "F1_grasper_open.mcap"
+    s_old = annotate_log(log, tmp_path / "a.mcap", old, margin=1.0, vision=False)
+    s_new = annotate_log(log, tmp_path / "b.mcap", new, margin=1.0, vision=False)
+    assert _summary(s_new) == _summary(s_old) == EXPECTED["runs"]["F1_grasper_open@1"]
+
+
+def test_calibration_of_older_files_takes_the_former_rules() -> None:
+    doc = json.loads(FORMAT1.read_text())
+    cal = doc["state"]["calibration"]
+    assert Calibration.from_json(cal).edges  # the fixture was calibrated with the boundary rule
+    for k in ("boundary_rule", "transition_windows", "subtask_duration_s", "tolerance_ms", "default_margin_sd"):
+        cal.pop(k)
+    old = Calibration.from_json(cal, tolerance_ms=250.0)
+    assert (old.edges, old.rule, old.transition_windows, old.min_duration_s) == (False, FORMER_RULE, None, None)
+    assert old.tolerance_ms == {"offline": 250.0, "causal": 250.0} and old.default_margin_sd == 1.0
+    assert Calibration.from_json({**cal, "tolerance_ms": {"causal": 120.0}}).tolerance_ms == \
+        {"offline": 300.0, "causal": 120.0}
+    assert Calibration.from_json(cal).tolerance_ms == {"offline": 300.0, "causal": 300.0}
+    # the JSON object written back reads as the same calibration
+    again = Calibration.from_json(json.loads(json.dumps(old.to_json(), allow_nan=False)))
+    assert again == old
+
+
+def test_a_risk_model_fitted_on_the_former_annotations_still_applies(sample_logs: Path, tmp_path: Path) -> None:
+    log = sample_logs / "F1_grasper_open.mcap"
+
+    def risk(sha: str) -> FailureRisk:
+        return FailureRisk().fit(HARMLESS + DROPS, [None] * 4 + [drop_time(x) for x in (0.8, 1.0, 1.2)],
+                                 context={"model_sha256": [sha], "margin": "1"})
+
+    annotate_log(log, tmp_path / "a.mcap", FORMAT1, margin=1.0, vision=False, risk=risk(EXPECTED["model_sha256"]))
+    with pytest.raises(ModelError, match="fitted on violations of context model"):
+        annotate_log(log, tmp_path / "b.mcap", FORMAT1, margin=1.0, vision=False, risk=risk("0" * 64))
+    assert not (tmp_path / "b.mcap").exists()
+
+
+def test_a_damaged_format1_file_is_refused_with_its_key_path(tmp_path: Path) -> None:
+    doc = json.loads(FORMAT1.read_text())
+    k = next(iter(doc["state"]["constraints"]["state"]["stats_"][0]["stats"]))
+    doc["state"]["constraints"]["state"]["stats_"][0]["stats"][k]["sd"] = -0.5
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match=rf"bad\.json: invalid model file .*stats_\[0\]\.stats\.{k}\.sd"):
+        load_model(p)
+    doc["format"] = 3
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match="model format 3; this ctxlog reads formats 1, 2"):
+        load_model(p)
