@@ -13,7 +13,7 @@ import converters
 from converters import BadInputError, ConversionError, StrictModeError
 from ctxlog.log import LogReader, Topic
 
-from .fixtures import SIM_COLUMNS, T0, raven_state, write_frame_times, write_raven_csv, write_video
+from .fixtures import T0, raven_state, write_frame_times, write_raven_csv, write_video
 
 pytestmark = pytest.mark.filterwarnings("ignore::ctxlog.errors.RepairWarning")
 
@@ -238,12 +238,26 @@ def test_cli_convert(tmp_path, shared_data):
 
     src = tmp_path / "range.csv"
     shutil.copy(shared_data / "raven2_sim" / "teleop_data" / "range.csv", src)
-    res = CliRunner().invoke(app, ["convert", str(src), "-o", str(tmp_path / "o.mcap")])
+    before = src.read_bytes()
+    out = tmp_path / "o.mcap"
+    res = CliRunner().invoke(app, ["convert", str(src), "-o", str(out)])
     assert res.exit_code == 0, res.output
     assert "60940" in res.output
-    res = CliRunner().invoke(app, ["convert", str(src), "-o", str(tmp_path / "o.mcap")])
-    assert res.exit_code == 5  # exists without --force
-    assert SIM_COLUMNS[0] == "%time"
+    # the log's clock is the CSV's %time column: its first and last data rows, read here as text
+    rows = [ln.split(",") for ln in before.decode().splitlines()[1:] if ln.strip()]
+    with LogReader(out) as r:
+        t = r.kinematics(Topic.KIN_LEFT).t_ns
+        assert (int(t[0]), int(t[-1]), len(t)) == (int(rows[0][0]), int(rows[-1][0]), len(rows))
+        assert r.metadata()["ctxlog.provenance"]["time_source"] == "%time"
+    first = out.read_bytes()
+    res = CliRunner().invoke(app, ["convert", str(src), "-o", str(out)])
+    assert res.exit_code == 5 and "--force" in res.output  # exists without --force: left as it was
+    assert out.read_bytes() == first and not list(tmp_path.glob("*.part"))
+    res = CliRunner().invoke(app, ["convert", str(src), "-o", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    with LogReader(out) as r:
+        assert len(r.kinematics(Topic.KIN_LEFT)) == 60940
+    assert src.read_bytes() == before
 
 
 def test_video_start_and_fps(tmp_path):
