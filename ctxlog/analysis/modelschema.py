@@ -185,6 +185,15 @@ NUMERIC_DTYPES = ("float64", "float32", "int64", "int32", "int16", "int8", "uint
 
 def _shape(x: Any, path: str) -> tuple[int, ...]:
     """The shape of a rectangular nested list of numbers (what ``np.asarray`` needs)."""
+    if isinstance(x, list) and x:
+        import numpy as np
+
+        try:  # the common case at C speed; anything else is walked for the exact place
+            a = np.array(x, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is not None and not np.isnan(a).any():  # None (null) and NaN give NaN: walked below
+            return a.shape  # type: ignore[no-any-return]
     if not isinstance(x, list):
         if not _num(x) and not isinstance(x, bool):
             raise _Invalid(path, "a number", x)
@@ -384,6 +393,11 @@ def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:
         for k, v in x.items():
             _finite_everywhere(v, f"{path}.{k}" if path else str(k), depth + 1)
     elif isinstance(x, list):
+        try:  # a list of numbers whose sum is finite holds no NaN or infinity
+            if math.isfinite(sum(x)):
+                return
+        except (TypeError, OverflowError):  # not all numbers (nested lists, strings, objects, null)
+            pass
         for i, v in enumerate(x):
             _finite_everywhere(v, f"{path}[{i}]", depth + 1)
 
