@@ -411,6 +411,8 @@ class SubtaskConstraints(BaseEstimator):
         for k, shape in want.items():
             if state[k].shape != shape:
                 raise ModelError(f"constraints state malformed: {k} has shape {state[k].shape}, expected {shape}")
+        if (np.diff(state["subtasks_"]) <= 0).any():
+            raise ModelError("constraints state malformed: subtasks_ must be increasing subtask ids")
         for k, v in state.items():
             setattr(c, k, v)
         return c

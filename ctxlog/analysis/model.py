@@ -1,13 +1,13 @@
 """The model file: learning from fault-free demonstrations, JSON persistence, loading.
 
-A model file is versioned, human-readable JSON (``allow_nan=False``)::
+A model file is versioned, human-readable JSON (``allow_nan=False``, no pickle)::
 
-    {"format": 1, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
+    {"format": 2, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
      "params": {"method", "margins", "persistence_ms", "vision", ...},
      "state": {"label_kind", "subtasks": {id: name}, "reference_transitions": {"sequence", "fractions"},
-               "segmenter": {...}, "constraints": {...},
+               "segmenter": {...}, "constraints": {... "stats_": [S][F][9], "edges_": ...},
                "calibration": {"margins", "false_alarm_rate": {"offline", "causal", "any"},
-                               "default_margin_sd", "loo_overlap"},
+                               "default_margin_sd", "loo_overlap", ...},  # Calibration
                "vision": {"camera", "rate_hz", "reference_track", "dtw_threshold", ...} | null},
      "provenance": {"inputs": [{"path", "sha256", "bytes"}], "created_utc"}}
 
@@ -22,8 +22,11 @@ default) applies, per path and ``arm.parameter``, ``1.5 x`` the smallest alarm-f
 The calibration also stores the boundary rule's inputs (``boundary_rule``,
 ``transition_windows`` per path, ``subtask_duration_s``; see :mod:`ctxlog.analysis.violations`).
 The false-alarm rates are measured with windows computed without the held-out subject's own
-boundary errors (nested), the stored windows use every fold. Model files without these keys
-(earlier versions) load and are applied with the former fixed-tolerance rule.
+boundary errors (nested), the stored windows use every fold.
+
+Format 1 (before the constraints' state became arrays) still loads: the constraints are migrated
+to the arrays and :meth:`Calibration.from_json` gives keys older files lack the former rules
+(no ``boundary_rule``: the fixed-tolerance rule with the neighbour's whole envelope).
 """
 
 from __future__ import annotations

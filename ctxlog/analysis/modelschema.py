@@ -17,6 +17,7 @@ the listed type and range. Numbers must be finite everywhere in the document (th
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -281,6 +282,9 @@ def _constraints_v2_state(x: dict[str, Any], path: str) -> None:
     st = x["state"]
     p = f"{path}.state"
     S, F = len(st["subtasks_"]), len(st["arms_"])
+    ids = st["subtasks_"]
+    if any(b <= a for a, b in itertools.pairwise(ids)):
+        raise _Invalid(f"{p}.subtasks_", "subtask ids in increasing order (rows of stats_ and edges_)", ids)
     for k, n in (("subtask_names_", S), ("parameters_", F), ("units_", F)):
         if len(st[k]) != n:
             raise _Invalid(f"{p}.{k}", f"{n} entries (one per {'subtask' if n == S else 'feature'})", st[k])
