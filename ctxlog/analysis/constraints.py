@@ -328,7 +328,15 @@ class SubtaskConstraints(BaseEstimator):
         st = self.stats_
         sd_lo = np.maximum(np.maximum(st[..., SD], st[..., SD_MIN]), st[..., SD_FLOOR])
         sd_hi = np.maximum(np.maximum(st[..., SD], st[..., SD_MAX]), st[..., SD_FLOOR])
-        return np.stack([st[..., MIN] - k * sd_lo, st[..., MAX] + k * sd_hi], axis=-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            B = np.stack([st[..., MIN] - k * sd_lo, st[..., MAX] + k * sd_hi], axis=-1)
+        bad = np.isfinite(st[..., MIN]) & ~np.isfinite(B).all(axis=-1)
+        if bad.any():  # statistics near the float range (a damaged file): no finite envelope
+            i, f = np.argwhere(bad)[0]
+            raise ModelError(f"constraints: the bounds of {self.keys[f]} in subtask {int(self.subtasks_[i])} "
+                             f"overflow at {k[f]:g} sd (min {st[i, f, MIN]:g}, max {st[i, f, MAX]:g}, "
+                             f"sd {st[i, f, SD]:g}): the model's statistics are out of range")
+        return B
 
     def edge_tables(self, margin_sd: float | dict[str, float], side: str, keys: np.ndarray
                     ) -> list[tuple[np.ndarray, np.ndarray]]:

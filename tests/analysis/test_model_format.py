@@ -107,3 +107,15 @@ def test_a_damaged_format1_file_is_refused_with_its_key_path(tmp_path: Path) -> 
     p.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match="model format 3; this ctxlog reads formats 1, 2"):
         load_model(p)
+
+
+def test_statistics_at_the_edge_of_the_float_range_are_refused_not_written_as_infinity(tmp_path: Path) -> None:
+    doc = json.loads(load_model(FORMAT1).dumps())
+    row = doc["state"]["constraints"]["state"]["stats_"][0][0]
+    row[0], row[3] = -1.7e308, 1e308  # min and sd finite, but min - k sd is not
+    p = tmp_path / "huge.json"
+    p.write_text(json.dumps(doc))
+    m = load_model(p)  # every number is finite: the schema passes it
+    np.testing.assert_array_equal(m.constraints.bounds(0.0)[0, 0], [-1.7e308, m.constraints.stats_[0, 0, 1]])
+    with pytest.raises(ModelError, match=r"bounds of left\.x in subtask \d+ overflow at 1 sd"):
+        m.constraints.bounds(1.0)
