@@ -1,7 +1,7 @@
 """Benchmark: reading a model file (``load_model``) against parsing its JSON alone.
 
-In the same run, on the model file format 1 written by ``ctxlog learn`` at 1ec0e16 (the test
-fixture, or ``--model PATH``) and the same model saved in format 2:
+In the same run, on a model file (default: the test fixture, format 1, written by ``ctxlog learn``
+at 1ec0e16; or ``--model PATH``) and the same model saved by this ctxlog (format 2):
 
 - floor: ``json.loads`` of the file's text (no model can be read faster than it is parsed);
 - ``load_model``: parse + schema check (:func:`~ctxlog.analysis.modelschema.validate_model`) +
@@ -44,8 +44,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=30)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
-        files = {f"format {json.loads(a.model.read_text())['format']}": a.model}
-        files["format 2"] = load_model(a.model).save(Path(d) / "format2.json")
+        saved = load_model(a.model).save(Path(d) / "saved.json")  # the format this ctxlog writes
+        files = {f"format {json.loads(p.read_text())['format']}{' (saved)' if p == saved else ''}": p
+                 for p in (a.model, saved)}
         print(f"model {a.model.name}, best of {a.repeat}")
         for name, p in files.items():
             text = p.read_text()
