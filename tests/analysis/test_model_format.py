@@ -22,10 +22,15 @@ FORMAT1 = DATA / "model_format1.json"  # ctxlog learn S1_T1 S2_T1 S3_T1 --no-vis
 EXPECTED = json.loads((DATA / "model_format1.expected.json").read_text())
 
 
-def _summary(s) -> dict:  # type: ignore[no-untyped-def]
+def _summary(s, like: dict | None = None) -> dict:  # type: ignore[no-untyped-def]
+    """The annotate summary as JSON without paths and hash; with ``like``, only its keys (what
+    the former code reported: keys added since are not compared)."""
     d = json.loads(json.dumps(s.to_dict()))
     for k in ("input", "output", "model_sha256"):
         d.pop(k)
+    if like is not None:
+        assert set(like) <= set(d), sorted(set(like) - set(d))
+        d = {k: d[k] for k in like}
     return d
 
 
@@ -36,7 +41,7 @@ def test_a_format1_file_annotates_as_the_code_that_wrote_it(sample_logs: Path, t
     log, margin = run.split("@")
     s = annotate_log(sample_logs / f"{log}.mcap", tmp_path / "a.mcap", model,
                      margin=margin if margin == "auto" else float(margin), vision=False)
-    assert _summary(s) == EXPECTED["runs"][run]
+    assert _summary(s, EXPECTED["runs"][run]) == EXPECTED["runs"][run]
     # it is known by the hash the former code gave it, and by its own (format-2) content hash
     assert model.read_sha256 == EXPECTED["model_sha256"] != model.sha256
     assert model.identities == [model.sha256, EXPECTED["model_sha256"]]
@@ -62,7 +67,8 @@ def test_a_format1_file_migrates_to_format2_and_round_trips(sample_logs: Path, t
     log = sample_logs / "F1_grasper_open.mcap"
     s_old = annotate_log(log, tmp_path / "a.mcap", old, margin=1.0, vision=False)
     s_new = annotate_log(log, tmp_path / "b.mcap", new, margin=1.0, vision=False)
-    assert _summary(s_new) == _summary(s_old) == EXPECTED["runs"]["F1_grasper_open@1"]
+    assert _summary(s_new) == _summary(s_old)
+    assert _summary(s_new, EXPECTED["runs"]["F1_grasper_open@1"]) == EXPECTED["runs"]["F1_grasper_open@1"]
 
 
 def test_calibration_of_older_files_takes_the_former_rules() -> None:
