@@ -121,26 +121,14 @@ def run_margins(r: RunResult, model: str | None) -> dict[str, Any]:
 
 def models_of(results: Sequence[RunResult]) -> list[str]:
     """Model names in campaign results, the primary model first."""
-    seen: list[str] = []
-    for r in results:
-        for m in r.by_model:
-            if m not in seen:
-                seen.append(m)
-    return seen
+    return list(dict.fromkeys(m for r in results for m in r.by_model))
 
 
 def scenarios_of(results: Sequence[RunResult]) -> list[str]:
-    seen: list[str] = []
-    for r in results:
-        if r.scenario not in seen:
-            seen.append(r.scenario)
-    return sorted(seen, key=lambda s: (s == "none", s))
+    """Scenario names, the fault-free control ("none") last."""
+    return sorted(dict.fromkeys(r.scenario for r in results), key=lambda s: (s == "none", s))
 
 
 def margins_of(results: Sequence[RunResult]) -> list[str]:
-    seen: list[str] = []
-    for r in results:
-        for m in r.margins:
-            if m not in seen:
-                seen.append(m)
-    return seen
+    """Margins in campaign results, in the order the runs give them."""
+    return list(dict.fromkeys(m for r in results for m in r.margins))
