@@ -178,7 +178,8 @@ def cut_log(src: str | os.PathLike[str], dst: str | os.PathLike[str], window: Cu
             lb = r.labels(topic)
             i = int((lb.t_ns < lo).sum()) - 1  # the label in force at lo
             if i >= 0 and not (lb.t_ns == lo).any() and lb.ids[i] != UNLABELLED:
-                carry[topic] = [(lo, encode_label(lo, int(lb.ids[i]), lb.names.get(int(lb.ids[i]), "")))]
+                conf = None if lb.confidence is None else float(lb.confidence[i])  # NaN: none written
+                carry[topic] = [(lo, encode_label(lo, int(lb.ids[i]), lb.names.get(int(lb.ids[i]), ""), conf))]
         for topic in r.topics_with_schema(EVENT_SCHEMA):
             kept = []
             for _, _, m in r.raw_messages([topic]):

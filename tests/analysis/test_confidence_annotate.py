@@ -17,6 +17,7 @@ from ctxlog.analysis.confidence import decode_with_confidence
 from ctxlog.analysis.features import load_track
 from ctxlog.cli.app import app
 from ctxlog.log import Analysis, LogReader, Meta
+from ctxlog.log.cut import CutWindow, cut_log
 from viewers.review import export_review
 
 
@@ -42,6 +43,18 @@ def test_the_context_channels_carry_each_segments_confidence(annotated, model, s
     assert meta == json.loads(json.dumps(s.extra["context_reliability"]))
     assert meta["reliable"] and meta["decided_by"] == "offline"
     assert s.to_dict()["context_reliability"]["reliable"]
+
+
+def test_cut_keeps_the_confidence_of_the_segment_it_starts_in(annotated, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _, out = annotated
+    with LogReader(out) as r:
+        full = r.labels(Analysis.SUBTASK)
+    mid = int(full.t_ns[2] + (full.t_ns[3] - full.t_ns[2]) // 2)  # inside the third segment
+    cut_log(out, tmp_path / "cut.mcap", CutWindow(mid, int(full.t_ns[-1]), "test"))
+    with LogReader(tmp_path / "cut.mcap") as r:
+        part = r.labels(Analysis.SUBTASK)
+    assert part.t_ns[0] == mid and part.ids[0] == full.ids[2]
+    assert part.confidence is not None and part.confidence[0] == full.confidence[2]
 
 
 def test_oracle_context_has_no_confidence(model, sample_logs: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
