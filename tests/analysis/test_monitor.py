@@ -16,6 +16,7 @@ from ctxlog.errors import ModelError
 from ctxlog.log import Analysis, Kinematics, LogReader
 
 from .conftest import truth_failures, truth_fault
+from .synthetic import grasper_constraints, grasper_track
 
 
 def test_learned_constraints_contain_every_training_sample(model, tracks) -> None:  # type: ignore[no-untyped-def]
@@ -92,17 +93,12 @@ def test_an_injected_jump_is_flagged_from_its_onset_to_its_end(held_out, tmp_pat
 
 
 def test_persistence_filter_and_run_length_events() -> None:
-    n = 1000
-    t = np.int64(1_700_000_000_000_000_000) + np.arange(n, dtype=np.int64) * 1_000_000  # 1 kHz
+    n = 1000  # 1 kHz
     g = np.full(n, 0.5)
     g[100:105] = 2.0   # 5 ms spike: filtered at 10 ms
     g[500:540] = 2.0   # 40 ms excursion: one violation
-    pos = np.zeros((n, 3))
-    tr = Track("synthetic", t, {"left": Kinematics(t_ns=t, position=pos, grasper_angle=g)},
-               np.zeros(n, np.int64), "subtask", {0: "Only"}, 1000.0)
-    cons = SubtaskConstraints(parameters=("grasper",), arms=("left",)).fit(
-        [Track("train", t, {"left": Kinematics(t_ns=t, position=pos, grasper_angle=np.full(n, 0.5))},
-               np.zeros(n, np.int64), "subtask", {0: "Only"}, 1000.0)], [np.zeros(n, np.int64)])
+    tr, cons = grasper_track(g), grasper_constraints(n)
+    t = tr.t_ns
     vs = detect_violations(tr, np.zeros(n, np.int64), cons, 1.0, persistence_ms=10.0)
     assert len(vs) == 1
     v = vs[0]

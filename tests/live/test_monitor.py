@@ -144,21 +144,14 @@ def test_a_log_normalized_segmenter_is_followed_frame_by_frame(sample_logs) -> N
 def test_a_violations_extreme_is_over_its_own_samples() -> None:
     """A 40 ms excursion to 2.0 rad, later a 5 ms spike to 3.0 (below the persistence): the
     violation's extreme is 2.0 (reduceat over the run starts alone ran on to the log's end)."""
-    from ctxlog.analysis.constraints import SubtaskConstraints
-    from ctxlog.analysis.features import Track
     from ctxlog.analysis.violations import detect_violations
-    from ctxlog.log import Kinematics
+    from tests.analysis.synthetic import grasper_constraints, grasper_track
 
     n = 1000
-    t = np.int64(1_700_000_000_000_000_000) + np.arange(n, dtype=np.int64) * 1_000_000
     g = np.full(n, 0.5)
     g[500:540] = 2.0
     g[800:805] = 3.0
-    pos = np.zeros((n, 3))
-    tr = Track("synthetic", t, {"left": Kinematics(t_ns=t, position=pos, grasper_angle=g)},
-               np.zeros(n, np.int64), "subtask", {0: "Only"}, 1000.0)
-    cons = SubtaskConstraints(parameters=("grasper",), arms=("left",)).fit(
-        [Track("train", t, {"left": Kinematics(t_ns=t, position=pos, grasper_angle=np.full(n, 0.5))},
-               np.zeros(n, np.int64), "subtask", {0: "Only"}, 1000.0)], [np.zeros(n, np.int64)])
+    tr, cons = grasper_track(g), grasper_constraints(n)
+    t = tr.t_ns
     (v,) = detect_violations(tr, np.zeros(n, np.int64), cons, 1.0, persistence_ms=10.0)
     assert (v.extreme, v.start_ns, v.end_ns) == (2.0, int(t[500]), int(t[539]))
