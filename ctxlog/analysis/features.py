@@ -201,6 +201,12 @@ class FrameFeatures:
     """
 
     LAG = 5  # frames of raw history the backward differences need
+    MEMORY_S = 2.0  # the longest trailing window over a signal (speed over 2 s), on top of LAG
+
+    def memory_frames(self) -> int:
+        """How many frames a sample stays in some feature (the longest trailing window plus
+        the backward differences): after that many clean frames a disturbance has left them."""
+        return max(1, round(self.MEMORY_S / self.dt)) + self.LAG
 
     def __init__(self, rate_hz: float, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = ()) -> None:
         self.step = frame_step(rate_hz, frame_rate_hz)
@@ -253,7 +259,7 @@ class FrameFeatures:
                     cols += [self._trail((arm, name, "v1"), v1, 3), v5]
                     sp = np.linalg.norm(v5, axis=1, keepdims=True)
                     cols += [self._trail((arm, name, "sp05"), sp, max(1, round(0.5 * fr))),
-                             self._trail((arm, name, "sp2"), sp, max(1, round(2 * fr)))]
+                             self._trail((arm, name, "sp2"), sp, max(1, round(self.MEMORY_S * fr)))]
             if "grasper" in sig:
                 g = sig["grasper"][:, 0]
                 w = max(1, round(fr))

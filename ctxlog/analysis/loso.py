@@ -1,6 +1,6 @@
 """Leave-one-subject-out evaluation of the segmenters.
 
-    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--exclude grasper] [--normalize log] [--json]
+    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--grasper-gate | --exclude grasper] [--normalize log] [--json]
     python -m ctxlog.analysis.loso LOGS... --nested "normalize=none,log;emission_weight=0.2,0.4,0.8"
 
 For every subject, each method is fitted on the other subjects' labelled logs and scored on the
@@ -104,6 +104,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--methods", default="hmm,paper", help="comma-separated segmentation methods")
     ap.add_argument("--exclude", default="", help="signals the hmm segmenter ignores, e.g. grasper "
                     "(jaw joints that mirror the grasper are dropped with it, as `ctxlog learn` does)")
+    ap.add_argument("--grasper-gate", action="store_true",
+                    help="hmm: read the grasper only where it is plausible for the grasper-free context "
+                         "(the monitor's segmenter, as `ctxlog learn` fits it)")
     ap.add_argument("--normalize", default="none", choices=("none", "log"),
                     help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd)")
     ap.add_argument("--paper-max-iter", type=int, default=None, help="variational EM iterations of paper")
@@ -117,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     excl = [x for x in a.exclude.split(",") if x]
     if "grasper" in excl:
         excl += [f"joint:{j}" for j in grasper_joints(tracks)]
-    params = {"hmm": {"exclude": excl, "normalize": a.normalize},
+    params = {"hmm": {"exclude": excl, "normalize": a.normalize, "grasper_gate": a.grasper_gate},
               "paper": {"max_iter": a.paper_max_iter} if a.paper_max_iter else {}}
     grid = parse_grid(a.nested) if a.nested else None
     out = [nested_loso(tracks, m, grid, params.get(m)) if grid and m == "hmm" else loso(tracks, m, params.get(m))

@@ -64,7 +64,8 @@ from .segment import (
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
-FORMAT = 2  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated)
+FORMAT = 3  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
+# 2: the segmenter has no grasper gate (read as an ungated segmenter, as written)
 KIND = "ctxlog.ContextModel"
 FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calibrations without one
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
@@ -228,8 +229,8 @@ class ContextModel:
         if not isinstance(doc, dict) or doc.get("kind") != KIND:
             raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
                              f"expected {KIND!r})")
-        if doc.get("format") not in (1, FORMAT):
-            raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads formats 1 and {FORMAT}")
+        if doc.get("format") not in (1, 2, FORMAT):
+            raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads formats 1 to {FORMAT}")
         try:
             st = doc["state"]
             params = dict(doc.get("params", {}))
@@ -317,10 +318,11 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     signed: dict[str, list[dict[str, list[float]]]] = {"offline": [], "causal": []}
     subjects = [t.subject for t in tracks]
     by_subject = len(set(subjects)) >= 3
-    # the monitor's segmenter (without the grasper by default) and, for comparison, the same
+    # the monitor's segmenter (the grasper gated by default) and, for comparison, the same
     # method on every signal: both scored on each held-out log
     seg_rows: dict[str, list[dict[str, float]]] = {"monitor": [], "all_signals": []}
-    all_signals = ({**seg_params, "exclude": []} if method == "hmm" and seg_params.get("exclude") else None)
+    all_signals = ({**seg_params, "exclude": [], "grasper_gate": False}
+                   if method == "hmm" and (seg_params.get("exclude") or seg_params.get("grasper_gate")) else None)
     for i in range(n):
         # leave the demonstration out, and with >= 3 subjects its subject's other demonstrations
         # too, so the margins are measured on a subject the model has not seen
@@ -497,15 +499,16 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
         segmenter_params: parameters of the segmenter; for ``hmm`` the default is
-            ``{"exclude": ["grasper"]}`` (pass ``{"exclude": []}`` to segment on every signal).
+            ``{"grasper_gate": True}``: every signal, the grasper gated by the context decoded
+            without it (``{"exclude": ["grasper"]}``: no grasper at all).
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
     seg_params = dict(segmenter_params or {})
     if method == "hmm":
-        # the monitor's segmenter does not read the grasper: a grasper fault must not re-segment the
-        # log around itself (opening the jaws mid-carry would otherwise be decoded as "dropping")
-        seg_params.setdefault("exclude", ["grasper"])
+        # a grasper fault must not re-segment the log around itself (opening the jaws mid-carry
+        # would otherwise be decoded as "dropping"): the grasper speaks only where the gate lets it
+        seg_params.setdefault("grasper_gate", True)
     tracks = [load_track(p) for p in paths]
     if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]

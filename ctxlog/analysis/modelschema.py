@@ -6,10 +6,12 @@ so every model file is validated against :data:`SCHEMA_VERSION` of this schema f
 names the file and the offending key path, e.g. ``state.constraints.state.stats_[3].stats.2.sd``,
 and what was expected there.
 
-Schema version 2 covers model formats 1 and 2 (:data:`ctxlog.analysis.model.FORMAT`); they
+Schema version 3 covers model formats 1 to 3 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
 differ in the constraints' state: format 1 holds a list of objects per feature and subtask,
 format 2 the learned arrays (``stats_`` [S, F, columns], ``edges_`` [S, F, 2, W, 3], ``null``
-where a subtask has no statistics), checked as arrays. Keys not listed
+where a subtask has no statistics), checked as arrays. Format 3 adds the hmm segmenter's grasper
+gate (``state.segmenter.state.gate_``: the grasper-free segmenter, checked as a segmenter, and its
+grasper ranges ``lo`` / ``hi`` [arm, S], ``allowed`` [S, S]), ``null`` when there is none. Keys not listed
 here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
 the listed type and range. Numbers must be finite everywhere in the document (the writer uses
 ``allow_nan=False``, so NaN or Infinity only appear in a damaged or hand-edited file).
@@ -24,7 +26,7 @@ from typing import Any
 
 from ..errors import ModelError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
 
 Check = Callable[[Any, str], None]
@@ -244,6 +246,14 @@ def _segmenter_state(x: dict[str, Any], path: str) -> None:
     names = state.get("names_")
     if not isinstance(names, dict):
         raise _Invalid(f"{path}.state.names_", "an object of state names", names)
+    gate = state.get("gate_")
+    if gate is not None:
+        GATE(gate, f"{path}.state.gate_")
+        for k, want in (("lo", (len(gate["arms"]), dims["S"])), ("hi", (len(gate["arms"]), dims["S"])),
+                        ("allowed", (dims["S"], dims["S"]))):
+            got = ndarray_shape(gate[k], f"{path}.state.gate_.{k}")
+            if got != want:
+                raise _Invalid(f"{path}.state.gate_.{k}", f"an array of shape {want} (arms, labels)", got)
 
 
 def _stat_bounds(x: dict[str, Any], path: str) -> None:
@@ -339,11 +349,14 @@ CONSTRAINTS_V2 = obj({
 SEGMENTER_PARAMS = obj({}, {
     "frame_rate_hz": number(1e-9), "emission_weight": NONNEG, "max_substates": number(1, integer=True),
     "shrinkage": number(0, 1), "cov_reg": NONNEG, "transition_floor": number(0, 1), "end_floor": number(0, 1),
-    "exclude": array(string, what="signal names"), "normalize": string, "warmup_s": NONNEG},
+    "exclude": optional(array(string, what="signal names")), "normalize": string, "warmup_s": NONNEG,
+    "grasper_gate": boolean},
     closed=_segmenter_params)
 SEGMENTER = obj({"format": number(integer=True), "kind": string, "method": string,
                  "state": mapping(lambda x, p: None)}, {"params": SEGMENTER_PARAMS},
                 extra=_segmenter_state)
+GATE = obj({"stage1": SEGMENTER, "arms": array(string, min_len=1, what="arm names"), "lo": lambda x, p: None,
+            "hi": lambda x, p: None, "allowed": lambda x, p: None, "hold": number(0, integer=True)})
 
 PARAMS = obj({}, {
     "method": string, "margins": array(NONNEG, min_len=1, what="margins in sd >= 0"),
@@ -385,7 +398,7 @@ def _model(fmt: int, constraints: Check) -> Check:
     }, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
 
 
-MODELS = {1: _model(1, CONSTRAINTS), 2: _model(2, CONSTRAINTS_V2)}
+MODELS = {1: _model(1, CONSTRAINTS), 2: _model(2, CONSTRAINTS_V2), 3: _model(3, CONSTRAINTS_V2)}
 
 
 def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:

@@ -22,6 +22,14 @@ Methods:
     Offline: Viterbi; causal: forward filtering (argmax of the filtered label marginal). Both are
     vectorized over states with a Python loop over frames (30 Hz, not 1 kHz).
 
+    ``grasper_gate=True`` (``ctxlog learn``'s default) reads the grasper for context without
+    letting a grasper fault choose the context around itself: a first decode without the grasper
+    and the jaw joints gives the grasper-free context; a frame's emissions include the grasper
+    only where every arm's grasper angle lies in the range the demonstrations show for that
+    context or the label that can follow it (and has stayed there for the features' memory,
+    :meth:`FrameFeatures.memory_frames`); elsewhere the frame is judged without it. A jaw
+    forced open while carrying lies outside both "carrying" ranges, so the context stays put.
+
 ``paper``
     The study's baseline: a Dirichlet-process ``BayesianGaussianMixture`` (10 components, full
     covariance) fitted on each log's min-max-scaled left-arm joint positions with 4 consecutive
@@ -44,10 +52,19 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from ..errors import ModelError
+from ..log import Kinematics
 from .estimator import check_fitted
-from .features import UNLABELLED, Track, expand_to_samples, frame_features, runs
+from .features import (
+    UNLABELLED,
+    FrameFeatures,
+    Track,
+    expand_to_samples,
+    frame_features,
+    grasper_joints,
+    runs,
+)
 
-FORMAT = 2  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated)
+FORMAT = 3  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate
 
 
 # --------------------------------------------------------------------------------------------
@@ -197,8 +214,8 @@ class Segmenter(BaseEstimator):
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
         """The segmenter of a model file's ``segmenter`` part (format 2, or 1: see the subclasses)."""
-        if doc.get("kind") != cls.__name__ or doc.get("format") not in (1, FORMAT):
-            raise ModelError(f"expected a {cls.__name__} v1 or v{FORMAT} segmenter, got {doc.get('kind')!r} "
+        if doc.get("kind") != cls.__name__ or doc.get("format") not in (1, 2, FORMAT):
+            raise ModelError(f"expected a {cls.__name__} v1 to v{FORMAT} segmenter, got {doc.get('kind')!r} "
                              f"v{doc.get('format')!r}")
         seg = cls(**doc.get("params", {}))
         for k in cls._state:
@@ -256,16 +273,19 @@ class HSMMSegmenter(Segmenter):
             ``warmup_s`` seconds give zeros (no evidence yet). ``"none"`` (default): the raw
             features (model files written before this option load with it).
         warmup_s: seconds of frames before the running statistics are used.
+        grasper_gate: read the grasper only where it is plausible for the grasper-free
+            context (see the module docstring); ignored when ``exclude`` drops the grasper.
     """
 
     name = "hmm"
     _state = ("states_", "names_", "feat_mean_", "feat_scale_", "proj_", "proj_offset_",
-              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_")
+              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_", "gate_")
 
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
                  transition_floor: float = 1e-4, exclude: list[str] | None = None,
-                 end_floor: float = 1e-4, normalize: str = "none", warmup_s: float = 1.0) -> None:
+                 end_floor: float = 1e-4, normalize: str = "none", warmup_s: float = 1.0,
+                 grasper_gate: bool = False) -> None:
         self.frame_rate_hz = frame_rate_hz
         self.emission_weight = emission_weight
         self.max_substates = max_substates
@@ -276,13 +296,25 @@ class HSMMSegmenter(Segmenter):
         self.end_floor = end_floor
         self.normalize = normalize
         self.warmup_s = warmup_s
+        self.grasper_gate = grasper_gate
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
         params = doc.get("params", {})
         if isinstance(params, dict) and "normalize" not in params:  # written before per-log normalization
             doc = {**doc, "params": {**params, "normalize": "none"}}
-        return super().from_json(doc)
+        if "gate_" not in doc.get("state", {}):  # written before the grasper gate
+            doc = {**doc, "state": {**doc.get("state", {}), "gate_": None}}
+        gate = doc["state"]["gate_"]
+        seg = super().from_json({**doc, "state": {**doc["state"], "gate_": None}})
+        if gate is not None:
+            seg.gate_ = GrasperGate.from_json(gate)  # type: ignore[attr-defined]
+        return seg
+
+    def to_json(self) -> dict[str, Any]:
+        doc = super().to_json()
+        doc["state"]["gate_"] = None if self.gate_ is None else self.gate_.to_json()
+        return doc
 
     def _features(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """(frame indices, features) as the emissions see them (normalized per log, see above)."""
@@ -370,15 +402,37 @@ class HSMMSegmenter(Segmenter):
         self.means_, self.covs_ = np.array(means), np.array(covs)
         self.dur_m_, self.dur_q_ = m_arr, q_arr
         self.trans_, self.start_, self.end_ = trans, start, end
+        self.gate_ = None
+        if self.grasper_gate and "grasper" not in (self.exclude or ()):
+            self.gate_ = GrasperGate.fit(self, tracks, labels)
         return self
 
     # -- decoding ------------------------------------------------------------------------
 
     def frame_loglik(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
-        """(frame sample indices, log-likelihood float[m, S] per label), tempered."""
+        """(frame sample indices, log-likelihood float[m, S] per label), tempered; every signal
+        (the grasper ungated: see :meth:`decoding_loglik`)."""
         self._check_fitted()
         idx, X = self._features(track)
         return idx, self.emission_loglik(X, track.path)
+
+    def decoding_loglik(self, track: Track) -> tuple[np.ndarray, dict[bool, np.ndarray]]:
+        """(frame sample indices, {causal: log-likelihood float[m, S]}) as the decoders use
+        them: with a grasper gate, each frame's row is the every-signal one where the gate is
+        open and the grasper-free one where it is shut; the gate follows the grasper-free
+        Viterbi path offline (``False``) and its forward filter causally (``True``)."""
+        idx, ll = self.frame_loglik(track)
+        if self.gate_ is None:
+            return idx, {False: ll, True: ll}
+        st1 = self.gate_.stage1
+        _, ll1 = st1.frame_loglik(track)
+        g = self.gate_.grasper(track, idx)
+        out = {}
+        for causal in (False, True):
+            ctx = st1._filter(ll1) if causal else st1._viterbi(ll1)
+            open_, _ = self.gate_.open(g, ctx, -(1 << 62))
+            out[causal] = np.where(open_[:, None], ll, ll1)
+        return idx, out
 
     def emission_loglik(self, X: np.ndarray, where: str = "features") -> np.ndarray:
         """Tempered log-likelihood float[m, S] per label of feature rows ``X`` (float[m, d], as
@@ -522,34 +576,39 @@ class HSMMSegmenter(Segmenter):
         """Per native sample, the probability of each label (columns in ``states_`` order):
         the forward-filtered marginal (past samples only, held from the last decoded frame) when
         ``causal``, the forward-backward smoothed marginal of the nearest frame otherwise."""
-        idx, ll = self.frame_loglik(track)
-        P = self._posterior(ll, causal)
+        idx, ll = self.decoding_loglik(track)
+        P = self._posterior(ll[causal], causal)
         j = expand_to_samples(idx, np.arange(len(idx)), len(track), causal=causal)
         return P[j]
 
     def predict(self, track: Track) -> np.ndarray:
-        idx, ll = self.frame_loglik(track)
-        return expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False)
+        idx, ll = self.decoding_loglik(track)
+        return expand_to_samples(idx, self.states_[self._viterbi(ll[False])], len(track), causal=False)
 
     def predict_causal(self, track: Track) -> np.ndarray:
-        idx, ll = self.frame_loglik(track)
-        return expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True)
+        idx, ll = self.decoding_loglik(track)
+        return expand_to_samples(idx, self.states_[self._filter(ll[True])], len(track), causal=True)
 
     def predict_both(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """``(predict(track), predict_causal(track))`` from one feature / emission pass."""
-        idx, ll = self.frame_loglik(track)
-        return (expand_to_samples(idx, self.states_[self._viterbi(ll)], len(track), causal=False),
-                expand_to_samples(idx, self.states_[self._filter(ll)], len(track), causal=True))
+        idx, ll = self.decoding_loglik(track)
+        return (expand_to_samples(idx, self.states_[self._viterbi(ll[False])], len(track), causal=False),
+                expand_to_samples(idx, self.states_[self._filter(ll[True])], len(track), causal=True))
 
     def predict_both_posterior(self, track: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``predict_both(track)`` plus ``posterior(track, False)`` and ``posterior(track, True)``
         (float[n, S], columns in ``states_`` order), from one feature / emission pass."""
-        idx, ll = self.frame_loglik(track)
+        idx, ll = self.decoding_loglik(track)
         frames = np.arange(len(idx))
         j_off = expand_to_samples(idx, frames, len(track), causal=False)
         j_cau = expand_to_samples(idx, frames, len(track), causal=True)
-        return (self.states_[self._viterbi(ll)][j_off], self.states_[self._filter(ll)][j_cau],
-                self._posterior(ll, False)[j_off], self._posterior(ll, True)[j_cau])
+        return (self.states_[self._viterbi(ll[False])][j_off], self.states_[self._filter(ll[True])][j_cau],
+                self._posterior(ll[False], False)[j_off], self._posterior(ll[True], True)[j_cau])
+
+    def causal_decoder(self, rate_hz: float) -> CausalDecoder:
+        """The causal decoding as a running state for a live monitor (see :class:`CausalDecoder`)."""
+        self._check_fitted()
+        return CausalDecoder(self, rate_hz)
 
 
 class RunningNormalizer:
@@ -609,6 +668,114 @@ class ForwardFilter:
             out[t] = int(np.argmax(alpha @ self.onehot))
         self.alpha = alpha
         return out
+
+
+class GrasperGate:
+    """When the grasper may speak for the context (``HSMMSegmenter(grasper_gate=True)``).
+
+    Attributes:
+        stage1: the grasper-free segmenter (same parameters, the grasper and the jaw joints
+            that mirror it excluded) whose context the grasper is checked against.
+        arms: the arms whose grasper is checked.
+        lo, hi: float[arm, S] grasper angle range (rad) per arm and label: the labelled
+            training frames' 1st to 99th percentile, widened by a tenth of the arm's 1-99 %
+            range over all labels (fixed a priori, not tuned); for the frames outside every
+            labelled clip, the whole range the demonstrations reach, widened alike.
+        allowed: bool[S, S], label i's context admits label j's range (j == i or j can follow i).
+        hold: frames the gate stays shut after the last implausible frame (the features' memory).
+    """
+
+    QUANTILE = 0.01
+    WIDEN = 0.1
+
+    def __init__(self, stage1: HSMMSegmenter, arms: list[str], lo: np.ndarray, hi: np.ndarray,
+                 allowed: np.ndarray, hold: int) -> None:
+        self.stage1, self.arms, self.lo, self.hi, self.allowed, self.hold = stage1, arms, lo, hi, allowed, hold
+
+    @classmethod
+    def fit(cls, seg: HSMMSegmenter, tracks: list[Track], labels: list[np.ndarray]) -> GrasperGate | None:
+        arms = [a for a in ("left", "right")
+                if all(a in t.arms and t.arms[a].grasper_angle is not None for t in tracks)]
+        if not arms:
+            return None
+        jaws = [f"joint:{j}" for j in grasper_joints(tracks)]
+        params = {**seg.get_params(), "exclude": [*(seg.exclude or ()), "grasper", *jaws], "grasper_gate": False}
+        stage1 = HSMMSegmenter(**params).fit(tracks, labels)
+        S = len(seg.states_)
+        lo, hi = np.zeros((len(arms), S)), np.zeros((len(arms), S))
+        frames = [t.frame_index(seg.frame_rate_hz) for t in tracks]
+        ys = np.concatenate([np.asarray(y)[i] for y, i in zip(labels, frames, strict=True)])
+        lab = ys != UNLABELLED
+        for a, arm in enumerate(arms):
+            g = np.concatenate([t.arms[arm].grasper_angle[i] for t, i in zip(tracks, frames, strict=True)])  # type: ignore[index]
+            ref = g[lab] if lab.any() else g
+            widen = cls.WIDEN * float(np.diff(np.quantile(ref, [cls.QUANTILE, 1 - cls.QUANTILE]))[0])
+            for k, s in enumerate(seg.states_):
+                # frames outside every labelled clip: any angle the demonstrations reach
+                v = g if s == UNLABELLED else g[ys == s]
+                q = (0.0, 1.0) if s == UNLABELLED else (cls.QUANTILE, 1 - cls.QUANTILE)
+                lo[a, k], hi[a, k] = np.quantile(v, q[0]) - widen, np.quantile(v, q[1]) + widen
+        allowed = (seg.trans_ > 0) | np.eye(S, dtype=bool)
+        hold = FrameFeatures(tracks[0].rate_hz, seg.frame_rate_hz).memory_frames()
+        return cls(stage1, arms, lo, hi, allowed, hold)
+
+    def grasper(self, track: Track, idx: np.ndarray) -> np.ndarray:
+        """float[m, arm] grasper angles (rad) of the frames ``idx``."""
+        return np.stack([track.arms[a].grasper_angle[idx] for a in self.arms], axis=1)  # type: ignore[index]
+
+    def open(self, g: np.ndarray, ctx: np.ndarray, last_shut: int, first: int = 0) -> tuple[np.ndarray, int]:
+        """(bool[m] gate open per frame, the last shut frame's number) for frames ``first ..
+        first + m - 1`` with grasper angles ``g`` float[m, arm] and grasper-free context ``ctx``
+        (label indices int[m]); ``last_shut`` carries the state from the previous frames."""
+        inside = np.ones((len(g), self.lo.shape[1]), bool)
+        for a in range(len(self.arms)):
+            inside &= (g[:, a:a + 1] >= self.lo[a]) & (g[:, a:a + 1] <= self.hi[a])
+        ok = (inside & self.allowed[ctx]).any(axis=1)
+        n = first + np.arange(len(g))
+        shut = np.maximum.accumulate(np.where(ok, last_shut, n)) if len(g) else np.zeros(0, np.int64)
+        shut = np.maximum(shut, last_shut)
+        return n - shut >= self.hold, int(shut[-1]) if len(g) else last_shut
+
+    def to_json(self) -> dict[str, Any]:
+        return {"stage1": self.stage1.to_json(), "arms": self.arms, "lo": _to_jsonable(self.lo),
+                "hi": _to_jsonable(self.hi), "allowed": _to_jsonable(self.allowed), "hold": int(self.hold)}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> GrasperGate:
+        stage1 = HSMMSegmenter.from_json(doc["stage1"])
+        return cls(stage1, list(doc["arms"]), _from_jsonable(doc["lo"]), _from_jsonable(doc["hi"]),  # type: ignore[arg-type]
+                   _from_jsonable(doc["allowed"]), int(doc["hold"]))
+
+
+class CausalDecoder:
+    """:meth:`HSMMSegmenter.predict_causal` as a running state: :meth:`push` takes the next
+    frames' samples and returns their label indices (into ``states_``). Pushing a log's frames
+    in any blocks gives ``predict_causal``'s frame labels (the same features, normalization,
+    gate and forward recursion)."""
+
+    def __init__(self, seg: HSMMSegmenter, rate_hz: float) -> None:
+        self.seg = seg
+        self.ff = FrameFeatures(rate_hz, seg.frame_rate_hz, tuple(seg.exclude or ()))
+        self.norm = seg.normalizer()
+        self.filt = ForwardFilter(seg)
+        g = seg.gate_
+        self.stage1: CausalDecoder | None = None if g is None else CausalDecoder(g.stage1, rate_hz)
+        self.last_shut = -(1 << 62)
+        self.n = 0
+
+    def push(self, t_ns: np.ndarray, arms: dict[str, Kinematics], idx: np.ndarray) -> np.ndarray:
+        """Label indices int64[b] of the next ``b`` frames: times ``t_ns`` and rows ``idx`` of ``arms``."""
+        seg = self.seg
+        ll = seg.emission_loglik(self.norm(self.ff.push(t_ns, arms, idx)), "live kinematics")
+        if self.stage1 is not None and seg.gate_ is not None:
+            s1 = self.stage1
+            ll1 = s1.seg.emission_loglik(s1.norm(s1.ff.push(t_ns, arms, idx)), "live kinematics")
+            ctx = s1.filt.step(ll1)
+            g = np.stack([arms[a].grasper_angle[idx] for a in seg.gate_.arms], axis=1)  # type: ignore[index]
+            open_, self.last_shut = seg.gate_.open(g, ctx, self.last_shut, self.n)
+            ll = np.where(open_[:, None], ll, ll1)
+        self.n += len(idx)
+        return self.filt.step(ll)
 
 
 # --------------------------------------------------------------------------------------------

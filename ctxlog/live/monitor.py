@@ -31,10 +31,10 @@ import numpy as np
 
 from ..analysis.annotate import ViolationSettings
 from ..analysis.constraints import PARAMETERS, SPEED_WINDOW_S, parameter_values
-from ..analysis.features import ARMS, FrameFeatures, Track, frame_step, runs
+from ..analysis.features import ARMS, Track, frame_step, runs
 from ..analysis.model import ContextModel, load_model
 from ..analysis.risk import FailureRisk, RiskAlarm, margin_key, record_setting
-from ..analysis.segment import ForwardFilter, HSMMSegmenter
+from ..analysis.segment import HSMMSegmenter
 from ..analysis.violations import (
     STEP_BY_UNIT,
     Violation,
@@ -263,9 +263,7 @@ class Monitor:
         if self._rates and self._n_pending <= self._w_rate and not final:
             return []  # the first samples' rates need sample w (annotate repeats it backwards)
         self._step = frame_step(rate, self.seg.frame_rate_hz)
-        self._ff = FrameFeatures(rate, self.seg.frame_rate_hz, tuple(self.seg.exclude or ()))
-        self._norm = self.seg.normalizer()  # the per-log running normalization (normalize="log")
-        self._filt = ForwardFilter(self.seg)
+        self._dec = self.seg.causal_decoder(rate)  # features, normalization, grasper gate, forward filter
         self._started = True
         self._pending = []
         return self._process(arms)
@@ -280,8 +278,7 @@ class Monitor:
         # subtask of each sample: the last decoded frame's (frames are every step-th sample)
         fsel = np.flatnonzero(g % self._step == 0)
         if len(fsel):
-            X = self._ff.push(t[fsel], arms, fsel)
-            fid = self.seg.states_[self._filt.step(self.seg.emission_loglik(self._norm(X), "live kinematics"))]
+            fid = self.seg.states_[self._dec.push(t[fsel], arms, fsel)]
             j = np.searchsorted(fsel, np.arange(b), side="right") - 1
             ids = np.where(j >= 0, fid[np.maximum(j, 0)], -1 if self.subtask is None else self.subtask)
         else:

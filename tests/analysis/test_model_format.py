@@ -47,11 +47,12 @@ def test_a_format1_file_annotates_as_the_code_that_wrote_it(sample_logs: Path, t
     assert model.identities == [model.sha256, EXPECTED["model_sha256"]]
 
 
-def test_a_format1_file_migrates_to_format2_and_round_trips(sample_logs: Path, tmp_path: Path) -> None:
+def test_a_format1_file_migrates_to_the_current_format_and_round_trips(sample_logs: Path, tmp_path: Path) -> None:
     old = load_model(FORMAT1)
     p = old.save(tmp_path / "m2.json")
     doc = json.loads(p.read_text())
-    assert doc["format"] == FORMAT == 2 and doc["state"]["constraints"]["format"] == 2
+    assert doc["format"] == FORMAT == 3 and doc["state"]["constraints"]["format"] == 2
+    assert doc["state"]["segmenter"]["state"]["gate_"] is None  # written before the grasper gate: none
     cons = doc["state"]["constraints"]["state"]
     assert np.asarray(cons["stats_"], float).shape[:2] == (len(cons["subtasks_"]), len(cons["arms_"]))
     new = load_model(p)
@@ -109,9 +110,9 @@ def test_a_damaged_format1_file_is_refused_with_its_key_path(tmp_path: Path) -> 
     p.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match=rf"bad\.json: invalid model file .*stats_\[0\]\.stats\.{k}\.sd"):
         load_model(p)
-    doc["format"] = 3
+    doc["format"] = 4
     p.write_text(json.dumps(doc))
-    with pytest.raises(ModelError, match="model format 3; this ctxlog reads formats 1, 2"):
+    with pytest.raises(ModelError, match="model format 4; this ctxlog reads formats 1, 2, 3"):
         load_model(p)
 
 
