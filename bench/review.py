@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 import rerun as rr
 
-from ctxlog.log import Kinematics, Labels, LogReader, LogWriter, Topic
+from ctxlog.log import Key, Kinematics, Labels, LogReader, LogWriter, Topic
 from viewers.review import export_review
 
 T0 = 1_750_000_000_000_000_000
@@ -57,7 +57,7 @@ def build(path: Path, minutes: float) -> None:
         ids = np.r_[np.arange(40) % 4 + 1, -1]
         names = {1: "Reach", 2: "Grab", 3: "Transport", 4: "Release"}
         w.write_labels("/ctxlog/subtask", Labels(seg, ids, names), kind="subtask",
-                       metadata={"path": "offline"})
+                       metadata={Key.DECODING: "offline"})
         params = [{"arm": a, "parameter": p, "unit": "m" if p != "grasper" else "rad",
                    "bounds": {str(s): [-0.05 + 0.01 * s, 0.05 + 0.01 * s] for s in names}}
                   for a in ("left", "right") for p in ("x", "y", "z", "grasper")]
@@ -69,14 +69,14 @@ def build(path: Path, minutes: float) -> None:
             (int(s), int(s) + 200_000_000, {"arm": "left", "parameter": "z", "bound": "upper",
                                             "limit": "0.01", "extreme": "0.012", "unit": "m",
                                             "subtask": "3", "subtask_name": "Transport",
-                                            "path": "offline"}) for s in vt])
+                                            Key.DECODING: "offline"}) for s in vt])
         ft = int(vt[100]) + 1_500_000_000
         w.write_events("/ctxlog/failures", [(ft, ft, {"type": "block_drop", "method": "ssim",
                                                       "confidence": "0.9"})])
         w.write_events("/ctxlog/time_to_react", [(int(vt[100]), ft, {"seconds": "1.5",
                                                                      "failure_type": "block_drop",
                                                                      "parameter": "z",
-                                                                     "path": "offline"})])
+                                                                     Key.DECODING: "offline"})])
         fts = T0 + np.arange(1, n_frames) * 1_000_000_000 // FPS
         w.write_scalars("/ctxlog/ssim/endoscope", fts, 0.9 + 0.05 * np.sin(np.arange(len(fts))),
                         {"unit": "1"})

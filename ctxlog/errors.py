@@ -58,5 +58,10 @@ class RepairWarning(CtxlogWarning):
     """A converter repaired its input (the repair is also listed in the output's metadata)."""
 
 
+class MigrationWarning(CtxlogWarning):
+    """A file written by an older ctxlog was migrated to the current layout where it lies (the
+    message names the file and what changed)."""
+
+
 class ShortSegmentWarning(CtxlogWarning):
     """A segment is shorter than the minimum a method supports."""

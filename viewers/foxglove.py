@@ -34,7 +34,7 @@ PLOT = Analysis.PLOT_PREFIX
 ARMS = ("left", "right")
 PARAMS = {"x": ("position.x", "m"), "y": ("position.y", "m"), "z": ("position.z", "m"),
           "grasper": ("grasper_angle", "rad")}
-PATHS = ("offline", "causal")
+DECODINGS = Analysis.DECODINGS  # offline, causal
 LANE_PATHS = tuple(f"{t}.name" for t in (Analysis.SUBTASK, Analysis.SUBTASK_CAUSAL, Topic.LABEL_SUBTASK,
                                           Topic.LABEL_GESTURE, Topic.LABEL_ERROR))
 _COLORS = {"x": "#e63c3c", "y": "#28aa46", "z": "#326ee6", "grasper": "#f09614", "bound": "#969696"}
@@ -64,7 +64,7 @@ def _split(items: Sequence[Any], direction: str) -> Any:
 
 
 def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: Iterable[str],
-                 excess_series: Iterable[str], ttr_paths: Iterable[str], risk: bool,
+                 excess_series: Iterable[str], ttr_decodings: Iterable[str], risk: bool,
                  bounds: Iterable[str], lanes: Iterable[str],
                  log_topic: str | None = Analysis.VIOLATION_LOG,
                  events_topic: str | None = Analysis.VIOLATIONS) -> dict[str, Any]:
@@ -73,9 +73,9 @@ def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: I
     Args:
         camera: image topic (``/camera/endoscope``) or None.
         arms: arms with a ``/kinematics/<arm>`` channel.
-        violation_series: ``<path>/<arm>/<param>`` of ``/ctxlog/plot/violation/...``.
+        violation_series: ``<decoding>/<arm>/<param>`` of ``/ctxlog/plot/violation/...``.
         excess_series: the same for ``/ctxlog/plot/excess/...``.
-        ttr_paths: paths (offline, causal) with ``/ctxlog/plot/time_to_react/<path>``.
+        ttr_decodings: decodings (offline, causal) with ``/ctxlog/plot/time_to_react/<decoding>``.
         risk: ``/ctxlog/plot/risk`` exists.
         bounds: ``<arm>/<param>`` with ``/ctxlog/plot/bound/<arm>/<param>/{lower,upper}``.
         lanes: label message paths for the State Transitions panel (``/ctxlog/subtask.name``, ...).
@@ -106,7 +106,7 @@ def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: I
     monitor = [_series(f"{PLOT}violation/{s}.value", f"violation {s.replace('/', ' ')}")
                for s in violation_series]
     monitor += [_series(f"{PLOT}time_to_react/{p}.value", f"time to react [s] ({p})", "#a03cdc")
-                for p in ttr_paths]
+                for p in ttr_decodings]
     if risk:
         monitor.append(_series(f"{PLOT}risk.value", "predicted failure", "#ff5a00"))
     if monitor:
@@ -142,10 +142,10 @@ def build_layout(*, camera: str | None, arms: Iterable[str], violation_series: I
 
 
 def default_layout() -> dict[str, Any]:
-    """The shipped layout: two arms, endoscope, both paths, every bounded parameter."""
-    keys = [f"{p}/{a}/{q}" for p in PATHS for a in ARMS for q in PARAMS]
+    """The shipped layout: two arms, endoscope, both decodings, every bounded parameter."""
+    keys = [f"{p}/{a}/{q}" for p in DECODINGS for a in ARMS for q in PARAMS]
     return build_layout(camera=Topic.camera("endoscope"), arms=ARMS, violation_series=keys, excess_series=keys,
-                        ttr_paths=PATHS, risk=True, bounds=[f"{a}/{q}" for a in ARMS for q in PARAMS],
+                        ttr_decodings=DECODINGS, risk=True, bounds=[f"{a}/{q}" for a in ARMS for q in PARAMS],
                         lanes=LANE_PATHS)
 
 
@@ -162,7 +162,7 @@ def layout_for_log(log: str | os.PathLike[str]) -> dict[str, Any]:
     bounds = sorted({b.rsplit("/", 1)[0] for b in under(f"{PLOT}bound/")})
     return build_layout(camera=cams[0] if cams else None, arms=arms,
                         violation_series=under(f"{PLOT}violation/"), excess_series=under(f"{PLOT}excess/"),
-                        ttr_paths=under(f"{PLOT}time_to_react/"), risk=f"{PLOT}risk" in topics,
+                        ttr_decodings=under(f"{PLOT}time_to_react/"), risk=f"{PLOT}risk" in topics,
                         bounds=bounds, lanes=[p for p in LANE_PATHS if p.split(".")[0] in topics],
                         log_topic=Analysis.VIOLATION_LOG if Analysis.VIOLATION_LOG in topics else None,
                         events_topic=Analysis.VIOLATIONS if Analysis.VIOLATIONS in topics else None)

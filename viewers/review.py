@@ -44,7 +44,16 @@ import pyarrow as pa
 import rerun as rr
 
 from ctxlog.errors import InputError, OutputError
-from ctxlog.log import UNLABELLED, Analysis, Attachment, EventRecord, Labels, LogReader, Topic
+from ctxlog.log import (
+    UNLABELLED,
+    Analysis,
+    Attachment,
+    EventRecord,
+    Labels,
+    LogReader,
+    Topic,
+    decoding_of,
+)
 from ctxlog.log.schemas import readable_label
 
 from .blueprint import (
@@ -437,25 +446,25 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         for v in violations:
             md = v.metadata
             entries.append((v.start_ns, "violation: {arm} {parameter} {bound} bound {limit} {unit} "
-                            "exceeded (extreme {extreme}) in {sub} [{path}]; {dur:.3f} s".format(
+                            "exceeded (extreme {extreme}) in {sub} [{decoding}]; {dur:.3f} s".format(
                                 arm=md.get("arm", "?"), parameter=md.get("parameter", "?"),
                                 bound=md.get("bound", "?"), limit=md.get("limit", "?"),
                                 unit=md.get("unit", ""), extreme=md.get("extreme", "?"),
                                 sub=" -> ".join(readable_label(x.strip()) for x in (
                                     md.get("subtasks") or md.get("subtask_name") or md.get("subtask", "?")
                                 ).split(" -> ")),
-                                path=md.get("path", "?"), dur=(v.end_ns - v.start_ns) / 1e9),
+                                decoding=decoding_of(md, "?"), dur=(v.end_ns - v.start_ns) / 1e9),
                             "WARN"))
         snd.text(f"{EVENTS_ROOT}/violations", entries)
-        by_path: dict[str, list[EventRecord]] = {}
+        by_decoding: dict[str, list[EventRecord]] = {}
         for v in violations:
-            by_path.setdefault(v.metadata.get("path", "offline") or "offline", []).append(v)
-        for path, evs in sorted(by_path.items()):
+            by_decoding.setdefault(decoding_of(v.metadata) or "offline", []).append(v)
+        for dec, evs in sorted(by_decoding.items()):
             tt, vv = flag_steps(evs, t0, t1)
-            style = rr.SeriesLines(names=f"violation ({path})", widths=2.0,
-                                   colors=[(240, 170, 0) if path == "offline" else (200, 120, 0)],
+            style = rr.SeriesLines(names=f"violation ({dec})", widths=2.0,
+                                   colors=[(240, 170, 0) if dec == "offline" else (200, 120, 0)],
                                    interpolation_mode="StepAfter")
-            snd.scalars(f"{MONITOR_ROOT}/violation/{path}", tt, vv, style)
+            snd.scalars(f"{MONITOR_ROOT}/violation/{dec}", tt, vv, style)
         pts: dict[str, list[tuple[int, float]]] = {}
         for v in violations:
             md = v.metadata
@@ -472,9 +481,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                                     marker_sizes=5.0)
             snd.scalars(f"{key}/violations", np.array([p[0] for p in pv], np.int64),
                         np.array([p[1] for p in pv]), style)
-        tt, st = span_states([(v.start_ns, v.end_ns, "{arm} {parameter} {bound} ({path})".format(
+        tt, st = span_states([(v.start_ns, v.end_ns, "{arm} {parameter} {bound} ({decoding})".format(
             arm=v.metadata.get("arm", "?"), parameter=v.metadata.get("parameter", "?"),
-            bound=v.metadata.get("bound", "?"), path=v.metadata.get("path", "offline")))
+            bound=v.metadata.get("bound", "?"), decoding=decoding_of(v.metadata)))
             for v in violations])
         snd.send(f"{LANES_ROOT}/6_violations", tt, rr.StateChange.columns(state=pa.array(st, pa.string())))
         summary.violations = len(violations)
@@ -521,8 +530,8 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
             summary.warnings.append(f"{Analysis.TIME_TO_REACT} event {i} at {_s(ev.start_ns, t0):.3f} s has no numeric "
                                     f"'seconds'; using the span length {secs:.3f} s")
         summary.time_to_react_s.append(secs)
-        path = md.get("path", "")
-        label = f"time to react {secs:.2f} s" + (f" ({path})" if path else "")
+        dec = decoding_of(md, "")
+        label = f"time to react {secs:.2f} s" + (f" ({dec})" if dec else "")
         style = rr.SeriesLines(names=label, colors=[(160, 60, 220)], widths=4.0,
                                interpolation_mode="StepAfter")
         end = max(ev.end_ns, ev.start_ns)
@@ -531,7 +540,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                     np.array([0.5, 0.5]), style)
         text = (f"time to react {secs:.2f} s: first violation at {_s(ev.start_ns, t0):.3f} s"
                 f" ({md.get('parameter', '?')}) -> failure {md.get('failure_type', '?')} at "
-                f"{_s(ev.end_ns, t0):.3f} s" + (f" [{path}]" if path else ""))
+                f"{_s(ev.end_ns, t0):.3f} s" + (f" [{dec}]" if dec else ""))
         entries += [(ev.start_ns, f"start of {label}", "INFO"), (ev.end_ns, text, "INFO")]
     snd.text(f"{EVENTS_ROOT}/time_to_react", entries)
     if spans:

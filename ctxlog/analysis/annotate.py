@@ -22,6 +22,7 @@ from ..log import (
     ANNOTATION_RECORDS,
     Analysis,
     Attachment,
+    Key,
     Labels,
     LogReader,
     LogSource,
@@ -75,7 +76,7 @@ class AnnotationSummary:
 
     @property
     def violations_by(self) -> dict[str, dict[str, dict[str, int]]]:
-        return {p: summarize([v for v in self.violations if v.path == p]) for p in ("offline", "causal")}
+        return {p: summarize([v for v in self.violations if v.decoding == p]) for p in Analysis.DECODINGS}
 
     def to_dict(self) -> dict[str, Any]:
         return {"input": self.input, "output": self.output, "model_sha256": self.model_sha256,
@@ -88,16 +89,16 @@ class AnnotationSummary:
                 "vision": self.vision, **self.extra}
 
 
-def _spans(track: Track, ids: np.ndarray, names: dict[int, str], path: str) -> list[dict[str, Any]]:
+def _spans(track: Track, ids: np.ndarray, names: dict[int, str], decoding: str) -> list[dict[str, Any]]:
     st, en, v = runs(ids)
     t = track.t_ns
-    return [{"id": int(c), "name": names.get(int(c), str(c)), "path": path, "start_ns": int(t[a]),
+    return [{"id": int(c), "name": names.get(int(c), str(c)), Key.DECODING: decoding, "start_ns": int(t[a]),
              "end_ns": int(t[b - 1])} for a, b, c in zip(st, en, v, strict=True)]
 
 
 def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarray]
                      ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], list[dict[str, Any]]]:
-    """The model's executional-error detector on each path's context: (probability per sample,
+    """The model's executional-error detector on each decoding's context: (probability per sample,
     flag per sample, one event per gesture run with a flagged sample and its reasons)."""
     det = model.errors
     if det is None:
@@ -115,22 +116,23 @@ def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarra
             if not len(hit):
                 continue
             first = a + int(hit[0])
-            events.append({"path": p, "gesture_id": int(c),
+            events.append({Key.DECODING: p, "gesture_id": int(c),
                            "gesture": readable_label(names.get(int(c), str(c)), int(c)),
                            "start_ns": int(track.t_ns[a]), "end_ns": int(track.t_ns[b - 1]),
                            "first_flag_ns": int(track.t_ns[first]),
                            "max_probability": round(float(probs[p][a:b].max()), 4),
                            "threshold": float(det.threshold_[p]),
                            "reasons": det.reasons(track, ctx, a, b, causal=causal, features=feats)})
-    events.sort(key=lambda e: (e["start_ns"], e["path"]))
+    events.sort(key=lambda e: (e["start_ns"], e[Key.DECODING]))
     return probs, flags, events
 
 
-def resolve_margin(model: ContextModel, margin: float | str | None, path: str = "offline"
+def resolve_margin(model: ContextModel, margin: float | str | None, decoding: str = "offline"
                    ) -> float | dict[str, float]:
-    """None / "auto" -> the model's calibrated (per-path, per-parameter) margins; else a uniform k."""
+    """None / "auto" -> the model's calibrated margins (sd) of ``decoding``, per parameter; else a
+    uniform k (sd)."""
     if margin is None or margin == "auto":
-        return model.auto_margin(path)
+        return model.auto_margin(decoding)
     try:
         k = float(margin)
     except (TypeError, ValueError):
@@ -142,10 +144,10 @@ def resolve_margin(model: ContextModel, margin: float | str | None, path: str = 
 
 @dataclass
 class ViolationSettings:
-    """How ``annotate_log`` detects violations with a model: per path (offline / causal) the
+    """How ``annotate_log`` detects violations with a model: per decoding (offline / causal) the
     margin (sd), the boundary tolerance (ms) and the transition windows; the persistence (ms),
     the task's subtask sequence and shortest durations (s). The live monitor
-    (:mod:`ctxlog.live`) applies the causal path's."""
+    (:mod:`ctxlog.live`) applies the causal decoding's."""
 
     margins: dict[str, float | dict[str, float]]
     persistence_ms: float
@@ -159,19 +161,19 @@ class ViolationSettings:
     @classmethod
     def of(cls, model: ContextModel, margin: float | str | None, persistence_ms: float | None = None
            ) -> ViolationSettings:
-        margins = {p: resolve_margin(model, margin, p) for p in ("offline", "causal")}
+        margins = {p: resolve_margin(model, margin, p) for p in Analysis.DECODINGS}
         pers = float(model.params.get("persistence_ms", 10.0) if persistence_ms is None else persistence_ms)
         cal = model.calibration  # older model files' rules are migrated by Calibration.from_json
         seq = model.reference.get("sequence") or [None]
         return cls(margins, pers, dict(cal.tolerance_ms), list(seq), cal.transition_windows, cal.edges, cal.rule,
                    cal.min_duration_s)
 
-    def kwargs(self, path: str) -> dict[str, Any]:
-        """Keywords of :func:`~ctxlog.analysis.violations.detect_violations` for ``path``."""
+    def kwargs(self, decoding: str) -> dict[str, Any]:
+        """Keywords of :func:`~ctxlog.analysis.violations.detect_violations` for ``decoding``."""
         seq, wins, d_min = self.sequence, self.windows, self.min_duration_s
-        return {"margin_sd": self.margins[path], "persistence_ms": self.persistence_ms,
-                "tolerance_ms": self.tolerance_ms[path], "first": seq[0], "last": seq[-1], "path": path,
-                "edges": self.edges, "windows": (wins or {}).get(path) if isinstance(wins, dict) else None,
+        return {"margin_sd": self.margins[decoding], "persistence_ms": self.persistence_ms,
+                "tolerance_ms": self.tolerance_ms[decoding], "first": seq[0], "last": seq[-1], "decoding": decoding,
+                "edges": self.edges, "windows": (wins or {}).get(decoding) if isinstance(wins, dict) else None,
                 "sequence": [int(x) for x in seq] if d_min and seq[0] is not None else None,
                 "min_duration_s": d_min}
 
@@ -363,7 +365,7 @@ def analyse_kinematics(plan: AnnotationPlan) -> KinematicAnalysis:
     viols: list[Violation] = []
     for p, s in ids.items():
         viols += detect_violations(track, s, model.constraints, **cfg.kwargs(p))
-    viols.sort(key=lambda v: (v.start_ns, v.path))
+    viols.sort(key=lambda v: (v.start_ns, v.decoding))
     model_json, sha = model.compact_json()  # compact (the indented encoder is pure Python); sha == model.sha256
     alarm = None
     if plan.risk is not None:  # checked before anything is written
@@ -372,7 +374,7 @@ def analyse_kinematics(plan: AnnotationPlan) -> KinematicAnalysis:
     names = {-1: "unlabelled", **model.subtasks}
     bounds_doc = model.constraints.bounds_doc(cfg.margins["offline"])  # the offline bounds (the contract's keys)
     causal_doc = model.constraints.bounds_doc(cfg.margins["causal"])
-    bounds_doc["path"] = "offline"
+    bounds_doc[Key.DECODING] = "offline"
     bounds_doc["causal"] = {"margin_sd": causal_doc["margin_sd"], "parameters": causal_doc["parameters"]}
     method = "oracle (ground-truth labels)" if plan.oracle_context else model.segmenter.name
     return KinematicAnalysis(track, method, ids, names, {p: _spans(track, s, names, p) for p, s in ids.items()},
@@ -415,9 +417,9 @@ def write_kinematic_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicA
     for p in Analysis.DECODINGS:
         w.write_labels(Analysis.subtask(p), kin.confidence[p].labels(track.t_ns, kin.names, end_ns) if kin.confidence
                        else Labels.from_samples(track.t_ns, kin.contexts[p], kin.names, end_ns=end_ns),
-                       kind=model.label_kind, metadata={"path": p, "method": kin.method})
+                       kind=model.label_kind, metadata={Key.DECODING: p, "method": kin.method})
     w.write_events(Analysis.SUBTASK_SPANS,
-                   [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], "path": s["path"]})
+                   [(s["start_ns"], s["end_ns"], {"id": s["id"], "name": s["name"], Key.DECODING: s[Key.DECODING]})
                     for s in sorted(kin.spans["offline"] + kin.spans["causal"], key=lambda x: x["start_ns"])],
                    metadata={"method": kin.method})
     w.write_events(Analysis.VIOLATIONS, [(v.start_ns, v.end_ns, v.metadata()) for v in kin.violations],
@@ -428,12 +430,12 @@ def write_kinematic_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicA
     if plan.risk is not None:
         rdoc, alarm = plan.risk.to_dict(), kin.alarm
         w.write_events(Analysis.RISK_ALARMS, [(alarm.t_ns, alarm.t_ns, alarm.metadata())] if alarm else [],
-                       metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(plan.risk.path),
+                       metadata={"rules": json.dumps(rdoc["rules_text"]), Key.DECODING: str(plan.risk.decoding),
                                  "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode()).hexdigest()})
         w.write_logs(Analysis.RISK_LOG, [(alarm.t_ns, "ERROR", alarm.message(), LogSource.RISK)] if alarm else [])
     if model.errors is not None:
         for p in kin.error_probability:
-            meta = {"unit": "1", "path": p, "context": kin.method, "threshold": f"{model.errors.threshold_[p]:g}"}
+            meta = {"unit": "1", Key.DECODING: p, "context": kin.method, "threshold": f"{model.errors.threshold_[p]:g}"}
             w.write_scalars(Analysis.error_probability(p), track.t_ns, kin.error_probability[p], meta)
             w.write_scalars(Analysis.predicted_error(p), track.t_ns, kin.error_flag[p].astype(np.float64),
                             {**meta, "unit": "0/1"})
@@ -474,8 +476,8 @@ def write_vision_channels(w: LogWriter, plan: AnnotationPlan, kin: KinematicAnal
         "margin_mode": "auto (calibrated per parameter)" if auto else "uniform",
         "default_margin_sd": f"{model.default_margin_sd:g}", "persistence_ms": f"{cfg.persistence_ms:g}",
         "tolerance_ms": json.dumps(cfg.tolerance_ms), "boundary_rule": cfg.rule,
-        "paths": json.dumps(list(Analysis.DECODINGS) if seg.causal_supported else ["offline"]),
-        "causal_path": "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
+        Key.DECODINGS: json.dumps(list(Analysis.DECODINGS) if seg.causal_supported else ["offline"]),
+        Key.CAUSAL_DECODING: "forward-filter" if seg.causal_supported else "offline result (method has no causal mode)",
         "vision": json.dumps(vinfo), "violations": str(len(kin.violations)), "failures": str(len(vis.failures)),
         "risk": json.dumps(None if rdoc is None else {"alarm": kin.alarm.to_dict() if kin.alarm else None,
                                                      "rules": rdoc["rules_text"]}),

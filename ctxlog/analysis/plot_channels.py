@@ -6,16 +6,18 @@ Foxglove's Plot panel (and any tool that plots message fields) needs numbers, wh
 (message path ``<topic>.value``; every series starts at the first and ends at the last
 kinematic sample, so a plot spans the whole log):
 
-- ``/ctxlog/plot/violation/<path>/<arm>/<parameter>``: 1 while a violation of that arm and
-  parameter is active on ``path`` (offline / causal), else 0 (unit 1; a step drawn with two
+- ``/ctxlog/plot/violation/<decoding>/<arm>/<parameter>``: 1 while a violation of that arm and
+  parameter is active on ``decoding`` (offline / causal), else 0 (unit 1; a step drawn with two
   points per edge, 1 ns apart).
-- ``/ctxlog/plot/excess/<path>/<arm>/<parameter>``: how far beyond its bound the violation has
+- ``/ctxlog/plot/excess/<decoding>/<arm>/<parameter>``: how far beyond its bound the violation has
   gone so far (the running maximum of |value - limit|, in the parameter's unit, m or rad), 0
   outside violations.
-- ``/ctxlog/plot/bound/<arm>/<parameter>/lower`` and ``/upper``: the offline path's bound of the
+- ``/ctxlog/plot/bound/<arm>/<parameter>/lower`` and ``/upper``: the offline decoding's bound of the
   subtask in force (unit of the parameter; NaN where the subtask has no bound).
-- ``/ctxlog/plot/time_to_react/<path>``: the time to react in s, held from the first violation to
+- ``/ctxlog/plot/time_to_react/<decoding>``: the time to react in s, held from the first violation to
   the failure, 0 elsewhere.
+
+Each series' channel metadata names its decoding (key ``decoding``), except ``risk``.
 - ``/ctxlog/plot/risk``: 1 from the failure-risk alarm on (``ctxlog annotate --risk``), else 0.
 """
 
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..log import UNLABELLED, Analysis, Labels, LogWriter
+from ..log import UNLABELLED, Analysis, Key, Labels, LogWriter
 from .react import Reaction
 from .risk import RiskAlarm
 from .violations import Violation
@@ -128,11 +130,11 @@ def write_plot_channels(w: LogWriter, t0: int, t1: int, viols: Sequence[Violatio
     Args:
         w: the annotated copy being written.
         t0, t1: first and last kinematic sample (ns); every series spans [t0, t1].
-        viols: violations of both paths.
+        viols: violations of both decodings.
         reactions: times to react (ctxlog.analysis.react).
         alarm: the failure-risk alarm, if a risk model ran (``risk``) and fired.
         offline: the offline subtask track the bounds step with.
-        bounds_doc: ``ctxlog.bounds.json`` of the offline path (``parameters`` with per-subtask
+        bounds_doc: ``ctxlog.bounds.json`` of the offline decoding (``parameters`` with per-subtask
             ``bounds`` [lower, upper]).
         risk: a risk model ran (writes ``/ctxlog/plot/risk`` even when it did not fire).
 
@@ -141,18 +143,18 @@ def write_plot_channels(w: LogWriter, t0: int, t1: int, viols: Sequence[Violatio
     """
     topics: list[str] = []
 
-    def put(topic: str, t: np.ndarray, v: np.ndarray, unit: str, **meta: str) -> None:
-        w.write_scalars(topic, t, v, {"unit": unit, **meta})
+    def put(topic: str, t: np.ndarray, v: np.ndarray, unit: str, decoding: str = "") -> None:
+        w.write_scalars(topic, t, v, {"unit": unit, **({Key.DECODING: decoding} if decoding else {})})
         topics.append(topic)
 
     groups: dict[tuple[str, str, str], list[Violation]] = {}
     for v in viols:
-        groups.setdefault((v.path, v.arm, v.parameter), []).append(v)
-    for (path, arm, param), vs in sorted(groups.items()):
+        groups.setdefault((v.decoding, v.arm, v.parameter), []).append(v)
+    for (dec, arm, param), vs in sorted(groups.items()):
         t, flag = _edges(((v.start_ns, v.end_ns, 1.0) for v in vs), t0, t1)
-        put(f"{PLOT_PREFIX}violation/{path}/{arm}/{param}", t, flag, "1", path=path)
+        put(f"{PLOT_PREFIX}violation/{dec}/{arm}/{param}", t, flag, "1", dec)
         t, x = excess_series(vs, t0, t1)
-        put(f"{PLOT_PREFIX}excess/{path}/{arm}/{param}", t, x, vs[0].unit, path=path)
+        put(f"{PLOT_PREFIX}excess/{dec}/{arm}/{param}", t, x, vs[0].unit, dec)
     if offline is not None and bounds_doc is not None:
         for p in bounds_doc.get("parameters", []):
             b = {int(k): (math.nan if lu[0] is None else float(lu[0]), math.nan if lu[1] is None else float(lu[1]))
@@ -160,14 +162,14 @@ def write_plot_channels(w: LogWriter, t0: int, t1: int, viols: Sequence[Violatio
             t, lo, hi = bound_series(offline, b, t1)
             for side, vals in (("lower", lo), ("upper", hi)):
                 put(f"{PLOT_PREFIX}bound/{p['arm']}/{p['parameter']}/{side}", t, vals, str(p.get("unit", "")),
-                    path="offline")
-    by_path: dict[str, list[Reaction]] = {}
+                    "offline")
+    by_decoding: dict[str, list[Reaction]] = {}
     for r in reactions:
-        by_path.setdefault(r.path, []).append(r)
-    for path, rs in sorted(by_path.items()):
+        by_decoding.setdefault(r.decoding, []).append(r)
+    for dec, rs in sorted(by_decoding.items()):
         t, s = _edges(((r.violation.start_ns, r.failure.time_ns, r.seconds)
                        for r in rs), t0, t1)
-        put(f"{PLOT_PREFIX}time_to_react/{path}", t, s, "s", path=path)
+        put(f"{PLOT_PREFIX}time_to_react/{dec}", t, s, "s", dec)
     if risk:
         t, v = _edges([(alarm.t_ns, t1, 1.0)] if alarm is not None else [], t0, t1)
         put(f"{PLOT_PREFIX}risk", t, v, "1")

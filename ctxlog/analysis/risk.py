@@ -31,12 +31,14 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from ..errors import ModelError
-from ..log import write_text_atomic
+from ..log import Key, with_decoding, write_text_atomic
 from .estimator import check_fitted
 from .jsonfile import read_json
 from .violations import Violation
 
-RISK_FORMAT = 1
+# 1: the decoding read is the parameter "path"; 2: "decoding"
+RISK_FORMAT = 2
+RISK_FORMATS = (1, 2)  # what FailureRisk.from_dict reads
 
 
 @dataclass
@@ -52,7 +54,7 @@ class RiskAlarm:
         """Event key/values (all strings), as written to ``/ctxlog/risk_alarms``."""
         return {"failure": self.failure, "rule": self.rule, "keys": ",".join(sorted({v.key for v in self.violations})),
                 "subtask_name": self.violations[-1].subtask_name if self.violations else "",
-                "path": self.violations[-1].path if self.violations else "",
+                Key.DECODING: self.violations[-1].decoding if self.violations else "",
                 "first_violation_ns": str(min(v.start_ns for v in self.violations)) if self.violations else ""}
 
     def message(self) -> str:
@@ -82,9 +84,10 @@ def _violation_steps(v: Violation) -> list[tuple[int, float]]:
     return v.steps or [(v.start_ns, abs(v.extreme - v.limit))]
 
 
-def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | None, per_subtask: bool = False
+def _steps(violations: Sequence[Violation], keys: Sequence[str], decoding: str | None, per_subtask: bool = False
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[Violation]]:
-    """All steps of ``violations`` (of ``path``) on ``keys``: times, key index, excess, source."""
+    """All steps of ``violations`` (of ``decoding``; None: both) on ``keys``: times, key index,
+    excess, source."""
     col = {k: i for i, k in enumerate(keys)}
     ts: list[int] = []
     ks: list[int] = []
@@ -92,7 +95,7 @@ def _steps(violations: Sequence[Violation], keys: Sequence[str], path: str | Non
     src: list[Violation] = []
     for v in violations:
         key = risk_key(v, per_subtask)
-        if (path is not None and v.path != path) or key not in col:
+        if (decoding is not None and v.decoding != decoding) or key not in col:
             continue
         steps = _violation_steps(v)
         ts += [s[0] for s in steps]
@@ -116,7 +119,7 @@ def record_setting(violations: Sequence[Violation]) -> list[Violation]:
                     for t, x in _violation_steps(v)), key=lambda s: s[0])
     for _, x, i in steps:
         v = violations[i]
-        key = (v.path, risk_key(v, True))
+        key = (v.decoding, risk_key(v, True))
         if x > best.get(key, -np.inf):
             best[key] = x
             keep.add(i)
@@ -124,10 +127,11 @@ def record_setting(violations: Sequence[Violation]) -> list[Violation]:
 
 
 def excess_features(violations: Sequence[Violation], keys: Sequence[str], *, until_ns: int | None = None,
-                    path: str | None = "causal", per_subtask: bool = False) -> np.ndarray:
+                    decoding: str | None = "causal", per_subtask: bool = False) -> np.ndarray:
     """Largest excess beyond the bound per key over the steps before ``until_ns`` (exclusive;
-    None = all), 0 where a key was not violated. float[len(keys)], in each key's unit."""
-    t, k, x, _ = _steps(violations, keys, path, per_subtask)
+    None = all) of the violations of ``decoding`` (None: both), 0 where a key was not violated.
+    float[len(keys)], in each key's unit."""
+    t, k, x, _ = _steps(violations, keys, decoding, per_subtask)
     out = np.zeros(len(keys))
     sel = t < until_ns if until_ns is not None else np.ones(len(t), bool)
     np.maximum.at(out, k[sel], x[sel])
@@ -140,7 +144,8 @@ class FailureRisk(BaseEstimator):
     Args:
         max_depth: depth of the tree (2: rules of at most two conditions).
         min_samples_leaf: smallest number of runs behind a leaf.
-        path: which violations to read ("causal": the live monitor's, "offline", or None: both).
+        decoding: which violations to read, by the decoding of the context they were found on
+            ("causal": the live monitor's, "offline", or None: both).
         unit_margin: a learned threshold is placed this fraction of the way from the largest
             harmless excess to the smallest failing one (0.5 = midway, as the tree does).
         per_subtask: features per ``arm parameter bound in <subtask>`` instead of per
@@ -161,7 +166,7 @@ class FailureRisk(BaseEstimator):
 
     _state: ClassVar[tuple[str, ...]] = ("keys_", "units_", "context_", "n_runs_", "n_failures_", "rules_")
 
-    def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, path: str | None = "causal",
+    def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, decoding: str | None = "causal",
                  unit_margin: float = 0.5, per_subtask: bool = False, failure_weight: float = 1.0,
                  others_negative: bool = True) -> None:
         self.others_negative = others_negative
@@ -169,7 +174,7 @@ class FailureRisk(BaseEstimator):
         self.failure_weight = failure_weight
         self.max_depth = max_depth
         self.min_samples_leaf = min_samples_leaf
-        self.path = path
+        self.decoding = decoding
         self.unit_margin = unit_margin
 
     # -- learning ------------------------------------------------------------------------
@@ -192,7 +197,7 @@ class FailureRisk(BaseEstimator):
             [(str(t) or "failure") if f is not None else "" for f, t in zip(failure_ns, failure_type, strict=True)]
         if keys is None:
             keys = sorted({risk_key(v, self.per_subtask) for r in runs for v in r
-                           if self.path is None or v.path == self.path})
+                           if self.decoding is None or v.decoding == self.decoding})
         self.keys_ = list(keys)
         self.units_ = dict(units or {})
         for r in runs:
@@ -204,7 +209,7 @@ class FailureRisk(BaseEstimator):
         self.rules_: list[tuple[str, list[tuple[str, float]]]] = []
         if not self.keys_ or not y_any.any():
             return self
-        X = np.stack([excess_features(r, self.keys_, until_ns=f, path=self.path, per_subtask=self.per_subtask)
+        X = np.stack([excess_features(r, self.keys_, until_ns=f, decoding=self.decoding, per_subtask=self.per_subtask)
                       for r, f in zip(runs, failure_ns, strict=True)])
         for ft in sorted({t for t in types if t}):
             sel = np.ones(len(types), bool) if self.others_negative else np.array([t in ("", ft) for t in types], bool)
@@ -286,7 +291,7 @@ class FailureRisk(BaseEstimator):
         self._check()
         if not self.rules_:
             return None
-        t, k, x, src = _steps(violations, self.keys_, self.path, self.per_subtask)
+        t, k, x, src = _steps(violations, self.keys_, self.decoding, self.per_subtask)
         if len(t) == 0:
             return None
         # features at each step: running maximum per key (the monitor's knowledge at that time)
@@ -322,7 +327,7 @@ class FailureRisk(BaseEstimator):
         self._check()
         return {"format": RISK_FORMAT, "kind": "ctxlog.FailureRisk",
                 "params": {"max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf,
-                           "path": self.path, "unit_margin": self.unit_margin, "per_subtask": self.per_subtask,
+                           Key.DECODING: self.decoding, "unit_margin": self.unit_margin, "per_subtask": self.per_subtask,
                            "failure_weight": self.failure_weight, "others_negative": self.others_negative},
                 "context": self.context_, "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
                 "n_failures": self.n_failures_,
@@ -332,11 +337,14 @@ class FailureRisk(BaseEstimator):
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], where: str = "risk model") -> FailureRisk:
-        if doc.get("kind") != "ctxlog.FailureRisk" or doc.get("format") != RISK_FORMAT:
+        """A risk model from its JSON object; every format ctxlog has written loads (format 1:
+        the decoding read is the parameter ``path``)."""
+        if doc.get("kind") != "ctxlog.FailureRisk" or doc.get("format") not in RISK_FORMATS:
             raise ModelError(f"{where}: not a ctxlog failure-risk model (kind {doc.get('kind')!r}, "
-                             f"format {doc.get('format')!r}; expected ctxlog.FailureRisk format {RISK_FORMAT})")
+                             f"format {doc.get('format')!r}; expected ctxlog.FailureRisk format "
+                             f"{', '.join(map(str, RISK_FORMATS))})")
         try:
-            params = dict(doc["params"])
+            params = with_decoding(doc["params"])  # format 1: "path"
             if "context" in params:  # the per-subtask switch's name in the first risk files
                 params["per_subtask"] = params.pop("context")
             r = cls(**params)
@@ -362,4 +370,4 @@ class FailureRisk(BaseEstimator):
         return cls.from_dict(read_json(path, "risk model"), where=str(path))
 
 
-__all__ = ["RISK_FORMAT", "FailureRisk", "RiskAlarm", "excess_features", "margin_key", "record_setting"]
+__all__ = ["RISK_FORMAT", "RISK_FORMATS", "FailureRisk", "RiskAlarm", "excess_features", "margin_key", "record_setting"]

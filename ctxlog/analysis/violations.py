@@ -15,7 +15,7 @@ envelope of the last (first) few hundred ms of ``a`` (``b``), learned per subtas
 (``SubtaskConstraints.edge_tables``), within per-transition windows calibrated from the signed
 held-out boundary errors (``model.transition_windows``). A transition that skips subtasks accepts
 their whole envelopes; a predicted run longer than the shortest demonstration of its subtask
-accepts the next subtask's start (overstay). On the causal path nothing that needs a later
+accepts the next subtask's start (overstay). On the causal decoding nothing that needs a later
 sample is used (no window before a boundary that has not happened yet, no log end), so a live
 monitor's alarm stands when it is raised. The log start (end) counts as a boundary with the
 task's first (last) subtask when the segmentation starts (ends) elsewhere.
@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from ..log.names import Key
 from ..log.schemas import UNLABELLED, UNLABELLED_NAME
 from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, parameter_values
 from .features import Track, runs
@@ -53,7 +54,7 @@ class Violation:
     extreme: float
     unit: str
     margin_sd: float
-    path: str  # "offline" | "causal"
+    decoding: str  # "offline" | "causal" (Analysis.DECODINGS)
     start_ns: int
     end_ns: int
     # How far beyond the bound the violation went, as it unfolded: (t_ns, excess in ``unit``)
@@ -75,14 +76,14 @@ class Violation:
         return {"parameter": self.parameter, "arm": self.arm, "subtask": str(self.subtask),
                 "subtask_name": self.subtask_name, "bound": self.bound, "limit": f"{self.limit:.6g}",
                 "extreme": f"{self.extreme:.6g}", "unit": self.unit, "margin_sd": f"{self.margin_sd:g}",
-                "path": self.path, "duration_s": f"{self.duration_s:.4f}",
+                Key.DECODING: self.decoding, "duration_s": f"{self.duration_s:.4f}",
                 "subtasks": " -> ".join(self.subtask_names or (self.subtask_name,))}
 
     def message(self) -> str:
         cmp = "<" if self.bound == "lower" else ">"
         during = " and then ".join(f"'{n}'" for n in (self.subtask_names or (self.subtask_name,)))
         return (f"{self.arm} {self.parameter} {self.extreme:.4g} {self.unit} {cmp} {self.bound} bound "
-                f"{self.limit:.4g} during {during} ({self.path}, {self.duration_s * 1e3:.0f} ms, "
+                f"{self.limit:.4g} during {during} ({self.decoding}, {self.duration_s * 1e3:.0f} ms, "
                 f"margin {self.margin_sd:g} sd)")
 
     @property
@@ -170,7 +171,7 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
     - ``windows["a->b"]["early_ms"]`` E: a sample predicted ``b`` at ``d = t - tb < E`` may be the
       last ``E - d`` seconds of ``a``: that tail's envelope is accepted.
 
-    ``causal=True`` (the live path) drops what needs the future: the late windows (a boundary
+    ``causal=True`` (the live decoding) drops what needs the future: the late windows (a boundary
     after the sample) and the log's end; the overstay rule below covers a lagging segmenter
     instead, from the time elapsed since the current run began. Every accepted envelope then
     depends on past samples only, so an alarm stands the moment it is raised.
@@ -261,10 +262,11 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
 def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
                       margin_sd: float | dict[str, float], *, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
                       tolerance_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None,
-                      last: int | None = None, path: str = "offline",
+                      last: int | None = None, decoding: str = "offline",
                       windows: dict[str, dict[str, float]] | None = None, edges: bool = True,
                       sequence: list[int] | None = None, min_duration_s: dict[int, float] | None = None) -> list[Violation]:
-    """Violations of ``track`` given its per-sample subtask ids, sorted by start time.
+    """Violations of ``track`` given its per-sample subtask ids of ``decoding`` ("offline" or
+    "causal", which the violations record), sorted by start time.
 
     ``first`` / ``last``: the task's first and last subtask (for the boundary tolerance at
     the log's ends). ``windows`` / ``tolerance_ms`` / ``sequence`` / ``min_duration_s``: which neighbouring envelopes
@@ -280,7 +282,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
     if edges:
         env = context_bounds(t, subtask_ids, constraints, margin_sd, windows=windows, default_ms=tolerance_ms,
                              first=first, last=last, sequence=sequence,
-                             min_duration_s=min_duration_s, causal=path == "causal")
+                             min_duration_s=min_duration_s, causal=decoding == "causal")
     else:
         alt = neighbour_subtask(t, subtask_ids, tolerance_ms, first, last)
         env = [(b, np.fmin(lo, lo2), np.fmax(hi, hi2)) for (b, lo, hi), (_, lo2, hi2) in
@@ -319,7 +321,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
                               for i in seq)  # never "-1" where a person reads it
                 s = int(seq[0])
                 out.append(Violation(b["parameter"], b["arm"], s, names[0], bound, float(lim[a]), float(x),
-                                     b["unit"], float(b["margin_sd"]), path, int(t[a]), int(t[e - 1]),
+                                     b["unit"], float(b["margin_sd"]), decoding, int(t[a]), int(t[e - 1]),
                                      excess_steps(t[a:e], exc[a:e], step), names))
     out.sort(key=lambda x: (x.start_ns, x.arm, x.parameter))
     return out

@@ -7,7 +7,7 @@ facts of ``ctxlog.log.inspect_log`` and the converter's ``ctxlog.repairs`` recor
 Risk score (documented in docs/audit.md)::
 
     risk = 10 * failures
-         + min(20, violations)                      # offline-path violation events
+         + min(20, violations)                      # offline-decoding violation events
          + sum over failures of warning(failure)     # short warning is worse
          + sum of data-quality penalties             # 1 per problem, 3 for truncation
          + 5 * predicted failures                    # failure-risk alarms (annotate --risk)
@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ctxlog.log import Analysis, LogReader, Meta, inspect_log
+from ctxlog.log import Analysis, Key, LogReader, Meta, decoding_of, inspect_log, with_decoding
 
 FAILURE_POINTS = 10.0
 VIOLATION_CAP = 20.0
@@ -53,9 +53,9 @@ class Findings:
     end_ns: int = 0
     duration_s: float = 0.0
     subtasks: list[dict[str, Any]] = field(default_factory=list)    # {id, name, count, seconds}
-    violations: list[dict[str, Any]] = field(default_factory=list)  # grouped: {subtask_id, subtask, parameter, arm, bound, path, count, first_s, worst_excess, unit}
+    violations: list[dict[str, Any]] = field(default_factory=list)  # grouped: {subtask_id, subtask, parameter, arm, bound, decoding, count, first_s, worst_excess, unit}
     failures: list[dict[str, Any]] = field(default_factory=list)    # {t_s, type, method, confidence}
-    time_to_react: list[dict[str, Any]] = field(default_factory=list)  # {seconds, failure_type, parameter, path, t_s}
+    time_to_react: list[dict[str, Any]] = field(default_factory=list)  # {seconds, failure_type, parameter, decoding, t_s}
     quality: list[dict[str, Any]] = field(default_factory=list)     # {kind, topic, detail}
     predicted: list[dict[str, Any]] = field(default_factory=list)   # risk alarms: {t_s, failure, rule, subtask}
     annotation: dict[str, Any] = field(default_factory=dict)        # AnnotationSummary.to_dict(), if any
@@ -65,8 +65,8 @@ class Findings:
 
     @property
     def n_violations(self) -> int:
-        """Violation events on the offline path (the causal path repeats the same motion)."""
-        off = [v for v in self.violations if v.get("path", "offline") != "causal"]
+        """Violation events on the offline decoding (the causal one repeats the same motion)."""
+        off = [v for v in self.violations if decoding_of(v) != "causal"]
         return sum(int(v["count"]) for v in (off or self.violations))
 
     @property
@@ -100,8 +100,13 @@ class Findings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Findings:
+        """Findings from their JSON object (``findings.json``; one written before the rename names
+        the decoding of its violations and times to react ``path``: read as ``decoding``)."""
         keys = cls.__dataclass_fields__.keys()
-        return cls(**{k: v for k, v in d.items() if k in keys})
+        f = cls(**{k: v for k, v in d.items() if k in keys})
+        f.violations = [with_decoding(v) for v in f.violations]
+        f.time_to_react = [with_decoding(t) for t in f.time_to_react]
+        return f
 
     def write(self, path: Path) -> Path:
         """findings.json, atomically (``.part`` then rename)."""
@@ -223,7 +228,7 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
             agg: dict[tuple[str, str], dict[str, Any]] = {}
             for ev in r.events(Analysis.SUBTASK_SPANS):
                 m = ev.metadata
-                if m.get("path", "offline") != "offline":
+                if decoding_of(m) != "offline":
                     continue
                 key = (m.get("id", ""), m.get("name", ""))
                 a = agg.setdefault(key, {"id": key[0], "name": key[1], "count": 0, "seconds": 0.0})
@@ -241,10 +246,10 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
             for ev in r.events(Analysis.VIOLATIONS):
                 m = ev.metadata
                 key = (m.get("subtask", ""), m.get("subtask_name", ""), m.get("parameter", "?"),
-                       m.get("arm", ""), m.get("bound", ""), m.get("path", "offline"))
+                       m.get("arm", ""), m.get("bound", ""), decoding_of(m))
                 g = groups.setdefault(key, {
                     "subtask_id": key[0], "subtask": key[1] or key[0] or "?", "parameter": key[2],
-                    "arm": key[3], "bound": key[4], "path": key[5], "unit": m.get("unit", ""),
+                    "arm": key[3], "bound": key[4], Key.DECODING: key[5], "unit": m.get("unit", ""),
                     "count": 0, "first_s": (ev.start_ns - t0) / 1e9, "worst_excess": 0.0})
                 g["count"] += 1
                 g["first_s"] = min(g["first_s"], (ev.start_ns - t0) / 1e9)
@@ -273,13 +278,13 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                     sec = (ev.end_ns - ev.start_ns) / 1e9
                 f.time_to_react.append({"seconds": sec, "failure_type": m.get("failure_type", ""),
                                         "parameter": m.get("parameter", ""),
-                                        "path": m.get("path", "offline"),
+                                        Key.DECODING: decoding_of(m),
                                         "violation_s": round((ev.start_ns - t0) / 1e9, 6),
                                         "t_s": round((ev.end_ns - t0) / 1e9, 6)})
-    # one time-to-react per failure and path: keep the offline one when both paths are there
-    off = [t for t in f.time_to_react if t["path"] != "causal"]
+    # one time-to-react per failure and decoding: the offline ones first when both are there
+    off = [t for t in f.time_to_react if t[Key.DECODING] != "causal"]
     if off:
-        f.time_to_react = off + [t for t in f.time_to_react if t["path"] == "causal"]
+        f.time_to_react = off + [t for t in f.time_to_react if t[Key.DECODING] == "causal"]
     return f
 
 
@@ -304,6 +309,6 @@ def merge_failures(fails: list[dict[str, Any]], within_s: float = 1.0) -> list[d
 
 
 def primary_ttrs(f: Findings) -> list[dict[str, Any]]:
-    """The time-to-react entries used for ranking (offline path if present)."""
-    off = [t for t in f.time_to_react if t.get("path") != "causal"]
+    """The time-to-react entries used for ranking (the offline decoding's if present)."""
+    off = [t for t in f.time_to_react if decoding_of(t, None) != "causal"]
     return off or f.time_to_react

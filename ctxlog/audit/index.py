@@ -16,6 +16,11 @@ Tables (see docs/audit.md for the columns):
 
 Views (``ctxlog audit --query NAME``): ``v_risky_logs``, ``v_violations_by_subtask``,
 ``v_time_to_react``, ``v_data_quality``, ``v_errors``, ``v_runs``.
+
+``meta.schema_version`` says which layout an index has (:data:`SCHEMA_VERSION`); an index of an
+older layout is migrated in place when it is opened, in one transaction, with a
+:class:`~ctxlog.errors.MigrationWarning` that says so (:data:`MIGRATIONS`). One of a newer
+layout is refused.
 """
 
 from __future__ import annotations
@@ -24,13 +29,24 @@ import json
 import os
 import sqlite3
 import time
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from ctxlog.errors import OutputError
+from ctxlog.errors import MigrationWarning, OutputError
+from ctxlog.log import Key
 
-SCHEMA_VERSION = 1
+# 1: the decoding of violations and times to react in columns named "path"; 2: "decoding"
+SCHEMA_VERSION = 2
+
+# from version N to N + 1: (what changes, the statements, run in one transaction)
+MIGRATIONS: dict[int, tuple[str, str]] = {
+    1: ("columns violations.path and time_to_react.path renamed to decoding",
+        "DROP VIEW IF EXISTS v_violations_by_subtask; DROP VIEW IF EXISTS v_time_to_react;"
+        "ALTER TABLE violations RENAME COLUMN path TO decoding;"
+        "ALTER TABLE time_to_react RENAME COLUMN path TO decoding;"),
+}
 
 _DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT);
@@ -55,10 +71,10 @@ CREATE TABLE IF NOT EXISTS results (
 CREATE TABLE IF NOT EXISTS subtasks (key TEXT, subtask_id TEXT, subtask TEXT, count INTEGER,
     seconds REAL);
 CREATE TABLE IF NOT EXISTS violations (key TEXT, subtask_id TEXT, subtask TEXT, parameter TEXT,
-    arm TEXT, bound TEXT, path TEXT, unit TEXT, count INTEGER, first_s REAL, worst_excess REAL);
+    arm TEXT, bound TEXT, decoding TEXT, unit TEXT, count INTEGER, first_s REAL, worst_excess REAL);
 CREATE TABLE IF NOT EXISTS failures (key TEXT, t_s REAL, type TEXT, method TEXT, confidence REAL);
 CREATE TABLE IF NOT EXISTS time_to_react (key TEXT, seconds REAL, failure_type TEXT,
-    parameter TEXT, path TEXT, violation_s REAL, t_s REAL);
+    parameter TEXT, decoding TEXT, violation_s REAL, t_s REAL);
 CREATE TABLE IF NOT EXISTS quality (key TEXT, kind TEXT, topic TEXT, detail TEXT);
 CREATE INDEX IF NOT EXISTS i_sub ON subtasks(key);
 CREATE INDEX IF NOT EXISTS i_vio ON violations(key);
@@ -80,18 +96,18 @@ SELECT log, status, band, risk, n_failures, n_violations, min_ttr_s, n_quality, 
 FROM v_logs
 ORDER BY (status = 'error') DESC, risk DESC, log;
 
--- violation events per subtask and parameter over the archive (offline path)
+-- violation events per subtask and parameter over the archive (offline decoding)
 CREATE VIEW IF NOT EXISTS v_violations_by_subtask AS
 SELECT v.subtask, v.parameter, v.arm, v.bound, SUM(v.count) AS violations,
        COUNT(DISTINCT l.key) AS logs, MAX(v.worst_excess) AS worst_excess, v.unit
 FROM violations v JOIN (SELECT DISTINCT key FROM v_logs) l ON l.key = v.key
-WHERE v.path <> 'causal'
+WHERE v.decoding <> 'causal'
 GROUP BY v.subtask, v.parameter, v.arm, v.bound, v.unit
 ORDER BY violations DESC;
 
 -- every warning-to-failure interval (s), shortest first
 CREATE VIEW IF NOT EXISTS v_time_to_react AS
-SELECT l.log, t.seconds, t.failure_type, t.parameter, t.path, t.violation_s, t.t_s
+SELECT l.log, t.seconds, t.failure_type, t.parameter, t.decoding, t.violation_s, t.t_s
 FROM time_to_react t JOIN v_logs l ON l.key = t.key
 ORDER BY t.seconds;
 
@@ -136,22 +152,46 @@ _ACTION_NAMES = {getattr(sqlite3, f"SQLITE_{n}"): n for n in (  # authorizer act
 DETERMINISTIC_ERRORS = ("input", "truncated", "conversion", "model")
 
 
+def _schema_version(path: Path) -> int:
+    """The schema version of the index at ``path`` (read-only; 1 when it records none)."""
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+    try:
+        if not db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone():
+            return SCHEMA_VERSION  # not an audit index (yet): nothing to migrate
+        row = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        return int(row[0]) if row else 1
+    finally:
+        db.close()
+
+
 class Index:
-    """The audit's SQLite index. Use as a context manager."""
+    """The audit's SQLite index. Use as a context manager.
+
+    An index of an older schema version is migrated when it is opened, read-only opens included
+    (``migrated`` then says what changed, and a :class:`~ctxlog.errors.MigrationWarning` is
+    issued); one that cannot be written then, or of a newer version, is refused with OutputError.
+    """
 
     def __init__(self, path: str | os.PathLike[str], *, readonly: bool = False) -> None:
         self.path = Path(path)
         self.readonly = readonly
+        self.migrated: str | None = None  # what opening it migrated, if anything
         try:
             if readonly:
                 if not self.path.exists():
                     raise OutputError(f"{self.path}: no audit index here (run `ctxlog audit ARCHIVE "
                                       f"--model M --out DIR` first)")
+                if _schema_version(self.path) < SCHEMA_VERSION:
+                    rw = Index(self.path)  # migrates it (or raises); then it is read read-only
+                    self.migrated = rw.migrated
+                    rw.close()
                 self.db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=30)
+                self._check_version()
             else:
                 self.db = sqlite3.connect(self.path, timeout=30)
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA synchronous=NORMAL")
+                self._migrate()
                 self.db.executescript(_DDL)
                 self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
                                 (str(SCHEMA_VERSION),))
@@ -160,8 +200,49 @@ class Index:
             raise OutputError(f"{self.path}: cannot open the audit index: {err}") from err
         self.db.row_factory = sqlite3.Row
 
+    def _version(self) -> int | None:
+        """``meta.schema_version`` (None: a new, empty file)."""
+        if not self.db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone():
+            return None
+        row = self.db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        return int(row[0]) if row else None
+
+    def _check_version(self) -> int | None:
+        v = self._version()
+        if v is not None and v > SCHEMA_VERSION:
+            self.db.close()
+            raise OutputError(f"{self.path}: audit index schema version {v} is newer than this ctxlog "
+                              f"writes ({SCHEMA_VERSION}); use a newer ctxlog or another --out folder")
+        return v
+
+    def _migrate(self) -> None:
+        """Bring an index of an older schema version to :data:`SCHEMA_VERSION`, one transaction."""
+        v = self._check_version()
+        if v is None or v == SCHEMA_VERSION:
+            return
+        done = []
+        try:
+            self.db.execute("BEGIN IMMEDIATE")
+            for n in range(v, SCHEMA_VERSION):
+                what, sql = MIGRATIONS[n]
+                for stmt in filter(None, (s.strip() for s in sql.split(";"))):
+                    self.db.execute(stmt)
+                done.append(what)
+            self.db.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+            self.db.commit()
+        except sqlite3.Error as err:
+            self.db.rollback()
+            self.db.close()
+            raise OutputError(f"{self.path}: audit index schema version {v} could not be migrated to "
+                              f"{SCHEMA_VERSION} ({err}); nothing was changed. Audit into another --out "
+                              f"folder, or delete the index to rebuild it") from err
+        self.migrated = (f"{self.path}: audit index migrated from schema version {v} to {SCHEMA_VERSION}: "
+                         + "; ".join(done))
+        warnings.warn(self.migrated, MigrationWarning, stacklevel=3)
+
     def close(self) -> None:
         self.db.close()
+
 
     def __enter__(self) -> Index:
         return self
@@ -257,13 +338,13 @@ class Index:
                 for s in f.get("subtasks", [])])
             self.db.executemany("INSERT INTO violations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [
                 (key, v.get("subtask_id"), v.get("subtask"), v.get("parameter"), v.get("arm"),
-                 v.get("bound"), v.get("path"), v.get("unit"), v.get("count"), v.get("first_s"),
+                 v.get("bound"), v.get(Key.DECODING), v.get("unit"), v.get("count"), v.get("first_s"),
                  v.get("worst_excess")) for v in f.get("violations", [])])
             self.db.executemany("INSERT INTO failures VALUES (?, ?, ?, ?, ?)", [
                 (key, x.get("t_s"), x.get("type"), x.get("method"), x.get("confidence"))
                 for x in f.get("failures", [])])
             self.db.executemany("INSERT INTO time_to_react VALUES (?, ?, ?, ?, ?, ?, ?)", [
-                (key, t.get("seconds"), t.get("failure_type"), t.get("parameter"), t.get("path"),
+                (key, t.get("seconds"), t.get("failure_type"), t.get("parameter"), t.get(Key.DECODING),
                  t.get("violation_s"), t.get("t_s")) for t in f.get("time_to_react", [])])
             self.db.executemany("INSERT INTO quality VALUES (?, ?, ?, ?)", [
                 (key, q.get("kind"), q.get("topic"), q.get("detail")) for q in f.get("quality", [])])

@@ -16,6 +16,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from ctxlog.log import Key
+
 from .findings import (
     FAILURE_POINTS,
     NO_WARNING_POINTS,
@@ -26,6 +28,8 @@ from .findings import (
     VIOLATION_CAP,
 )
 from .index import VIEWS, Index
+
+DECODING = Key.DECODING  # the index's column (schema version 2; ``path`` before)
 
 PLOTS = {
     "risk": "audit_risk.png",
@@ -150,7 +154,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
             ax.barh(range(len(subtasks)), vals, left=left, label=p, color=cmap(j % 10))
             left = [a + b for a, b in zip(left, vals, strict=True)]
         ax.set_yticks(range(len(subtasks)), subtasks, fontsize=8)
-        ax.set_xlabel("violation events (offline path)")
+        ax.set_xlabel("violation events (offline decoding)")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.legend(fontsize=7, loc="lower right", title="arm/parameter", title_fontsize=7)
     else:
@@ -161,7 +165,7 @@ def _plots(data: dict[str, Any], out: Path) -> dict[str, Path]:
     # 3. time-to-react distribution
     fig, ax = plt.subplots(figsize=(7, 3.0))
     ttrs = [t["seconds"] for lg in logs for t in data["per"][lg["key"]]["ttr"]
-            if t["seconds"] is not None and t["path"] != "causal"]
+            if t["seconds"] is not None and t[DECODING] != "causal"]
     if not ttrs:
         ttrs = [t["seconds"] for lg in logs for t in data["per"][lg["key"]]["ttr"]
                 if t["seconds"] is not None]
@@ -261,7 +265,7 @@ def where(p: dict[str, list[dict[str, Any]]]) -> str:
     """Where to look in a log: its first violation (arm, parameter, subtask, time) and its
     first failure (type, time), as plain text."""
     parts = []
-    vio = [v for v in p["violations"] if v["path"] != "causal"] or p["violations"]
+    vio = [v for v in p["violations"] if v[DECODING] != "causal"] or p["violations"]
     if vio:
         v = min(vio, key=lambda v: v["first_s"] if v["first_s"] is not None else 1e18)
         more = len({(x["subtask"], x["parameter"], x["arm"]) for x in vio}) - 1
@@ -436,20 +440,20 @@ def render_html(data: dict[str, Any], out: Path, plots: dict[str, Path]) -> str:
                          for f in p["failures"]) + '</table>')
         if p["ttr"]:
             h.append('<table><tr><th>warning (s)</th><th>first violation at (s)</th><th>failure at (s)</th>'
-                     '<th>failure</th><th>parameter</th><th>path</th></tr>' + "".join(
+                     '<th>failure</th><th>parameter</th><th>decoding</th></tr>' + "".join(
                          f'<tr><td class="n">{_num(t["seconds"])}</td><td class="n">{_num(t["violation_s"])}</td>'
                          f'<td class="n">{_num(t["t_s"])}</td><td>{_e(t["failure_type"])}</td>'
-                         f'<td>{_e(t["parameter"])}</td><td>{_e(t["path"])}</td></tr>'
+                         f'<td>{_e(t["parameter"])}</td><td>{_e(t[DECODING])}</td></tr>'
                          for t in p["ttr"]) + '</table>')
-        vio = [v for v in p["violations"] if v["path"] != "causal"] or p["violations"]
+        vio = [v for v in p["violations"] if v[DECODING] != "causal"] or p["violations"]
         if vio:
             h.append('<table><tr><th>subtask</th><th>arm</th><th>parameter</th><th>bound</th><th>events</th>'
-                     '<th>first at (s)</th><th>worst excess</th><th>path</th></tr>' + "".join(
+                     '<th>first at (s)</th><th>worst excess</th><th>decoding</th></tr>' + "".join(
                          f'<tr><td>{_e(v["subtask"])}</td><td>{_e(v["arm"])}</td><td>{_e(v["parameter"])}</td>'
                          f'<td>{_e(v["bound"])}</td><td class="n">{v["count"]}</td>'
                          f'<td class="n">{_num(v["first_s"])}</td>'
                          f'<td class="n">{_g(v["worst_excess"])} {_e(v["unit"])}</td>'
-                         f'<td>{_e(v["path"])}</td></tr>' for v in vio) + '</table>')
+                         f'<td>{_e(v[DECODING])}</td></tr>' for v in vio) + '</table>')
         if p["quality"]:
             h.append('<ul class="small">' + "".join(
                 f'<li><b>{_e(q["kind"])}</b> {_e(q["topic"])}: {_e(q["detail"])}</li>'
@@ -529,7 +533,7 @@ def _plot_signature(data: dict[str, Any]) -> str:
     cols = ("log", "status", "band", "risk", "n_failures", "n_violations", "start_ns")
     sig = {"logs": [[lg[c] for c in cols] for lg in data["logs"]],
            "by_subtask": data["by_subtask"],
-           "ttr": [[t["seconds"], t["path"]] for p in data["per"].values() for t in p["ttr"]],
+           "ttr": [[t["seconds"], t[DECODING]] for p in data["per"].values() for t in p["ttr"]],
            "plots": PLOTS}
     return hashlib.sha256(json.dumps(sig, sort_keys=True, default=str).encode()).hexdigest()
 

@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from ..errors import InputError
+from ..log import Analysis, Key
 from .output import console, err_console, fmt_ns, handle_errors
 
 
@@ -23,7 +24,7 @@ def annotate(
     output: Path = typer.Option(..., "--output", "-o", help="Annotated copy to write (.mcap)."),
     margin: str = typer.Option("auto", "--margin", help="Margin in sd applied to every parameter (e.g. 0 "
                                "or 1, the study's settings) or 'auto' for the model's calibrated "
-                               "per-path, per-parameter margins."),
+                               "per-decoding, per-parameter margins."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Skip the video detectors."),
     reference: Path | None = typer.Option(None, "--reference", help="Fault-free log of the same task whose "
                                           "block track is the DTW reference (default: the model's)."),
@@ -103,13 +104,13 @@ def annotate(
     def rel(t: int) -> str:
         return f"{(t - t0) / 1e9:8.3f}"
 
-    mtxt = ("auto, calibrated per path and parameter (see ctxlog.bounds.json)" if isinstance(s.margin_sd, dict)
+    mtxt = ("auto, calibrated per decoding and parameter (see ctxlog.bounds.json)" if isinstance(s.margin_sd, dict)
             else f"{s.margin_sd:g} sd")
     console.print(f"[bold]{output}[/]: method {s.method}, margin {mtxt}, model {s.model_sha256[:12]}", highlight=False)
     console.print("subtasks (offline): " + " | ".join(f"{x['name']} @{rel(x['start_ns']).strip()}s"
                                                      for x in s.subtasks["offline"]), highlight=False)
-    for p in ("offline", "causal"):
-        vs = [v for v in s.violations if v.path == p]
+    for p in Analysis.DECODINGS:
+        vs = [v for v in s.violations if v.decoding == p]
         console.print(f"{p} violations: {len(vs)}")
         if vs:
             tb = Table(show_edge=False, header_style="bold")
@@ -133,8 +134,8 @@ def annotate(
                                   f"during '{a['subtask_name']}' ({a['rule']})" if a else "no failure predicted"),
                       highlight=False)
     if "predicted_errors" in s.extra:
-        for p in ("offline", "causal"):
-            evs = [e for e in s.extra["predicted_errors"] if e["path"] == p]
+        for p in Analysis.DECODINGS:
+            evs = [e for e in s.extra["predicted_errors"] if e[Key.DECODING] == p]
             console.print(f"{p} predicted executional errors ({s.extra['context']} context): {len(evs)} gestures")
             for e in evs[:20]:
                 console.print(f"  {rel(e['start_ns'])} - {rel(e['end_ns']).strip()} s  {e['gesture']}  "
@@ -142,7 +143,7 @@ def annotate(
             if len(evs) > 20:
                 console.print(f"  ... {len(evs) - 20} more")
     for r in s.reactions:
-        console.print(f"  time to react ({r.path}): {r.seconds:.3f} s  from {r.violation.arm} "
+        console.print(f"  time to react ({r.decoding}): {r.seconds:.3f} s  from {r.violation.arm} "
                       f"{r.violation.parameter} violation at {rel(r.violation.start_ns).strip()} s "
                       f"to {r.failure.type} at {rel(r.failure.time_ns).strip()} s")
     err_console.print(f"wrote {output}")

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import typer
 from rich.table import Table
 
-from ..errors import EXIT_FINDINGS, EXIT_USAGE, InputError
+from ..errors import EXIT_FINDINGS, EXIT_USAGE, InputError, MigrationWarning
 from .output import console, err_console, handle_errors, progress
 
 
@@ -64,7 +65,11 @@ def audit(
     from ..audit import Audit, AuditOptions, Index
 
     if query:
-        _query(Index(out / "audit.sqlite", readonly=True), query, as_json)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MigrationWarning)  # printed as a note, from Index.migrated
+            ix = Index(out / "audit.sqlite", readonly=True)
+        _note(ix.migrated)
+        _query(ix, query, as_json)
         return
     if archive is None or model is None:
         err_console.print("[bold red]usage error:[/] " + ("ARCHIVE is required (or use --query NAME)"
@@ -81,7 +86,10 @@ def audit(
                         vision_mode=vision_mode).with_risk(risk)
     a = Audit(archive, model, out, options=opts, workers=workers or None, scheduler=scheduler,
               retry_errors=retry_errors, force=force)
-    plan = a.plan()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MigrationWarning)
+        plan = a.plan()
+    _note(a.index.migrated if a.index is not None else None)
     err_console.print(f"{plan.sources} logs found, {plan.skipped} unchanged (index), "
                       f"{len(plan.todo)} to audit"
                       + (f", {plan.duplicates} duplicate copies" if plan.duplicates else ""),
@@ -128,6 +136,12 @@ def _render(summary, out: Path) -> None:  # type: ignore[no-untyped-def]
     if "html" in summary.report:
         console.print(f"report: {summary.report['html']}  (also report.md, report.csv; index "
                       f"{out / 'audit.sqlite'})", highlight=False)
+
+
+def _note(migrated: str | None) -> None:
+    """Say on stderr that an older index was migrated (what changed, and where)."""
+    if migrated:
+        err_console.print(f"[yellow]note:[/] {migrated}", highlight=False, soft_wrap=True)
 
 
 def _query(ix, query: str, as_json: bool) -> None:  # type: ignore[no-untyped-def]

@@ -36,8 +36,10 @@ def cut(
                                show_default=False),
     pad: str = typer.Option("2s", "--pad", metavar="DURATION", help="With --around: time kept before "
                             "the violation's start and after its end (2, 2s, 500ms)."),
-    path: str = typer.Option("offline", "--path", metavar="PATH", help="With --around: which "
-                             "violations to count, offline or causal."),
+    decoding: str = typer.Option("offline", "--decoding", "--path", metavar="DECODING", help="With "
+                                 "--around: which violations to count, by the decoding of the "
+                                 "context they were found on: offline or causal (--path: its "
+                                 "former name)."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the cut report as JSON on stdout."),
 ) -> None:
@@ -53,7 +55,7 @@ def cut(
     Exit codes: 0 ok, 2 usage, 3 unreadable input or no such window, 4 truncated input,
     5 output exists (use --force) or not writable.
     """
-    from ..log import LogReader
+    from ..log import Analysis, LogReader
     from ..log.cut import (
         cut_log,
         parse_duration,
@@ -66,7 +68,8 @@ def cut(
                                        ("--subtask", subtask is not None), ("--around", around is not None))
               if given]
     usage = (f"choose one window: {' or '.join(chosen)}, not several" if len(chosen) > 1 else
-             f"--path must be offline or causal, got {path!r}" if path not in ("offline", "causal") else "")
+             f"--decoding must be offline or causal, got {decoding!r}" if decoding not in Analysis.DECODINGS
+             else "")
     if usage:
         err_console.print(f"[bold red]usage error:[/] {usage}", highlight=False, soft_wrap=True)
         raise typer.Exit(EXIT_USAGE)
@@ -74,7 +77,7 @@ def cut(
         if subtask is not None:
             window = window_from_label(r, subtask, occurrence)
         elif around is not None:
-            window = window_around_violation(r, around, parse_duration(pad), path)
+            window = window_around_violation(r, around, parse_duration(pad), decoding)
         elif start is not None or end is not None:
             window = window_from_times(r, start, end)
         else:

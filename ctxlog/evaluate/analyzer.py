@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ..log import Analysis, LogReader
+from ..log import Analysis, Key, LogReader, decoding_of, with_decoding
 
 # Simulator ground-truth event types (ctxlog.sim.world.EVENT_TYPES) that are failures.
 FAILURE_EVENTS = {
@@ -65,20 +65,20 @@ MAX_KEPT_VIOLATIONS = 5000  # per run and margin in a campaign summary (each wit
 def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dict[str, Any]:
     """Annotate ``src`` into ``dst`` at ``margin`` (``ctxlog annotate``); what the monitor saw.
 
-    Returns first violation times per path (offline / causal), the first violation after any
+    Returns first violation times per decoding (offline / causal), the first violation after any
     time (for the caller), violation counts per parameter, vision failures and times to react.
     """
     from ..analysis.annotate import annotate_log
     from ..analysis.risk import record_setting
 
     s = annotate_log(src, dst, model, margin=parse_margin(margin), vision=vision, overwrite=True)
-    causal = [v for v in s.violations if v.path == "causal"]
+    causal = [v for v in s.violations if v.decoding == "causal"]
     kept = record_setting(causal)  # all the failure-risk model reads from them
-    by_path: dict[str, list[Any]] = {}
+    by_decoding: dict[str, list[Any]] = {}
     for v in s.violations:
-        by_path.setdefault(v.path, []).append(v)
+        by_decoding.setdefault(v.decoding, []).append(v)
     viol = {}
-    for p, vs in by_path.items():
+    for p, vs in by_decoding.items():
         params: dict[str, int] = {}
         for v in vs:
             params[v.parameter] = params.get(v.parameter, 0) + 1
@@ -104,38 +104,40 @@ def annotate(src: Path, dst: Path, model: Any, margin: str, vision: bool) -> dic
 
 
 def violations_of(summary: dict[str, Any]) -> list[Any]:
-    """The causal violations kept in an :func:`annotate` summary, as ``Violation`` objects."""
+    """The causal violations kept in an :func:`annotate` summary, as ``Violation`` objects (a
+    summary read from an older result file names their decoding ``path``: read as well)."""
     from ..analysis.violations import Violation
 
     out = []
     for d in summary.get("causal_violations") or []:
-        d = dict(d)
+        d = with_decoding(d)
         d["steps"] = [(int(a), float(b)) for a, b in d.get("steps", [])]
         out.append(Violation(**d))
     return out
 
 
 def read_annotation(path: Path) -> dict[str, Any]:
-    """Violations (per path: offline / causal), vision failures and time-to-react of a log."""
+    """Violations (per decoding: offline / causal), vision failures and time-to-react of a log
+    (annotated by any ctxlog: events that name their decoding ``path`` are read as well)."""
     with LogReader(path) as r:
         viol = r.events(Analysis.VIOLATIONS) if r.has(Analysis.VIOLATIONS) else []
         fails = r.events(Analysis.FAILURES) if r.has(Analysis.FAILURES) else []
         react = r.events(Analysis.TIME_TO_REACT) if r.has(Analysis.TIME_TO_REACT) else []
-    by_path: dict[str, list[int]] = {}
+    by_decoding: dict[str, list[int]] = {}
     params: dict[str, dict[str, int]] = {}
     for v in viol:
-        p = v.metadata.get("path", "offline")
-        by_path.setdefault(p, []).append(v.start_ns)
+        p = decoding_of(v.metadata)
+        by_decoding.setdefault(p, []).append(v.start_ns)
         params.setdefault(p, {})
         key = v.metadata.get("parameter", "?")
         params[p][key] = params[p].get(key, 0) + 1
     return {
         "violations": {p: {"count": len(ts), "first_ns": min(ts), "times_ns": sorted(ts)[:200],
-                           "parameters": params[p]} for p, ts in by_path.items()},
+                           "parameters": params[p]} for p, ts in by_decoding.items()},
         "vision_failures": [{"t_ns": f.start_ns, "type": f.metadata.get("type", ""),
                              "method": f.metadata.get("method", ""),
                              "confidence": f.metadata.get("confidence", "")} for f in fails],
         "time_to_react": [{"seconds": float(e.metadata.get("seconds", "nan")),
                            "failure_type": e.metadata.get("failure_type", ""),
-                           "path": e.metadata.get("path", "")} for e in react],
+                           Key.DECODING: decoding_of(e.metadata, "")} for e in react],
     }

@@ -66,7 +66,9 @@ from ..log import LogReader, Meta, Topic
 from . import analyzer
 from .results import RESULT_FORMAT, RunResult
 
-CAMPAIGN_FORMAT = RESULT_FORMAT  # 2: summaries keep the causal violations with their steps (risk model)
+CAMPAIGN_FORMAT = 2  # in run ids and campaign.json: 2 = summaries keep the causal violations' steps (risk model)
+# result files of the same runs: 3 only renames the summaries' "path" to "decoding" (read migrated)
+RUN_FORMATS = (CAMPAIGN_FORMAT, RESULT_FORMAT)
 
 
 class CampaignError(InputError):
@@ -345,7 +347,7 @@ def execute_run(run: dict[str, Any], out_dir: str) -> RunResult:
     t0 = time.perf_counter()
     out = Path(out_dir)
     rid = run["run_id"]
-    res: dict[str, Any] = {"format": CAMPAIGN_FORMAT, **run}
+    res: dict[str, Any] = {"format": RESULT_FORMAT, **run}
     try:
         src = Path(run["log"])
         logs = out / "logs"
@@ -410,7 +412,7 @@ def load_result(path: Path) -> RunResult | None:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    if not isinstance(doc, dict) or doc.get("format") != CAMPAIGN_FORMAT:
+    if not isinstance(doc, dict) or doc.get("format") not in RUN_FORMATS:
         return None
     try:
         return RunResult.from_json(doc, where=str(path))

@@ -9,14 +9,14 @@
 - ``subtask_offline`` / ``subtask_causal`` (int, the label id; null = unlabelled) and their
   ``*_name`` columns (JIGSAWS gestures with their names, e.g. "G8 Orienting needle"), from
   ``/ctxlog/subtask[_causal]``;
-- ``violation_offline`` / ``violation_causal`` (bool): a violation of that path spans the sample;
+- ``violation_offline`` / ``violation_causal`` (bool): a violation found on that decoding spans the sample;
 - ``error_probability_offline`` / ``_causal`` (float, 0..1) and ``predicted_error_offline`` /
   ``_causal`` (bool) where the model has an executional-error detector;
 - one column pair per ground-truth label channel ``/labels/<kind>``: ``truth_<kind>`` (int, null
   = unlabelled: frames outside the labelled clips are *not* error-free) and ``truth_<kind>_name``.
 
 ``violations``: ``start_ns``, ``end_ns`` (int64), ``start_s``, ``end_s``, ``duration_s`` (s from the
-log start), ``path``, ``arm``, ``parameter``, ``bound``, ``subtask`` (int), ``subtask_name``,
+log start), ``decoding``, ``arm``, ``parameter``, ``bound``, ``subtask`` (int), ``subtask_name``,
 ``limit``, ``extreme``, ``excess`` (float64, in ``unit``), ``unit``, ``margin_sd``.
 
 Both load with pandas in one line: ``pd.read_parquet("X.samples.parquet")`` or ``pd.read_csv(...)``.
@@ -33,7 +33,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from ..errors import InputError, OutputError
-from ..log import UNLABELLED, Analysis, LogReader, Topic
+from ..log import UNLABELLED, Analysis, Key, LogReader, Topic, decoding_of
 from ..log.schemas import readable_label
 
 FORMATS = ("csv", "parquet")
@@ -95,7 +95,7 @@ def export_tables(path: str | os.PathLike[str]) -> tuple[pa.Table, pa.Table]:
         events = r.events(Analysis.VIOLATIONS) if r.has(Analysis.VIOLATIONS) else []
         for p in ("offline", "causal"):
             if r.has(Analysis.VIOLATIONS):
-                spans = [(e.start_ns, e.end_ns) for e in events if e.metadata.get("path") == p]
+                spans = [(e.start_ns, e.end_ns) for e in events if decoding_of(e.metadata, None) == p]
                 cols[f"violation_{p}"] = pa.array(_spans_mask(t, spans))
         for p in Analysis.DECODINGS:
             for kind, topic in (("error_probability", Analysis.error_probability(p)),
@@ -110,15 +110,18 @@ def export_tables(path: str | os.PathLike[str]) -> tuple[pa.Table, pa.Table]:
     samples = pa.table(cols)
     t0 = int(t[0])
     rows: dict[str, list[object]] = {k: [] for k in (
-        "start_ns", "end_ns", "start_s", "end_s", "duration_s", "path", "arm", "parameter", "bound", "subtask",
+        "start_ns", "end_ns", "start_s", "end_s", "duration_s", Key.DECODING, "arm", "parameter", "bound", "subtask",
         "subtask_name", "limit", "extreme", "excess", "unit", "margin_sd")}
     for e in events:
         m = e.metadata
         try:
             lim, ext = float(m["limit"]), float(m["extreme"])
+            dec = decoding_of(m, None)  # logs annotated before the key "decoding" name it "path"
+            if dec is None:
+                raise KeyError(Key.DECODING)
             vals = {"start_ns": e.start_ns, "end_ns": e.end_ns, "start_s": (e.start_ns - t0) / 1e9,
                     "end_s": (e.end_ns - t0) / 1e9, "duration_s": (e.end_ns - e.start_ns) / 1e9,
-                    "path": m["path"], "arm": m["arm"], "parameter": m["parameter"], "bound": m["bound"],
+                    Key.DECODING: dec, "arm": m["arm"], "parameter": m["parameter"], "bound": m["bound"],
                     "subtask": int(m["subtask"]), "subtask_name": m.get("subtask_name", ""), "limit": lim,
                     "extreme": ext, "excess": abs(ext - lim), "unit": m.get("unit", ""),
                     "margin_sd": float(m.get("margin_sd", "nan"))}
@@ -127,7 +130,7 @@ def export_tables(path: str | os.PathLike[str]) -> tuple[pa.Table, pa.Table]:
                              f"{err} (expected the keys of docs/log-format.md)") from None
         for k, v in vals.items():
             rows[k].append(v)
-    types = {"start_ns": pa.int64(), "end_ns": pa.int64(), "subtask": pa.int64(), "path": pa.string(),
+    types = {"start_ns": pa.int64(), "end_ns": pa.int64(), "subtask": pa.int64(), Key.DECODING: pa.string(),
              "arm": pa.string(), "parameter": pa.string(), "bound": pa.string(), "subtask_name": pa.string(),
              "unit": pa.string()}
     viol = pa.table({k: pa.array(v, types.get(k, pa.float64())) for k, v in rows.items()})

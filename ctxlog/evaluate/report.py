@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..log import Analysis, Attachment, LogReader, Topic, write_text_atomic
+from ..log import Analysis, Attachment, Key, LogReader, Topic, decoding_of, write_text_atomic
 from ..sim.task import SUBTASKS
 from . import analyzer
 from . import risk as risk_eval
@@ -42,18 +42,18 @@ class TableRow:
     scenario: str
     margin: str
     truth: str
-    path: str
+    decoding: str  # "causal", "offline" or RISK_DECODING
     table: Confusion
     model: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {"scenario": self.scenario, "margin": self.margin, "truth": self.truth,
-                "path": self.path, "model": self.model, **self.table.to_dict()}
+                Key.DECODING: self.decoding, "model": self.model, **self.table.to_dict()}
 
 
-def _first_violation(m: dict[str, Any], path: str) -> int | None:
+def _first_violation(m: dict[str, Any], decoding: str) -> int | None:
     v = m.get("violations", {})
-    return int(v[path]["first_ns"]) if path in v else None
+    return int(v[decoding]["first_ns"]) if decoding in v else None
 
 
 def _vision_first(m: dict[str, Any]) -> tuple[int | None, str]:
@@ -65,10 +65,10 @@ def _vision_first(m: dict[str, Any]) -> tuple[int | None, str]:
 
 
 def outcomes(results: Sequence[RunResult], margin: str, truth: str = "sim",
-             path: str = "causal", model: str | None = None,
+             decoding: str = "causal", model: str | None = None,
              alarms: dict[str, int | None] | None = None) -> list[Outcome]:
-    """One :class:`Outcome` per successful run for ``margin`` and truth source (and model:
-    None = the campaign's primary model). ``alarms`` (run id -> time, ns): score these alarms
+    """One :class:`Outcome` per successful run for ``margin``, truth source and decoding of the
+    context (and model: None = the campaign's primary model). ``alarms`` (run id -> time, ns): score these alarms
     (the failure-risk model's) instead of the first violation; runs without one are skipped."""
     out = []
     for r in results:
@@ -91,35 +91,36 @@ def outcomes(results: Sequence[RunResult], margin: str, truth: str = "sim",
             after = a if a is not None and onset is not None and a >= onset else None
             out.append(Outcome(r.run_id, r.scenario, fail, a, ftype, onset, after))
             continue
-        if onset is not None and path in m.get("violations", {}):
-            ts = [t for t in m["violations"][path].get("times_ns", []) if t >= onset]
+        if onset is not None and decoding in m.get("violations", {}):
+            ts = [t for t in m["violations"][decoding].get("times_ns", []) if t >= onset]
             after = min(ts) if ts else None
-        out.append(Outcome(r.run_id, r.scenario, fail, _first_violation(m, path), ftype, onset, after))
+        out.append(Outcome(r.run_id, r.scenario, fail, _first_violation(m, decoding), ftype, onset, after))
     return out
 
 
-RISK_PATH = "causal, risk-graded"
+RISK_DECODING = "causal, risk-graded"  # the decoding of the risk-graded rows: causal, through the risk model
 
 
 def detection_tables(results: Sequence[RunResult], truths: Sequence[str] = ("sim", "vision"),
-                     paths: Sequence[str] = ("causal",), model: str | None = None,
+                     decodings: Sequence[str] = ("causal",), model: str | None = None,
                      risk: dict[str, Any] | None = None) -> list[TableRow]:
-    """Rows per scenario x margin x truth x path; ``risk`` (margin -> RiskCV of this model) adds
-    rows with path :data:`RISK_PATH` scoring the failure-risk model's cross-validated alarms."""
+    """Rows per scenario x margin x truth x decoding; ``risk`` (margin -> RiskCV of this model)
+    adds rows with decoding :data:`RISK_DECODING` scoring the failure-risk model's
+    cross-validated alarms."""
     rows = []
     name = model or (models_of(results) or [""])[0]
     for sc in scenarios_of(results):
         rs = [r for r in results if r.scenario == sc]
         for m in margins_of(results):
             for tr in truths:
-                for p in paths:
+                for p in decodings:
                     oc = outcomes(rs, m, tr, p, model)
                     if oc:
                         rows.append(TableRow(sc, m, tr, p, confusion(oc), name))
                 if risk and m in risk:
                     oc = outcomes(rs, m, tr, "causal", model, alarms=risk[m].alarms)
                     if oc:
-                        rows.append(TableRow(sc, m, tr, RISK_PATH, confusion(oc), name))
+                        rows.append(TableRow(sc, m, tr, RISK_DECODING, confusion(oc), name))
     return rows
 
 
@@ -188,12 +189,12 @@ def markdown_vision(vs: dict[str, VisionScore]) -> str:
 def csv_rows(rows: Sequence[TableRow]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["model", "scenario", "margin", "truth", "path", "runs", "tp_failure_predicted", "fp_false_alarm",
+    w.writerow(["model", "scenario", "margin", "truth", Key.DECODING, "runs", "tp_failure_predicted", "fp_false_alarm",
                 "fn_missed", "tn_correct_no_failure", "precision", "recall", "f1", "react_mean_s",
                 "react_median_s", "react_min_s"])
     for r in rows:
         t, rs = r.table, r.table.react_stats()
-        w.writerow([r.model, r.scenario, r.margin, r.truth, r.path, t.n, t.tp, t.fp, t.fn, t.tn,
+        w.writerow([r.model, r.scenario, r.margin, r.truth, r.decoding, t.n, t.tp, t.fp, t.fn, t.tn,
                     f"{t.precision:.4f}", f"{t.recall:.4f}", f"{t.f1:.4f}", f"{rs['mean']:.3f}",
                     f"{rs['median']:.3f}", f"{rs['min']:.3f}"])
     return buf.getvalue()
@@ -302,7 +303,7 @@ def plot_trajectory(result: RunResult, path: Path, arm: str = "left") -> Path | 
                 ax.fill_between(ts, lo * scale, hi * scale, color="tab:green", alpha=0.2, step="mid",
                                 label="constraint band")
         for v in viol:
-            if v.metadata.get("parameter") == p and v.metadata.get("path", "causal") == "causal":
+            if v.metadata.get("parameter") == p and decoding_of(v.metadata, "causal") == "causal":
                 ax.axvline((v.start_ns - t0) / 1e9, color="tab:orange", lw=0.6, alpha=0.7)
         w = result.window
         if w is not None:
@@ -370,7 +371,7 @@ def pick_trajectory(results: Sequence[RunResult]) -> RunResult | None:
 
 
 def write_report(out: Path, results: Sequence[RunResult], seg: Sequence[Any] = (),
-                 paths: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
+                 decodings: Sequence[str] = ("causal", "offline")) -> dict[str, Any]:
     """results.md, detection.csv, segmentation.json, evaluation.json and eval_*.png into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     models = models_of(results) if results else []
@@ -385,9 +386,10 @@ def write_report(out: Path, results: Sequence[RunResult], seg: Sequence[Any] = (
             for m in margins_of(results):
                 fr = risk_eval.fit_final(results, m, key)
                 finals[name][m] = (fr.save(out / f"risk-{name}-m{m}.json"), fr)
-    rows = detection_tables(results, paths=paths, risk=cvs.get(models[0] if models else "model")) if results else []
+    rows = (detection_tables(results, decodings=decodings, risk=cvs.get(models[0] if models else "model"))
+            if results else [])
     for extra in models[1:]:
-        rows += detection_tables(results, paths=paths, model=extra, risk=cvs.get(extra))
+        rows += detection_tables(results, decodings=decodings, model=extra, risk=cvs.get(extra))
     vis = vision_scores(results) if results else {}
     files: dict[str, str] = {}
     md = ["# ctxlog evaluation\n"]
@@ -406,11 +408,11 @@ def write_report(out: Path, results: Sequence[RunResult], seg: Sequence[Any] = (
         for mname in models or [""]:
             sel = [r for r in rows if r.model == mname]
             md += [f"\n### Model: {mname or 'model'}\n", "Causal monitor (what a live monitor sees):\n",
-                   markdown_tables([r for r in sel if r.path == "causal"])]
-            if any(r.path == RISK_PATH for r in sel):
+                   markdown_tables([r for r in sel if r.decoding == "causal"])]
+            if any(r.decoding == RISK_DECODING for r in sel):
                 md += ["\nRisk-graded causal monitor: an alarm only when a failure-risk rule holds "
                        "(ctxlog.analysis.risk; rules fitted on the other subjects' runs, leave one "
-                       "subject out):\n", markdown_tables([r for r in sel if r.path == RISK_PATH])]
+                       "subject out):\n", markdown_tables([r for r in sel if r.decoding == RISK_DECODING])]
                 key = None if mname == (models[0] if models else "") else mname
                 dropped = sum(int(mm.get("causal_violations_dropped", 0)) for r in results
                               for mm in run_margins(r, key).values() if isinstance(mm, dict))
@@ -425,13 +427,13 @@ def write_report(out: Path, results: Sequence[RunResult], seg: Sequence[Any] = (
                         rules = fr.to_dict()["rules_text"]
                         md.append(f"- {margin_label(m)} (`{f.name}`): " + ("; ".join(rules) or "no rule"))
                     md.append("")
-            if any(r.path == "offline" for r in sel):
+            if any(r.decoding == "offline" for r in sel):
                 md += ["\nOffline segmentation (whole-log decoding):\n",
-                       markdown_tables([r for r in sel if r.path == "offline"], with_study=False)]
+                       markdown_tables([r for r in sel if r.decoding == "offline"], with_study=False)]
         md += ["\n## Vision vs simulator ground truth\n", markdown_vision(vis)]
         write_text_atomic(out / "detection.csv", csv_rows(rows))
         files["detection_csv"] = str(out / "detection.csv")
-        prim = [r for r in rows if r.path == "causal" and r.model == (models or [""])[0]]
+        prim = [r for r in rows if r.decoding == "causal" and r.model == (models or [""])[0]]
         for name, fn in (("eval_confusion.png", lambda p: plot_confusions(prim, p)),
                          ("eval_react.png", lambda p: plot_react(prim, p))):
             if fn(out / name):

@@ -3,7 +3,8 @@ failure-risk cross-validation (:mod:`.risk`), which read the same run results.
 
 A run's result file (``<campaign>/runs/<run_id>.json``) is written by
 :func:`ctxlog.evaluate.campaign.execute_run`; :meth:`RunResult.from_json` reads every format
-ctxlog has written (see :data:`RESULT_FORMAT`) and :meth:`RunResult.to_json` writes the current one.
+ctxlog has written (see :data:`RESULT_FORMAT`; older ones are migrated as they are read) and
+:meth:`RunResult.to_json` writes the current one.
 The per-margin annotate summaries (``margins``) stay plain JSON objects: they are
 :func:`ctxlog.evaluate.analyzer.annotate`'s output, read by key where they are scored.
 """
@@ -15,9 +16,27 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from ..errors import InputError
+from ..log import with_decoding
 
-# 1: summaries without the causal violations' steps; 2: with them (the failure-risk model)
-RESULT_FORMAT = 2
+# 1: summaries without the causal violations' steps; 2: with them (the failure-risk model);
+# 3: their violations and times to react name their decoding "decoding" (formerly "path")
+RESULT_FORMAT = 3
+
+
+def _summary_of_format(m: Any, fmt: int) -> Any:
+    """One annotate summary (:func:`ctxlog.evaluate.analyzer.annotate`) in the current format:
+    before format 3, the decoding of each violation and time to react is keyed ``path``."""
+    if fmt >= 3 or not isinstance(m, dict):
+        return m
+    m = dict(m)
+    if isinstance(m.get("causal_violations"), list):
+        m["causal_violations"] = [with_decoding(v) if isinstance(v, dict) else v for v in m["causal_violations"]]
+    if isinstance(m.get("time_to_react"), list):
+        m["time_to_react"] = [
+            {**with_decoding(t), **({"violation": with_decoding(t["violation"])}
+                                    if isinstance(t.get("violation"), dict) else {})}
+            if isinstance(t, dict) else t for t in m["time_to_react"]]
+    return m
 
 
 @dataclass
@@ -80,7 +99,8 @@ class RunResult:
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], where: str = "campaign result") -> RunResult:
-        """A result file's JSON object; format 1 files (no causal violation steps) load too."""
+        """A result file's JSON object, of any format ctxlog has written: format 1 (no causal
+        violation steps) and 2 (decodings keyed ``path``) load too, migrated to the current one."""
         if not isinstance(doc, dict) or "run_id" not in doc or "scenario" not in doc:
             raise InputError(f"{where}: not a campaign run result (expected a JSON object with run_id, scenario)")
         fmt = int(doc.get("format", 1))
@@ -96,8 +116,9 @@ class RunResult:
             error=doc.get("error"), truth=Truth.from_json(doc.get("truth") or {}),
             window=FaultWindow.from_json(doc["window"]) if doc.get("window") else None,
             # before a run has annotated, "margins" is the spec's list of margins
-            margins=dict(margins) if isinstance(margins, dict) else {},
-            by_model={k: dict(v) for k, v in (doc.get("by_model") or {}).items()},
+            margins={k: _summary_of_format(m, fmt) for k, m in margins.items()} if isinstance(margins, dict) else {},
+            by_model={k: {mk: _summary_of_format(m, fmt) for mk, m in dict(v).items()}
+                      for k, v in (doc.get("by_model") or {}).items()},
             faulty_log=str(doc.get("faulty_log", "")), annotated_log=str(doc.get("annotated_log", "")),
             seconds=float(doc.get("seconds", 0.0)), format=fmt,
             spec={k: v for k, v in doc.items() if k not in known})

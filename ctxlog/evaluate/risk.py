@@ -18,10 +18,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..errors import CtxlogError
+from ..log import Key
 from . import analyzer
 from .results import RunResult, run_margins
 
-DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, "path": "causal"}
+DEFAULT_PARAMS: dict[str, Any] = {"max_depth": 2, "min_samples_leaf": 2, Key.DECODING: "causal"}
 
 
 def _usable(results: Sequence[RunResult], margin: str, model: str | None) -> list[RunResult]:

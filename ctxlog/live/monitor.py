@@ -1,4 +1,4 @@
-"""The live safety monitor: the causal path of ``annotate`` one kinematics sample at a time.
+"""The live safety monitor: the causal decoding of ``annotate`` one kinematics sample at a time.
 
 :class:`Monitor` keeps the state of every causal step of ``ctxlog annotate`` (the frame
 features, the forward filter over the subtask model, the per-subtask envelopes with their
@@ -6,13 +6,13 @@ boundary windows, the persistence of out-of-bounds runs, the failure-risk rules)
 for each sample or block of samples, the alerts that became true with it:
 
 - ``subtask``: the causal segmentation entered a subtask (at its first sample);
-- ``violation_start`` / ``violation_end``: a violation of ``/ctxlog/violations`` (path causal)
+- ``violation_start`` / ``violation_end``: a violation of ``/ctxlog/violations`` (decoding causal)
   became known (its persistence elapsed) or ended (the signal came back inside, or
   :meth:`Monitor.finish`); one that goes on over a subtask change stays one violation, naming
   every subtask it went through;
 - ``predicted_failure``: the risk model's alarm of ``/ctxlog/risk_alarms``.
 
-The alerts carry exactly what ``annotate_log`` writes for the causal path of the same samples
+The alerts carry exactly what ``annotate_log`` writes for the causal decoding of the same samples
 (the same ``Violation`` values, the same subtask runs, the same alarm); tests/live compares them
 on every sample log. The sample rate is the median interval of the first
 :data:`RATE_SAMPLES` samples (``annotate`` takes the whole log's median: for a recorder at a
@@ -140,9 +140,9 @@ class Monitor:
             self.risk = risk if isinstance(risk, FailureRisk) else FailureRisk.load(risk)
             self.risk.check_context(self.model.identities, margin_key(margin),
                                     where=str(risk) if not isinstance(risk, FailureRisk) else "risk model")
-            if self.risk.path != "causal":
-                raise ModelError(f"risk model reads {self.risk.path or 'both'} violations; a live monitor "
-                                 "has the causal ones only (fit it with path='causal')")
+            if self.risk.decoding != "causal":
+                raise ModelError(f"risk model reads the {self.risk.decoding or 'offline and causal'} violations; a live "
+                                 "monitor has the causal ones only (fit it with decoding='causal')")
         cons = self.model.constraints
         self.names = {-1: "unlabelled", **self.model.subtasks}
         # envelope tables: row j of each entry = bounds of subtask keys[j] (NaN: no statistics)
@@ -543,7 +543,7 @@ class _Memo:
 def _snapshot(v: Violation) -> Violation:
     """A copy of ``v`` as known now (the monitor keeps extending the original)."""
     return Violation(v.parameter, v.arm, v.subtask, v.subtask_name, v.bound, v.limit, v.extreme, v.unit,
-                     v.margin_sd, v.path, v.start_ns, v.end_ns, list(v.steps), v.subtask_names)
+                     v.margin_sd, v.decoding, v.start_ns, v.end_ns, list(v.steps), v.subtask_names)
 
 
 __all__ = ["ALERT_KINDS", "RATE_SAMPLES", "Alert", "Monitor"]

@@ -1,10 +1,10 @@
 """Write what a live monitor found as the ``/ctxlog/`` channels of an annotated copy.
 
-The channels are those of ``ctxlog annotate`` for its causal path (docs/log-format.md):
+The channels are those of ``ctxlog annotate`` for its causal decoding (docs/log-format.md):
 ``/ctxlog/subtask_causal``, ``/ctxlog/subtask_spans``, ``/ctxlog/violations`` and
-``/ctxlog/violation_log`` (path causal), with a risk model ``/ctxlog/risk_alarms`` and
+``/ctxlog/violation_log`` (decoding causal), with a risk model ``/ctxlog/risk_alarms`` and
 ``/ctxlog/risk_log``, the ``ctxlog.bounds.json`` / ``ctxlog.model.json`` attachments and the
-``ctxlog.annotation`` record (``paths`` = ``["causal"]``, ``source`` = ``live monitor``). A
+``ctxlog.annotation`` record (``decodings`` = ``["causal"]``, ``source`` = ``live monitor``). A
 recording without footer (the recorder stopped or crashed) is first salvaged with
 :func:`ctxlog.log.recover` (its complete chunks); the input is never modified.
 """
@@ -26,6 +26,7 @@ from ..log import (
     ANNOTATION_RECORDS,
     Analysis,
     Attachment,
+    Key,
     Labels,
     LogSource,
     LogWriter,
@@ -75,9 +76,9 @@ def add_channels(w: LogWriter, mon: Monitor) -> None:
         t = np.array([s[0] for s in mon.spans], np.int64)
         ids = np.array([s[2] for s in mon.spans], np.int64)
         w.write_labels(Analysis.SUBTASK_CAUSAL, Labels.from_samples(t, ids, names, end_ns=mon.spans[-1][1] + 1),
-                       kind=model.label_kind, metadata={"path": "causal", "method": method, "source": "live monitor"})
+                       kind=model.label_kind, metadata={Key.DECODING: "causal", "method": method, "source": "live monitor"})
         w.write_events(Analysis.SUBTASK_SPANS,
-                       [(a, b, {"id": c, "name": names.get(c, str(c)), "path": "causal"}) for a, b, c in mon.spans],
+                       [(a, b, {"id": c, "name": names.get(c, str(c)), Key.DECODING: "causal"}) for a, b, c in mon.spans],
                        metadata={"method": method})
     cfg = mon.cfg
     w.write_events(Analysis.VIOLATIONS, [(v.start_ns, v.end_ns, v.metadata()) for v in viols],
@@ -90,11 +91,11 @@ def add_channels(w: LogWriter, mon: Monitor) -> None:
     a = mon.alarm
     if rdoc is not None and mon.risk is not None:
         w.write_events(Analysis.RISK_ALARMS, [(a.t_ns, a.t_ns, a.metadata())] if a else [],
-                       metadata={"rules": json.dumps(rdoc["rules_text"]), "path": str(mon.risk.path),
+                       metadata={"rules": json.dumps(rdoc["rules_text"]), Key.DECODING: str(mon.risk.decoding),
                                  "risk_sha256": hashlib.sha256(json.dumps(rdoc, sort_keys=True).encode()).hexdigest()})
         w.write_logs(Analysis.RISK_LOG, [(a.t_ns, "ERROR", a.message(), LogSource.RISK)] if a else [])
     bounds = model.constraints.bounds_doc(k)
-    bounds["path"] = "causal"
+    bounds[Key.DECODING] = "causal"
     model_json, sha = model.compact_json()
     w.add_attachment(Attachment.BOUNDS, "application/json", json.dumps(bounds, indent=1, allow_nan=False).encode())
     w.add_attachment(Attachment.MODEL, "application/json", model_json.encode())
@@ -102,7 +103,7 @@ def add_channels(w: LogWriter, mon: Monitor) -> None:
         "model_sha256": sha, "method": method, "margin_sd": json.dumps(k) if isinstance(k, dict) else f"{k:g}",
         "margin_mode": "auto (calibrated per parameter)" if isinstance(k, dict) else "uniform",
         "persistence_ms": f"{cfg.persistence_ms:g}", "tolerance_ms": json.dumps({"causal": cfg.tolerance_ms["causal"]}),
-        "boundary_rule": cfg.rule, "paths": json.dumps(["causal"]), "causal_path": "forward-filter",
+        "boundary_rule": cfg.rule, Key.DECODINGS: json.dumps(["causal"]), Key.CAUSAL_DECODING: "forward-filter",
         "source": "live monitor (ctxlog monitor)", "rate_hz": f"{mon.rate_hz or 0:g}",
         "vision": json.dumps({"ran": False, "reason": "live monitor: kinematics only"}),
         "violations": str(len(viols)), "failures": "0",

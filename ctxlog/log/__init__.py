@@ -12,7 +12,17 @@ from .errors import (
 )
 from .inspect import LogInfo, inspect_log
 from .mcapio import MCAP_MAGIC, McapWriter
-from .names import ANNOTATION_RECORDS, Analysis, Attachment, LogSource, Meta, Topic
+from .names import (
+    ANNOTATION_RECORDS,
+    Analysis,
+    Attachment,
+    Key,
+    LogSource,
+    Meta,
+    Topic,
+    decoding_of,
+    with_decoding,
+)
 from .reader import (
     ChannelInfo,
     ChunkCheck,
@@ -42,6 +52,7 @@ __all__ = [
     "DamagedLogError",
     "EventRecord",
     "Frame",
+    "Key",
     "KinLayout",
     "Kinematics",
     "Labels",
@@ -62,9 +73,11 @@ __all__ = [
     "check_mcap",
     "damage_found",
     "data_quality",
+    "decoding_of",
     "inspect_log",
     "recover",
     "rewrite",
     "salvage",
+    "with_decoding",
     "write_text_atomic",
 ]

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
-from .names import Analysis, Meta, Topic
+from .names import Analysis, Meta, Topic, decoding_of
 from .reader import LogReader
 from .rewrite import rewrite
 from .schemas import EVENT_SCHEMA, LABEL_SCHEMA, UNLABELLED, encode_label, readable_label
@@ -136,23 +136,24 @@ def window_from_label(r: LogReader, name: str, occurrence: int = 1) -> CutWindow
     raise InputError(f"{r.path}: no subtask or gesture named {name!r} (names: {known or 'none'})")
 
 
-def window_around_violation(r: LogReader, n: int, pad_ns: int, path: str = "offline") -> CutWindow:
-    """The ``n``-th violation (1-based, by start time) of ``path`` on ``/ctxlog/violations``, with
-    ``pad_ns`` before its start and after its end."""
+def window_around_violation(r: LogReader, n: int, pad_ns: int, decoding: str = "offline") -> CutWindow:
+    """The ``n``-th violation (1-based, by start time) found on ``decoding`` (offline or causal)
+    on ``/ctxlog/violations``, with ``pad_ns`` before its start and after its end. Logs annotated
+    before the key ``decoding`` name it ``path``: read as well."""
     if not r.has(Analysis.VIOLATIONS):
         raise InputError(f"{r.path}: no {Analysis.VIOLATIONS} channel; run `ctxlog annotate` first")
-    viols = sorted((v for v in r.events(Analysis.VIOLATIONS) if v.metadata.get("path", "offline") == path),
+    viols = sorted((v for v in r.events(Analysis.VIOLATIONS) if decoding_of(v.metadata) == decoding),
                    key=lambda v: v.start_ns)
     if not viols:
-        raise InputError(f"{r.path}: {Analysis.VIOLATIONS} holds no {path} violation")
+        raise InputError(f"{r.path}: {Analysis.VIOLATIONS} holds no {decoding} violation")
     if not 1 <= n <= len(viols):
-        raise InputError(f"{r.path}: --around {n}: the log has {len(viols)} {path} violation(s) "
+        raise InputError(f"{r.path}: --around {n}: the log has {len(viols)} {decoding} violation(s) "
                          f"(1..{len(viols)})")
     v = viols[n - 1]
     md = v.metadata
     what = f"{md.get('arm', '?')} {md.get('parameter', '?')} {md.get('bound', '?')}"
     return CutWindow(max(r.start_ns, v.start_ns - pad_ns), min(r.end_ns + 1, v.end_ns + 1 + pad_ns),
-                     f"{path} violation {n} of {len(viols)} ({what}) +- {pad_ns / 1e9:g} s")
+                     f"{decoding} violation {n} of {len(viols)} ({what}) +- {pad_ns / 1e9:g} s")
 
 
 def cut_log(src: str | os.PathLike[str], dst: str | os.PathLike[str], window: CutWindow, *,

@@ -9,6 +9,10 @@ topics stay legal in a log.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any, ClassVar
+
 
 class Topic:
     """Source topics: what converters and the simulator write."""
@@ -101,6 +105,40 @@ class Meta:
     ANNOTATION = "ctxlog.annotation"  # annotate's settings and summary
     CUT = "ctxlog.cut"  # the window `cut` kept
     FAULT = "ctxlog.fault"  # the fault `inject` placed
+
+
+class Key:
+    """Keys of the key/value metadata on ``/ctxlog/`` channels and events, and of the JSON that
+    carries the same facts (annotate summaries, audit findings, campaign results, risk files)."""
+
+    # which decoding of the context a result comes from: "offline" (whole-log Viterbi), "causal"
+    # (forward filter: what a live monitor sees), see Analysis.DECODINGS
+    DECODING = "decoding"
+    DECODINGS = "decodings"  # ctxlog.annotation: JSON list of the decodings annotated
+    CAUSAL_DECODING = "causal_decoding"  # ctxlog.annotation: how the causal context was decoded
+    # their former names, in what ctxlog wrote before the rename (logs annotated, audit findings,
+    # campaign results, risk files): read as a fallback, never written
+    FORMER: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {DECODING: "path", DECODINGS: "paths", CAUSAL_DECODING: "causal_path"})
+
+
+def decoding_of(values: Mapping[str, Any], default: Any = "offline") -> Any:
+    """The decoding a metadata map or JSON object names (``Key.DECODING``), falling back to its
+    former key ``path`` (logs annotated, files written before the rename), else ``default``."""
+    if Key.DECODING in values:
+        return values[Key.DECODING]
+    return values.get(Key.FORMER[Key.DECODING], default)
+
+
+def with_decoding(values: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of ``values`` with the former keys (``path``, ``paths``, ``causal_path``) renamed to
+    the current ones (a current key, when both are there, wins)."""
+    out = dict(values)
+    for key, former in Key.FORMER.items():
+        if former in out:
+            v = out.pop(former)
+            out.setdefault(key, v)
+    return out
 
 
 class LogSource:
