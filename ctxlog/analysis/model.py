@@ -372,7 +372,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
                                                       max_durations_s=d_max)
             for k, m in enumerate(margins):
                 vs = detect_violations(held, ids, cons, m, persistence_ms=persistence_ms,
-                                       tolerance_ms=tol[p], first=seq[0], last=seq[-1], path=p, windows=w_i,
+                                       tolerance_ms=tol[p], first=seq[0], last=seq[-1], decoding=p, windows=w_i,
                                        sequence=seq, min_duration_s=d_min)
                 if constraint_labels is not None:  # only violations in known error-free clips are false
                     known = safe[i] != UNLABELLED

@@ -66,7 +66,7 @@ def test_overstay_accepts_the_next_subtask_once_the_run_is_longer_than_any_demo(
     tr = _track(g, y0, "train")
     cons = SubtaskConstraints(parameters=("grasper",), arms=("left",)).fit([tr], [y0])
     lagging = np.zeros(2000, np.int64)  # never leaves subtask 0
-    kw = {"windows": {}, "tolerance_ms": 0.0, "path": "causal"}
+    kw = {"windows": {}, "tolerance_ms": 0.0, "decoding": "causal"}
     assert len(detect_violations(tr, lagging, cons, 0.0, **kw)) == 1  # 0.2 rad is outside subtask 0
     assert detect_violations(tr, lagging, cons, 0.0, sequence=[0, 1], min_duration_s={0: 1.0, 1: 1.0},
                              **kw) == []
@@ -126,7 +126,7 @@ def test_block_drop_flagged_on_both_paths_before_it_falls(model, sample_logs, tm
     for margin in (None, 0.0, 1.0):
         s = annotate_log(log, tmp_path / "f1.mcap", model, margin=margin, vision=False, overwrite=True)
         for p in ("offline", "causal"):
-            first = min(v.start_ns for v in s.violations if v.path == p)
+            first = min(v.start_ns for v in s.violations if v.decoding == p)
             assert first < t_drop, (margin, p, (first - t_drop) / 1e9)
 
 
@@ -143,9 +143,9 @@ def test_old_model_files_keep_the_former_rule(model, faulty_logs, tmp_path) -> N
     want = []
     for path, ids in (("offline", old.segmenter.predict(tr)), ("causal", old.segmenter.predict_causal(tr))):
         want += detect_violations(tr, ids, old.constraints, 1.0, tolerance_ms=old.calibration.tolerance_ms[path],
-                                  first=seq[0], last=seq[-1], path=path, edges=False)
-    assert sorted((v.start_ns, v.path, v.parameter) for v in s.violations) == \
-        sorted((v.start_ns, v.path, v.parameter) for v in want)
+                                  first=seq[0], last=seq[-1], decoding=path, edges=False)
+    assert sorted((v.start_ns, v.decoding, v.parameter) for v in s.violations) == \
+        sorted((v.start_ns, v.decoding, v.parameter) for v in want)
 
 
 def test_a_log_the_model_does_not_fit_names_both_files_and_what_the_log_has(model, sample_logs, tmp_path):

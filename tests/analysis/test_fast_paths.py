@@ -62,7 +62,7 @@ def test_coarse_to_fine_vision_finds_the_full_rate_failures(model, sample_logs, 
     assert fast.vision["frames_analysed"] < full.vision["frames_analysed"] == full.vision["frames"]
     _same_failures(full.failures, fast.failures, _frame_ns(src))
     assert [v.to_dict() for v in full.violations] == [v.to_dict() for v in fast.violations]
-    assert [r.path for r in full.reactions] == [r.path for r in fast.reactions]
+    assert [r.decoding for r in full.reactions] == [r.decoding for r in fast.reactions]
     assert [r.seconds for r in full.reactions] == pytest.approx([r.seconds for r in fast.reactions],
                                                                 abs=_frame_ns(src) / 1e9)
     if name.startswith("F"):

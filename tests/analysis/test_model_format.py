@@ -19,7 +19,16 @@ from .test_risk import DROPS, HARMLESS, drop_time
 
 DATA = Path(__file__).parent / "data"
 FORMAT1 = DATA / "model_format1.json"  # ctxlog learn S1_T1 S2_T1 S3_T1 --no-vision --margins 0,1,3, at 1ec0e16
-EXPECTED = json.loads((DATA / "model_format1.expected.json").read_text())
+
+
+def _renamed(x):  # type: ignore[no-untyped-def]
+    """The former code's summary with its key ``path`` (a decoding) named ``decoding``, as now."""
+    if isinstance(x, dict):
+        return {("decoding" if k == "path" and v in ("offline", "causal") else k): _renamed(v) for k, v in x.items()}
+    return [_renamed(v) for v in x] if isinstance(x, list) else x
+
+
+EXPECTED = _renamed(json.loads((DATA / "model_format1.expected.json").read_text()))
 
 
 def _summary(s, like: dict | None = None) -> dict:  # type: ignore[no-untyped-def]

@@ -88,7 +88,7 @@ def test_an_injected_jump_is_flagged_from_its_onset_to_its_end(held_out, tmp_pat
         kin = load_track(faulty).t_ns
         last = int(kin[kin < off].max())  # the window's last sample
         s = annotate_log(faulty, tmp_path / f"jump_{par}_ann.mcap", m, margin=1.0, vision=False)
-        got = sorted((v.path, v.arm, v.parameter, v.bound, v.start_ns, v.end_ns) for v in s.violations)
+        got = sorted((v.decoding, v.arm, v.parameter, v.bound, v.start_ns, v.end_ns) for v in s.violations)
         assert got == [(p, "left", par, "upper", on, last) for p in ("causal", "offline")], got
 
 
@@ -149,8 +149,8 @@ def test_violation_precedes_the_dropped_block(model, sample_logs, tmp_path) -> N
     s, fails, fault, first = _first_violation_vs_failure(model, log, tmp_path / "f1.mcap", None)
     t_drop = min(ns for t, ns in fails)
     assert first is not None and fault[0] - 1e6 <= first < t_drop
-    assert min(v.start_ns for v in s.violations if v.path == "offline") < t_drop
-    assert min(v.start_ns for v in s.violations if v.path == "causal") < t_drop
+    assert min(v.start_ns for v in s.violations if v.decoding == "offline") < t_drop
+    assert min(v.start_ns for v in s.violations if v.decoding == "causal") < t_drop
     assert {v.parameter for v in s.violations if v.start_ns < t_drop + 50e6} == {"grasper"}
 
 
@@ -182,10 +182,10 @@ def test_vision_locates_failures_and_time_to_react(model, faulty_logs, tmp_path)
         # of it, so the lead time is the detected failure's time minus that onset (to 10 ms)
         on, _ = truth_fault(log)  # type: ignore[misc]
         for r in s.reactions:
-            assert 0 <= r.violation.start_ns - on <= 10e6, (log.name, r.path, (r.violation.start_ns - on) / 1e9)
-            assert r.seconds == pytest.approx((r.failure.time_ns - on) / 1e9, abs=0.010), (log.name, r.path)
+            assert 0 <= r.violation.start_ns - on <= 10e6, (log.name, r.decoding, (r.violation.start_ns - on) / 1e9)
+            assert r.seconds == pytest.approx((r.failure.time_ns - on) / 1e9, abs=0.010), (log.name, r.decoding)
         if s.reactions:
-            reacted[log.stem] = {r.path for r in s.reactions}
+            reacted[log.stem] = {r.decoding for r in s.reactions}
             with LogReader(tmp_path / f"{log.stem}_v.mcap") as rd:  # the channel carries the same figures
                 ev = rd.events(Analysis.TIME_TO_REACT)
             assert sorted(float(e.metadata["seconds"]) for e in ev) == \
@@ -214,18 +214,26 @@ def test_annotated_log_carries_the_contract_channels(model, faulty_logs, tmp_pat
         with LogReader(src) as r0:
             assert set(r0.topics) <= topics
             assert len(r.message_times("/kinematics/left")) == len(r0.message_times("/kinematics/left"))
-        assert r.channel("/ctxlog/subtask").metadata["path"] == "offline"
-        assert r.channel("/ctxlog/subtask_causal").metadata["path"] == "causal"
+        assert r.channel("/ctxlog/subtask").metadata["decoding"] == "offline"
+        assert r.channel("/ctxlog/subtask_causal").metadata["decoding"] == "causal"
         ev = r.events("/ctxlog/violations")
         assert len(ev) == len(s.violations) > 0  # margin 0 on a faulty log
         assert {"parameter", "arm", "subtask", "subtask_name", "bound", "limit", "extreme", "unit", "margin_sd",
-                "path"} <= set(ev[0].metadata)
+                "decoding"} <= set(ev[0].metadata)
         att = r.attachments()
         bounds = json.loads(att["ctxlog.bounds.json"])
         assert bounds["margin_sd"] == 0.0 and bounds["parameters"][0]["bounds"]
         assert json.loads(att["ctxlog.model.json"])["kind"] == "ctxlog.ContextModel"
         ann = r.metadata()["ctxlog.annotation"]
         assert ann["model_sha256"] == model.sha256
+        assert json.loads(ann["decodings"]) == ["offline", "causal"] and ann["causal_decoding"] == "forward-filter"
+        assert bounds["decoding"] == "offline"
+        # the decoding is keyed "decoding" everywhere under /ctxlog/, never "path" (its former name)
+        for t in sorted(x for x in topics if x.startswith("/ctxlog/")):
+            assert "path" not in r.channel(t).metadata, t
+            if r.channel(t).schema == "foxglove.Event":
+                assert not any("path" in e.metadata for e in r.events(t)), t
+        assert {e.metadata["decoding"] for e in r.events("/ctxlog/time_to_react")} <= {"offline", "causal"}
         t_ssim, v_ssim = r.scalars("/ctxlog/ssim/endoscope")
         assert len(t_ssim) == r.channel("/camera/endoscope").count and np.all(v_ssim <= 1.0)
     # re-annotating the annotated log replaces the /ctxlog/ channels instead of duplicating them

@@ -37,13 +37,13 @@ def test_violation_flags_and_excess_follow_the_events(annotated) -> None:  # typ
     with LogReader(out) as r:
         t0, t1 = r.start_ns, r.end_ns
         for v in s.violations:
-            key = f"{v.path}/{v.arm}/{v.parameter}"
+            key = f"{v.decoding}/{v.arm}/{v.parameter}"
             t, flag = r.scalars(f"/ctxlog/plot/violation/{key}")
             assert t[0] == s.start_ns >= t0 and t[-1] == s.end_ns <= t1
             assert np.all(np.diff(t) > 0) and set(np.unique(flag)) <= {0.0, 1.0}
             assert flag[np.searchsorted(t, v.start_ns, side="right") - 1] == 1.0  # 1 from the start ...
             after = np.searchsorted(t, v.end_ns, side="right")
-            others = [w for w in s.violations if (w.path, w.arm, w.parameter) == (v.path, v.arm, v.parameter)]
+            others = [w for w in s.violations if (w.decoding, w.arm, w.parameter) == (v.decoding, v.arm, v.parameter)]
             if not any(w.start_ns <= v.end_ns + 1 <= w.end_ns + 1 for w in others if w is not v):
                 assert flag[after] == 0.0  # ... to its end, then 0
             te, ex = r.scalars(f"/ctxlog/plot/excess/{key}")
@@ -68,7 +68,7 @@ def test_bounds_and_time_to_react(annotated) -> None:  # type: ignore[no-untyped
                 if want is not None and t[i] == start:
                     assert (lo[i], hi[i]) == (pytest.approx(want[0]), pytest.approx(want[1]))
         for react in s.reactions:
-            t, secs = r.scalars(f"/ctxlog/plot/time_to_react/{react.path}")
+            t, secs = r.scalars(f"/ctxlog/plot/time_to_react/{react.decoding}")
             i = np.searchsorted(t, react.violation.start_ns)
             assert t[i] == react.violation.start_ns and secs[i] == pytest.approx(react.seconds)
             assert secs[0] == 0.0 and secs[-1] == 0.0

@@ -19,12 +19,12 @@ MS = 1_000_000
 
 
 def viol(param: str, bound: str, start_ms: int, excess: list[float], limit: float = 0.12,
-         unit: str = "rad", subtask: str = "Moving up", path: str = "causal") -> Violation:
+         unit: str = "rad", subtask: str = "Moving up", decoding: str = "causal") -> Violation:
     """A violation whose excess grows through ``excess``, one value per ms from ``start_ms``."""
     steps = excess_steps(np.arange(len(excess), dtype=np.int64) * MS + start_ms * MS, np.asarray(excess),
                          1e-3 if unit == "rad" else 1e-4)
     ext = limit + max(excess) if bound == "upper" else limit - max(excess)
-    return Violation(param, "left", 3, subtask, bound, limit, ext, unit, 0.0, path, start_ms * MS,
+    return Violation(param, "left", 3, subtask, bound, limit, ext, unit, 0.0, decoding, start_ms * MS,
                      (start_ms + len(excess) - 1) * MS, steps)
 
 
@@ -57,7 +57,7 @@ def test_features_see_only_the_past():
     assert f_all[0] == pytest.approx(0.8)
     assert 0.36 < f_before[0] < 0.38  # what the monitor knew just before the block slipped
     assert excess_features(run, ["left z lower"])[0] == 0.0
-    assert excess_features(run, ["left grasper upper"], path="offline")[0] == 0.0
+    assert excess_features(run, ["left grasper upper"], decoding="offline")[0] == 0.0
 
 
 def test_learns_a_threshold_between_harmless_and_failing_grips():
@@ -215,7 +215,7 @@ def test_annotate_with_a_risk_model_tells_a_drop_from_a_loosened_grip(model, fau
         s = annotate_log(p, tmp_path / f"{p.stem}.plain.mcap", model, margin=0.0, vision=False)
         runs.append(s.violations)
         fails.append(fail)
-    assert any(v.path == "causal" for v in runs[1])  # the plain monitor flags the harmless loosening
+    assert any(v.decoding == "causal" for v in runs[1])  # the plain monitor flags the harmless loosening
     fr = FailureRisk(min_samples_leaf=1).fit(runs, fails, ["block_dropped_unintended", "", ""],
                            context={"margin": "0", "model_sha256": [model.sha256]})
     risk_file = fr.save(tmp_path / "risk.json")

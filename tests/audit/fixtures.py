@@ -44,16 +44,16 @@ def write_log(path: Path, *, seconds: float = 8.0, violations: int = 0, failure:
                         frame_id="endoscope")
         labels = Labels.from_samples(t, ids, SUBTASKS)
         w.write_labels(Topic.LABEL_SUBTASK, labels, kind="subtask")
-        w.write_labels("/ctxlog/subtask", labels, kind="subtask", metadata={"path": "offline"})
+        w.write_labels("/ctxlog/subtask", labels, kind="subtask", metadata={"decoding": "offline"})
         w.write_events("/ctxlog/subtask_spans", [
-            (s, e - 1, {"id": str(i), "name": SUBTASKS[i], "path": "offline"})
+            (s, e - 1, {"id": str(i), "name": SUBTASKS[i], "decoding": "offline"})
             for s, e, i in labels.spans()])
         vt = [int(t[n // 2 + 10 * k]) for k in range(violations)]
         w.write_events("/ctxlog/violations", [
             (v, v + 10**7, {"parameter": "z" if k % 2 else "grasper", "arm": "left", "subtask": "3",
                             "subtask_name": "Carrying", "bound": "upper", "limit": "0.01",
                             "extreme": f"{0.012 + 0.001 * k}", "unit": "m", "margin_sd": "3",
-                            "path": "offline"})
+                            "decoding": "offline"})
             for k, v in enumerate(vt)])
         if failure:
             tf = int(t[int(0.8 * n)])
@@ -63,7 +63,7 @@ def write_log(path: Path, *, seconds: float = 8.0, violations: int = 0, failure:
             if ttr_s is not None:
                 w.write_events("/ctxlog/time_to_react", [
                     (tf - int(ttr_s * 1e9), tf, {"seconds": f"{ttr_s}", "failure_type": "block-drop",
-                                                 "parameter": "grasper", "path": "offline"})])
+                                                 "parameter": "grasper", "decoding": "offline"})])
         if repairs:
             w.add_metadata("ctxlog.repairs", {"summary": "dropped 3 duplicated stamps",
                                               "repairs": [{"kind": "duplicate", "where": "row 7",

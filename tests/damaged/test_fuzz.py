@@ -219,7 +219,7 @@ def test_fuzz_info_and_recover_keep_the_contract(base_log) -> None:  # type: ign
 
 
 def _findings(doc: dict[str, Any]) -> Any:
-    return ([(v["path"], v["arm"], v["parameter"], v["start_ns"], v["end_ns"]) for v in doc["violations"]],
+    return ([(v["decoding"], v["arm"], v["parameter"], v["start_ns"], v["end_ns"]) for v in doc["violations"]],
             doc["subtasks"])
 
 

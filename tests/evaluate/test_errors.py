@@ -160,7 +160,7 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
         evs = r.events("/ctxlog/error_events")
     assert all(e.metadata["reasons"] for e in evs)
     assert all(e.metadata["gesture"].split(" ", 1)[1] for e in evs)  # "G8 Orienting needle", not "G8"
-    assert {e.metadata["path"] for e in evs} <= {"offline", "causal"}
+    assert {e.metadata["decoding"] for e in evs} <= {"offline", "causal"}
     ora = tmp_path / "E002_oracle.mcap"
     s = annotate_log(out / "Suturing_E002.mcap", ora, model, vision=False, oracle_context=True)
     assert s.extra["context"].startswith("oracle")

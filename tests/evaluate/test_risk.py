@@ -10,7 +10,7 @@ import numpy as np
 from ctxlog.analysis.risk import FailureRisk
 from ctxlog.analysis.violations import Violation, excess_steps
 from ctxlog.evaluate import analyzer
-from ctxlog.evaluate.report import RISK_PATH, detection_tables, write_report
+from ctxlog.evaluate.report import RISK_DECODING, detection_tables, write_report
 from ctxlog.evaluate.results import RunResult
 from ctxlog.evaluate.risk import cross_validate, fit_final
 
@@ -69,15 +69,15 @@ def test_cross_validation_holds_out_each_subject():
         assert (a is not None) == r.truth.failure
         assert cv.failure[r.run_id] == ("block_dropped_unintended" if a is not None else "")
     rows = detection_tables(RESULTS, truths=("sim",), risk={"0": cv})
-    raw = next(x for x in rows if x.path == "causal").table
-    risk = next(x for x in rows if x.path == RISK_PATH).table
+    raw = next(x for x in rows if x.decoding == "causal").table
+    risk = next(x for x in rows if x.decoding == RISK_DECODING).table
     assert (raw.tp, raw.fp, raw.fn, raw.tn) == (7, 7, 0, 0)  # every loosened grip alarms
     assert (risk.tp, risk.fp, risk.fn, risk.tn) == (7, 1, 0, 6) and all(x > 0 for x in risk.react_s)
 
 
 def test_report_writes_risk_rows_and_model_files(tmp_path: Path):
     doc = write_report(tmp_path, RESULTS)
-    assert any(r["path"] == RISK_PATH for r in doc["detection"])
+    assert any(r["decoding"] == RISK_DECODING for r in doc["detection"])
     f = tmp_path / "risk-model-m0.json"
     fr = FailureRisk.load(f)
     assert fr.n_runs_ == len(RESULTS) and fr.rules_ == fit_final(RESULTS, "0").rules_

@@ -65,7 +65,7 @@ def test_follow_survives_a_recorder_that_dies_mid_chunk(live_model, sample_logs,
     with LogReader(dst) as r:
         ev = r.events("/ctxlog/violations")
         assert [(e.start_ns, e.end_ns) for e in ev] == sorted((v.start_ns, v.end_ns) for v in batch)
-        assert {e.metadata["path"] for e in ev} == {"causal"}
+        assert {e.metadata["decoding"] for e in ev} == {"causal"}
         labels = r.labels("/ctxlog/subtask_causal")
         assert labels.at(tr.t_ns).tolist() == live_model.segmenter.predict_causal(tr).tolist()
         assert r.metadata()["ctxlog.annotation"]["source"].startswith("live monitor")

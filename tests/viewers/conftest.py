@@ -83,16 +83,16 @@ def write_log(path: Path, *, annotated: bool, scale: float = 1.0) -> Path:
             lb = Labels(np.array([ns(s) for s in [*CHANGES_S, DURATION]]), np.array([1, 2, 3, -1]),
                         SUBTASKS)
             w.write_labels("/ctxlog/subtask", lb, kind="subtask",
-                           metadata={"path": "offline", "method": "test"})
+                           metadata={"decoding": "offline", "method": "test"})
             w.write_events("/ctxlog/violations", [
                 (ns(VIOLATION_S[0]), ns(VIOLATION_S[1]),
                  {"parameter": "z", "arm": "left", "subtask": "3", "subtask_name": SUBTASKS[3],
                   "bound": "upper", "limit": "0.004", "extreme": "0.0078", "unit": "m",
-                  "margin_sd": "3.0", "path": "offline"}),
+                  "margin_sd": "3.0", "decoding": "offline"}),
                 (ns(7.0), ns(7.2),
                  {"parameter": "grasper", "arm": "right", "subtask": "3", "subtask_name": SUBTASKS[3],
                   "bound": "upper", "limit": "0.3", "extreme": "0.35", "unit": "rad",
-                  "margin_sd": "3.0", "path": "causal"}),
+                  "margin_sd": "3.0", "decoding": "causal"}),
             ])
             w.write_events("/ctxlog/failures", [(ns(FAILURE_S), ns(FAILURE_S + 0.2),
                                                  {"type": "block_drop", "method": "ssim",
@@ -100,12 +100,12 @@ def write_log(path: Path, *, annotated: bool, scale: float = 1.0) -> Path:
             w.write_events("/ctxlog/time_to_react", [(ns(VIOLATION_S[0]), ns(FAILURE_S),
                                                       {"seconds": f"{TTR_S:.3f}",
                                                        "failure_type": "block_drop",
-                                                       "parameter": "z", "path": "offline"})])
+                                                       "parameter": "z", "decoding": "offline"})])
             ft = T0 + np.round(np.arange(1, int(DURATION * scale * FPS)) / FPS * 1e9).astype(np.int64)
             ssim = np.where(np.abs(ft - ns(FAILURE_S)) < 50_000_000, 0.4, 0.97)
             w.write_scalars("/ctxlog/ssim/endoscope", ft, ssim, {"unit": "1"})
             w.add_attachment("ctxlog.bounds.json", "application/json", bounds_json())
-            w.add_metadata("ctxlog.annotation", {"model": "test", "paths": "offline,causal"})
+            w.add_metadata("ctxlog.annotation", {"model": "test", "decodings": "offline,causal"})
     return path
 
 
