@@ -5,7 +5,7 @@
 1. Per-sample cost: ``Monitor.update`` called once per 1 kHz two-arm sample of the log (the
    rows built beforehand, as a ROS callback would build them), with the distribution of the
    call's wall time (median, p99, max, mean, in us; target: <= 50 us, a 20x margin inside the
-   1 ms control period). Baseline, in the same run: the batch causal path of ``annotate``
+   1 ms control period). Baseline, in the same run: the batch causal decoding of ``annotate``
    (``predict_causal`` + ``detect_violations`` on the whole log) per sample; printed as the
    ratio monitor / batch (the price of knowing each sample's result at once).
 2. Follow latency: a simulated recorder (a subprocess, ``ctxlog.live.recorder``) writes the log
@@ -75,7 +75,7 @@ def per_sample(model, log: Path) -> None:  # type: ignore[no-untyped-def]
           f"{len(mon.violations)} causal violations")
     print(f"  Monitor.update: median {np.median(ts):.1f} us, p99 {np.percentile(ts, 99):.1f} us, "
           f"max {ts.max():.0f} us, mean {ts.mean():.1f} us (target <= 50 us per sample)")
-    print(f"  baseline, batch causal path: {base_us:.2f} us per sample; ratio monitor mean / batch "
+    print(f"  baseline, batch causal decoding: {base_us:.2f} us per sample; ratio monitor mean / batch "
           f"{ts.mean() / base_us:.1f}x, median / batch {np.median(ts) / base_us:.1f}x")
     step = max(1, round(tr.rate_hz / model.segmenter.frame_rate_hz))
     fr = ts[::step]

@@ -440,7 +440,7 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
             snd.scalars(f"{base}/{side}", tt, vals, style)
         summary.bounds_drawn.append(f"{s.arm}/{s.parameter}")
 
-    # Violations: warnings, 0/1 flag per path, and the extreme value on the parameter's plot.
+    # Violations: warnings, 0/1 flag per decoding, and the extreme value on the parameter's plot.
     if violations:
         entries = []
         for v in violations:

@@ -33,7 +33,7 @@ from ..log import (
 from ..log.schemas import readable_label
 from .confidence import (
     ContextReliability,
-    PathConfidence,
+    DecodingConfidence,
     context_reliability,
     decode_with_confidence,
 )
@@ -322,7 +322,7 @@ class KinematicAnalysis:
     model_sha256: str
     # how sure the segmenter is, per decoding, and the verdict (ctxlog.analysis.confidence); None
     # for the oracle context and for segmenters without a posterior (paper)
-    confidence: dict[str, PathConfidence] | None = None
+    confidence: dict[str, DecodingConfidence] | None = None
     reliability: ContextReliability | None = None
 
 
@@ -337,7 +337,7 @@ class VisionAnalysis:
 
 
 def _contexts(plan: AnnotationPlan, track: Track
-              ) -> tuple[dict[str, np.ndarray], dict[str, PathConfidence] | None]:
+              ) -> tuple[dict[str, np.ndarray], dict[str, DecodingConfidence] | None]:
     model = plan.model
     if plan.oracle_context:
         if track.labels is None or track.label_kind != model.label_kind:

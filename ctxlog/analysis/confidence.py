@@ -1,15 +1,15 @@
 """How sure a learned segmenter is of the context it gives, and when a log's context is unreliable.
 
 The ``hmm`` segmenter (:class:`~ctxlog.analysis.segment.HSMMSegmenter`) has a posterior
-probability for every label at every sample: smoothed (all frames) for the offline path,
+probability for every label at every sample: smoothed (all frames) for the offline decoding,
 filtered (past frames only) for the causal one. The **confidence of a sample** is the posterior
-of the label its path decoded there; the **confidence of a segment** is the mean of its samples'
+of the label its decoding chose there; the **confidence of a segment** is the mean of its samples'
 (unit 1, in 0..1). ``ctxlog annotate`` writes it in the ``confidence`` field of each
 ``/ctxlog/subtask`` and ``/ctxlog/subtask_causal`` message (docs/log-format.md).
 
 A log's context is **unreliable** when segments whose confidence is below
 :data:`LOW_CONFIDENCE` cover more than :data:`MAX_LOW_FRACTION` of the log's duration on the
-offline path (the whole-log evidence). The monitor's bounds are per subtask, so on such a log
+offline decoding (the whole-log evidence). The monitor's bounds are per subtask, so on such a log
 they mean little. Both numbers come from leave-one-subject-out runs
 (``python -m ctxlog.evaluate.confidence``, docs/analysis.md): on the simulated sample logs
 low-confidence segments cover at most 20 % of a log; on the JIGSAWS trials, where the
@@ -35,22 +35,21 @@ from .segment import Segmenter
 # A segment whose mean posterior is below this is a low-confidence segment (unit 1).
 LOW_CONFIDENCE = 0.9
 # A log is unreliable when its low-confidence segments cover more than this fraction of its
-# duration (offline path).
+# duration (offline decoding).
 MAX_LOW_FRACTION = 0.25
-PATHS = ("offline", "causal")
 
 
 @dataclass
-class PathConfidence:
-    """One path's decoded labels and the confidence of each sample.
+class DecodingConfidence:
+    """One decoding's labels and the confidence of each sample.
 
     Attributes:
-        path: "offline" or "causal".
+        decoding: "offline" or "causal".
         ids: int64[n] decoded label id per sample.
         per_sample: float64[n] posterior probability of the decoded label at each sample (unit 1).
     """
 
-    path: str
+    decoding: str
     ids: np.ndarray
     per_sample: np.ndarray
 
@@ -77,10 +76,10 @@ class PathConfidence:
 
 
 def decode_with_confidence(seg: Segmenter, track: Track
-                           ) -> tuple[dict[str, np.ndarray], dict[str, PathConfidence] | None]:
-    """Both paths' label ids per sample and, for a segmenter with posteriors, their confidence.
+                           ) -> tuple[dict[str, np.ndarray], dict[str, DecodingConfidence] | None]:
+    """Both decodings' label ids per sample and, for a segmenter with posteriors, their confidence.
 
-    Returns ``({"offline": ids, "causal": ids}, {"offline": PathConfidence, "causal": ...})``;
+    Returns ``({"offline": ids, "causal": ids}, {"offline": DecodingConfidence, "causal": ...})``;
     the second item is None for a segmenter without posteriors (``paper``). The ids are
     exactly those of ``seg.predict_both(track)``."""
     both = getattr(seg, "predict_both_posterior", None)
@@ -91,8 +90,8 @@ def decode_with_confidence(seg: Segmenter, track: Track
     col = np.searchsorted(seg.states_, np.r_[off, cau])  # type: ignore[attr-defined]
     n = len(off)
     rows = np.arange(n)
-    conf = {"offline": PathConfidence("offline", off, p_off[rows, col[:n]]),
-            "causal": PathConfidence("causal", cau, p_cau[rows, col[n:]])}
+    conf = {"offline": DecodingConfidence("offline", off, p_off[rows, col[:n]]),
+            "causal": DecodingConfidence("causal", cau, p_cau[rows, col[n:]])}
     return {"offline": off, "causal": cau}, conf
 
 
@@ -110,14 +109,14 @@ class ContextReliability:
 
     Attributes:
         reliable: False when low-confidence segments cover more than ``max_low_fraction`` of
-            the log on the ``decided_by`` path.
-        decided_by: the path the verdict is taken on ("offline").
+            the log on the ``decided_by`` decoding.
+        decided_by: the decoding the verdict is taken on ("offline").
         threshold: segment confidence below which a segment is low-confidence (unit 1).
         max_low_fraction: the largest fraction of the log's duration they may cover.
-        low_fraction: per path, the fraction of the log's duration in low-confidence segments.
-        longest_low_s: per path, the longest stretch of consecutive low-confidence segments (s).
-        mean_confidence: per path, the duration-weighted mean sample confidence (unit 1).
-        low_spans: per path, (start_ns, end_ns) of each low-confidence stretch (end exclusive).
+        low_fraction: per decoding, the fraction of the log's duration in low-confidence segments.
+        longest_low_s: per decoding, the longest stretch of consecutive low-confidence segments (s).
+        mean_confidence: per decoding, the duration-weighted mean sample confidence (unit 1).
+        low_spans: per decoding, (start_ns, end_ns) of each low-confidence stretch (end exclusive).
     """
 
     reliable: bool
@@ -134,7 +133,7 @@ class ContextReliability:
         p = self.decided_by
         head = "context reliable" if self.reliable else "context unreliable"
         return (f"{head}: segments with confidence < {self.threshold:g} cover "
-                f"{100 * self.low_fraction[p]:.0f} % of the log on the {p} path (limit "
+                f"{100 * self.low_fraction[p]:.0f} % of the log on the {p} decoding (limit "
                 f"{100 * self.max_low_fraction:.0f} %; longest stretch {self.longest_low_s[p]:.1f} s)"
                 + ("" if self.reliable else "; the per-subtask bounds mean little here"))
 
@@ -148,12 +147,12 @@ class ContextReliability:
                 "message": self.message()}
 
 
-def context_reliability(t_ns: np.ndarray, conf: dict[str, PathConfidence], *,
+def context_reliability(t_ns: np.ndarray, conf: dict[str, DecodingConfidence], *,
                         threshold: float = LOW_CONFIDENCE, max_low_fraction: float = MAX_LOW_FRACTION,
                         decided_by: str = "offline") -> ContextReliability:
-    """The reliability verdict of a log from its paths' confidences (times ``t_ns`` in ns)."""
+    """The reliability verdict of a log from its decodings' confidences (times ``t_ns`` in ns)."""
     if decided_by not in conf:
-        raise ValueError(f"context_reliability: no {decided_by!r} path (have {sorted(conf)})")
+        raise ValueError(f"context_reliability: no {decided_by!r} decoding (have {sorted(conf)})")
     t_ns = np.asarray(t_ns, np.int64)
     w = _sample_weights_s(t_ns)
     total = float(w.sum()) or 1.0
@@ -173,5 +172,5 @@ def context_reliability(t_ns: np.ndarray, conf: dict[str, PathConfidence], *,
                               float(max_low_fraction), frac, longest, mean, spans)
 
 
-__all__ = ["LOW_CONFIDENCE", "MAX_LOW_FRACTION", "ContextReliability", "PathConfidence", "context_reliability",
+__all__ = ["LOW_CONFIDENCE", "MAX_LOW_FRACTION", "ContextReliability", "DecodingConfidence", "context_reliability",
            "decode_with_confidence"]

@@ -15,12 +15,12 @@ A model file is versioned, human-readable JSON (``allow_nan=False``, no pickle):
 together with its subject's other demonstrations): the segmenter and the constraints are
 refitted without it, the held-out log is segmented (offline and causal) and checked at every
 margin of the grid; the false-alarm rate of a margin is the fraction of held-out fault-free logs
-with at least one violation (stored per path, and per parameter). ``--margin auto`` (the
-default) applies, per path and ``arm.parameter``, ``1.5 x`` the smallest alarm-free margin
+with at least one violation (stored per decoding, and per parameter). ``--margin auto`` (the
+default) applies, per decoding and ``arm.parameter``, ``1.5 x`` the smallest alarm-free margin
 ``+ 0.5`` sd; ``default_margin_sd`` is the smallest *uniform* margin free of false alarms.
 
 The calibration also stores the boundary rule's inputs (``boundary_rule``,
-``transition_windows`` per path, ``subtask_duration_s``; see :mod:`ctxlog.analysis.violations`).
+``transition_windows`` per decoding, ``subtask_duration_s``; see :mod:`ctxlog.analysis.violations`).
 The false-alarm rates are measured with windows computed without the held-out subject's own
 boundary errors (nested), the stored windows use every fold.
 
@@ -70,7 +70,7 @@ FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calib
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
 
 
-PATHS = Analysis.DECODINGS  # the calibration's per-path keys
+DECODINGS = Analysis.DECODINGS  # the calibration's per-decoding keys
 
 
 @dataclass
@@ -79,19 +79,19 @@ class Calibration:
     ``state.calibration`` object of a model file, read by :meth:`from_json`.
 
     Margins in sd, durations in s, tolerances and windows in ms; rates are fractions of the
-    held-out fault-free logs. Per path means ``{"offline": ..., "causal": ...}``.
+    held-out fault-free logs. Per decoding means ``{"offline": ..., "causal": ...}``.
     """
 
     margins: list[float]  # the margin grid measured
-    false_alarm_rate: dict[str, list[float]] | None = None  # per path and "any": one rate per margin
+    false_alarm_rate: dict[str, list[float]] | None = None  # per decoding and "any": one rate per margin
     default_margin_sd: float = 1.0  # the smallest uniform margin free of false alarms
     uniform_margin_free_of_alarms: bool = True
-    per_parameter: dict[str, dict[str, float]] = field(default_factory=dict)  # path -> arm.parameter -> k
+    per_parameter: dict[str, dict[str, float]] = field(default_factory=dict)  # decoding -> arm.parameter -> k
     per_parameter_false_alarm_rate: dict[str, dict[str, list[float]]] = field(default_factory=dict)
     safety: float | None = None
-    tolerance_ms: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PATHS, 300.0))
+    tolerance_ms: dict[str, float] = field(default_factory=lambda: dict.fromkeys(DECODINGS, 300.0))
     boundary_rule: str | None = None  # None: the former rule (the neighbour's whole envelope, fixed window)
-    transition_windows: dict[str, dict[str, dict[str, Any]]] | None = None  # path -> "a->b" -> window
+    transition_windows: dict[str, dict[str, dict[str, Any]]] | None = None  # decoding -> "a->b" -> window
     subtask_duration_s: dict[int, dict[str, float]] = field(default_factory=dict)  # id -> median, min, max
     window_cap_frac: float | None = None
     folds: str | None = None
@@ -132,15 +132,15 @@ class Calibration:
     def from_json(cls, doc: dict[str, Any], *, tolerance_ms: float | None = None) -> Calibration:
         """Read a calibration object. Older model files (format 1) are migrated to what the
         former code applied for a missing key: ``tolerance_ms`` absent or a single number
-        -> ``tolerance_ms`` (the model's ``params.tolerance_ms``, else 300 ms) on both paths, a
-        path missing from it 300 ms; no ``boundary_rule`` -> the former rule; no
+        -> ``tolerance_ms`` (the model's ``params.tolerance_ms``, else 300 ms) on both decodings, a
+        decoding missing from it 300 ms; no ``boundary_rule`` -> the former rule; no
         ``subtask_duration_s`` -> no overstay rule; no ``default_margin_sd`` -> 1 sd."""
         d = dict(doc)
         tol = d.pop("tolerance_ms", None)
         if isinstance(tol, dict):
-            tols = {p: float(tol.get(p, 300.0)) for p in PATHS}
+            tols = {p: float(tol.get(p, 300.0)) for p in DECODINGS}
         else:
-            tols = dict.fromkeys(PATHS, float(300.0 if tolerance_ms is None else tolerance_ms))
+            tols = dict.fromkeys(DECODINGS, float(300.0 if tolerance_ms is None else tolerance_ms))
         known = {f.name for f in fields(cls)}
         kw = {k: v for k, v in d.items() if k in known}
         kw["margins"] = [float(m) for m in d.get("margins", [])]
@@ -175,10 +175,10 @@ class ContextModel:
         """The smallest uniform margin (sd) free of false alarms in the calibration."""
         return self.calibration.default_margin_sd
 
-    def auto_margin(self, path: str = "offline") -> float | dict[str, float]:
-        """What ``--margin auto`` applies on ``path``: per-parameter calibrated margins when
-        available, else the smallest uniform margin free of false alarms."""
-        per = self.calibration.per_parameter.get(path) or {}
+    def auto_margin(self, decoding: str = "offline") -> float | dict[str, float]:
+        """What ``--margin auto`` applies on ``decoding`` (sd): per-parameter calibrated margins
+        when available, else the smallest uniform margin free of false alarms."""
+        per = self.calibration.per_parameter.get(decoding) or {}
         return {k: float(v) for k, v in per.items()} if per else self.default_margin_sd
 
     def to_json(self) -> dict[str, Any]:
@@ -291,10 +291,10 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
     Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
-    at which that parameter raised no alarm on any held-out log (either path). ``--margin auto``
+    at which that parameter raised no alarm on any held-out log (either decoding). ``--margin auto``
     applies these; a uniform ``--margin K`` applies K to every parameter.
 
-    ``tolerance_ms`` None calibrates the boundary tolerance per path from the held-out logs'
+    ``tolerance_ms`` None calibrates the boundary tolerance per decoding from the held-out logs'
     boundary errors (nearest predicted boundary to each true one): their median (offline) or 90th
     percentile (causal, which lags) + 50 ms, within [100, 1500] ms.
 
@@ -306,7 +306,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     safe = constraint_labels if constraint_labels is not None else labels
     margins = sorted(float(m) for m in margins)
     if n < 2:
-        return Calibration(margins, None, 1.0, tolerance_ms=dict.fromkeys(PATHS, float(
+        return Calibration(margins, None, 1.0, tolerance_ms=dict.fromkeys(DECODINGS, float(
             DEFAULT_TOLERANCE_MS if tolerance_ms is None else tolerance_ms)),
             note="a single demonstration: no leave-one-out calibration, default 1 sd")
     alarms = {p: np.zeros((n, len(margins)), bool) for p in ("offline", "causal")}
@@ -349,7 +349,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         if on_progress:
             on_progress(Path(held.path).name)
     if tolerance_ms is None:
-        q = {"offline": 50, "causal": 90}  # the causal path lags: its boundary error has a long tail
+        q = {"offline": 50, "causal": 90}  # the causal decoding lags: its boundary error has a long tail
         tol = {p: float(np.clip(np.percentile(e, q[p]) * 1e3 + 50, 100, 1500)) if e else DEFAULT_TOLERANCE_MS
                for p, e in errs.items()}
     else:
@@ -493,7 +493,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         margins: margin grid (sd) measured by the leave-one-out calibration.
         persistence_ms: minimum violation duration.
         tolerance_ms: boundary tolerance (see :mod:`ctxlog.analysis.violations`); None calibrates
-            it per path from the held-out boundary errors.
+            it per decoding from the held-out boundary errors.
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
         segmenter_params: parameters of the segmenter; for ``hmm`` the default is

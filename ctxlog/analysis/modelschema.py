@@ -356,11 +356,11 @@ PER_PATH_MARGINS = mapping(mapping(NONNEG, what="margins in sd >= 0"), what="pat
 CALIBRATION = obj({}, {
     "margins": array(NONNEG, what="margins in sd >= 0"), "default_margin_sd": NONNEG,
     "per_parameter": PER_PATH_MARGINS,
-    "tolerance_ms": either(NONNEG, mapping(NONNEG), what="a number >= 0 or one per path"),
+    "tolerance_ms": either(NONNEG, mapping(NONNEG), what="a number >= 0 or one per decoding"),
     "transition_windows": optional(mapping(mapping(obj({}, {
         "late_ms": NONNEG, "early_ms": NONNEG, "n": number(0, integer=True),
         "skipped": array(number(integer=True), what="subtask ids")}), what="transition windows"), what="paths")),
-    "false_alarm_rate": optional(mapping(optional(array(optional(number(0, 1)))), what="rates per path")),
+    "false_alarm_rate": optional(mapping(optional(array(optional(number(0, 1)))), what="rates per decoding")),
     "per_parameter_false_alarm_rate": mapping(mapping(array(optional(number(0, 1))))),
     "uniform_margin_free_of_alarms": boolean, "safety": NONNEG, "boundary_rule": string,
     "window_cap_frac": NONNEG,

@@ -79,7 +79,7 @@ def _excess(v: Violation) -> tuple[np.ndarray, np.ndarray]:
 
 
 def excess_series(viols: Sequence[Violation], t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
-    """The excess of one arm/parameter/path's violations as one series over [t0, t1] ns: the
+    """The excess of one decoding/arm/parameter's violations as one series over [t0, t1] ns: the
     running maximum within each violation, 0 between them (points 1 ns outside each one)."""
     tl: list[int] = [t0]
     xl: list[float] = [0.0]

@@ -52,7 +52,7 @@ def learn(
                                "default) or paper (the study's DP-GMM baseline)."),
     margins: str = typer.Option("0,0.5,1,1.5,2,3,4,5,6,8,10,15,20,30", "--margins",
                                 help="Margins (sd) measured by the held-out calibration; `annotate --margin "
-                                "auto` then uses, per path and parameter, 1.5 x the smallest alarm-free "
+                                "auto` then uses, per decoding and parameter, 1.5 x the smallest alarm-free "
                                 "margin + 0.5."),
     persistence_ms: float = typer.Option(10.0, "--persistence-ms", help="Minimum violation duration (ms)."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
@@ -80,7 +80,7 @@ def learn(
     subject when there are >= 3 subjects).
 
     Prints the false-alarm rate measured at each margin (fraction of held-out fault-free logs
-    with at least one violation, offline / causal path), the per-parameter default margins and
+    with at least one violation, offline / causal decoding), the per-parameter default margins and
     the boundary tolerance; all are stored in the model too.
     """
     from ..analysis import learn as learn_model
@@ -144,7 +144,7 @@ def learn(
                   highlight=False)
     per = cal.per_parameter
     for p, d in per.items():
-        console.print(f"default (--margin auto), {p} path: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
+        console.print(f"default (--margin auto), {p} decoding: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
                       + " sd", highlight=False)
     console.print(f"({cal.note})", highlight=False)
     el = cal.error_labels

@@ -53,7 +53,7 @@ def monitor(
     """Watch a recording as it is written: causal subtask, violations and predicted failures, live.
 
     Reads FILE's complete chunks as the recorder appends them (a chunk still being written, or
-    cut short by a recorder that stopped, waits; with --follow FILE may appear later), runs the live monitor (the causal path of
+    cut short by a recorder that stopped, waits; with --follow FILE may appear later), runs the live monitor (the causal decoding of
     `ctxlog annotate`: the same violations), and prints each alert as it becomes true. When the
     file is replaced under its name (rotation) the old recording is finished and written as
     FILE.N.annotated.mcap, and the new one is followed. On exit (the recorder's footer,

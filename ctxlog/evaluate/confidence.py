@@ -6,7 +6,7 @@
 For every subject, an ``hmm`` segmenter is fitted on the other subjects' labelled logs (the
 monitor's segmenter: without the grasper and the jaw joints that mirror it, as ``ctxlog learn``
 does by default) and run on the held-out subject's logs. Per log it prints the segment overlap
-of both paths, the mean confidence, the fraction of the log in low-confidence segments (below
+of both decodings, the mean confidence, the fraction of the log in low-confidence segments (below
 ``--threshold``), the longest such stretch, and the verdict at ``--max-low-fraction``. The
 thresholds are not fitted here: they are the module's constants, chosen on the simulated sample
 logs (largest low fraction seen) and checked on real trials the segmenter is known to get wrong.

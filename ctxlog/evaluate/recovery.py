@@ -12,7 +12,7 @@ subtask span. Per run:
 - ``diverged``: the faulty log's causal context differs from the fault-free one somewhere;
 - ``disturbed_s``: how long it differs in all (s);
 - ``lead_s``: from the fault's start to the first difference (s; NaN without one); never < 0
-  on the causal path, which cannot see the fault coming;
+  on the causal decoding, which cannot see the fault coming;
 - ``resync_s``: from the end of the fault to the end of the last difference (s; 0 when the
   context agrees again by the time the fault ends). The causal filter is deterministic, so any
   later difference is the fault's doing;

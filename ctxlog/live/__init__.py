@@ -1,4 +1,4 @@
-"""Live monitoring: the causal path of ``ctxlog annotate`` while the robot runs.
+"""Live monitoring: the causal decoding of ``ctxlog annotate`` while the robot runs.
 
 Public API::
 

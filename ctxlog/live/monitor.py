@@ -343,7 +343,7 @@ class Monitor:
     def _bounds(self, t: np.ndarray, ids: np.ndarray, pre: tuple[Any, ...]) -> np.ndarray:
         """The envelopes ``context_bounds`` (causal) accepts at the block's samples, float[2, E, b]
         (lower, upper per envelope entry). It is given the samples that define the current run
-        (the one before it, its first) ahead of the block: on the causal path a sample's
+        (the one before it, its first) ahead of the block: on the causal decoding a sample's
         envelope depends on nothing else. The envelopes of the next :data:`AHEAD` samples at
         the steady rate, should they stay in the block's last run, are computed in the same
         call and kept: the next samples usually find theirs there."""

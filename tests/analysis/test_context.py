@@ -100,7 +100,7 @@ def test_causal_path_accepts_from_past_samples_only(model, fault_free_logs) -> N
         for (_, lo, hi), (_, lo_k, hi_k) in zip(full, part, strict=True):
             np.testing.assert_array_equal(lo[:k], lo_k)
             np.testing.assert_array_equal(hi[:k], hi_k)
-    # the offline path looks ahead (late windows), so it differs somewhere on a prefix
+    # the offline decoding looks ahead (late windows), so it differs somewhere on a prefix
     off = context_bounds(tr.t_ns, ids, model.constraints, 1.0, **{**kw, "causal": False})
     assert any((np.nan_to_num(a[1]) != np.nan_to_num(b[1])).any() for a, b in zip(full, off, strict=True))
 

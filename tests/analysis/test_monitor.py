@@ -73,7 +73,7 @@ def held_out(fault_free_logs):  # type: ignore[no-untyped-def]
 
 def test_an_injected_jump_is_flagged_from_its_onset_to_its_end(held_out, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A 2 cm step of the left tool, up (z) or sideways (x), for 0.5 s at t = 6 s of a held-out
-    fault-free log: at 1 sd both paths flag exactly that parameter's upper bound from the first
+    fault-free log: at 1 sd both decodings flag exactly that parameter's upper bound from the first
     faulty sample to the last, and nothing else (the clean log raises nothing at 1 sd)."""
     from ctxlog.faults import FaultSpec, Window, inject
 
@@ -141,7 +141,7 @@ def _first_violation_vs_failure(model, log: Path, out: Path, margin):  # type: i
 
 def test_violation_precedes_the_dropped_block(model, sample_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """F1: the grasper opens while carrying, 0.1 s after the causal "Grabbing -> Moving up"
-    boundary; at the default (calibrated) margin both paths raise a grasper violation before the
+    boundary; at the default (calibrated) margin both decodings raise a grasper violation before the
     block drops (only the last part of "Grabbing" is accepted near that boundary)."""
     log = sample_logs / "F1_grasper_open.mcap"
     if not log.exists():

@@ -59,7 +59,7 @@ def test_write_report(tmp_path: Path):
     doc = write_report(tmp_path, RESULTS)
     assert (tmp_path / "results.md").read_text().startswith("# ctxlog evaluation")
     csv = (tmp_path / "detection.csv").read_text().splitlines()
-    assert csv[0].startswith("model,scenario,margin,truth,path,runs") and len(csv) == 1 + len(doc["detection"])
+    assert csv[0].startswith("model,scenario,margin,truth,decoding,runs") and len(csv) == 1 + len(doc["detection"])
     png = tmp_path / "eval_confusion.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "eval_react.png").exists()

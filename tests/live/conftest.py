@@ -23,7 +23,7 @@ def live_model(sample_logs: Path):  # type: ignore[no-untyped-def]
 
 
 def causal_violations(model, path: Path, margin: float = 0.0):  # type: ignore[no-untyped-def]
-    """What ``annotate_log`` computes for the causal path of ``path``: (track, ids, violations)."""
+    """What ``annotate_log`` computes for the causal decoding of ``path``: (track, ids, violations)."""
     tr = load_track(path)
     ids = model.segmenter.predict_causal(tr)
     cfg = ViolationSettings.of(model, margin)

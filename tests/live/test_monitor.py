@@ -1,4 +1,4 @@
-"""The live Monitor gives the causal path of annotate, sample by sample, on every sample log."""
+"""The live Monitor gives the causal decoding of annotate, sample by sample, on every sample log."""
 
 from __future__ import annotations
 
@@ -109,7 +109,7 @@ def test_errors_name_what_is_wrong(live_model, live_risk, sample_logs) -> None: 
 
 def test_rate_parameters_are_monitored_causally(sample_logs) -> None:  # type: ignore[no-untyped-def]
     """vx / speed / grasper_rate are backward rates over 10 ms: sample by sample, the monitor's
-    violations are still the batch causal path's (the first 10 samples wait for sample 10)."""
+    violations are still the batch causal decoding's (the first 10 samples wait for sample 10)."""
     from ctxlog.analysis import learn
 
     logs = sorted(sample_logs.glob("S*_T*.mcap"))[:6]
@@ -124,7 +124,7 @@ def test_rate_parameters_are_monitored_causally(sample_logs) -> None:  # type: i
 
 def test_a_log_normalized_segmenter_is_followed_frame_by_frame(sample_logs) -> None:  # type: ignore[no-untyped-def]
     """normalize="log" standardizes each feature by the log's running mean and sd: the monitor
-    carries the running sums, and its subtasks and violations are still the batch causal path's."""
+    carries the running sums, and its subtasks and violations are still the batch causal decoding's."""
     from ctxlog.analysis import learn
 
     model = learn(sorted(sample_logs.glob("S*_T*.mcap"))[:6], vision=False,

@@ -122,7 +122,7 @@ def test_lanes_events_and_time_to_react(annotated_rrd) -> None:
     assert s.time_to_react_s == [pytest.approx(TTR_S)]
     span = ch["/monitor/time_to_react/0"]
     assert np.allclose(_times_s(span), [VIOLATION_S[0], FAILURE_S])
-    # violation flag (offline path): 0 before, 1 during [start, end], 0 after
+    # violation flag (offline decoding): 0 before, 1 during [start, end], 0 after
     flag = ch["/monitor/violation/offline"]
     t, v = _times_s(flag), np.array([x[0] for x in _column(flag, "Scalars:scalars")])
     assert v[np.searchsorted(t, VIOLATION_S[0])] == 1.0 and v[0] == 0.0 and v[-1] == 0.0
