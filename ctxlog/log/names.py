@@ -1,5 +1,5 @@
 """The names of a canonical ctxlog log, defined once: topics, analysis channels, attachments,
-metadata records and log sources.
+metadata records, metadata keys (with their former names, read as a fallback) and log sources.
 
 Every layer (converters, analysis, viewers, evaluate, audit, live) imports its names from here
 rather than spelling them, so a channel that annotate writes is the channel review and audit read.

@@ -80,13 +80,13 @@ def test_a_format1_risk_file_loads_and_alarms_as_before(tmp_path: Path) -> None:
     doc = risk.to_dict()
     assert doc == {**renamed(SEEN["risk"]["to_dict"]), "format": 2}
     for r in _runs():
-        a = [risk.alarm(violations_of(m)) for m in r.margins.values()][0]
+        a = risk.alarm(violations_of(r.margins["1"]))  # the margin the risk model was fitted at
         assert (None if a is None else a.to_dict()) == renamed(SEEN["risk_alarms"][r.run_id])
     assert any(SEEN["risk_alarms"].values())
     # written again it is format 2, and reads back as the same model
     again = FailureRisk.load(risk.save(tmp_path / "r.json"))
     assert again.to_dict() == doc and json.loads((tmp_path / "r.json").read_text())["params"]["decoding"] == "causal"
-    with pytest.raises(ModelError, match="expected ctxlog.FailureRisk format 1, 2"):
+    with pytest.raises(ModelError, match=r"expected ctxlog\.FailureRisk format 1, 2"):
         FailureRisk.from_dict({**doc, "format": 3})
 
 
