@@ -78,6 +78,11 @@ class RavenLayout:
             cols.extend(m.values())
         return sorted(set(cols))
 
+    @property
+    def data_cols(self) -> list[int]:
+        """The used columns other than the time column (file order)."""
+        return [c for c in self.used if c != self.time_col]
+
 
 def read_header(path: Path) -> list[str]:
     """The column names of line 1 (a UTF-8 byte-order mark, as Excel writes, is skipped).
@@ -305,10 +310,9 @@ class _Stream:
         self.w, self.path, self.lay, self.runlevels = w, path, lay, runlevels
         self.out = _Worker()  # encodes + compresses blocks while the next block is prepared
         self.repairs, self.ori_order = repairs, ori_order
-        used = lay.used
-        self.pos = {c: k for k, c in enumerate(used)}
+        self.pos = {c: k for k, c in enumerate(lay.data_cols)}  # file column -> row of a block
         self.carry_t = np.zeros(0, np.int64)
-        self.carry_v = np.zeros((len(used), 0))  # column-major: one row per used column
+        self.carry_v = np.zeros((len(self.pos), 0))  # column-major: one row per data column
         self.last_raw: int | None = None
         self.last_written: int | None = None
         self.rows_in = 0
@@ -334,8 +338,8 @@ class _Stream:
             self.dropped[reason] = self.dropped.get(reason, 0) + n
 
     def feed(self, t: np.ndarray, t_valid: np.ndarray, v: np.ndarray, final: bool = False) -> None:
-        """One block: ``t`` int64[n] ns, ``t_valid`` bool[n], ``v`` float64[used columns, n]
-        (column-major, source units)."""
+        """One block: ``t`` int64[n] ns, ``t_valid`` bool[n], ``v`` float64[data columns, n]
+        (column-major, source units; see :attr:`RavenLayout.data_cols`)."""
         n = len(t)
         row0 = self.rows_in
         self.rows_in += n
@@ -343,7 +347,7 @@ class _Stream:
         if neg.any():
             _negative_time(self.path, self.lay, int(t[np.flatnonzero(neg)[0]]))
         # rows with a missing time or an empty / NaN / infinite / out-of-range / non-numeric cell
-        # in a used column (the time column slot holds 0.0)
+        # in a used column
         bad = ~t_valid | ~(np.abs(v) <= MAX_ABS_VALUE).all(axis=0)
         if bad.any():
             idx = np.flatnonzero(bad)
@@ -665,7 +669,7 @@ def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], blo
                  block_rows: int, null_extra: list[str], invalid: list[str], repairs: Repairs,
                  strict: bool, encoding: str = "utf8") -> None:
     tname = f"c{lay.time_col}"
-    data_names = [f"c{c}" for c in lay.used]
+    data_names = [f"c{c}" for c in lay.data_cols]
     reader = _prefetch(_arrow_read(src, lay, block_size, null_extra, invalid, encoding),
                        lambda b: _batch_arrays(b, tname, data_names))
     buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -686,29 +690,24 @@ def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], blo
                     f"dropped {n_inv} rows with the wrong number of columns or cut short "
                     f"(expected {len(names)} columns like the header; e.g. {invalid[0]})")
         st._drop("malformed rows", n_inv)
-    _feed_final(st, len(lay.used))
+    _feed_final(st, len(lay.data_cols))
 
 
 def _batch_arrays(batch: Any, tname: str, data_names: list[str]
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One Arrow record batch -> (t int64[n], t valid bool[n], float64[used columns, n]); runs
-    in the parse thread. Column-major, so each column is one contiguous copy (null -> NaN). The
-    time column's slot in the matrix holds 0.0."""
-    names = batch.schema.names
-    tcol = batch.column(names.index(tname))
+    """One Arrow record batch -> (t int64[n], t valid bool[n], float64[data columns, n]); runs
+    in the parse thread. ``data_names`` are the used columns other than the time column, in
+    file order. Column-major, so each row of the matrix is one column of the file; Arrow copies
+    them in one call (``to_tensor``, null -> NaN)."""
+    tcol = batch.column(tname)
     if tcol.null_count:
         t_valid = ~np.asarray(tcol.is_null().to_numpy(zero_copy_only=False), bool)
         t = np.asarray(tcol.fill_null(0).to_numpy(zero_copy_only=False), np.int64)
     else:  # np.asarray is a zero-copy view (to_numpy(zero_copy_only=False) costs ~0.4 ms a call)
         t_valid = np.ones(batch.num_rows, bool)
         t = np.array(np.asarray(tcol), np.int64)
-    v = np.empty((len(data_names), batch.num_rows))
-    for k, nm in enumerate(data_names):
-        if nm == tname:
-            v[k] = 0.0
-            continue
-        col = batch.column(names.index(nm))
-        v[k] = np.asarray(col) if not col.null_count else col.to_numpy(zero_copy_only=False)
+    # (n, k) Fortran-ordered tensor -> its transpose, a C-contiguous (k, n) view
+    v = np.asarray(batch.select(data_names).to_tensor(null_to_nan=True, row_major=False)).T
     return t, t_valid, v
 
 
