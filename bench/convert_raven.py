@@ -8,6 +8,9 @@ the same run, interleaved (one call of each per round, so drifting load hits bot
 * the floor: pyarrow.csv's parse of the same CSV alone (the converter's own streaming read:
   the same block size, column types and columns, iterated to the end; nothing converted or
   written);
+* the output's compression: zstd (the writer's level) and CRC-32 of every compressed chunk
+  payload of the converter's own output, the same bytes (one thread), which no conversion to
+  this format avoids; "floor 2" is the parse plus this compression, in the same round;
 * ctxlog: ``converters.convert`` (Arrow block parser, numpy transforms, bulk chunk writer, the
   output fsynced);
 
@@ -15,13 +18,15 @@ and, once, a naive converter: pandas.read_csv (csv module if pandas is missing) 
 message built, serialized and written with the mcap writer per row and arm.
 
 Prints best-of-N and median wall time, CPU time (time.process_time, all threads), rows/s, the
-converter's fraction of the parse-only rate (target >= 0.6) and the speed-up over the naive one.
+converter's fraction of the parse-only rate (issue #15's floor; target >= 0.6) and of floor 2,
+each by wall time (best, median) and per CPU second, and the speed-up over the naive one.
 Usage: python bench/convert_raven.py [--seconds 120] [--full] [--repeat 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import tempfile
 import time
@@ -91,6 +96,33 @@ def parse_only(src: Path) -> None:
         pass
 
 
+def chunk_payloads(mcap_path: Path) -> list[bytes]:
+    """The uncompressed payload of every zstd chunk of ``mcap_path`` (what its writer compressed)."""
+    from mcap.reader import make_reader
+
+    from ctxlog.log.mcapio import read_chunk
+
+    size = mcap_path.stat().st_size
+    with open(mcap_path, "rb") as f:
+        cis = make_reader(f).get_summary().chunk_indexes
+        return [read_chunk(f, ci, size)[0] for ci in cis if ci.compression == "zstd"]
+
+
+def compress_only(payloads: list[bytes], level: int) -> int:
+    """zstd at ``level`` + CRC-32 of each payload, as LogWriter does per chunk (one thread);
+    returns the compressed bytes."""
+    import zlib
+
+    import zstandard
+
+    z = zstandard.ZstdCompressor(level=level)
+    n = 0
+    for p in payloads:
+        n += len(z.compress(p))
+        zlib.crc32(p)
+    return n
+
+
 def naive(src: Path, dst: Path) -> int:
     """Read the whole CSV, then one protobuf message per row and arm through mcap's Writer."""
     from mcap.writer import Writer
@@ -153,7 +185,9 @@ def main() -> None:
     args = ap.parse_args()
     # (converters.api works even if the editable install predates converters/__init__.py)
     from converters import api as converters
+    from ctxlog.log import LogWriter
 
+    level = int(inspect.signature(LogWriter).parameters["zstd_level"].default)
     with tempfile.TemporaryDirectory() as d:
         src = Path(d) / "raven.csv"
         t = time.perf_counter()
@@ -173,24 +207,42 @@ def main() -> None:
                              + "".join(line for _, line in zip(range(2000), _rows(src), strict=False)))
             converters.convert(small, Path(d) / "small.mcap")
             parse_only(small)
-            runs: dict[str, list[tuple[float, float]]] = {"parse": [], "ours": []}
+            out = Path(d) / "ctxlog.mcap"
+            converters.convert(src, out)  # untimed: the output whose chunks floor 2 compresses
+            payloads = chunk_payloads(out)
+            runs: dict[str, list[tuple[float, float]]] = {"parse": [], "compress": [], "ours": []}
             for _ in range(args.repeat):  # interleaved rounds
                 runs["parse"].append(timed(lambda: parse_only(src)))
-                runs["ours"].append(timed(lambda: reps.append(converters.convert(src, Path(d) / "ctxlog.mcap",
-                                                                                  force=True))))
+                runs["compress"].append(timed(lambda: compress_only(payloads, level)))
+                runs["ours"].append(timed(lambda: reps.append(converters.convert(src, out, force=True))))
         rep = reps[-1]
-        (w_parse, c_parse), med_parse = min(runs["parse"]), float(np.median([w for w, _ in runs["parse"]]))
-        (w_ours, c_ours), med_ours = min(runs["ours"]), float(np.median([w for w, _ in runs["ours"]]))
+        # floor 2 of each round: its parse + its compression (serial work, one core)
+        runs["floor2"] = [(a + c, b + e) for (a, b), (c, e) in zip(runs["parse"], runs["compress"],
+                                                                     strict=True)]
+        best = {k: min(v) for k, v in runs.items()}
+        med = {k: float(np.median([w for w, _ in v])) for k, v in runs.items()}
+        (w_parse, c_parse), (w_ours, c_ours) = best["parse"], best["ours"]
+        (w_comp, c_comp), (w_fl2, c_fl2) = best["compress"], best["floor2"]
+        mb_in = sum(map(len, payloads)) / 1e6
+        mb_out = compress_only(payloads, level) / 1e6
         print(f"floor: Arrow CSV parse alone (no conversion, no writing), best of {args.repeat}: "
               f"{n / w_parse:,.0f} rows/s [{c_parse:.2f} CPU s, {n / c_parse:,.0f} rows per CPU s] "
-              f"(median {n / med_parse:,.0f} rows/s)")
+              f"(median {n / med['parse']:,.0f} rows/s)")
+        print(f"compression of the output alone: zstd level {level} + CRC-32 of its {len(payloads)} "
+              f"chunks ({mb_in:.1f} MB -> {mb_out:.1f} MB), one thread, best of {args.repeat}: "
+              f"{w_comp:.3f} s [{c_comp:.2f} CPU s] (median {med['compress']:.3f} s)")
+        print(f"floor 2: parse + that compression, best of {args.repeat}: {w_fl2:.3f} s, "
+              f"{n / w_fl2:,.0f} rows/s [{c_fl2:.2f} CPU s] (median {n / med['floor2']:,.0f} rows/s)")
         print(f"ctxlog converter, best of {args.repeat}: {w_ours:.3f} s, {n / w_ours:,.0f} rows/s "
-              f"(median {n / med_ours:,.0f} rows/s) [{c_ours:.2f} CPU s, {n / c_ours:,.0f} rows per "
+              f"(median {n / med['ours']:,.0f} rows/s) [{c_ours:.2f} CPU s, {n / c_ours:,.0f} rows per "
               f"CPU s] ({rep.rows['/kinematics/left']} samples/arm written, fields: position, "
               f"orientation, joints, grasper, position_desired, subtask labels)")
         frac = w_parse / w_ours
-        print(f"converter / parse-only rate: {frac:.2f} best, {med_parse / med_ours:.2f} median, "
+        print(f"converter / parse-only rate: {frac:.2f} best, {med['parse'] / med['ours']:.2f} median, "
               f"{c_parse / c_ours:.2f} per CPU s; target >= 0.6: {'met' if frac >= 0.6 else 'NOT met'}")
+        print(f"converter / floor 2 rate: {w_fl2 / w_ours:.2f} best, {med['floor2'] / med['ours']:.2f} "
+              f"median, {c_fl2 / c_ours:.2f} per CPU s (the converter runs parse and compression on "
+              f"threads side by side, so above 1 is possible with a free core)")
         t, c = time.perf_counter(), time.process_time()
         naive(src, Path(d) / "naive.mcap")
         t_naive, c_naive = time.perf_counter() - t, time.process_time() - c
@@ -199,6 +251,7 @@ def main() -> None:
               f"{n / c_naive:,.0f} rows per CPU s]")
         print(f"ratio: {t_naive / w_ours:.1f}x faster (wall, best run), {c_naive / c_ours:.1f}x less CPU; "
               f"load average now {os.getloadavg()[0]:.1f}")
+
 
 if __name__ == "__main__":
     main()
