@@ -421,6 +421,7 @@ class _Stream:
             self.out.submit(self.w.write_kinematics, topic, kin,
                             arm_metadata(arm, self.rate_est, self.path.name))
             self.counts[topic] = self.counts.get(topic, 0) + len(kin)
+        self.out.submit(self.w.start_sync)  # the block's bytes reach the disk while the next is made
         for arm, b in bad.items():
             if b.any():
                 self.bad_ori[arm] += int(b.sum())

@@ -212,6 +212,20 @@ class LogWriter:
         self._sync_thread = threading.Thread(target=os.fsync, args=(fd,), name="ctxlog-fsync", daemon=True)
         self._sync_thread.start()
 
+    def start_sync(self) -> None:
+        """Hand the bytes written so far to the OS and fsync them on a thread, unless an fsync
+        started here is still running; returns at once (bulk chunks still compressing stay
+        queued, nothing is drained). A stream calls this after each block, so the disk writes
+        overlap the rest of the work and :meth:`close` syncs only the tail. Call it from the
+        thread that writes."""
+        if self._sync_thread is not None and self._sync_thread.is_alive():
+            return
+        self._join_sync()
+        self._fh.flush()
+        fd = self._fh.fileno()
+        self._sync_thread = threading.Thread(target=os.fsync, args=(fd,), name="ctxlog-fsync", daemon=True)
+        self._sync_thread.start()
+
     def _join_sync(self) -> None:
         t, self._sync_thread = self._sync_thread, None
         if t is not None:
