@@ -337,9 +337,10 @@ class _Stream:
         if n:
             self.dropped[reason] = self.dropped.get(reason, 0) + n
 
-    def feed(self, t: np.ndarray, t_valid: np.ndarray, v: np.ndarray, final: bool = False) -> None:
-        """One block: ``t`` int64[n] ns, ``t_valid`` bool[n], ``v`` float64[data columns, n]
-        (column-major, source units; see :attr:`RavenLayout.data_cols`)."""
+    def feed(self, t: np.ndarray, t_valid: np.ndarray, vs: list[np.ndarray], final: bool = False) -> None:
+        """One block: ``t`` int64[n] ns, ``t_valid`` bool[n], ``vs`` its rows as consecutive
+        pieces float64[data columns, n_i] (column-major, source units; see
+        :attr:`RavenLayout.data_cols`), joined here in one copy with the rows carried over."""
         n = len(t)
         row0 = self.rows_in
         self.rows_in += n
@@ -347,14 +348,16 @@ class _Stream:
         if neg.any():
             _negative_time(self.path, self.lay, int(t[np.flatnonzero(neg)[0]]))
         # rows with a missing time or an empty / NaN / infinite / out-of-range / non-numeric cell
-        # in a used column
-        bad = ~t_valid | ~(np.abs(v) <= MAX_ABS_VALUE).all(axis=0)
+        # in a used column (max and min are NaN when a cell is)
+        in_range = [(p.max(axis=0) <= MAX_ABS_VALUE) & (p.min(axis=0) >= -MAX_ABS_VALUE) for p in vs]
+        bad = ~t_valid | ~np.concatenate(in_range) if vs else ~t_valid
+        sel = ~bad  # rows kept, over the block
         if bad.any():
             idx = np.flatnonzero(bad)
             self.n_nan += len(idx)
             for i in idx[:MAX_LISTED - len(self.nan_at)] if len(self.nan_at) < MAX_LISTED else []:
                 self.nan_at.append(f"t={int(t[i])}" if t_valid[i] else f"data row {row0 + i + 1}")
-            t, v = t[~bad], v[:, ~bad]
+            t = t[sel]
         if len(t):
             d = np.diff(np.r_[t[:1] if self.last_raw is None else self.last_raw, t])
             back = np.flatnonzero(d < 0)
@@ -362,15 +365,22 @@ class _Stream:
             self.backwards.extend(t[back][:MAX_LISTED].tolist())
             self.last_raw = int(t[-1])
         # runlevel filter (E-stop/init rows are not surgical motion)
-        if self.runlevels is not None and "runlevel" in self.lay.scalars:
-            rl = v[self.pos[self.lay.scalars["runlevel"]]]
+        if self.runlevels is not None and "runlevel" in self.lay.scalars and vs:
+            row = self.pos[self.lay.scalars["runlevel"]]
+            rl = np.concatenate([p[row] for p in vs])[sel]
             keep = np.isin(rl, list(self.runlevels))
             if not keep.all():
                 self._drop(f"runlevel not in {sorted(self.runlevels)}", int((~keep).sum()))
-                t, v = t[keep], v[:, keep]
-        if len(self.carry_t):
-            t = np.r_[self.carry_t, t]
-            v = np.concatenate([self.carry_v, v], axis=1)
+                t = t[keep]
+                sel[sel] = keep
+        pieces = [self.carry_v]
+        start = 0
+        for p in vs:
+            k = sel[start:start + p.shape[1]]
+            start += p.shape[1]
+            pieces.append(p if k.all() else p[:, k])
+        t = np.r_[self.carry_t, t]
+        v = np.concatenate(pieces, axis=1)
         if len(t) > 1 and (np.diff(t) < 0).any():
             order = np.argsort(t, kind="stable")
             t, v = t[order], v[:, order]
@@ -691,7 +701,7 @@ def _stream_file(st: _Stream, src: Path, lay: RavenLayout, names: list[str], blo
                     f"dropped {n_inv} rows with the wrong number of columns or cut short "
                     f"(expected {len(names)} columns like the header; e.g. {invalid[0]})")
         st._drop("malformed rows", n_inv)
-    _feed_final(st, len(lay.data_cols))
+    _feed_final(st)
 
 
 def _batch_arrays(batch: Any, tname: str, data_names: list[str]
@@ -713,15 +723,12 @@ def _batch_arrays(batch: Any, tname: str, data_names: list[str]
 
 
 def _feed(st: _Stream, buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
-    if len(buf) == 1:
-        st.feed(*buf[0])
-        return
     st.feed(np.concatenate([b[0] for b in buf]), np.concatenate([b[1] for b in buf]),
-            np.concatenate([b[2] for b in buf], axis=1))
+            [b[2] for b in buf])
 
 
-def _feed_final(st: _Stream, ncols: int) -> None:
-    st.feed(np.zeros(0, np.int64), np.zeros(0, bool), np.zeros((ncols, 0)), final=True)
+def _feed_final(st: _Stream) -> None:
+    st.feed(np.zeros(0, np.int64), np.zeros(0, bool), [], final=True)
 
 
 def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, repairs: Repairs,
