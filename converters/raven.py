@@ -717,7 +717,8 @@ def _batch_arrays(batch: Any, tname: str, data_names: list[str]
     else:  # np.asarray is a zero-copy view (to_numpy(zero_copy_only=False) costs ~0.4 ms a call)
         t_valid = np.ones(batch.num_rows, bool)
         t = np.array(np.asarray(tcol), np.int64)
-    # (n, k) Fortran-ordered tensor -> its transpose, a C-contiguous (k, n) view
+    # (n, k) Fortran-ordered tensor -> its transpose, a C-contiguous (k, n) view (to_tensor's
+    # null_to_nan / row_major need pyarrow >= 16; rerun-sdk 0.41 requires >= 18)
     v = np.asarray(batch.select(data_names).to_tensor(null_to_nan=True, row_major=False)).T
     return t, t_valid, v
 
