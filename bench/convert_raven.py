@@ -11,6 +11,7 @@ the same run, interleaved (one call of each per round, so drifting load hits bot
 * the output's compression: zstd (the writer's level) and CRC-32 of every compressed chunk
   payload of the converter's own output, the same bytes (one thread), which no conversion to
   this format avoids; "floor 2" is the parse plus this compression, in the same round;
+* the source's sha256 (the provenance record's, also unavoidable; printed, in no floor);
 * ctxlog: ``converters.convert`` (Arrow block parser, numpy transforms, bulk chunk writer, the
   output fsynced);
 
@@ -185,6 +186,7 @@ def main() -> None:
     args = ap.parse_args()
     # (converters.api works even if the editable install predates converters/__init__.py)
     from converters import api as converters
+    from converters.common import file_info
     from ctxlog.log import LogWriter
 
     level = int(inspect.signature(LogWriter).parameters["zstd_level"].default)
@@ -210,10 +212,12 @@ def main() -> None:
             out = Path(d) / "ctxlog.mcap"
             converters.convert(src, out)  # untimed: the output whose chunks floor 2 compresses
             payloads = chunk_payloads(out)
-            runs: dict[str, list[tuple[float, float]]] = {"parse": [], "compress": [], "ours": []}
+            runs: dict[str, list[tuple[float, float]]] = {"parse": [], "compress": [], "sha256": [],
+                                                          "ours": []}
             for _ in range(args.repeat):  # interleaved rounds
                 runs["parse"].append(timed(lambda: parse_only(src)))
                 runs["compress"].append(timed(lambda: compress_only(payloads, level)))
+                runs["sha256"].append(timed(lambda: file_info(src)))
                 runs["ours"].append(timed(lambda: reps.append(converters.convert(src, out, force=True))))
         rep = reps[-1]
         # floor 2 of each round: its parse + its compression (serial work, one core)
@@ -231,6 +235,9 @@ def main() -> None:
         print(f"compression of the output alone: zstd level {level} + CRC-32 of its {len(payloads)} "
               f"chunks ({mb_in:.1f} MB -> {mb_out:.1f} MB), one thread, best of {args.repeat}: "
               f"{w_comp:.3f} s [{c_comp:.2f} CPU s] (median {med['compress']:.3f} s)")
+        w_sha, c_sha = best["sha256"]
+        print(f"the source's sha256 alone (the provenance record needs it; in no floor), best of "
+              f"{args.repeat}: {w_sha:.3f} s [{c_sha:.2f} CPU s]")
         print(f"floor 2: parse + that compression, best of {args.repeat}: {w_fl2:.3f} s, "
               f"{n / w_fl2:,.0f} rows/s [{c_fl2:.2f} CPU s] (median {n / med['floor2']:,.0f} rows/s)")
         print(f"ctxlog converter, best of {args.repeat}: {w_ours:.3f} s, {n / w_ours:,.0f} rows/s "
@@ -243,6 +250,8 @@ def main() -> None:
         print(f"converter / floor 2 rate: {w_fl2 / w_ours:.2f} best, {med['floor2'] / med['ours']:.2f} "
               f"median, {c_fl2 / c_ours:.2f} per CPU s (the converter runs parse and compression on "
               f"threads side by side, so above 1 is possible with a free core)")
+        print(f"parse + compression + sha256, the work every conversion to this format does: "
+              f"{c_fl2 + c_sha:.2f} CPU s = {(c_fl2 + c_sha) / c_ours:.2f} of the converter's")
         t, c = time.perf_counter(), time.process_time()
         naive(src, Path(d) / "naive.mcap")
         t_naive, c_naive = time.perf_counter() - t, time.process_time() - c
