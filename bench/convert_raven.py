@@ -21,7 +21,9 @@ message built, serialized and written with the mcap writer per row and arm.
 Prints best-of-N and median wall time, CPU time (time.process_time, all threads), rows/s, the
 converter's fraction of the parse-only rate (issue #15's floor; target >= 0.6) and of floor 2,
 each by wall time (best, median) and per CPU second, and the speed-up over the naive one.
-Usage: python bench/convert_raven.py [--seconds 120] [--full] [--repeat 5]
+``--what-if`` adds the converter writing zstd level 1, lz4 or uncompressed chunks instead
+(not what it ships), each against the parse in the same rounds, to show what the format costs.
+Usage: python bench/convert_raven.py [--seconds 120] [--full] [--repeat 5] [--what-if]
 """
 
 from __future__ import annotations
@@ -170,6 +172,38 @@ def naive(src: Path, dst: Path) -> int:
     return n
 
 
+def what_if(src: Path, out: Path, repeat: int) -> None:
+    """The converter with the output compressed otherwise than it ships (the LogWriter it opens
+    gets other settings), each against the parse in interleaved rounds: what the output format
+    costs. Prints rates relative to the parse and the output size."""
+    import functools
+
+    import converters.raven as raven
+    from converters import api as converters
+
+    shipped = raven.LogWriter
+    variants = {"zstd 3 (shipped)": {}, "zstd 1": {"zstd_level": 1}, "lz4": {"compression": "lz4"},
+                "none": {"compression": "none"}}
+    runs: dict[str, list[tuple[float, float]]] = {k: [] for k in ["parse", *variants]}
+    size: dict[str, float] = {}
+    try:
+        for _ in range(repeat):
+            runs["parse"].append(timed(lambda: parse_only(src)))
+            for name, kw in variants.items():
+                raven.LogWriter = functools.partial(shipped, **kw)  # type: ignore[misc]
+                runs[name].append(timed(lambda: converters.convert(src, out, force=True)))
+                size[name] = out.stat().st_size / 1e6
+    finally:
+        raven.LogWriter = shipped  # type: ignore[misc]
+    w_p, c_p = min(runs["parse"])
+    print(f"what-if, output compression (not shipped), best of {repeat} interleaved with the parse "
+          f"({w_p:.3f} s, {c_p:.2f} CPU s):")
+    for name in variants:
+        w, c = min(runs[name])
+        print(f"  {name:17s} {size[name]:5.1f} MB: {w:.3f} s [{c:.2f} CPU s]; / parse-only rate "
+              f"{w_p / w:.2f} best, {c_p / c:.2f} per CPU s")
+
+
 def timed(fn: Any) -> tuple[float, float]:
     """(wall s, CPU s) of one call; CPU is time.process_time (all threads of this process: the
     parse, write and compression threads count too)."""
@@ -183,6 +217,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=120.0, help="recording length at 1 kHz")
     ap.add_argument("--full", action="store_true", help="every raven_state array column")
     ap.add_argument("--repeat", type=int, default=5, help="runs of the converter (best-of-N)")
+    ap.add_argument("--what-if", action="store_true",
+                    help="also time the converter writing other compressions (zstd 1, lz4, none; "
+                         "not what it ships), each against the parse in the same rounds")
     args = ap.parse_args()
     # (converters.api works even if the editable install predates converters/__init__.py)
     from converters import api as converters
@@ -260,6 +297,10 @@ def main() -> None:
               f"{n / c_naive:,.0f} rows per CPU s]")
         print(f"ratio: {t_naive / w_ours:.1f}x faster (wall, best run), {c_naive / c_ours:.1f}x less CPU; "
               f"load average now {os.getloadavg()[0]:.1f}")
+        if args.what_if:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                what_if(src, out, args.repeat)
 
 
 if __name__ == "__main__":
