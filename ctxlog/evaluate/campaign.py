@@ -63,6 +63,7 @@ from .. import __version__
 from ..errors import CtxlogError, InputError, OutputError
 from ..faults import FaultSpec, Window, inject
 from ..log import LogReader, Meta, Topic
+from ..sim.world import event_si
 from . import analyzer
 from .results import RESULT_FORMAT, RunResult
 
@@ -129,7 +130,7 @@ class CampaignConfig:
     controls: bool = True
     vision: bool = True
     train_logs: list[Path] = field(default_factory=list)  # fault-free logs to learn from (default: logs)
-    per_scenario: int | None = None  # keep this many (log x fault) runs per scenario (hash order)
+    per_scenario: int | None = None  # keep this many (log x fault) runs per scenario (see subsample)
     learn: dict[str, Any] = field(default_factory=dict)  # options of `ctxlog learn` for learned models
 
     @staticmethod
@@ -247,6 +248,32 @@ def log_subject(path: Path) -> str:
     return stem.split("_T")[0] if "_T" in stem else stem
 
 
+SUBSAMPLE_PROVENANCE = ("subject", "trial", "seed")  # what identifies a simulated demonstration
+
+
+def subsample_identity(path: Path, sha256: str) -> dict[str, str]:
+    """What a log is to the per-scenario subsample: its provenance ``subject``, ``trial`` and
+    simulator ``seed`` (``ctxlog.provenance``), so a log regenerated with other bytes (same
+    demonstration, e.g. new event strings) keeps its runs. A log without all three (no provenance,
+    or a converted real log, which has no seed) falls back to its file's sha256 (``sha256``)."""
+    with LogReader(path) as r:
+        prov = r.metadata().get(Meta.PROVENANCE, {})
+    ident = {k: str(prov.get(k, "")) for k in SUBSAMPLE_PROVENANCE}
+    if all(ident.values()):
+        return ident
+    return {"sha256": sha256}
+
+
+def subsample(cell: list[RunSpec], keep: int, identity: dict[str, dict[str, str]]) -> list[RunSpec]:
+    """The ``keep`` runs of ``cell`` (in cell order) with the smallest
+    sha256([identity of the run's log, fault]); ``identity``: :func:`subsample_identity` by log
+    path. Deterministic, and independent of the model files and of the log files' bytes."""
+    key = {id(r): hashlib.sha256(json.dumps([identity[r.log], r.fault], sort_keys=True).encode()).hexdigest()
+           for r in cell}
+    kept = {id(r) for r in sorted(cell, key=lambda r: key[id(r)])[:keep]}
+    return [r for r in cell if id(r) in kept]
+
+
 def write_json_atomic(path: Path, doc: Any) -> None:
     part = path.with_name(path.name + ".part")
     part.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=True))
@@ -291,9 +318,12 @@ def prepare_models(kind: str, cfg: CampaignConfig, out: Path, subjects: dict[Pat
 
 def expand_runs(cfg: CampaignConfig, out: Path,
                 on_progress: Callable[[str], None] | None = None) -> list[RunSpec]:
-    """All runs of the grid (models are learned here, once, if needed)."""
+    """All runs of the grid (models are learned here, once, if needed). With ``per_scenario``,
+    each scenario keeps that many of its (log x fault) runs: :func:`subsample`, keyed on each
+    log's provenance (:func:`subsample_identity`) and the fault."""
     shas = {p: sha256_file(p) for p in cfg.logs}
     subjects = {p: log_subject(p) for p in cfg.logs}
+    identity = {str(p): subsample_identity(p, shas[p]) for p in cfg.logs} if cfg.per_scenario is not None else {}
     kinds = [cfg.model, *[m for m in cfg.compare_models if m != cfg.model]]
     models = {k: prepare_models(k, cfg, out, subjects, on_progress) if cfg.margins else
               {s: Path(k) for s in set(subjects.values())} for k in kinds}
@@ -318,21 +348,19 @@ def expand_runs(cfg: CampaignConfig, out: Path,
             for seed in cfg.seeds:
                 cell.extend(RunSpec(scenario=sc.name, fault=f.to_dict(), **b) for f in sc.faults(seed))
         if cfg.per_scenario is not None and len(cell) > cfg.per_scenario:
-            # a deterministic subsample that does not depend on the model files
-            key = {id(r): hashlib.sha256(json.dumps([r.log_sha256, r.fault], sort_keys=True).encode()).hexdigest()
-                   for r in cell}
-            keep = sorted(cell, key=lambda r: key[id(r)])[:cfg.per_scenario]
-            cell = [r for r in cell if any(r is k for k in keep)]
+            cell = subsample(cell, cfg.per_scenario, identity)
         runs.extend(cell)
     return runs
 
 
 def truth_outcome(path: Path) -> dict[str, Any]:
-    """The simulator's ground truth of a log: the first failure event (type, time), if any."""
+    """The simulator's ground truth of a log: the first failure event (type, time), if any;
+    ``events``: every ``/truth/events`` event, positions in m (older mm logs converted)."""
     with LogReader(path) as r:
         evs = r.events(Topic.TRUTH_EVENTS) if r.has(Topic.TRUTH_EVENTS) else []
         has_truth = r.has(Topic.TRUTH_EVENTS)
-    events = [{"start_ns": e.start_ns, "end_ns": e.end_ns, **e.metadata} for e in evs]
+        units = dict(r.channel(Topic.TRUTH_EVENTS).metadata) if has_truth else {}
+    events = [{"start_ns": e.start_ns, "end_ns": e.end_ns, **event_si(e.metadata, units)} for e in evs]
     fails = [e for e in events if analyzer.is_failure_event(e)]
     first = min(fails, key=analyzer.failure_time) if fails else None
     return {"available": has_truth, "failure": first is not None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ctxlog.errors import InputError
@@ -125,3 +126,93 @@ def test_shipped_grids_expand(name: str, runs: int, sample_logs: Path, tmp_path:
         pytest.skip(f"no sample logs in {sample_logs}")
     cfg = CampaignConfig.from_toml(doc, overrides={"margins": []})
     assert len(expand_runs(cfg, tmp_path)) == runs
+
+
+SUBSAMPLE_GRID = """
+[campaign]
+logs = [{logs}]
+margins = []
+seeds = [0, 1, 2]
+model = "model.json"
+controls = false
+per_scenario = 4
+
+[[scenario]]
+name = "sudden jump"
+kind = "jump"
+magnitude = [0.01, 0.02]
+subtask = ["Moving to the block", "Grabbing the block"]
+duration_s = 0.2
+"""
+
+
+def _demo(path: Path, trial: str, where: str, units: dict[str, str] | None = None) -> Path:
+    """A small simulated-looking log (provenance subject 1, ``trial``, seed 1001) whose only
+    difference from its twin is the ``/truth/events`` string (mm in older logs, m now)."""
+    from ctxlog.log import Kinematics, Labels, LogWriter
+
+    from .conftest import NAMES, T0
+
+    n = 300
+    t = T0 + np.arange(n, dtype=np.int64) * 10_000_000
+    s = np.arange(n) / 100.0
+    pos = np.stack([0.01 * s, 0.02 * np.sin(s), -0.005 * s], axis=1)
+    kin = Kinematics(t_ns=t, position=pos, position_desired=pos, grasper_angle=np.full(n, 1.2))
+    ids = np.repeat([1, 2, 3], [n // 3, n // 3, n - 2 * (n // 3)])
+    with LogWriter(path) as w:
+        w.write_kinematics(Topic.KIN_LEFT, kin, {"arm": "left"})
+        w.write_labels(Topic.LABEL_SUBTASK, Labels.from_samples(t, ids, NAMES), kind="subtask")
+        w.write_events(Topic.TRUTH_EVENTS, [(int(t[100]), int(t[100]), {"type": "block_picked", "where": where})],
+                       metadata=units or {"source": "test"})
+        w.add_metadata("ctxlog.provenance", {"source_format": "sim", "subject": "1", "trial": trial,
+                                             "seed": "1001"})
+    return path
+
+
+def _kept(tmp_path: Path, logs: list[Path]) -> list[tuple[str, str]]:
+    """(log file name, fault digest) of the runs the per-scenario subsample keeps."""
+    from ctxlog.evaluate.campaign import expand_runs
+    from ctxlog.faults import FaultSpec
+
+    grid = tmp_path / f"grid-{len(list(tmp_path.glob('grid-*')))}.toml"
+    (tmp_path / "model.json").write_text("{}")
+    grid.write_text(SUBSAMPLE_GRID.format(logs=", ".join(json.dumps(str(p)) for p in logs)))
+    cfg = CampaignConfig.from_toml(grid)
+    runs = expand_runs(cfg, tmp_path / "out")
+    return [(Path(r.log).name, FaultSpec.from_dict(r.fault).digest()) for r in runs]
+
+
+def test_subsample_follows_the_provenance_not_the_bytes(tmp_path: Path):
+    """A log regenerated with other event strings (same subject, trial, seed) keeps its runs;
+    another trial of the subject gets another subsample; without the provenance the file hash
+    decides."""
+    from ctxlog.evaluate.campaign import sha256_file, subsample_identity
+    from ctxlog.sim.world import EVENT_UNITS
+
+    for d in ("old", "new", "t2"):
+        (tmp_path / d).mkdir()
+    old = _demo(tmp_path / "old" / "S1_T1.mcap", "1", "-125.11,-52.09,-25.00")
+    new = _demo(tmp_path / "new" / "S1_T1.mcap", "1", "-0.12511,-0.05209,-0.02500",
+                {"source": "test", "units": EVENT_UNITS})
+    other = _demo(tmp_path / "t2" / "S1_T2.mcap", "2", "-125.11,-52.09,-25.00")
+    assert sha256_file(old) != sha256_file(new)
+    assert subsample_identity(old, sha256_file(old)) == {"subject": "1", "trial": "1", "seed": "1001"}
+    kept_old, kept_new = _kept(tmp_path, [old]), _kept(tmp_path, [new])
+    assert len(kept_old) == 4  # of 2 magnitudes x 2 subtasks x 3 seeds = 12
+    assert kept_old == kept_new
+    kept_other = _kept(tmp_path, [other])
+    assert len(kept_other) == 4 and {f for _, f in kept_other} != {f for _, f in kept_old}
+    # both logs in one campaign: the same 4 of 24 whichever version of trial 1 is in it
+    assert _kept(tmp_path, [old, other]) == _kept(tmp_path, [new, other])
+
+
+def test_subsample_without_provenance_uses_the_file_hash(tmp_path: Path, small_logs: list[Path]):
+    """The small logs' provenance has a subject but no trial or seed: their sha256 keys them."""
+    from ctxlog.evaluate.campaign import sha256_file, subsample_identity
+
+    a = small_logs[0]
+    assert subsample_identity(a, sha256_file(a)) == {"sha256": sha256_file(a)}
+    b = tmp_path / "copy" / a.name
+    b.parent.mkdir()
+    b.write_bytes(a.read_bytes())
+    assert _kept(tmp_path, [a]) == _kept(tmp_path, [b])  # same bytes, same runs
