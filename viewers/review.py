@@ -46,6 +46,7 @@ import rerun as rr
 from ctxlog.errors import InputError, OutputError
 from ctxlog.log import UNLABELLED, Analysis, Attachment, EventRecord, Labels, LogReader, Topic
 from ctxlog.log.schemas import readable_label
+from ctxlog.sim.world import POSITION_KEYS, event_si, parse_position
 
 from .blueprint import (
     CAMERA_ROOT,
@@ -260,6 +261,14 @@ def _s(t_ns: int, t0: int) -> float:
 
 def _fmt_meta(md: Mapping[str, str], skip: Iterable[str] = ()) -> str:
     return ", ".join(f"{k}={v}" for k, v in md.items() if k not in set(skip))
+
+
+def _truth_text(md: Mapping[str, str], channel_metadata: Mapping[str, str]) -> str:
+    """A ``/truth/events`` event as ``key=value`` text, positions (``x,y,z``) and ``depth_m`` in m
+    with their unit (older logs' mm positions and ``depth_mm`` converted by :func:`event_si`)."""
+    si = event_si(md, channel_metadata)
+    return ", ".join(f"{k}={v}" + (" m" if k == "depth_m" or (k in POSITION_KEYS and parse_position(v) is not None)
+                                   else "") for k, v in si.items())
 
 
 def export_review(in_path: str | os.PathLike[str], out_path: str | os.PathLike[str], *,
@@ -551,8 +560,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
         if not r.has(topic):
             continue
         evs = r.events(topic)
+        units = dict(r.channel(topic).metadata)
         snd.text(f"{EVENTS_ROOT}/{ent}", [
-            (e.start_ns, f"{ent}: {_fmt_meta(e.metadata)}"
+            (e.start_ns, f"{ent}: {_truth_text(e.metadata, units) if ent == 'truth' else _fmt_meta(e.metadata)}"
              + (f" (until {_s(e.end_ns, t0):.3f} s)" if e.end_ns > e.start_ns else ""), "INFO")
             for e in evs])
 

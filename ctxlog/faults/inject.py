@@ -202,6 +202,7 @@ def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, s
     from ..sim.motion import arms
     from ..sim.replay import FaultRecord, replay
     from ..sim.task import Scene
+    from ..sim.world import truth_channel_metadata
 
     if arm != "left":
         raise FaultInjectionError(f"{src}: the simulator's block follows the left tool; a replayed "
@@ -227,7 +228,7 @@ def _replay(src: Path, dst: Path, arm: str, faulty: Kinematics, rec: dict[str, s
     def add(w: LogWriter) -> None:
         w.write_kinematics(Topic.KIN_LEFT, faulty, ch_meta)
         w.write_events(Topic.TRUTH_EVENTS, [(e.start_ns, e.end_ns, e.metadata()) for e in res.events],
-                       metadata={"source": "ctxlog.sim world model (replayed by ctxlog inject)"})
+                       metadata=truth_channel_metadata("ctxlog.sim world model (replayed by ctxlog inject)"))
         w.write_events(Topic.TRUTH_FAULT, [(start, end - 1, rec)], {"kind": "fault"})
         w.add_metadata(Meta.FAULT, meta)
         with LogReader(src) as r:

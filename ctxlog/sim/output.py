@@ -19,6 +19,7 @@ from ..log import Labels, LogWriter, Meta, Topic
 from .kinematics import matrix_from_quat
 from .replay import SimResult
 from .task import CONTROL_HZ, ROBOT, VIDEO_FPS
+from .world import truth_channel_metadata
 
 CAMERA = "endoscope"
 CAMERA_TOPIC = Topic.camera(CAMERA)
@@ -71,7 +72,7 @@ def write_mcap(res: SimResult, path: str | os.PathLike[str], *, jpeg_quality: in
                                metadata={"source": "simulator"})
             w.write_events(Topic.TRUTH_EVENTS,
                            [(e.start_ns, e.end_ns, e.metadata()) for e in res.events],
-                           metadata={"source": "ctxlog.sim world model"})
+                           metadata=truth_channel_metadata("ctxlog.sim world model"))
             if res.faults:
                 w.write_events(Topic.TRUTH_FAULT,
                                [(f.start_ns, f.end_ns, f.meta) for f in res.faults],

@@ -14,12 +14,14 @@ Rules (thresholds in :mod:`ctxlog.sim.task`):
 - **collision**: the tool tip goes below the table surface (``collision_table``) or into the
   obstacle box (``collision_obstacle``); contacts less than 50 ms apart form one event.
 
-Times are int64 ns; an event's end is inclusive (``foxglove.Event``). Vectorized per phase: the
-only Python loop is over pick/release cycles.
+Times are int64 ns; an event's end is inclusive (``foxglove.Event``). Positions in the event
+metadata (``where``, ``release_at``, ``landed_at``: ``x,y,z``) and ``depth_m`` are in m, 5 decimals
+(0.01 mm). Vectorized per phase: the only Python loop is over pick/release cycles.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,8 +67,68 @@ class WorldState:
         return np.stack([np.interp(t, ts, self.block_pos[:, k]) for k in range(3)], -1)
 
 
+POSITION_KEYS = ("where", "release_at", "landed_at")  # "x,y,z" in m (``where`` may name a surface)
+EVENT_UNITS = "where=m;release_at=m;landed_at=m;depth_m=m;grasper_rad=rad"
+"""``/truth/events`` channel metadata ``units``: its presence marks a log whose positions are in m.
+Logs written before it (ctxlog <= 9282dbf, e.g. older sample logs) give them in mm, and
+``depth_mm``: :func:`event_si` reads both."""
+
+
 def _fmt(p: np.ndarray) -> str:
-    return ",".join(f"{v * 1e3:.2f}" for v in p)
+    """``x,y,z`` in m with 5 decimals (0.01 mm, the resolution the older mm strings had)."""
+    return ",".join(f"{v:.5f}" for v in p)
+
+
+def truth_channel_metadata(source: str) -> dict[str, str]:
+    """Channel metadata of a ``/truth/events`` channel written by ``source`` (with its units)."""
+    return {"source": source, "units": EVENT_UNITS}
+
+
+def positions_in_m(channel_metadata: Mapping[str, str]) -> bool:
+    """Whether a ``/truth/events`` channel gives positions in m (its metadata has ``units``)."""
+    return "where=m" in str(channel_metadata.get("units", "")).split(";")
+
+
+def parse_position(text: str) -> np.ndarray | None:
+    """``"x,y,z"`` -> float64[3] (in the unit of the string), None for anything else (a surface
+    name such as ``where=table``)."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        return None
+    try:
+        out = np.array([float(v) for v in parts])
+    except ValueError:
+        return None
+    return out if np.isfinite(out).all() else None
+
+
+def event_si(meta: Mapping[str, str], channel_metadata: Mapping[str, str]) -> dict[str, str]:
+    """A ``/truth/events`` event's metadata with every position in m and ``depth_m``.
+
+    ``channel_metadata``: the channel's (see :data:`EVENT_UNITS`). Events of a channel without
+    ``units`` (logs written before positions were SI) have ``where``/``release_at``/``landed_at``
+    in mm and ``depth_mm``: they are converted to the m strings the simulator writes now. Other
+    keys, surface names and unparsable values are kept as they are."""
+    out = dict(meta)
+    if positions_in_m(channel_metadata):
+        return out
+    for k in POSITION_KEYS:
+        p = parse_position(out.get(k, ""))
+        if p is not None:
+            out[k] = _fmt(p / 1e3)
+    if "depth_mm" in out and "depth_m" not in out:
+        mm = out.pop("depth_mm")
+        try:
+            out["depth_m"] = f"{float(mm) / 1e3:.5f}"
+        except ValueError:
+            out["depth_mm"] = mm
+    return out
+
+
+def event_position_m(meta: Mapping[str, str], key: str) -> np.ndarray | None:
+    """Position ``key`` (``where``, ``release_at``, ``landed_at``) of an :func:`event_si` event,
+    float64[3] in m, or None when the event has no such position."""
+    return parse_position(meta.get(key, ""))
 
 
 def _runs(mask: np.ndarray, merge_gap: int) -> list[tuple[int, int]]:
@@ -225,5 +287,5 @@ def collisions(kin: Kinematics, scene: Scene, arm: str) -> list[WorldEvent]:
                      else scene.table_z + scene.obstacle_height - tip[a:b + 1, 2].min())
             out.append(WorldEvent(int(t_ns[a]), int(t_ns[b]), typ,
                                   {"object": obj, "where": _fmt(tip[a]), "arm": arm,
-                                   "depth_mm": f"{depth * 1e3:.2f}"}))
+                                   "depth_m": f"{depth:.5f}"}))
     return out
