@@ -298,6 +298,14 @@ def test_cli_learn_and_annotate(fault_free_logs, faulty_logs, tmp_path) -> None:
                               "--no-vision"])
     assert res.exit_code == 0, res.output
     assert "false alarms" in res.output
+    # the chosen margin is also said in plain words (issue #18): "bounds widened by K sd ..."
+    from ctxlog.analysis.model import load_model
+
+    text = " ".join(res.output.split())
+    k = f"{load_model(mp).default_margin_sd:g}"
+    assert f"smallest uniform margin free of false alarms: {k} sd" in text
+    assert (f"In plain words: even bounds widened by {k} sd of the demonstrations raised alarms" in text
+            or f"In plain words: bounds widened by {k} sd of the demonstrations" in text), text
     out = tmp_path / "o.mcap"
     res = runner.invoke(app, ["annotate", str(faulty_logs[0]), "--model", str(mp), "-o", str(out), "--json",
                               "--no-vision"])
