@@ -226,7 +226,10 @@ def test_annotate_with_a_risk_model_tells_a_drop_from_a_loosened_grip(model, fau
         alarms = r.events("/ctxlog/risk_alarms")
         logs = list(r.logs("/ctxlog/risk_log"))
         meta = json.loads(r.metadata()["ctxlog.annotation"]["risk"])
+        t_risk, v_risk = r.scalars("/ctxlog/plot/risk")  # the predicted risk as a plottable 0/1
     assert len(alarms) == 1 and alarms[0].start_ns < drop_ns  # predicted before the block falls
+    assert set(np.unique(v_risk)) == {0.0, 1.0} and (v_risk[t_risk < alarms[0].start_ns] == 0).all()
+    assert v_risk[np.searchsorted(t_risk, alarms[0].start_ns, side="right") - 1] == 1.0 and v_risk[-1] == 1.0
     assert alarms[0].metadata["rule"].startswith("left grasper upper excess >=")
     assert len(logs) == 1 and "predicted failure: block_dropped_unintended" in logs[0].message
     assert meta["alarm"]["t_ns"] == alarms[0].start_ns and meta["rules"] == fr.to_dict()["rules_text"]
@@ -234,6 +237,7 @@ def test_annotate_with_a_risk_model_tells_a_drop_from_a_loosened_grip(model, fau
     assert s2.extra["risk_alarm"] is None
     with LogReader(tmp_path / "loose.risk.mcap") as r:
         assert r.has("/ctxlog/risk_alarms") and r.events("/ctxlog/risk_alarms") == []
+        assert (r.scalars("/ctxlog/plot/risk")[1] == 0).all()  # the channel is there, and stays 0
     rv = export_review(out, tmp_path / "f1.rrd")
     assert rv.risk_alarms == 1 and rv.first_risk_alarm_s is not None
     with pytest.raises(ModelError, match="fitted at margin '0', not '1'"):
