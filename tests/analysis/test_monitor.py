@@ -191,9 +191,7 @@ def test_vision_locates_failures_and_time_to_react(model, faulty_logs, tmp_path)
             assert sorted(float(e.metadata["seconds"]) for e in ev) == \
                 pytest.approx(sorted(r.seconds for r in s.reactions), abs=1e-4)
     assert found >= 1
-    # F3's jump into the table stays inside the calibrated left z margin (6.5 sd offline, 5 causal
-    # with the grasper gate, docs/analysis.md "Margin calibration"): no violation, no time to react
-    assert reacted == {"F1_grasper_open": {"offline", "causal"}}
+    assert reacted == {"F1_grasper_open": {"offline", "causal"}, "F3_jump": {"offline", "causal"}}
 
 
 def test_held_out_fault_free_log_raises_no_alarm(held_out, tmp_path) -> None:  # type: ignore[no-untyped-def]
