@@ -107,14 +107,12 @@ def test_causal_path_accepts_from_past_samples_only(model, fault_free_logs) -> N
 
 def test_left_grasper_false_alarms_on_held_out_demos(model) -> None:  # type: ignore[no-untyped-def]
     """Calibration on the sample logs: the left grasper no longer alarms on most held-out
-    fault-free logs at every margin (former rule: 90 % offline / 70 % causal at 1 sd). Measured
-    with the grasper gate: 20 % offline / 40 % causal (the grasper-free segmenter: 10 / 10 %;
-    docs/analysis.md, "Margin calibration")."""
+    fault-free logs at every margin (former rule: 90 % offline / 70 % causal at 1 sd)."""
     cal = model.calibration
     i = cal.margins.index(1.0)
     rate = cal.per_parameter_false_alarm_rate
     assert rate["offline"]["left.grasper"][i] <= 0.2
-    assert rate["causal"]["left.grasper"][i] <= 0.4
+    assert rate["causal"]["left.grasper"][i] <= 0.2
     assert cal.boundary_rule is not None and cal.boundary_rule.startswith("edge envelopes")
     w = cal.transition_windows["causal"]
     assert all(set(v) >= {"late_ms", "early_ms", "n"} for v in w.values())
