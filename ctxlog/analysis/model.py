@@ -318,7 +318,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     signed: dict[str, list[dict[str, list[float]]]] = {"offline": [], "causal": []}
     subjects = [t.subject for t in tracks]
     by_subject = len(set(subjects)) >= 3
-    # the monitor's segmenter (the grasper gated by default) and, for comparison, the same
+    # the monitor's segmenter (without the grasper by default) and, for comparison, the same
     # method on every signal: both scored on each held-out log
     seg_rows: dict[str, list[dict[str, float]]] = {"monitor": [], "all_signals": []}
     all_signals = ({**seg_params, "exclude": [], "grasper_gate": False}
@@ -499,16 +499,18 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
         segmenter_params: parameters of the segmenter; for ``hmm`` the default is
-            ``{"grasper_gate": True}``: every signal, the grasper gated by the context decoded
-            without it (``{"exclude": ["grasper"]}``: no grasper at all).
+            ``{"exclude": ["grasper"]}`` (``{"grasper_gate": True}``: every signal, the grasper
+            gated by the context decoded without it; ``{"exclude": []}``: every signal).
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
     seg_params = dict(segmenter_params or {})
     if method == "hmm":
-        # a grasper fault must not re-segment the log around itself (opening the jaws mid-carry
-        # would otherwise be decoded as "dropping"): the grasper speaks only where the gate lets it
-        seg_params.setdefault("grasper_gate", True)
+        # the monitor's segmenter does not read the grasper: a grasper fault must not re-segment the
+        # log around itself (opening the jaws mid-carry would otherwise be decoded as "dropping"),
+        # and a context that moves with the jaws judges their every grasp onset in the previous
+        # subtask (the causal decoding lags the jaws; measured in docs/analysis.md, grasper gate)
+        seg_params.setdefault("exclude", [] if seg_params.get("grasper_gate") else ["grasper"])
     tracks = [load_track(p) for p in paths]
     if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]

@@ -56,16 +56,16 @@ def learn(
                                 "margin + 0.5."),
     persistence_ms: float = typer.Option(10.0, "--persistence-ms", help="Minimum violation duration (ms)."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
-    exclude: str = typer.Option("", "--segment-exclude",
+    exclude: str = typer.Option("grasper", "--segment-exclude",
                                 help="Signals the hmm segmenter ignores (comma-separated: grasper, joints, "
                                 "orientation, path = the cumulative path length, which keeps a position "
-                                "fault for the rest of the log). Default: none; the grasper is gated "
-                                "instead (see --grasper-gate)."),
-    grasper_gate: bool = typer.Option(True, "--grasper-gate/--no-grasper-gate",
-                                      help="hmm: read the grasper for context only where its angle is "
-                                      "plausible for the context decoded without it, so a grasper fault "
-                                      "cannot re-segment the log around itself (docs/analysis.md). "
-                                      "--no-grasper-gate reads it everywhere."),
+                                "fault for the rest of the log; '' for none). Default grasper, so a grasper fault cannot "
+                                "re-segment the log around itself."),
+    grasper_gate: bool = typer.Option(False, "--grasper-gate",
+                                      help="hmm: read the grasper for context, but only where its angle is "
+                                      "plausible for the context decoded without it (drops grasper from "
+                                      "--segment-exclude). Better context on real surgeons, more grasper "
+                                      "false alarms at grasp onsets on the simulator (docs/analysis.md)."),
     normalize: str = typer.Option("none", "--segment-normalize",
                                   help="hmm features: none (raw) or log (each feature standardized by the "
                                   "log's own running mean and sd, causal: a surgeon whose tools work "
@@ -110,8 +110,8 @@ def learn(
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
     if normalize not in ("none", "log"):
         raise InputError(f"--segment-normalize: expected none or log, got {normalize!r}")
-    seg_params = ({"exclude": [x.strip() for x in exclude.split(",") if x.strip()], "normalize": normalize,
-                   "grasper_gate": grasper_gate} if method == "hmm" else {})
+    excl = [x.strip() for x in exclude.split(",") if x.strip() and not (grasper_gate and x.strip() == "grasper")]
+    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate} if method == "hmm" else {})
     model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
                         segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)

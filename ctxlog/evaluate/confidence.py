@@ -1,11 +1,11 @@
 """Segment confidence against segmentation quality, leave one subject out: where the numbers of
 :mod:`ctxlog.analysis.confidence` come from.
 
-    python -m ctxlog.evaluate.confidence LOGS... [--normalize log] [--no-grasper-gate] [--json]
+    python -m ctxlog.evaluate.confidence LOGS... [--normalize log] [--exclude grasper] [--json]
 
 For every subject, an ``hmm`` segmenter is fitted on the other subjects' labelled logs (the
-monitor's segmenter: every signal, the grasper gated by the grasper-free context, as ``ctxlog
-learn`` fits it by default) and run on the held-out subject's logs. Per log it prints the segment
+monitor's segmenter: without the grasper and the jaw joints that mirror it, as ``ctxlog learn``
+does by default) and run on the held-out subject's logs. Per log it prints the segment
 overlap of both decodings, the mean confidence, the fraction of the log in low-confidence segments (below
 ``--threshold``), the longest such stretch, and the verdict at ``--max-low-fraction``. The
 thresholds are not fitted here: they are the module's constants, chosen on the simulated sample
@@ -33,8 +33,8 @@ from ..analysis.features import Track, grasper_joints, load_track
 from ..analysis.segment import HSMMSegmenter, segment_overlap
 
 
-def confidence_loso(tracks: Sequence[Track], *, exclude: Sequence[str] = (), normalize: str = "none",
-                    grasper_gate: bool = True,
+def confidence_loso(tracks: Sequence[Track], *, exclude: Sequence[str] = ("grasper",), normalize: str = "none",
+                    grasper_gate: bool = False,
                     threshold: float = LOW_CONFIDENCE, max_low_fraction: float = MAX_LOW_FRACTION
                     ) -> list[dict[str, Any]]:
     """One row per labelled log: overlaps, confidence statistics and the reliability verdict of
@@ -67,9 +67,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("logs", nargs="+", type=Path, help="labelled canonical logs (.mcap) of one task")
     ap.add_argument("--normalize", default="none", choices=("none", "log"), help="hmm feature normalization")
-    ap.add_argument("--exclude", default="", help="signals the segmenter ignores (default none, as ctxlog learn)")
-    ap.add_argument("--no-grasper-gate", action="store_true", help="read the grasper everywhere (ctxlog learn "
-                    "gates it by the grasper-free context)")
+    ap.add_argument("--exclude", default="grasper", help="signals the segmenter ignores ('' = none)")
+    ap.add_argument("--grasper-gate", action="store_true", help="read the grasper through the grasper gate "
+                    "(with --exclude '')")
     ap.add_argument("--threshold", type=float, default=LOW_CONFIDENCE, help="low segment confidence (unit 1)")
     ap.add_argument("--max-low-fraction", type=float, default=MAX_LOW_FRACTION,
                     help="largest fraction of a reliable log in low-confidence segments")
@@ -77,7 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = confidence_loso([load_track(p) for p in a.logs], exclude=[x for x in a.exclude.split(",") if x],
-                           normalize=a.normalize, grasper_gate=not a.no_grasper_gate, threshold=a.threshold,
+                           normalize=a.normalize, grasper_gate=a.grasper_gate, threshold=a.threshold,
                            max_low_fraction=a.max_low_fraction)
     if a.json:
         print(json.dumps(rows, indent=1))

@@ -180,7 +180,7 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
     subjects = sorted({t.subject for t in usable})
     if len(subjects) < 2:
         raise InputError(f"leave-one-subject-out needs at least 2 subjects, got {subjects}")
-    seg_params = dict(segmenter_params or {"grasper_gate": True})  # the monitor's segmenter (ctxlog learn)
+    seg_params = dict(segmenter_params or {"exclude": ["grasper"]})  # the monitor's segmenter (ctxlog learn)
     if "grasper" in seg_params.get("exclude", []):
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(usable)]
     ev = ErrorEvaluation(task or usable[0].meta.get("task", Path(usable[0].path).stem.rsplit("_", 1)[0]))

@@ -35,17 +35,17 @@ def test_every_subtask_span_gets_each_fault(study) -> None:  # type: ignore[no-u
             assert r.observed_s == (0.0 if r.end_ns > t.t_ns[-1] else pytest.approx((t.t_ns[-1] - r.end_ns) / 1e9 + 1e-3))
 
 
-def test_a_grasper_fault_hardly_moves_the_monitor_context(study) -> None:  # type: ignore[no-untyped-def]
-    """The grasper-free segmenter cannot be re-segmented by a forced opening; the monitor's
-    (the grasper gated by that context) is disturbed for less of the time than the segmenter
-    reading the grasper everywhere."""
+def test_a_grasper_fault_leaves_the_monitor_context_alone(study) -> None:  # type: ignore[no-untyped-def]
+    """The monitor's segmenter ignores the grasper: a forced opening cannot re-segment the log.
+    The grasper-gated one is disturbed for less of the time than the segmenter reading the
+    grasper everywhere."""
     _, rows = study
     g = [r for r in rows if r.fault.startswith("grasper")]
-    assert g and not any(r.diverged for r in g if r.segmenter == "grasper-free")
-    disturbed = {s: sum(r.disturbed_s for r in g if r.segmenter == s) for s in ("monitor", "all signals")}
+    assert g and not any(r.diverged for r in g if r.segmenter == "monitor")
+    disturbed = {s: sum(r.disturbed_s for r in g if r.segmenter == s) for s in ("grasper gated", "all signals")}
     assert any(r.diverged and r.resync_s > 0 for r in g if r.segmenter == "all signals")
     # measured: 9.3 s against 19.5 s over these 42 runs (three logs, two subjects to learn from)
-    assert disturbed["monitor"] < 0.75 * disturbed["all signals"], disturbed
+    assert disturbed["grasper gated"] < 0.75 * disturbed["all signals"], disturbed
 
 
 def test_a_jump_diverges_only_after_it_starts(study) -> None:  # type: ignore[no-untyped-def]
