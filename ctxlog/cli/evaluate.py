@@ -48,6 +48,9 @@ def evaluate(
                                       "executional-error labels (converted JIGSAWS errors/ trials; repeat "
                                       "per task): window F1 / accuracy / MCC, leave one subject out, nested; "
                                       "writes errors.md and errors.json."),
+    grasper_gate: bool = typer.Option(False, "--grasper-gate", help="With --errors: segment with the grasper "
+                                      "gate (the segmenter of `ctxlog learn --grasper-gate`) instead of "
+                                      "learn's default, which leaves the grasper out."),
     as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
 ) -> None:
     """Reproduce the study's tables.
@@ -72,7 +75,7 @@ def evaluate(
     from ..evaluate.segmentation import loso_segmentation
 
     if errors:
-        _evaluate_errors(errors, out, as_json)
+        _evaluate_errors(errors, out, as_json, grasper_gate)
         if sample_logs is None and campaign_dir is None and not logs:
             return
     if sample_logs is None and campaign_dir is None and not logs:
@@ -120,7 +123,7 @@ def evaluate(
     console.print(f"wrote {', '.join(Path(p).name for p in doc['files'].values())} to {out}", highlight=False)
 
 
-def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool) -> None:
+def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = False) -> None:
     from ..evaluate.errors import evaluate_errors, pooled, report_markdown
     from ..log import write_text_atomic
 
@@ -137,7 +140,8 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool) -> None:
                 bar.update(task, description=f"{name}: {m} done")
                 if not show:
                     _say(f"{name}: {m} done")
-            evs.append(evaluate_errors(paths, task=name, on_progress=tick))
+            evs.append(evaluate_errors(paths, task=name, on_progress=tick,
+                                       segmenter_params={"grasper_gate": True} if grasper_gate else None))
     if len(evs) > 1:
         evs.append(pooled(evs))
     out.mkdir(parents=True, exist_ok=True)
