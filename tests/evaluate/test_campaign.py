@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from ctxlog.errors import InputError
@@ -149,24 +148,10 @@ duration_s = 0.2
 def _demo(path: Path, trial: str, where: str, units: dict[str, str] | None = None) -> Path:
     """A small simulated-looking log (provenance subject 1, ``trial``, seed 1001) whose only
     difference from its twin is the ``/truth/events`` string (mm in older logs, m now)."""
-    from ctxlog.log import Kinematics, Labels, LogWriter
+    from .conftest import write_log
 
-    from .conftest import NAMES, T0
-
-    n = 300
-    t = T0 + np.arange(n, dtype=np.int64) * 10_000_000
-    s = np.arange(n) / 100.0
-    pos = np.stack([0.01 * s, 0.02 * np.sin(s), -0.005 * s], axis=1)
-    kin = Kinematics(t_ns=t, position=pos, position_desired=pos, grasper_angle=np.full(n, 1.2))
-    ids = np.repeat([1, 2, 3], [n // 3, n // 3, n - 2 * (n // 3)])
-    with LogWriter(path) as w:
-        w.write_kinematics(Topic.KIN_LEFT, kin, {"arm": "left"})
-        w.write_labels(Topic.LABEL_SUBTASK, Labels.from_samples(t, ids, NAMES), kind="subtask")
-        w.write_events(Topic.TRUTH_EVENTS, [(int(t[100]), int(t[100]), {"type": "block_picked", "where": where})],
-                       metadata=units or {"source": "test"})
-        w.add_metadata("ctxlog.provenance", {"source_format": "sim", "subject": "1", "trial": trial,
-                                             "seed": "1001"})
-    return path
+    return write_log(path, "1", provenance={"source_format": "sim", "subject": "1", "trial": trial, "seed": "1001"},
+                     truth_events=([(100, {"type": "block_picked", "where": where})], units or {"source": "test"}))
 
 
 def _kept(tmp_path: Path, logs: list[Path]) -> list[tuple[str, str]]:
