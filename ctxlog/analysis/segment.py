@@ -22,7 +22,8 @@ Methods:
     Offline: Viterbi; causal: forward filtering (argmax of the filtered label marginal). Both are
     vectorized over states with a Python loop over frames (30 Hz, not 1 kHz).
 
-    ``grasper_gate=True`` (``ctxlog learn``'s default) reads the grasper for context without
+    ``grasper_gate=True`` (``ctxlog learn --grasper-gate``; not the default, docs/analysis.md says
+    why) reads the grasper for context without
     letting a grasper fault choose the context around itself: a first decode without the grasper
     and the jaw joints gives the grasper-free context; a frame's emissions include the grasper
     only where every arm's grasper angle lies in the range the demonstrations show for that
