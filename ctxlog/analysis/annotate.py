@@ -92,8 +92,8 @@ class AnnotationSummary:
 def _spans(track: Track, ids: np.ndarray, names: dict[int, str], decoding: str) -> list[dict[str, Any]]:
     st, en, v = runs(ids)
     t = track.t_ns
-    return [{"id": int(c), "name": names.get(int(c), str(c)), Key.DECODING: decoding, "start_ns": int(t[a]),
-             "end_ns": int(t[b - 1])} for a, b, c in zip(st, en, v, strict=True)]
+    return [{"id": int(c), "name": readable_label(names.get(int(c), str(c)), int(c)), Key.DECODING: decoding,
+             "start_ns": int(t[a]), "end_ns": int(t[b - 1])} for a, b, c in zip(st, en, v, strict=True)]
 
 
 def predicted_errors(track: Track, model: ContextModel, ids: dict[str, np.ndarray]

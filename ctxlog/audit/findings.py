@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ctxlog.log import Analysis, Key, LogReader, Meta, decoding_of, inspect_log, with_decoding
+from ctxlog.log.schemas import readable_label
 
 FAILURE_POINTS = 10.0
 VIOLATION_CAP = 20.0
@@ -214,6 +215,17 @@ def quality_from_info(info: Any) -> list[dict[str, Any]]:
     return out
 
 
+def _readable(name: str, label_id: str = "") -> str:
+    """A subtask or gesture name as a person reads it (see readable_label); "" stays "" (unknown)."""
+    if not name and not label_id:
+        return ""
+    try:
+        i = int(label_id) if label_id else None
+    except ValueError:
+        i = None
+    return readable_label(name or label_id, i)
+
+
 def read_findings(annotated: Path, *, source: str, fmt: str,
                   annotation: dict[str, Any] | None = None) -> Findings:
     """Findings from an annotated canonical MCAP (``/ctxlog/...`` channels + inspect_log)."""
@@ -231,7 +243,8 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                 if decoding_of(m) != "offline":
                     continue
                 key = (m.get("id", ""), m.get("name", ""))
-                a = agg.setdefault(key, {"id": key[0], "name": key[1], "count": 0, "seconds": 0.0})
+                a = agg.setdefault(key, {"id": key[0], "name": _readable(key[1], key[0]), "count": 0,
+                                         "seconds": 0.0})
                 a["count"] += 1
                 a["seconds"] += (ev.end_ns - ev.start_ns) / 1e9
             f.subtasks = sorted(agg.values(), key=_id_order)
@@ -239,13 +252,18 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
             lab = r.labels(Analysis.SUBTASK)
             ids = [int(i) for i in lab.ids.tolist() if int(i) >= 0]
             cnt = Counter(ids)
-            f.subtasks = [{"id": str(i), "name": lab.names.get(i, str(i)), "count": n, "seconds": None}
+            f.subtasks = [{"id": str(i), "name": readable_label(lab.names.get(i, str(i)), i), "count": n,
+                           "seconds": None}
                           for i, n in sorted(cnt.items())]
         if r.has(Analysis.VIOLATIONS):
             groups: dict[tuple[str, ...], dict[str, Any]] = {}
             for ev in r.events(Analysis.VIOLATIONS):
                 m = ev.metadata
-                key = (m.get("subtask", ""), m.get("subtask_name", ""), m.get("parameter", "?"),
+                # one event is one incident: a violation that runs on over a change of subtask is
+                # counted once, under every subtask it spans ("G12 ... -> G13 ...")
+                where = " -> ".join(_readable(x.strip()) for x in m["subtasks"].split(" -> ")) \
+                    if m.get("subtasks") else _readable(m.get("subtask_name", ""), m.get("subtask", ""))
+                key = (m.get("subtask", ""), where, m.get("parameter", "?"),
                        m.get("arm", ""), m.get("bound", ""), decoding_of(m))
                 g = groups.setdefault(key, {
                     "subtask_id": key[0], "subtask": key[1] or key[0] or "?", "parameter": key[2],
@@ -269,7 +287,7 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
             for ev in r.events(Analysis.RISK_ALARMS):
                 m = ev.metadata
                 f.predicted.append({"t_s": round((ev.start_ns - t0) / 1e9, 6), "failure": m.get("failure", ""),
-                                    "rule": m.get("rule", ""), "subtask": m.get("subtask_name", "")})
+                                    "rule": m.get("rule", ""), "subtask": _readable(m.get("subtask_name", ""))})
         if r.has(Analysis.TIME_TO_REACT):
             for ev in r.events(Analysis.TIME_TO_REACT):
                 m = ev.metadata

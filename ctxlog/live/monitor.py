@@ -44,7 +44,7 @@ from ..analysis.violations import (
 )
 from ..errors import InputError, ModelError
 from ..log import Kinematics
-from ..log.schemas import UNLABELLED, UNLABELLED_NAME
+from ..log.schemas import UNLABELLED, UNLABELLED_NAME, readable_label
 
 AHEAD = 1000  # samples ahead whose envelopes are computed with a block's (see Monitor._bounds)
 RATE_SAMPLES = 11  # samples whose median interval gives the rate when rate_hz is not given
@@ -144,7 +144,7 @@ class Monitor:
                 raise ModelError(f"risk model reads the {self.risk.decoding or 'offline and causal'} violations; a live "
                                  "monitor has the causal ones only (fit it with decoding='causal')")
         cons = self.model.constraints
-        self.names = {-1: "unlabelled", **self.model.subtasks}
+        self.names = {UNLABELLED: UNLABELLED_NAME, **{i: readable_label(n, i) for i, n in self.model.subtasks.items()}}
         # envelope tables: row j of each entry = bounds of subtask keys[j] (NaN: no statistics)
         self._keys = np.unique(np.r_[np.asarray(seg.states_, np.int64),
                                      np.asarray(cons.subtasks_, np.int64)])
@@ -480,7 +480,7 @@ class Monitor:
         return []
 
     def _name(self, sid: int) -> str:
-        return UNLABELLED_NAME if sid == UNLABELLED else self.model.constraints.names_.get(sid, str(sid))
+        return UNLABELLED_NAME if sid == UNLABELLED else readable_label(self.model.constraints.names_.get(sid, str(sid)), sid)
 
     def _close(self, key: tuple[int, str], detected: int) -> list[Alert]:
         """The run ended (``detected``: the first sample back inside)."""
