@@ -10,7 +10,7 @@ from rich.table import Table
 
 from ..errors import InputError
 from ..log import Analysis, Key
-from .output import console, err_console, fmt_ns, handle_errors
+from .output import console, err_console, handle_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -127,7 +127,7 @@ def annotate(
         console.print(f"vision: not run ({s.vision.get('reason')})")
     console.print(f"failures: {len(s.failures)}")
     for f in s.failures:
-        console.print(f"  {rel(f.time_ns)} s  {f.type} ({f.method}, confidence {f.confidence:.2f})  {fmt_ns(f.time_ns)} UTC")
+        console.print(f"  {rel(f.time_ns)} s  {f.type} ({f.method}, confidence {f.confidence:.2f})")
     if risk is not None:
         a = s.extra.get("risk_alarm")
         console.print("risk: " + (f"[bold red]predicted failure[/] {a['failure']} at {rel(a['t_ns']).strip()} s "

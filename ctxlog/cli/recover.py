@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from ..log import LogReader
 from ..log import recover as recover_log
 from .output import console, fmt_ns, handle_errors
 
@@ -28,24 +29,32 @@ def recover(
     Prints how many messages were saved per topic and the last good timestamp. Damaged chunks
     (CRC mismatch, data that does not decompress, broken records) are skipped; the messages
     they held are counted from their message indexes, and the gaps are recorded in DST's
-    ctxlog.damage metadata record.
+    ctxlog.damage metadata record. Times printed are seconds from the log's start (its first
+    message, recovered or lost), as `ctxlog info` shows them; --json gives them in ns.
     """
     rep = recover_log(src, dst, overwrite=force)
     if as_json:
         typer.echo(json.dumps({**dataclasses.asdict(rep), "output": str(dst), "lost_messages": rep.lost_messages,
                                "lost_per_topic": rep.lost_per_topic()}, indent=1))
         return
+    with LogReader(dst) as r:  # DST is complete and indexed: its statistics give the first message
+        t0 = min([r.start_ns, *(c.start_ns for c in rep.lost)])
+
+    def rel(t_ns: int) -> str:
+        return f"{(t_ns - t0) / 1e9:.3f} s"
+
     console.print(f"recovered {rep.messages} messages from {rep.chunks} complete chunks "
                   f"({rep.bad_chunks} corrupt skipped) into {dst}")
+    console.print(f"  log start {fmt_ns(t0)} UTC; times below are seconds from it", highlight=False)
     if rep.lost:
         per = ", ".join(f"{t}: {n}" for t, n in sorted(rep.lost_per_topic().items()))
         console.print(f"lost {rep.lost_messages} messages in {rep.bad_chunks} damaged chunks"
                       + (f" ({per})" if per else " (their message indexes are gone too)"), highlight=False)
         for c in rep.lost:
-            console.print(f"  chunk at byte {c.offset}: {fmt_ns(c.start_ns)} -> {fmt_ns(c.end_ns)} UTC: {c.reason}",
+            console.print(f"  chunk at byte {c.offset}: {rel(c.start_ns)} -> {rel(c.end_ns)}: {c.reason}",
                           highlight=False)
     for topic, n in sorted(rep.per_topic.items()):
         console.print(f"  {topic}: {n}")
     if rep.last_good_ns is not None:
-        console.print(f"last good timestamp: {rep.last_good_ns} ns ({fmt_ns(rep.last_good_ns)} UTC)")
+        console.print(f"last good timestamp: {rel(rep.last_good_ns)}", highlight=False)
     console.print(f"stopped: {rep.reason}")
