@@ -159,6 +159,12 @@ def listed(items: list[Any], n: int = MAX_LISTED) -> str:
     return s + (f" ... and {len(items) - n} more" if len(items) > n else "")
 
 
+def listed_s(times_ns: list[int], t0_ns: int, n: int = MAX_LISTED) -> str:
+    """Times (int ns) as seconds from ``t0_ns`` (the first sample), listed for messages:
+    '1.250 s, 3.002 s ... and 7 more', the format `ctxlog info` prints times in."""
+    return listed([f"{(int(t) - int(t0_ns)) / 1e9:.3f} s" for t in times_ns], n)
+
+
 def row_ranges(rows: np.ndarray) -> str:
     """Sorted ints -> '10-5617, 5620' (1-based line/row numbers, for messages)."""
     rows = np.asarray(rows, np.int64)

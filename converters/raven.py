@@ -37,6 +37,7 @@ from .common import (
     Repairs,
     hash_in_background,
     listed,
+    listed_s,
     matrices_to_quaternions,
     mean_rate,
     write_provenance,
@@ -322,7 +323,7 @@ class _Stream:
         self.backwards: list[int] = []
         self.duplicates: list[int] = []
         self.late: list[int] = []
-        self.nan_at: list[str] = []
+        self.nan_at: list[int | str] = []  # a row's time (ns) or "data row N"
         self.n_back = self.n_dup = self.n_late = self.n_nan = 0
         self.bad_ori = {arm: 0 for arm in ARMS}
         self.bad_ori_at: dict[str, list[int]] = {arm: [] for arm in ARMS}
@@ -356,7 +357,7 @@ class _Stream:
             idx = np.flatnonzero(bad)
             self.n_nan += len(idx)
             for i in idx[:MAX_LISTED - len(self.nan_at)] if len(self.nan_at) < MAX_LISTED else []:
-                self.nan_at.append(f"t={int(t[i])}" if t_valid[i] else f"data row {row0 + i + 1}")
+                self.nan_at.append(int(t[i]) if t_valid[i] else f"data row {row0 + i + 1}")
             t = t[sel]
         if len(t):
             d = np.diff(np.r_[t[:1] if self.last_raw is None else self.last_raw, t])
@@ -449,33 +450,39 @@ class _Stream:
         self.prev_dt = int(np.median(np.diff(t))) if n > 1 else getattr(self, "prev_dt", 1_000_000)
         self.written += n
 
+    def _s(self, x: int | str) -> str:
+        """A row's time as seconds from the first sample (a row without a valid time: its row)."""
+        return x if isinstance(x, str) else listed_s([x], self.first_t if self.first_t is not None else x)
+
     def finish(self) -> None:
+        """Record the repairs; times in their messages are seconds from the first sample."""
         p, lay = self.path, self.lay
+        t0 = self.first_t if self.first_t is not None else 0
         if self.n_nan:
             self.repairs.add("dropped_nan_rows", f"{p}",
                              f"dropped {self.n_nan} rows with an empty, NaN, infinite or non-numeric "
                              f"cell, or one beyond +-{MAX_ABS_VALUE:g}, in a used column (expected finite "
-                             f"numbers) at {listed(self.nan_at)}")
+                             f"numbers) at {listed([self._s(x) for x in self.nan_at])}")
             self._drop("NaN/empty cells", self.n_nan)
         if self.n_back:
             self.repairs.add("sorted_timestamps", f"{p} ({lay.time_name})",
-                             f"{self.n_back} timestamps go backwards (first at t={listed(self.backwards)}); "
+                             f"{self.n_back} timestamps go backwards (first at {listed_s(self.backwards, t0)}); "
                              f"rows sorted by time (expected increasing)")
         if self.n_late:
             self.repairs.add("dropped_late_rows", f"{p} ({lay.time_name})",
                              f"dropped {self.n_late} rows more than {REORDER_WINDOW} rows out of order "
-                             f"(t={listed(self.late)})")
+                             f"(at {listed_s(self.late, t0)})")
             self._drop("out of order", self.n_late)
         if self.n_dup:
             self.repairs.add("dropped_duplicate_stamps", f"{p} ({lay.time_name})",
                              f"dropped {self.n_dup} rows whose timestamp repeats the previous one "
-                             f"(t={listed(self.duplicates)}); the first row of each stamp is kept")
+                             f"(at {listed_s(self.duplicates, t0)}); the first row of each stamp is kept")
             self._drop("duplicated stamps", self.n_dup)
         for arm in ARMS:
             if self.bad_ori[arm]:
                 self.repairs.add("non_orthonormal_rotation", f"{p} field.ori ({arm} arm)",
                                  f"{self.bad_ori[arm]} rotation matrices are not orthonormal "
-                                 f"(|R R^T - I| > 0.05 or det <= 0) at t={listed(self.bad_ori_at[arm])}; "
+                                 f"(|R R^T - I| > 0.05 or det <= 0) at {listed_s(self.bad_ori_at[arm], t0)}; "
                                  f"projected onto the nearest rotation")
 
 

@@ -35,7 +35,15 @@ import numpy as np
 
 from ctxlog.log import Kinematics, Labels, LogWriter, Topic
 
-from .common import ConversionReport, Repairs, dedupe_sort, listed, mean_rate, write_provenance
+from .common import (
+    ConversionReport,
+    Repairs,
+    dedupe_sort,
+    listed,
+    listed_s,
+    mean_rate,
+    write_provenance,
+)
 from .errors import BadInputError
 from .raven import ARRAY_WIDTH, DEFAULT_RUNLEVELS, SUBTASK_NAMES, arm_kinematics, arm_metadata
 
@@ -225,15 +233,18 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
             for topic in sorted(fallback):
                 report.notes.append(f"{topic}: header stamps missing or zero, using bag receive time")
             arms: dict[str, dict[str, Any]] = {}
+            # times in repair messages: seconds from the first stamp of any arm topic
+            col_t = [int(min(d["t"])) for d in col.values() if d["t"]]
+            t0 = min(col_t, default=0)
             for topic, d in col.items():
                 t = np.asarray(d["t"], np.int64)
                 order, n_back, n_dup, back_at, dup_at = dedupe_sort(t)
                 if n_back:
                     repairs.add("sorted_timestamps", f"{topic}", f"{n_back} stamps go backwards "
-                                f"(at t={listed(back_at)}); messages sorted by time")
+                                f"(at {listed_s(back_at, t0)}); messages sorted by time")
                 if n_dup:
                     repairs.add("dropped_duplicate_stamps", f"{topic}", f"dropped {n_dup} messages "
-                                f"with a repeated stamp (t={listed(dup_at)})")
+                                f"with a repeated stamp (at {listed_s(dup_at, t0)})")
                     report.dropped["duplicated stamps"] = report.dropped.get("duplicated stamps", 0) + n_dup
                 t = t[order]
                 mt = d["type"][0]
@@ -257,7 +268,7 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
                         if b.any():
                             repairs.add("non_orthonormal_rotation", f"{topic} ori ({arm})",
                                         f"{int(b.sum())} rotation matrices are not orthonormal at "
-                                        f"t={listed(t[b].tolist())}; projected onto the nearest rotation")
+                                        f"{listed_s(t[b].tolist(), t0)}; projected onto the nearest rotation")
                     labels = Labels.from_samples(t, seg, dict(SUBTASK_NAMES))
                     if (seg >= 0).any():
                         w.write_labels(Topic.LABEL_SUBTASK, labels, kind="subtask",
@@ -316,15 +327,18 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
             params = [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
             last: dict[str, int] = {}
             cam_times: dict[str, list[int]] = {}
+            base: int | None = t0 if col_t else None  # messages give seconds from the first stamp
             for conn, t_bag, raw in (reader.messages(connections=cam_conns) if cam_conns else ()):
                 msg = reader.deserialize(raw, conn.msgtype)
                 name = roles[conn.topic].split(":", 1)[1]
                 topic_out = Topic.camera(name)
                 st = _stamp(msg) if time_source == "stamp" else None
                 t = int(st) if st else int(t_bag)
+                base = t if base is None else base
+                at = f"{conn.topic} at {listed_s([t], base)}"
                 if topic_out in last and t <= last[topic_out]:
-                    repairs.add("dropped_bad_frame_times", f"{conn.topic} t={t}",
-                                f"frame stamp repeats or goes backwards (previous {last[topic_out]}); dropped")
+                    repairs.add("dropped_bad_frame_times", at, f"frame stamp repeats or goes backwards "
+                                f"(previous {listed_s([last[topic_out]], base)}); dropped")
                     continue
                 fmt = msg.format.lower() if conn.msgtype == COMPRESSED else ""
                 if "jpeg" in fmt or "jpg" in fmt:
@@ -333,9 +347,9 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
                     if conn.msgtype == COMPRESSED:
                         img = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_COLOR)
                         if img is None:
-                            raise BadInputError(f"{conn.topic} t={t}: cannot decode {msg.format!r} image")
+                            raise BadInputError(f"{at}: cannot decode {msg.format!r} image")
                     else:
-                        img = _to_bgr(msg, f"{conn.topic} t={t}")
+                        img = _to_bgr(msg, at)
                     ok, jpg = cv2.imencode(".jpg", img, params)
                     data = jpg.tobytes()
                 w.add_frame(topic_out, t, data, frame_id=name, metadata={"source": conn.topic})

@@ -15,7 +15,7 @@ import numpy as np
 
 from ctxlog.log import LogWriter, Topic
 
-from .common import Repairs, listed
+from .common import Repairs, listed, listed_s
 from .errors import BadInputError
 
 
@@ -149,7 +149,7 @@ def add_video(w: LogWriter, video: str | os.PathLike[str], *, camera: str = "end
         if frame_times is not None and k < len(times):
             repairs.add("short_video", str(video),
                         f"video has {k} frames but {where} lists {len(times)} times (expected one per "
-                        f"frame); frames end at t={int(times[k - 1])}")
+                        f"frame); frames end at {listed_s([int(times[k - 1])], int(times[0]))} after the first listed time")
     finally:
         cap.release()
     return len(written), np.asarray(written, np.int64)

@@ -114,3 +114,25 @@ def test_recover_prints_seconds_from_the_log_start(work: dict[str, Path]) -> Non
     _check(text, "recover (damaged chunk)")
     span = f"{(c.message_start_time - t0) / 1e9:.3f} s -> {(c.message_end_time - t0) / 1e9:.3f} s"
     assert f"chunk at byte {c.chunk_start_offset}: {span}" in text, text
+
+
+def test_convert_repairs_give_seconds_from_the_first_sample(tmp_path: Path) -> None:
+    from tests.converters.fixtures import raven_state, write_raven_csv
+
+    st = raven_state(1000)
+    st["runlevel"][:] = 3
+    src = write_raven_csv(tmp_path / "bad.csv", st)
+    lines = src.read_text().splitlines()
+    lines[101] = lines[100]  # data row 101 repeats row 100's stamp (t[99])
+    lines[200], lines[201] = lines[201], lines[200]  # one step backwards
+    cells = lines[300].split(",")
+    cells[8] = "nan"
+    lines[300] = ",".join(cells)
+    src.write_text("\n".join(lines) + "\n")
+    text = _run("convert", str(src), "-o", str(tmp_path / "bad.mcap"))
+    _check(text, "convert")
+    t = st["stamp"]
+    for what in (f"repeats the previous one (at {(t[99] - t[0]) / 1e9:.3f} s)",
+                 f"go backwards (first at {(t[199] - t[0]) / 1e9:.3f} s)",
+                 f"(expected finite numbers) at {(t[299] - t[0]) / 1e9:.3f} s"):
+        assert what in " ".join(text.split()), (what, text)

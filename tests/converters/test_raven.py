@@ -162,7 +162,8 @@ def test_duplicates_backwards_nan_truncated(tmp_path):
     mal = next(r for r in rep.repairs if r["kind"] == "dropped_malformed_rows")
     assert f"line {len(lines)}" in mal["where"] and "expected 55 columns" in mal["detail"]
     dup = next(r for r in rep.repairs if r["kind"] == "dropped_duplicate_stamps")
-    assert str(st["stamp"][99]) in dup["detail"]
+    # the repeated stamp, as seconds from the first sample (the format `ctxlog info` prints)
+    assert f"(at {(st['stamp'][99] - st['stamp'][0]) / 1e9:.3f} s)" in dup["detail"]
     with LogReader(out) as r:
         left = r.kinematics(Topic.KIN_LEFT)
         rec = r.metadata()["ctxlog.repairs"]

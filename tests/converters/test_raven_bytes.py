@@ -12,7 +12,9 @@ in the MCAP header and the provenance). The compressed bytes are zstd's, so the 
 the zstd library they were made with; with another the test skips, saying so.
 
 A deliberate change of the output (format, provenance, repairs) means new pins: note the commit
-and why in CHANGELOG.md.
+and why in CHANGELOG.md. The two damaged cases are pinned at branch h-gaps (issue #18: the repair
+messages give times as seconds from the first sample instead of epoch ns); their messages and
+every other metadata record are those of 9282dbf, byte for byte.
 """
 
 from __future__ import annotations
@@ -36,15 +38,15 @@ SAMPLE_RAW = Path(__file__).resolve().parents[2] / "sample_logs" / "raw"
 PIN_VERSION = "0.1.0"  # ctxlog.__version__ when the pins were made
 PIN_ZSTD = (1, 6, 0)  # zstandard.ZSTD_VERSION when the pins were made
 
-# case -> (input name, options, sha256 of the output at 9282dbf)
+# case -> (input name, options, sha256 of the output at 9282dbf; the damaged cases: see above)
 CASES: dict[str, tuple[str, dict[str, Any], str]] = {
     "S1_T1": ("S1_T1.csv", {}, "fd01a724896a10831673970a1d55edd93fc8b6733f23b7b81a57d7b88e7937e0"),
     "S5_T1_receive_all_runlevels": ("S5_T1.csv", {"time_source": "receive", "runlevels": None},
                                     "0c6cce2189bc2163a392da106568ba75c5567a34c3dbb9ad25b98471c29b9cb1"),
     "S1_T1_damaged_small_blocks": ("S1_T1_damaged.csv", {"block_size": 1 << 14, "block_rows": 1500},
-                                   "ec9b2f1e0981c842a830be50e47d0b36b48e9fe545f61fe6325e9162d2de96d8"),
+                                   "caaf456a52f73223482e8f05b88e89f5b9f819e2822ba558e53466c03eb725db"),
     "S1_T1_damaged": ("S1_T1_damaged.csv", {},
-                      "928b5bc3817f8ab46627671de1f7803a157b614c55e5272fd455276aff8d37c9"),
+                      "e9d754f4405485ff910ea3e858f66e8ff5af09a150692573dceccff4cd3aac71"),
     "range": ("range.csv", {}, "b29c1f975ea24bd32a066a501134150f94a3dbee75044bee5a312c3d8ad3e6b0"),
 }
 
