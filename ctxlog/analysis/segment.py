@@ -733,9 +733,11 @@ class GrasperGate:
             inside &= (g[:, a:a + 1] >= self.lo[a]) & (g[:, a:a + 1] <= self.hi[a])
         ok = (inside & self.allowed[ctx]).any(axis=1)
         n = first + np.arange(len(g))
-        shut = np.maximum.accumulate(np.where(ok, last_shut, n)) if len(g) else np.zeros(0, np.int64)
-        shut = np.maximum(shut, last_shut)
-        return n - shut >= self.hold, int(shut[-1]) if len(g) else last_shut
+        if not len(g):
+            return np.zeros(0, bool), last_shut
+        # the last shut frame so far: a frame's own number where implausible, else the carried one
+        shut = np.maximum.accumulate(np.where(ok, last_shut, n))
+        return n - shut >= self.hold, int(shut[-1])
 
     def to_json(self) -> dict[str, Any]:
         return {"stage1": self.stage1.to_json(), "arms": self.arms, "lo": _to_jsonable(self.lo),
