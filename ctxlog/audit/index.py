@@ -152,14 +152,22 @@ _ACTION_NAMES = {getattr(sqlite3, f"SQLITE_{n}"): n for n in (  # authorizer act
 DETERMINISTIC_ERRORS = ("input", "truncated", "conversion", "model")
 
 
+def _stored_version(db: sqlite3.Connection) -> int | None:
+    """``meta.schema_version`` of an open index: None for a file with no ``meta`` table (new or
+    empty: nothing to migrate), 1 for a ``meta`` table that records none."""
+    if not db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone():
+        return None
+    row = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+    return int(row[0]) if row else 1
+
+
 def _schema_version(path: Path) -> int:
-    """The schema version of the index at ``path`` (read-only; 1 when it records none)."""
+    """The schema version of the index at ``path``, read read-only (a file that is no index yet
+    counts as current: nothing to migrate)."""
     db = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
     try:
-        if not db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone():
-            return SCHEMA_VERSION  # not an audit index (yet): nothing to migrate
-        row = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-        return int(row[0]) if row else 1
+        v = _stored_version(db)
+        return SCHEMA_VERSION if v is None else v
     finally:
         db.close()
 
@@ -200,15 +208,8 @@ class Index:
             raise OutputError(f"{self.path}: cannot open the audit index: {err}") from err
         self.db.row_factory = sqlite3.Row
 
-    def _version(self) -> int | None:
-        """``meta.schema_version`` (None: a new, empty file)."""
-        if not self.db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone():
-            return None
-        row = self.db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-        return int(row[0]) if row else None
-
     def _check_version(self) -> int | None:
-        v = self._version()
+        v = _stored_version(self.db)
         if v is not None and v > SCHEMA_VERSION:
             self.db.close()
             raise OutputError(f"{self.path}: audit index schema version {v} is newer than this ctxlog "
@@ -242,7 +243,6 @@ class Index:
 
     def close(self) -> None:
         self.db.close()
-
 
     def __enter__(self) -> Index:
         return self
