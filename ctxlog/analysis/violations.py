@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..log.names import Key
-from ..log.schemas import UNLABELLED, UNLABELLED_NAME, readable_label
+from ..log.schemas import readable_label
 from .constraints import EDGE_WINDOWS_S, SubtaskConstraints, parameter_values
 from .features import Track, runs
 
@@ -318,8 +318,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
                 ids = subtask_ids[a:e]
                 seq = ids[np.r_[True, ids[1:] != ids[:-1]]].tolist()
                 # as a person reads them: "unlabelled", never "-1"; "G12 Reaching for needle with left hand"
-                names = tuple(UNLABELLED_NAME if int(i) == UNLABELLED
-                              else readable_label(constraints.names_.get(int(i), str(i)), int(i)) for i in seq)
+                names = tuple(readable_label(constraints.names_.get(int(i), str(i)), int(i)) for i in seq)
                 s = int(seq[0])
                 out.append(Violation(b["parameter"], b["arm"], s, names[0], bound, float(lim[a]), float(x),
                                      b["unit"], float(b["margin_sd"]), decoding, int(t[a]), int(t[e - 1]),
