@@ -125,12 +125,6 @@ def event_si(meta: Mapping[str, str], channel_metadata: Mapping[str, str]) -> di
     return out
 
 
-def event_position_m(meta: Mapping[str, str], key: str) -> np.ndarray | None:
-    """Position ``key`` (``where``, ``release_at``, ``landed_at``) of an :func:`event_si` event,
-    float64[3] in m, or None when the event has no such position."""
-    return parse_position(meta.get(key, ""))
-
-
 def _runs(mask: np.ndarray, merge_gap: int) -> list[tuple[int, int]]:
     """(first, last) index of each run of True, runs closer than ``merge_gap`` merged."""
     if not mask.any():

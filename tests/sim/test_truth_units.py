@@ -11,7 +11,7 @@ import pytest
 from ctxlog.evaluate.campaign import truth_outcome
 from ctxlog.log import Kinematics, LogReader, Topic
 from ctxlog.sim.task import Scene
-from ctxlog.sim.world import collisions, event_position_m, event_si, positions_in_m, simulate
+from ctxlog.sim.world import collisions, event_si, parse_position, positions_in_m, simulate
 
 from .test_world import _carry
 
@@ -38,7 +38,7 @@ def test_collision_where_and_depth_in_m() -> None:
     assert float(ev.meta["depth_m"]) == pytest.approx(sc.table_z - z.min(), abs=RES_M / 2)
     assert ev.meta["depth_m"] == f"{sc.table_z - z.min():.5f}"
     first = int(np.flatnonzero(z < sc.table_z)[0])
-    np.testing.assert_allclose(event_position_m(ev.meta, "where"), pos[first], atol=RES_M / 2)
+    np.testing.assert_allclose(parse_position(ev.meta.get("where", "")), pos[first], atol=RES_M / 2)
 
 
 def test_release_and_landing_in_m() -> None:
@@ -46,13 +46,13 @@ def test_release_and_landing_in_m() -> None:
     kin, sc = _carry(1.2)
     w = simulate(kin, sc)
     picked, dropped = w.events
-    np.testing.assert_allclose(event_position_m(picked.meta, "where"), sc.block0, atol=RES_M / 2)
-    landed = event_position_m(dropped.meta, "landed_at")
+    np.testing.assert_allclose(parse_position(picked.meta.get("where", "")), sc.block0, atol=RES_M / 2)
+    landed = parse_position(dropped.meta.get("landed_at", ""))
     assert landed is not None and landed[2] == pytest.approx(sc.table_z + sc.block_size / 2, abs=RES_M / 2)
     np.testing.assert_allclose(landed, w.block_pos[-1], atol=RES_M / 2)
-    rel = event_position_m(dropped.meta, "release_at")
+    rel = parse_position(dropped.meta.get("release_at", ""))
     assert rel is not None and np.linalg.norm(rel - w.block_pos[2500]) < 1e-3
-    assert dropped.meta["where"] == "table" and event_position_m(dropped.meta, "where") is None
+    assert dropped.meta["where"] == "table" and parse_position(dropped.meta.get("where", "")) is None
 
 
 def test_written_log_marks_its_units(demo_files: dict[str, Path]) -> None:
@@ -60,7 +60,7 @@ def test_written_log_marks_its_units(demo_files: dict[str, Path]) -> None:
     assert positions_in_m(meta) and meta["units"].startswith("where=m")
     assert event_si(evs[0].metadata, meta) == evs[0].metadata  # already SI: unchanged
     assert all(abs(v) < 1.0 for e in evs for k in ("where", "release_at", "landed_at")
-               if (p := event_position_m(e.metadata, k)) is not None for v in p)
+               if (p := parse_position(e.metadata.get(k, ""))) is not None for v in p)
 
 
 @pytest.mark.parametrize("name", sorted(OLD))
@@ -78,7 +78,7 @@ def test_older_mm_log_reads_as_the_regenerated_sample_log(name: str, sample_logs
         cur = by_t[(e.start_ns, e.metadata["type"])].metadata
         assert list(si) == list(cur) and "depth_mm" not in si
         for k, v in si.items():
-            p, q = event_position_m(si, k), event_position_m(cur, k)
+            p, q = parse_position(si.get(k, "")), parse_position(cur.get(k, ""))
             if k == "depth_m":
                 assert float(v) == pytest.approx(float(cur[k]), abs=RES_M * 1.01)
             elif p is not None:
