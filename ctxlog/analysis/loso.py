@@ -1,6 +1,7 @@
 """Leave-one-subject-out evaluation of the segmenters.
 
-    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--grasper-gate | --exclude grasper] [--normalize log] [--json]
+    python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--grasper-gate | --exclude grasper] [--normalize log]
+        [--emission boosted] [--json]
     python -m ctxlog.analysis.loso LOGS... --nested "normalize=none,log;emission_weight=0.2,0.4,0.8"
 
 For every subject, each method is fitted on the other subjects' labelled logs and scored on the
@@ -109,6 +110,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "(the monitor's segmenter, as `ctxlog learn` fits it)")
     ap.add_argument("--normalize", default="none", choices=("none", "log"),
                     help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd)")
+    ap.add_argument("--emission", default="gaussian", choices=("gaussian", "boosted"),
+                    help="hmm emissions: LDA-Gaussian, or boosted trees on the features and their recent "
+                         "changes (see HSMMSegmenter)")
+    ap.add_argument("--emission-weight", type=float, default=None,
+                    help="hmm emission exponent (default: the segmenter's, 0.4; --nested may choose it)")
     ap.add_argument("--paper-max-iter", type=int, default=None, help="variational EM iterations of paper")
     ap.add_argument("--nested", default="", metavar="GRID",
                     help='choose the hmm parameters per held-out subject by inner leave one subject out '
@@ -120,7 +126,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     excl = [x for x in a.exclude.split(",") if x]
     if "grasper" in excl:
         excl += [f"joint:{j}" for j in grasper_joints(tracks)]
-    params = {"hmm": {"exclude": excl, "normalize": a.normalize, "grasper_gate": a.grasper_gate},
+    hmm: dict[str, object] = {"exclude": excl, "normalize": a.normalize, "grasper_gate": a.grasper_gate,
+                              "emission": a.emission}
+    if a.emission_weight is not None:
+        hmm["emission_weight"] = a.emission_weight
+    params = {"hmm": hmm,
               "paper": {"max_iter": a.paper_max_iter} if a.paper_max_iter else {}}
     grid = parse_grid(a.nested) if a.nested else None
     out = [nested_loso(tracks, m, grid, params.get(m)) if grid and m == "hmm" else loso(tracks, m, params.get(m))

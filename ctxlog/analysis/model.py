@@ -64,8 +64,9 @@ from .segment import (
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
-FORMAT = 3  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
-# 2: the segmenter has no grasper gate (read as an ungated segmenter, as written)
+FORMAT = 4  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
+# 2: the segmenter has no grasper gate (read as an ungated segmenter, as written); 3: no boosted
+# emissions (read as the Gaussian ones, as written)
 KIND = "ctxlog.ContextModel"
 FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calibrations without one
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
@@ -229,7 +230,7 @@ class ContextModel:
         if not isinstance(doc, dict) or doc.get("kind") != KIND:
             raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
                              f"expected {KIND!r})")
-        if doc.get("format") not in (1, 2, FORMAT):
+        if doc.get("format") not in (1, 2, 3, FORMAT):
             raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads formats 1 to {FORMAT}")
         try:
             st = doc["state"]

@@ -6,12 +6,15 @@ so every model file is validated against :data:`SCHEMA_VERSION` of this schema f
 names the file and the offending key path, e.g. ``state.constraints.state.stats_[3].stats.2.sd``,
 and what was expected there.
 
-Schema version 3 covers model formats 1 to 3 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
+Schema version 4 covers model formats 1 to 4 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
 differ in the constraints' state: format 1 holds a list of objects per feature and subtask,
 format 2 the learned arrays (``stats_`` [S, F, columns], ``edges_`` [S, F, 2, W, 3], ``null``
 where a subtask has no statistics), checked as arrays. Format 3 adds the hmm segmenter's grasper
 gate (``state.segmenter.state.gate_``: the grasper-free segmenter, checked as a segmenter, and its
-grasper ranges ``lo`` / ``hi`` [arm, S], ``allowed`` [S, S]), ``null`` when there is none. Keys not listed
+grasper ranges ``lo`` / ``hi`` [arm, S], ``allowed`` [S, S]), ``null`` when there is none. Format 4
+adds its boosted emissions (``state.segmenter.state.boost_``: an object of node arrays with one
+class per label, checked further by :meth:`ctxlog.analysis.boosting.BoostedTrees.from_json`),
+``null`` for the Gaussian ones. Keys not listed
 here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
 the listed type and range. Numbers must be finite everywhere in the document (the writer uses
 ``allow_nan=False``, so NaN or Infinity only appear in a damaged or hand-edited file).
@@ -26,7 +29,7 @@ from typing import Any
 
 from ..errors import ModelError
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
 
 Check = Callable[[Any, str], None]
@@ -246,6 +249,12 @@ def _segmenter_state(x: dict[str, Any], path: str) -> None:
     names = state.get("names_")
     if not isinstance(names, dict):
         raise _Invalid(f"{path}.state.names_", "an object of state names", names)
+    boost = state.get("boost_")
+    if boost is not None:
+        if not isinstance(boost, dict) or not isinstance(boost.get("classes"), list):
+            raise _Invalid(f"{path}.state.boost_", "boosted trees (an object with classes, roots, left, ...)", boost)
+        if len(boost["classes"]) != dims["S"]:
+            raise _Invalid(f"{path}.state.boost_.classes", f"one class per label ({dims['S']})", boost["classes"])
     gate = state.get("gate_")
     if gate is not None:
         GATE(gate, f"{path}.state.gate_")

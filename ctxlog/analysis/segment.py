@@ -54,6 +54,7 @@ from sklearn.base import BaseEstimator
 
 from ..errors import ModelError
 from ..log import Kinematics
+from .boosting import BoostedTrees, Lags, lag_frames
 from .estimator import check_fitted
 from .features import (
     UNLABELLED,
@@ -65,7 +66,8 @@ from .features import (
     runs,
 )
 
-FORMAT = 3  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate
+FORMAT = 4  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
+# 3: no boosted emissions (read as emission="gaussian")
 
 
 # --------------------------------------------------------------------------------------------
@@ -276,17 +278,20 @@ class HSMMSegmenter(Segmenter):
         warmup_s: seconds of frames before the running statistics are used.
         grasper_gate: read the grasper only where it is plausible for the grasper-free
             context (see the module docstring); ignored when ``exclude`` drops the grasper.
+        emission: ``"gaussian"`` (default): the LDA-Gaussian emissions; ``"boosted"``: boosted
+            trees on the features and their recent changes (:mod:`ctxlog.analysis.boosting`),
+            their scaled likelihood tempered by ``emission_weight``.
     """
 
     name = "hmm"
     _state = ("states_", "names_", "feat_mean_", "feat_scale_", "proj_", "proj_offset_",
-              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_", "gate_")
+              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_", "gate_", "boost_")
 
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
                  transition_floor: float = 1e-4, exclude: list[str] | None = None,
                  end_floor: float = 1e-4, normalize: str = "none", warmup_s: float = 1.0,
-                 grasper_gate: bool = False) -> None:
+                 grasper_gate: bool = False, emission: str = "gaussian") -> None:
         self.frame_rate_hz = frame_rate_hz
         self.emission_weight = emission_weight
         self.max_substates = max_substates
@@ -298,6 +303,7 @@ class HSMMSegmenter(Segmenter):
         self.normalize = normalize
         self.warmup_s = warmup_s
         self.grasper_gate = grasper_gate
+        self.emission = emission
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
@@ -306,30 +312,42 @@ class HSMMSegmenter(Segmenter):
             doc = {**doc, "params": {**params, "normalize": "none"}}
         if "gate_" not in doc.get("state", {}):  # written before the grasper gate
             doc = {**doc, "state": {**doc.get("state", {}), "gate_": None}}
-        gate = doc["state"]["gate_"]
-        seg = super().from_json({**doc, "state": {**doc["state"], "gate_": None}})
+        if "boost_" not in doc.get("state", {}):  # written before boosted emissions
+            doc = {**doc, "state": {**doc.get("state", {}), "boost_": None}}
+        gate, boost = doc["state"]["gate_"], doc["state"]["boost_"]
+        seg = super().from_json({**doc, "state": {**doc["state"], "gate_": None, "boost_": None}})
         if gate is not None:
             seg.gate_ = GrasperGate.from_json(gate)  # type: ignore[attr-defined]
+        if (boost is None) != (seg.emission != "boosted"):  # type: ignore[attr-defined]
+            raise ModelError(f"hmm segmenter: emission={seg.emission!r} "  # type: ignore[attr-defined]
+                             f"{'without' if boost is None else 'with'} boosted trees in state.boost_")
+        if boost is not None:
+            seg.boost_ = BoostedTrees.from_json(boost, "segmenter.state.boost_")  # type: ignore[attr-defined]
+            if seg.boost_.n_features != seg.feat_mean_.shape[0]:  # type: ignore[attr-defined]
+                raise ModelError(f"segmenter.state.boost_: trees on {seg.boost_.n_features} features, "  # type: ignore[attr-defined]
+                                 f"the segmenter has {seg.feat_mean_.shape[0]}")  # type: ignore[attr-defined]
         return seg
 
     def to_json(self) -> dict[str, Any]:
         doc = super().to_json()
         doc["state"]["gate_"] = None if self.gate_ is None else self.gate_.to_json()
+        doc["state"]["boost_"] = None if self.boost_ is None else self.boost_.to_json()
         return doc
 
     def _features(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """(frame indices, features) as the emissions see them (normalized per log, see above)."""
         idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()))
-        return idx, self._normalized(X)
+        return idx, self.pipeline()(X)
 
-    def _normalized(self, X: np.ndarray) -> np.ndarray:
-        return self.normalizer()(X)
-
-    def normalizer(self) -> RunningNormalizer:
-        """The per-log normalization of the features as a running state (frames pushed in blocks)."""
+    def pipeline(self) -> FeaturePipeline:
+        """What the emissions see of the frame features, as a running state (frames pushed in
+        blocks): the per-log normalization, then (boosted emissions) the recent changes."""
         if self.normalize not in ("none", "log"):
             raise ModelError(f"hmm: normalize must be 'log' or 'none', got {self.normalize!r}")
-        return RunningNormalizer(self.normalize == "log", round(self.warmup_s * self.frame_rate_hz))
+        if self.emission not in ("gaussian", "boosted"):
+            raise ModelError(f"hmm: emission must be 'gaussian' or 'boosted', got {self.emission!r}")
+        return FeaturePipeline(RunningNormalizer(self.normalize == "log", round(self.warmup_s * self.frame_rate_hz)),
+                               Lags(lag_frames(self.frame_rate_hz) if self.emission == "boosted" else ()))
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -403,6 +421,9 @@ class HSMMSegmenter(Segmenter):
         self.means_, self.covs_ = np.array(means), np.array(covs)
         self.dur_m_, self.dur_q_ = m_arr, q_arr
         self.trans_, self.start_, self.end_ = trans, start, end
+        self.boost_ = None
+        if self.emission == "boosted":
+            self.boost_ = BoostedTrees.fit(X_all, y_all)
         self.gate_ = None
         if self.grasper_gate and "grasper" not in (self.exclude or ()):
             self.gate_ = GrasperGate.fit(self, tracks, labels)
@@ -442,6 +463,8 @@ class HSMMSegmenter(Segmenter):
         if X.shape[1] != self.feat_mean_.shape[0]:
             raise ModelError(f"{where}: {X.shape[1]} kinematic features, the model was trained on "
                              f"{self.feat_mean_.shape[0]} (different arms or fields)")
+        if self.boost_ is not None:  # scaled likelihood: log p(label | x) - log p(label)
+            return self.emission_weight * (self.boost_.log_proba(X) - self.boost_.log_prior)
         Z = ((X - self.feat_mean_) / self.feat_scale_) @ self.proj_ + self.proj_offset_
         ll = np.empty((len(Z), len(self.states_)))
         for i, (mu, L, logdet) in enumerate(self._cholesky()):
@@ -612,6 +635,16 @@ class HSMMSegmenter(Segmenter):
         return CausalDecoder(self, rate_hz)
 
 
+class FeaturePipeline:
+    """The normalization and the lags of :meth:`HSMMSegmenter.pipeline`, one running state."""
+
+    def __init__(self, norm: RunningNormalizer, lags: Lags) -> None:
+        self.norm, self.lags = norm, lags
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        return self.lags(self.norm(X))
+
+
 class RunningNormalizer:
     """``normalize="log"``: each feature standardized by the log's own running mean and sd up
     to the frame (0 during the first ``warmup`` frames, clipped to +-10). Pushing a log's frames
@@ -759,7 +792,7 @@ class CausalDecoder:
     def __init__(self, seg: HSMMSegmenter, rate_hz: float) -> None:
         self.seg = seg
         self.ff = FrameFeatures(rate_hz, seg.frame_rate_hz, tuple(seg.exclude or ()))
-        self.norm = seg.normalizer()
+        self.norm = seg.pipeline()
         self.filt = ForwardFilter(seg)
         g = seg.gate_
         self.stage1: CausalDecoder | None = None if g is None else CausalDecoder(g.stage1, rate_hz)

@@ -1,0 +1,196 @@
+"""Boosted-tree emissions for the HSMM segmenter (``HSMMSegmenter(emission="boosted")``).
+
+A scikit-learn :class:`~sklearn.ensemble.GradientBoostingClassifier` learns p(label | frame
+features) from the demonstrations; the segmenter's emission is the scaled likelihood
+``log p(label | x) - log p(label)`` (the hybrid HMM's classifier-as-emission, Bourlard & Morgan),
+so the duration model and the label grammar stay the HSMM's. The features are the causal
+frame features of :func:`~ctxlog.analysis.features.frame_features` (normalized as the segmenter
+normalizes them) and their changes over the last :data:`LAGS_S` seconds (:class:`Lags`: past
+frames only, so the causal decoder stays causal).
+
+The fitted trees are kept as node arrays (``left``, ``right``, ``feature``, ``threshold``,
+``value``; every tree of every boosting stage and class in one set of arrays), read from the
+classifier's public ``estimators_[i, k].tree_`` once; a model file stores them as numbers, no
+pickle. :meth:`BoostedTrees.log_proba` walks every tree at once, level by level (the trees are
+at most :data:`MAX_DEPTH` deep), and equals the classifier's ``predict_proba`` (tested).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import ModelError
+
+LAGS_S = (1 / 3, 1.0)  # s: the feature changes over these spans join the features
+# The classifier's settings, fixed a priori (sklearn's defaults but for a row and column subsample,
+# which make it fast and less tied to the training surgeons, and a minimum leaf of 20 frames).
+N_STAGES = 100
+MAX_DEPTH = 4
+LEARNING_RATE = 0.1
+SUBSAMPLE = 0.5
+MIN_SAMPLES_LEAF = 20
+RANDOM_STATE = 0
+ROWS = 1024  # frames walked through the trees at once
+
+
+def lag_frames(frame_rate_hz: float) -> tuple[int, ...]:
+    """:data:`LAGS_S` in frames at ``frame_rate_hz`` (at least 1)."""
+    return tuple(max(1, round(s * frame_rate_hz)) for s in LAGS_S)
+
+
+class Lags:
+    """``[X, X - X[t - l] for l in lags]`` over frames pushed in blocks (frames before the first
+    count as the first, as the backward differences of the features do). Any split of a log's
+    frames gives the one-push rows bit for bit: the last ``max(lags)`` rows are carried."""
+
+    def __init__(self, lags: tuple[int, ...]) -> None:
+        self.lags = lags
+        self.hist: np.ndarray | None = None  # the last max(lags) rows pushed (fewer at the start)
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        if not self.lags or not len(X):
+            return X
+        ext = X if self.hist is None else np.concatenate([self.hist, X])
+        h = len(ext) - len(X)
+        i = np.arange(h, len(ext))
+        out = [X] + [X - ext[np.maximum(i - lag, 0)] for lag in self.lags]
+        self.hist = ext[-max(self.lags):]
+        return np.concatenate(out, axis=1)
+
+
+class BoostedTrees:
+    """A fitted multi-class gradient-boosting classifier as node arrays.
+
+    Attributes:
+        classes: int64[K] label ids, the columns of :meth:`log_proba`.
+        init: float[K] the raw score every row starts from (log class prior).
+        learning_rate: the shrinkage of every tree's value.
+        left, right, feature: int64[N] node arrays of all trees (children as absolute node indices,
+            -1 at a leaf); threshold, value: float64[N].
+        roots: int64[n_stages, K] node index of each tree's root.
+        log_prior: float[K] log of each class's share of the training frames.
+    """
+
+    def __init__(self, classes: np.ndarray, init: np.ndarray, learning_rate: float, left: np.ndarray,
+                 right: np.ndarray, feature: np.ndarray, threshold: np.ndarray, value: np.ndarray,
+                 roots: np.ndarray, log_prior: np.ndarray, n_features: int) -> None:
+        self.classes, self.init, self.learning_rate = classes, init, learning_rate
+        self.left, self.right, self.feature, self.threshold, self.value = left, right, feature, threshold, value
+        self.roots, self.log_prior, self.n_features = roots, log_prior, n_features
+
+    @classmethod
+    def fit(cls, X: np.ndarray, y: np.ndarray) -> BoostedTrees:
+        """Fit on frames ``X`` float[m, d] with label ids ``y`` int64[m] (at least two labels)."""
+        from sklearn.ensemble import GradientBoostingClassifier
+
+        classes = np.unique(y)
+        if len(classes) < 2:
+            raise ModelError(f"boosted emissions need at least two labels in the demonstrations, got {classes.tolist()}")
+        clf = GradientBoostingClassifier(n_estimators=N_STAGES, max_depth=MAX_DEPTH, learning_rate=LEARNING_RATE,
+                                         subsample=SUBSAMPLE, max_features="sqrt",
+                                         min_samples_leaf=MIN_SAMPLES_LEAF, random_state=RANDOM_STATE)
+        clf.fit(X, y)
+        est = clf.estimators_  # [n_stages, K] regression trees (K = 1 for two classes)
+        lefts, rights, feats, thrs, vals, roots = [], [], [], [], [], np.zeros(est.shape, np.int64)
+        off = 0
+        for i in range(est.shape[0]):
+            for k in range(est.shape[1]):
+                tr = est[i, k].tree_
+                inner = tr.children_left >= 0
+                lefts.append(np.where(inner, tr.children_left + off, -1))
+                rights.append(np.where(inner, tr.children_right + off, -1))
+                feats.append(np.where(inner, tr.feature, 0))
+                thrs.append(np.where(inner, tr.threshold, 0.0))
+                vals.append(tr.value[:, 0, 0])
+                roots[i, k] = off
+                off += tr.node_count
+        init = _init_raw(clf, X[:1])
+        prior = np.array([np.mean(y == c) for c in classes])
+        return cls(classes.astype(np.int64), init, float(clf.learning_rate), np.concatenate(lefts),
+                   np.concatenate(rights), np.concatenate(feats), np.concatenate(thrs), np.concatenate(vals),
+                   roots, np.log(prior), X.shape[1])
+
+    def raw(self, X: np.ndarray) -> np.ndarray:
+        """Raw scores float[m, K'] (K' = K, or 1 for two classes): the init plus every tree's value
+        (rows in blocks of :data:`ROWS`, which bounds the memory of walking every tree at once)."""
+        if len(X) > ROWS:
+            return np.concatenate([self.raw(X[i:i + ROWS]) for i in range(0, len(X), ROWS)])
+        m = len(X)
+        X = np.asarray(X, np.float32)  # what sklearn's trees compare with their thresholds
+        node = np.broadcast_to(self.roots.reshape(1, -1), (m, self.roots.size)).copy()
+        rows = np.arange(m)[:, None]
+        while True:  # a level per pass: at most MAX_DEPTH
+            inner = self.left[node] >= 0
+            if not inner.any():
+                break
+            go_left = X[rows, self.feature[node]] <= self.threshold[node]
+            node = np.where(inner, np.where(go_left, self.left[node], self.right[node]), node)
+        v = self.value[node].reshape(m, *self.roots.shape).sum(axis=1)
+        return self.init + self.learning_rate * v
+
+    def log_proba(self, X: np.ndarray) -> np.ndarray:
+        """log p(class | x) float[m, K] of rows ``X`` float[m, n_features]."""
+        r = self.raw(X)
+        if r.shape[1] == 1:  # two classes: one logit for the second
+            r = np.concatenate([np.zeros_like(r), r], axis=1)
+        r = r - r.max(axis=1, keepdims=True)
+        return r - np.log(np.exp(r).sum(axis=1, keepdims=True))
+
+    # -- the model file -------------------------------------------------------------------
+
+    def to_json(self) -> dict[str, Any]:
+        return {"classes": self.classes.tolist(), "init": self.init.tolist(), "learning_rate": self.learning_rate,
+                "n_features": self.n_features, "roots": self.roots.tolist(), "left": self.left.tolist(),
+                "right": self.right.tolist(), "feature": self.feature.tolist(),
+                "threshold": self.threshold.tolist(), "value": self.value.tolist(),
+                "log_prior": self.log_prior.tolist()}
+
+    @classmethod
+    def from_json(cls, doc: Any, where: str = "boost_") -> BoostedTrees:
+        """Read and check node arrays of one length, children after their parent and inside the
+        arrays, features inside the feature vector, finite numbers, one root per stage and class."""
+        try:
+            n_feat = int(doc["n_features"])
+            ints = {k: np.asarray(doc[k], np.int64) for k in ("left", "right", "feature")}
+            flts = {k: np.asarray(doc[k], float) for k in ("threshold", "value")}
+            classes = np.asarray(doc["classes"], np.int64)
+            init = np.asarray(doc["init"], float)
+            roots = np.asarray(doc["roots"], np.int64)
+            log_prior = np.asarray(doc["log_prior"], float)
+            lr = float(doc["learning_rate"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"{where}: expected boosted trees (classes, init, learning_rate, n_features, roots, "
+                             f"left, right, feature, threshold, value, log_prior): {err}") from None
+        n = len(ints["left"])
+        nodes = np.arange(n)
+        inner = ints["left"] >= 0
+        k_raw = 1 if len(classes) == 2 else len(classes)
+        ok = (n > 0 and all(a.ndim == 1 and len(a) == n for a in (*ints.values(), *flts.values()))
+              and len(classes) >= 2 and init.shape == (k_raw,) and log_prior.shape == classes.shape
+              and roots.ndim == 2 and roots.shape[1] == k_raw and ((roots >= 0) & (roots < n)).all()
+              and np.isfinite(flts["threshold"]).all() and np.isfinite(flts["value"]).all()
+              and np.isfinite(init).all() and np.isfinite(lr)
+              and (ints["left"][inner] > nodes[inner]).all() and (ints["right"][inner] > nodes[inner]).all()
+              and (ints["left"][inner] < n).all() and (ints["right"][inner] < n).all()
+              and ((ints["feature"][inner] >= 0) & (ints["feature"][inner] < n_feat)).all())
+        if not ok:
+            raise ModelError(f"{where}: malformed boosted trees (node arrays of one length, children after their "
+                             f"parent and inside the arrays, features < {n_feat}, finite numbers, roots "
+                             f"[stages, {k_raw}] inside the arrays)")
+        return cls(classes, init, lr, ints["left"], ints["right"], ints["feature"], flts["threshold"],
+                   flts["value"], roots, log_prior, n_feat)
+
+
+def _init_raw(clf: Any, X: np.ndarray) -> np.ndarray:
+    """The raw score sklearn starts every row from: ``decision_function`` minus the trees' sum."""
+    total = np.zeros((len(X), clf.estimators_.shape[1]))
+    for i in range(clf.estimators_.shape[0]):
+        for k in range(clf.estimators_.shape[1]):
+            total[:, k] += clf.estimators_[i, k].predict(X)
+    dec = clf.decision_function(X).reshape(len(X), -1)
+    return (dec - clf.learning_rate * total)[0]
+
+
+__all__ = ["LAGS_S", "BoostedTrees", "Lags", "lag_frames"]
