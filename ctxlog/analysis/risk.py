@@ -14,8 +14,10 @@ a shallow decision tree (scikit-learn) with **monotone** constraints, so a large
 lowers the risk; fitted on runs labelled failure / no failure (a fault-injection campaign, the
 simulator's truth), with failure runs described only by what happened *strictly before* their
 failure. The tree's failure leaves are kept as rules, "``left grasper upper >= 0.36 rad``"
-(conjunctions), which is the whole learned state: readable, JSON-serializable, and evaluated
-causally. An alarm is raised at the first time a rule holds, and stands (features only grow).
+(conjunctions), which are the whole learned state: arrays of conditions (key index, threshold,
+rule index) evaluated causally over all rules in one numpy expression, readable
+(:meth:`FailureRisk.rules`) and JSON-serializable. An alarm is raised at the first time a rule
+holds, and stands (features only grow).
 """
 
 from __future__ import annotations
@@ -158,13 +160,28 @@ class FailureRisk(BaseEstimator):
     model(s) (:meth:`ContextModel.sha256`) its runs were annotated with, and :meth:`check_context`
     refuses others.
 
-    Learned state: ``keys_`` (feature names, ``arm parameter bound``), ``units_``, ``rules_``
-    (list of ``(failure type, conditions)``, the conditions a list of ``(key, threshold)``
-    meaning excess >= threshold, all of which must hold), ``n_runs_`` and ``n_failures_`` seen in :meth:`fit`.
-    Before :meth:`fit` (or :meth:`from_dict`) every method that needs it raises ``NotFittedError``.
+    Learned state (arrays; K features, R rules, C conditions over all rules):
+
+    - ``keys_`` str[K]: feature names (``arm parameter bound``, ``... in <subtask>`` if
+      ``per_subtask``), the columns of :func:`excess_features`;
+    - ``failure_`` str[R]: the failure type each rule predicts;
+    - ``rule_index_``, ``key_index_`` int64[C] and ``excess_ge_`` float[C] (the key's unit, m
+      or rad): condition c reads "feature ``keys_[key_index_[c]]`` excess >= ``excess_ge_[c]``"
+      and belongs to rule ``rule_index_[c]`` (non-decreasing: a rule's conditions are
+      consecutive, in the order they were learned); a rule holds when all its conditions do;
+    - ``n_runs_``, ``n_failures_``: the runs and failures seen in :meth:`fit`;
+    - ``units_`` (key -> unit) and ``context_`` stay mappings: both are metadata, written back
+      to the file as read (``units_`` holds every key seen in training, in the order first
+      seen, not only the features) and never used to evaluate a rule.
+
+    :meth:`rules` gives the readable view, ``[(failure type, [(key, threshold), ...]), ...]``,
+    and :meth:`set_rules` sets the arrays from it. JSON only at the file boundary
+    (:meth:`to_dict` / :meth:`from_dict`). Before :meth:`fit` (or :meth:`from_dict`) every
+    method that needs the learned state raises ``NotFittedError``.
     """
 
-    _state: ClassVar[tuple[str, ...]] = ("keys_", "units_", "context_", "n_runs_", "n_failures_", "rules_")
+    _state: ClassVar[tuple[str, ...]] = ("keys_", "units_", "context_", "n_runs_", "n_failures_", "failure_",
+                                         "rule_index_", "key_index_", "excess_ge_")
 
     def __init__(self, max_depth: int = 2, min_samples_leaf: int = 2, decoding: str | None = "causal",
                  unit_margin: float = 0.5, per_subtask: bool = False, failure_weight: float = 1.0,
@@ -198,7 +215,7 @@ class FailureRisk(BaseEstimator):
         if keys is None:
             keys = sorted({risk_key(v, self.per_subtask) for r in runs for v in r
                            if self.decoding is None or v.decoding == self.decoding})
-        self.keys_ = list(keys)
+        self.keys_ = np.array([str(k) for k in keys], dtype=object)
         self.units_ = dict(units or {})
         for r in runs:
             for v in r:
@@ -206,23 +223,26 @@ class FailureRisk(BaseEstimator):
         self.context_ = dict(context or {})
         y_any = np.array([f is not None for f in failure_ns], bool)
         self.n_runs_, self.n_failures_ = len(y_any), int(y_any.sum())
-        self.rules_: list[tuple[str, list[tuple[str, float]]]] = []
-        if not self.keys_ or not y_any.any():
+        rules: list[tuple[str, list[tuple[str, float]]]] = []
+        self.set_rules(rules)
+        if not len(self.keys_) or not y_any.any():
             return self
-        X = np.stack([excess_features(r, self.keys_, until_ns=f, decoding=self.decoding, per_subtask=self.per_subtask)
+        keys_list = self.keys_.tolist()
+        X = np.stack([excess_features(r, keys_list, until_ns=f, decoding=self.decoding, per_subtask=self.per_subtask)
                       for r, f in zip(runs, failure_ns, strict=True)])
         for ft in sorted({t for t in types if t}):
             sel = np.ones(len(types), bool) if self.others_negative else np.array([t in ("", ft) for t in types], bool)
             y = np.array([t == ft for t in types], bool)[sel]
             if y.all():  # no harmless run to learn from: any violation predicts this failure
-                self.rules_ += [(ft, [(k, 0.0)]) for k in self.keys_]
+                rules += [(ft, [(k, 0.0)]) for k in keys_list]
                 continue
             # balanced classes, then a missed failure weighs failure_weight times a false alarm
             w_pos = self.failure_weight * (len(y) - y.sum()) / y.sum()
             tree = DecisionTreeClassifier(max_depth=self.max_depth, min_samples_leaf=self.min_samples_leaf,
                                           class_weight={False: 1.0, True: float(w_pos)}, monotonic_cst=[1] * len(self.keys_),
                                           random_state=0).fit(X[sel], y)
-            self.rules_ += [(ft, r) for r in self._rules(tree, X[sel])]
+            rules += [(ft, r) for r in self._rules(tree, X[sel])]
+        self.set_rules(rules)
         return self
 
     def _rules(self, tree: Any, X: np.ndarray) -> list[list[tuple[str, float]]]:
@@ -252,7 +272,7 @@ class FailureRisk(BaseEstimator):
                 below, above = X[X[:, f] <= thr, f], X[X[:, f] > thr, f]
                 lo = float(below.max()) if below.size else 0.0
                 hi = float(above.min()) if above.size else thr
-                rule.append((self.keys_[f], lo + self.unit_margin * (hi - lo)))
+                rule.append((str(self.keys_[f]), lo + self.unit_margin * (hi - lo)))
             if rule and rule not in out:  # a failure root (no split): nothing separates
                 out.append(rule)
         # a rule implied by another (same keys, higher thresholds) adds nothing
@@ -286,54 +306,99 @@ class FailureRisk(BaseEstimator):
         """bool[len(runs)]: will the run fail (did any rule hold at some time)."""
         return np.array([self.alarm(r) is not None for r in runs], bool)
 
-    def alarm(self, violations: Sequence[Violation]) -> RiskAlarm | None:
-        """The first time a rule holds on the causal features of ``violations``, or None."""
+    def rule_holds(self, features: np.ndarray) -> np.ndarray:
+        """bool[..., R]: which rules hold on ``features`` (float[..., K], an excess per key of
+        :attr:`keys_`, in its unit, as :func:`excess_features` gives it): a rule holds when every
+        one of its conditions ``excess >= excess_ge_`` does (one numpy expression over all rules)."""
         self._check()
-        if not self.rules_:
+        f = np.asarray(features, float)
+        if f.shape[-1] != len(self.keys_):
+            raise ValueError(f"features have {f.shape[-1]} columns, the risk model {len(self.keys_)} keys")
+        n_rules, n_conds = len(self.failure_), len(self.rule_index_)
+        ok = f[..., self.key_index_] >= self.excess_ge_  # bool[..., C]
+        member = np.zeros((n_conds, n_rules))  # condition c belongs to rule rule_index_[c]
+        member[np.arange(n_conds), self.rule_index_] = 1.0
+        return ok.astype(float) @ member >= np.bincount(self.rule_index_, minlength=n_rules)
+
+    def alarm(self, violations: Sequence[Violation]) -> RiskAlarm | None:
+        """The first time a rule holds on the causal features of ``violations``, or None (ties
+        between rules at one time go to the rule listed first)."""
+        self._check()
+        if not len(self.failure_):
             return None
-        t, k, x, src = _steps(violations, self.keys_, self.decoding, self.per_subtask)
+        keys = self.keys_.tolist()
+        t, k, x, src = _steps(violations, keys, self.decoding, self.per_subtask)
         if len(t) == 0:
             return None
         # features at each step: running maximum per key (the monitor's knowledge at that time)
-        m = np.zeros((len(t), len(self.keys_)))
+        m = np.zeros((len(t), len(keys)))
         m[np.arange(len(t)), k] = x
         m = np.maximum.accumulate(m, axis=0)
-        col = {kk: i for i, kk in enumerate(self.keys_)}
-        best: tuple[int, int] | None = None
-        for ri, (_, rule) in enumerate(self.rules_):
-            ok = np.ones(len(t), bool)
-            for key, thr in rule:
-                ok &= m[:, col[key]] >= thr
-            i = int(np.argmax(ok)) if ok.any() else -1
-            if i >= 0 and (best is None or t[i] < t[best[0]]):
-                best = (i, ri)
-        if best is None:
+        holds = self.rule_holds(m)  # bool[steps, R]
+        fired = np.flatnonzero(holds.any(axis=0))
+        if not len(fired):
             return None
-        i, ri = best
-        ftype, rule = self.rules_[ri]
-        keys = {key for key, _ in rule}
+        first = np.argmax(holds[:, fired], axis=0)  # the first step at which each fired rule holds
+        j = int(np.argmin(t[first]))  # the earliest; argmin keeps the first rule of a tie
+        ri, i = int(fired[j]), int(first[j])
+        rule = self._rule(ri)
+        rule_keys = {key for key, _ in rule}
         seen: dict[int, Violation] = {}
         for v in src[: i + 1]:
-            if risk_key(v, self.per_subtask) in keys:
+            if risk_key(v, self.per_subtask) in rule_keys:
                 seen.setdefault(id(v), v)
         why = list(seen.values())
-        return RiskAlarm(int(t[i]), ftype, self.describe(rule), why)
+        return RiskAlarm(int(t[i]), str(self.failure_[ri]), self.describe(rule), why)
+
+    def _rule(self, ri: int) -> list[tuple[str, float]]:
+        """Rule ``ri``'s conditions, readable: ``[(key, threshold), ...]``."""
+        sel = self.rule_index_ == ri
+        return [(str(self.keys_[j]), thr) for j, thr in zip(self.key_index_[sel].tolist(),
+                                                            self.excess_ge_[sel].tolist(), strict=True)]
+
+    def rules(self) -> list[tuple[str, list[tuple[str, float]]]]:
+        """The learned rules, readable: ``[(failure type, [(key, threshold), ...]), ...]``, a
+        threshold meaning excess >= threshold (the key's unit), all of which must hold."""
+        self._check()
+        conds: list[list[tuple[str, float]]] = [[] for _ in range(len(self.failure_))]
+        for r, j, thr in zip(self.rule_index_.tolist(), self.key_index_.tolist(), self.excess_ge_.tolist(),
+                             strict=True):
+            conds[r].append((str(self.keys_[j]), thr))
+        return [(str(ft), c) for ft, c in zip(self.failure_.tolist(), conds, strict=True)]
+
+    def set_rules(self, rules: Sequence[tuple[str, Sequence[tuple[str, float]]]]) -> FailureRisk:
+        """Set the rule arrays (``failure_``, ``rule_index_``, ``key_index_``, ``excess_ge_``)
+        from the readable form :meth:`rules` gives; every key must be one of :attr:`keys_`.
+        Returns self."""
+        col = {str(k): i for i, k in enumerate(self.keys_.tolist())}
+        unknown = {str(k) for _, conds in rules for k, _ in conds} - set(col)
+        if unknown:
+            raise ModelError(f"rules name unknown keys {sorted(unknown)}")
+        self.failure_ = np.array([str(ft) for ft, _ in rules], dtype=object)
+        self.rule_index_ = np.array([r for r, (_, conds) in enumerate(rules) for _ in conds], np.int64)
+        self.key_index_ = np.array([col[str(k)] for _, conds in rules for k, _ in conds], np.int64)
+        self.excess_ge_ = np.array([float(thr) for _, conds in rules for _, thr in conds], float)
+        return self
 
     def describe(self, rule: Sequence[tuple[str, float]]) -> str:
+        """A readable rule's text, ``"left grasper upper excess >= 0.3591 rad"`` (thresholds to 4
+        significant digits, in the key's unit)."""
         return " and ".join(f"{k} excess >= {thr:.4g} {self.units_.get(k, '')}".rstrip() for k, thr in rule)
 
     # -- serialization -------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
+        """The risk file's JSON object (format 2): the rule arrays as readable rules."""
         self._check()
+        rules = self.rules()
         return {"format": RISK_FORMAT, "kind": "ctxlog.FailureRisk",
                 "params": {"max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf,
                            Key.DECODING: self.decoding, "unit_margin": self.unit_margin, "per_subtask": self.per_subtask,
                            "failure_weight": self.failure_weight, "others_negative": self.others_negative},
-                "context": self.context_, "keys": self.keys_, "units": self.units_, "n_runs": self.n_runs_,
+                "context": self.context_, "keys": self.keys_.tolist(), "units": self.units_, "n_runs": self.n_runs_,
                 "n_failures": self.n_failures_,
                 "rules": [{"failure": ft, "all": [{"key": k, "excess_ge": thr} for k, thr in r]}
-                          for ft, r in self.rules_],
-                "rules_text": [f"{ft}: {self.describe(r)}" for ft, r in self.rules_]}
+                          for ft, r in rules],
+                "rules_text": [f"{ft}: {self.describe(r)}" for ft, r in rules]}
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], where: str = "risk model") -> FailureRisk:
@@ -348,18 +413,18 @@ class FailureRisk(BaseEstimator):
             if "context" in params:  # the per-subtask switch's name in the first risk files
                 params["per_subtask"] = params.pop("context")
             r = cls(**params)
-            r.keys_ = [str(k) for k in doc["keys"]]
+            r.keys_ = np.array([str(k) for k in doc["keys"]], dtype=object)
             r.context_ = dict(doc.get("context") or {})
             r.units_ = {str(k): str(v) for k, v in doc.get("units", {}).items()}
             r.n_runs_, r.n_failures_ = int(doc["n_runs"]), int(doc["n_failures"])
-            r.rules_ = [(str(rule["failure"]), [(str(c["key"]), float(c["excess_ge"])) for c in rule["all"]])
-                        for rule in doc["rules"]]
+            rules = [(str(rule["failure"]), [(str(c["key"]), float(c["excess_ge"])) for c in rule["all"]])
+                     for rule in doc["rules"]]
         except (KeyError, TypeError, ValueError) as err:
             raise ModelError(f"{where}: malformed failure-risk model: {err!r}") from None
-        unknown = {k for _, rule in r.rules_ for k, _ in rule} - set(r.keys_)
+        unknown = {k for _, rule in rules for k, _ in rule} - set(r.keys_.tolist())
         if unknown:
             raise ModelError(f"{where}: rules name unknown keys {sorted(unknown)}")
-        return r
+        return r.set_rules(rules)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the JSON atomically (``path.part``, then rename); replaces an earlier file."""

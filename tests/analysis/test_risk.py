@@ -64,8 +64,8 @@ def test_learns_a_threshold_between_harmless_and_failing_grips():
     runs = HARMLESS + DROPS
     fails = [None] * len(HARMLESS) + [drop_time(x) for x in (0.8, 1.0, 1.2)]
     fr = FailureRisk().fit(runs, fails, ["" for _ in HARMLESS] + ["block_dropped_unintended"] * 3)
-    assert len(fr.rules_) == 1
-    ftype, [(key, thr)] = fr.rules_[0]
+    assert len(fr.rules()) == 1 and fr.failure_.tolist() == ["block_dropped_unintended"]
+    ftype, [(key, thr)] = fr.rules()[0]
     assert ftype == "block_dropped_unintended" and key == "left grasper upper"
     assert 0.33 < thr < 0.37
     assert not fr.predict(HARMLESS).any() and fr.predict(DROPS).all()
@@ -84,7 +84,7 @@ def test_one_rule_per_failure_type():
     fails = [None] * 4 + [drop_time(x) for x in (0.8, 1.0, 1.2)] + [510 * MS + 60 * MS] * 3 + [None] * 3
     types = [""] * 4 + ["block_dropped_unintended"] * 3 + ["collision_table"] * 3 + [""] * 3
     fr = FailureRisk().fit(runs, fails, types)
-    by_type = {ft: rule for ft, rule in fr.rules_}
+    by_type = {ft: rule for ft, rule in fr.rules()}
     assert set(by_type) == {"block_dropped_unintended", "collision_table"}
     assert by_type["collision_table"][0][0] == "left z lower"
     assert fr.alarm(dives[0]).failure == "collision_table"
@@ -95,7 +95,7 @@ def test_what_happens_after_the_failure_is_not_learned():
     # the violation starts after the failure: the rule cannot come from it
     late = [[viol("grasper", "upper", 3000, ramp(1.0))] for _ in range(3)]
     fr = FailureRisk().fit(HARMLESS + late, [None] * 4 + [2500 * MS] * 3)
-    assert fr.rules_ == [] and not fr.predict(late).any()
+    assert fr.rules() == [] and len(fr.excess_ge_) == 0 and not fr.predict(late).any()
 
 
 def test_round_trip_and_errors(tmp_path: Path):
@@ -104,7 +104,7 @@ def test_round_trip_and_errors(tmp_path: Path):
     doc = json.loads(p.read_text())
     assert doc["kind"] == "ctxlog.FailureRisk" and doc["rules_text"][0].startswith("failure: left grasper upper")
     back = FailureRisk.load(p)
-    assert back.rules_ == fr.rules_ and back.keys_ == fr.keys_
+    assert back.rules() == fr.rules() and back.keys_.tolist() == fr.keys_.tolist()
     assert [back.alarm(r).t_ns for r in DROPS] == [fr.alarm(r).t_ns for r in DROPS]
     assert not list(tmp_path.glob("*.part"))
     with pytest.raises(ModelError, match="not fitted"):
@@ -288,7 +288,67 @@ def test_record_setting_violations_carry_every_feature_and_alarm() -> None:
         assert np.array_equal(excess_features(kept, sub, until_ns=until, per_subtask=True),
                               excess_features(viols, sub, until_ns=until, per_subtask=True))
     fr = FailureRisk()
-    fr.keys_, fr.units_, fr.context_, fr.n_runs_, fr.n_failures_ = keys, {}, {}, 0, 0
-    fr.rules_ = [("block_dropped_unintended", [(keys[0], 0.9)]), ("collision", [(keys[1], 0.7), (keys[0], 0.2)])]
+    fr.keys_, fr.units_, fr.context_, fr.n_runs_, fr.n_failures_ = np.array(keys, dtype=object), {}, {}, 0, 0
+    fr.set_rules([("block_dropped_unintended", [(keys[0], 0.9)]), ("collision", [(keys[1], 0.7), (keys[0], 0.2)])])
     a, b = fr.alarm(viols), fr.alarm(kept)
     assert a is not None and b is not None and (a.t_ns, a.failure) == (b.t_ns, b.failure)
+
+
+def _readable_alarm(fr: FailureRisk, violations: list[Violation]) -> tuple[int, str, str] | None:
+    """The first (time, failure, rule text) at which a readable rule of ``fr`` holds, found the
+    slow way: the features (:func:`excess_features`) after every step time, each rule checked
+    condition by condition in plain Python, rules in their listed order."""
+    keys = fr.keys_.tolist()
+    times = sorted({t for v in violations if v.decoding == fr.decoding for t, _ in (v.steps or [(v.start_ns, 0.0)])})
+    for t in times:
+        f = excess_features(violations, keys, until_ns=t + 1, decoding=fr.decoding, per_subtask=fr.per_subtask)
+        for ftype, rule in fr.rules():
+            if all(f[keys.index(k)] >= thr for k, thr in rule):
+                return t, ftype, fr.describe(rule)
+    return None
+
+
+def test_vectorized_rules_equal_the_readable_rules_on_the_sample_logs(model, fault_free_logs, faulty_logs,
+                                                                      tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A risk model fitted on the real violations of every sample log (margin 0, their simulator
+    truth) raises, on each log, the alarm its readable rules give when checked one by one; so do
+    conjunctions of two keys and a rule that ties another, set from the readable form."""
+    from ctxlog.analysis.annotate import annotate_log
+
+    from .conftest import truth_failures
+
+    runs, fails, types = [], [], []
+    for p in [*faulty_logs, *fault_free_logs]:
+        runs.append(annotate_log(p, tmp_path / f"{p.stem}.mcap", model, margin=0.0, vision=False).violations)
+        first = min(truth_failures(p), key=lambda f: f[1], default=None)
+        fails.append(None if first is None else first[1])
+        types.append("" if first is None else first[0])
+    fr = FailureRisk(min_samples_leaf=1).fit(runs, fails, types)
+    assert len(fr.failure_) >= 2 and len(set(fr.failure_.tolist())) >= 2  # a rule per failure type seen
+    assert fr.rule_index_.dtype == np.int64 and fr.key_index_.dtype == np.int64 and fr.excess_ge_.dtype == float
+    assert [(str(fr.keys_[k]), t) for k, t in zip(fr.key_index_, fr.excess_ge_, strict=True)] == \
+        [c for _, rule in fr.rules() for c in rule]
+    learned = fr.rules()
+    got = [fr.alarm(r) for r in runs]
+    assert [None if a is None else (a.t_ns, a.failure, a.rule) for a in got] == [_readable_alarm(fr, r) for r in runs]
+    assert sum(a is not None for a in got) >= 2 and any(a is None for a in got)
+    # conjunctions of the real keys, thresholds at excesses the logs reach, and a copy of the
+    # first conjunction under another failure type (the tie goes to the rule listed first)
+    keys = fr.keys_.tolist()
+    X = np.stack([excess_features(r, keys) for r in runs])
+    top = np.sort(X, axis=0)[-2]  # each key's second-largest excess over the logs
+    seen = np.flatnonzero(top > 0)
+    assert len(seen) >= 2
+    conj = [(f"both {keys[a]} / {keys[b]}", [(keys[a], float(top[a])), (keys[b], float(top[b]) / 2)])
+            for a in seen for b in seen if a != b]
+    fr.set_rules([*conj, ("tie", conj[0][1]), *learned])
+    assert fr.rules()[-len(learned):] == learned
+    assert len(fr.failure_) == len(conj) + 1 + len(learned) and (np.bincount(fr.rule_index_)[:len(conj)] == 2).all()
+    both = [fr.alarm(r) for r in runs]
+    assert [None if a is None else (a.t_ns, a.failure, a.rule) for a in both] == [_readable_alarm(fr, r) for r in runs]
+    assert any(a is not None and a.failure.startswith("both ") for a in both)
+    assert not any(a is not None and a.failure == "tie" for a in both)
+    # per step, rule_holds over all rules at once equals each readable rule checked alone
+    H = fr.rule_holds(X)
+    assert H.shape == (len(runs), len(fr.failure_)) and H.any() and not H.all()
+    assert H.tolist() == [[all(x[keys.index(k)] >= t for k, t in rule) for _, rule in fr.rules()] for x in X]

@@ -58,7 +58,7 @@ def test_cross_validation_holds_out_each_subject():
     # subject 4 is judged by a rule learned on subjects 1-3 only: harmless up to 0.3 rad there,
     # so the threshold sits midway to the failing grips (~0.34) and 4's harmless 0.35 rad alarms;
     # the final model, which has seen 4's runs, places it above 0.35 (no leakage into the CV)
-    ((_, [(key, thr)]),) = FailureRisk.from_dict(fit_final(RESULTS, "0").to_dict()).rules_
+    ((_, [(key, thr)]),) = FailureRisk.from_dict(fit_final(RESULTS, "0").to_dict()).rules()
     assert key == "left grasper upper" and 0.35 < thr < 0.38
     assert len(cv.rules["4"]) == 1 and cv.rules["4"][0].startswith("block_dropped_unintended: left grasper upper excess >= 0.33")
     assert cv.alarms["4-0"] is not None and fit_final(RESULTS, "0").alarm(
@@ -80,7 +80,7 @@ def test_report_writes_risk_rows_and_model_files(tmp_path: Path):
     assert any(r["decoding"] == RISK_DECODING for r in doc["detection"])
     f = tmp_path / "risk-model-m0.json"
     fr = FailureRisk.load(f)
-    assert fr.n_runs_ == len(RESULTS) and fr.rules_ == fit_final(RESULTS, "0").rules_
+    assert fr.n_runs_ == len(RESULTS) and fr.rules() == fit_final(RESULTS, "0").rules()
     md = (tmp_path / "results.md").read_text()
     assert "Risk-graded causal monitor" in md and "risk-model-m0.json" in md
     assert json.loads((tmp_path / "evaluation.json").read_text())["risk_cv"]["model"]["0"]["alarms"]
