@@ -183,14 +183,51 @@ class Segmenter(BaseEstimator):
 
     scikit-learn's estimator contract (:mod:`ctxlog.analysis.estimator`): ``get_params`` /
     ``set_params`` / ``clone`` from the ``__init__`` signature, learned state (the ``_state``
-    names, all ending in ``_``) set by ``fit`` or ``from_json``, ``NotFittedError`` before."""
+    names, all ending in ``_``) set by ``fit`` or ``from_json``, ``NotFittedError`` before.
+
+    Every segmenter keeps the training logs' label names as arrays: ``labels_`` int64[L] (label
+    ids, in the order the logs named them) and ``label_names_`` str[L]; :meth:`label_name` looks
+    one up, :meth:`names` gives the ``{id: name}`` view, and the model file stores them as the
+    object ``names_`` (``{"id": name}``, that order)."""
 
     name: ClassVar[str] = ""
     causal_supported: ClassVar[bool] = True
+    # the learned attributes; the model file's state keys are the same, in this order, except
+    # that ``labels_`` and ``label_names_`` are written as one object ``names_`` ({"id": name})
     _state: ClassVar[tuple[str, ...]] = ()
 
     def _check_fitted(self) -> None:
         check_fitted(self, self._state)
+
+    @classmethod
+    def _file_keys(cls) -> list[str]:
+        """The state keys of the model file, in their order (:attr:`_state` with ``names_`` for
+        ``labels_`` / ``label_names_``)."""
+        out: list[str] = []
+        for k in cls._state:
+            k = "names_" if k in ("labels_", "label_names_") else k
+            if k not in out:
+                out.append(k)
+        return out
+
+    def _set_label_names(self, names: dict[int, str]) -> None:
+        """``labels_`` int64[L] and ``label_names_`` str[L] from ``{label id: name}``, in its order."""
+        self.labels_ = np.array([int(k) for k in names], np.int64)
+        self.label_names_ = np.array([str(v) for v in names.values()], dtype=object)
+
+    def label_name(self, label: int, default: str | None = None) -> str:
+        """The training logs' name of label id ``label``; ``default`` (None: ``str(label)``) for
+        a label they did not name."""
+        self._check_fitted()
+        hit = np.flatnonzero(self.labels_ == int(label))
+        if len(hit):
+            return str(self.label_names_[hit[0]])
+        return str(label) if default is None else default
+
+    def names(self) -> dict[int, str]:
+        """Readable view of the label names, ``{label id: name}`` (the model file's ``names_``)."""
+        self._check_fitted()
+        return {int(k): str(v) for k, v in zip(self.labels_.tolist(), self.label_names_.tolist(), strict=True)}
 
     def fit(self, tracks: list[Track], labels: list[np.ndarray]) -> Segmenter:
         raise NotImplementedError
@@ -210,7 +247,9 @@ class Segmenter(BaseEstimator):
     def to_json(self) -> dict[str, Any]:
         self._check_fitted()
         return {"format": FORMAT, "kind": type(self).__name__, "method": self.name,
-                "params": self.get_params(), "state": {k: _to_jsonable(getattr(self, k)) for k in self._state}}
+                "params": self.get_params(),
+                "state": {k: {str(i): n for i, n in self.names().items()} if k == "names_" else _to_jsonable(getattr(self, k))
+                          for k in self._file_keys()}}
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
@@ -219,12 +258,20 @@ class Segmenter(BaseEstimator):
             raise ModelError(f"expected a {cls.__name__} v1 to v{FORMAT} segmenter, got {doc.get('kind')!r} "
                              f"v{doc.get('format')!r}")
         seg = cls(**doc.get("params", {}))
-        for k in cls._state:
+        for k in cls._file_keys():
             if k not in doc.get("state", {}):
                 raise ModelError(f"{cls.__name__}: state key {k!r} missing from the model file")
-            setattr(seg, k, _from_jsonable(doc["state"][k]))
-        if isinstance(getattr(seg, "names_", None), dict):  # JSON object keys are strings
-            seg.names_ = {int(k): str(v) for k, v in seg.names_.items()}
+            if k != "names_":
+                setattr(seg, k, _from_jsonable(doc["state"][k]))
+                continue
+            names = doc["state"][k]
+            if not isinstance(names, dict):
+                raise ModelError(f"{cls.__name__}: state key 'names_' is not an object of label names")
+            try:
+                seg._set_label_names({int(i): str(n) for i, n in names.items()})  # JSON object keys are strings
+            except ValueError as err:
+                raise ModelError(f"{cls.__name__}: state key 'names_' has a label id that is not an integer "
+                                 f"({err})") from None
         return seg
 
 
@@ -279,7 +326,7 @@ class HSMMSegmenter(Segmenter):
     """
 
     name = "hmm"
-    _state = ("states_", "names_", "feat_mean_", "feat_scale_", "proj_", "proj_offset_",
+    _state = ("states_", "labels_", "label_names_", "feat_mean_", "feat_scale_", "proj_", "proj_offset_",
               "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_", "gate_")
 
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
@@ -397,7 +444,7 @@ class HSMMSegmenter(Segmenter):
             m_arr[i] = m
             q_arr[i] = min(m / mu, 0.999)
         self.states_ = states.astype(np.int64)
-        self.names_ = {int(k): v for k, v in names.items() if k in pos}
+        self._set_label_names({int(k): v for k, v in names.items() if k in pos})
         self.feat_mean_, self.feat_scale_ = mean, scale
         self.proj_, self.proj_offset_ = W, z0
         self.means_, self.covs_ = np.array(means), np.array(covs)
@@ -811,7 +858,7 @@ class PaperSegmenter(Segmenter):
 
     name = "paper"
     causal_supported = False
-    _state = ("sequence_", "fractions_", "names_")
+    _state = ("sequence_", "fractions_", "labels_", "label_names_")
 
     def __init__(self, n_components: int = 10, stack: int = 4, min_gap_samples: int = 100,
                  frame_rate_hz: float = 30.0, max_iter: int = 100, random_state: int = 0) -> None:
@@ -829,7 +876,7 @@ class PaperSegmenter(Segmenter):
         names: dict[int, str] = {}
         for tr in tracks:
             names.update(tr.label_names)
-        self.names_ = {int(k): v for k, v in names.items()}
+        self._set_label_names(names)
         return self
 
     def boundaries(self, track: Track) -> np.ndarray:

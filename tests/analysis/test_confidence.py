@@ -81,7 +81,7 @@ def test_the_verdict_follows_the_limit(held_out_sample) -> None:  # type: ignore
 def test_confidence_round_trips_through_the_label_channel(held_out_sample, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     seg, t = held_out_sample
     _, conf = decode_with_confidence(seg, t)
-    names = {int(k): v for k, v in seg.names_.items()}
+    names = seg.names()
     lb = conf["offline"].labels(t.t_ns, names, end_ns=int(t.t_ns[-1]) + 1)
     out = tmp_path / "conf.mcap"
     with LogWriter(out) as w:

@@ -62,6 +62,10 @@ def test_a_format1_file_migrates_to_the_current_format_and_round_trips(sample_lo
     doc = json.loads(p.read_text())
     assert doc["format"] == FORMAT == 3 and doc["state"]["constraints"]["format"] == 2
     assert doc["state"]["segmenter"]["state"]["gate_"] is None  # written before the grasper gate: none
+    # the label names, arrays in memory, are written back as the file had them (keys, order)
+    names1 = json.loads(FORMAT1.read_text())["state"]["segmenter"]["state"]["names_"]
+    assert list(doc["state"]["segmenter"]["state"]["names_"].items()) == list(names1.items())
+    assert old.segmenter.labels_.tolist() == [int(k) for k in names1] and old.segmenter.label_name(3) == names1["3"]
     cons = doc["state"]["constraints"]["state"]
     assert np.asarray(cons["stats_"], float).shape[:2] == (len(cons["subtasks_"]), len(cons["arms_"]))
     new = load_model(p)

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ctxlog.analysis.features import load_track, runs
+from ctxlog.analysis.features import UNLABELLED, load_track, runs
 from ctxlog.analysis.loso import loso
 from ctxlog.analysis.segment import (
     HSMMSegmenter,
@@ -46,11 +46,38 @@ def test_interface_and_json_round_trip(tracks) -> None:  # type: ignore[no-untyp
         doc = json.loads(json.dumps(seg.to_json(), allow_nan=False))
         seg2 = segmenter_from_json(doc)
         assert type(seg2) is type(seg) and seg2.get_params() == seg.get_params()
+        # label names: arrays in memory, the object names_ in the file, the logs' own names
+        assert seg.labels_.dtype == np.int64 and seg.label_names_.shape == seg.labels_.shape
+        named = {i: n for t in train for i, n in t.label_names.items()}
+        assert seg.names() == {i: named[i] for i in seg.labels_.tolist()} and len(seg.labels_) >= 5
+        assert [seg.label_name(i) for i in seg.labels_] == seg.label_names_.tolist() == list(doc["state"]["names_"].values())
+        assert list(doc["state"]["names_"]) == [str(i) for i in seg.labels_] and "labels_" not in doc["state"]
+        assert seg2.names() == seg.names() and seg2.labels_.dtype == np.int64
+        assert seg.label_name(99) == "99" and seg.label_name(99, "?") == "?"
         np.testing.assert_array_equal(seg2.predict(test), seg.predict(test))
         if seg.causal_supported:
             np.testing.assert_array_equal(seg2.predict_causal(test), seg.predict_causal(test))
     with pytest.raises(ModelError):
         make_segmenter("nope")
+    bad = {**doc, "state": {**doc["state"], "names_": ["Start"]}}
+    with pytest.raises(ModelError, match="names_"):
+        segmenter_from_json(bad)
+
+
+def test_label_names_keep_the_order_the_logs_gave_them(tracks) -> None:  # type: ignore[no-untyped-def]
+    """Samples no log labels are state -1, the first of the sorted ``states_``; their name
+    ("unlabelled") comes after the logs' own names, and the file keeps that order."""
+    train = tracks[:3]
+    labels = [t.labels.copy() for t in train]
+    labels[0][:300] = UNLABELLED
+    seg = HSMMSegmenter().fit(train, labels)
+    assert seg.states_[0] == UNLABELLED and seg.labels_[-1] == UNLABELLED != seg.labels_[0]
+    first = int(seg.states_[1])
+    assert seg.label_name(UNLABELLED) == "unlabelled" and seg.label_name(first) == train[0].label_names[first]
+    doc = json.loads(json.dumps(seg.to_json()))
+    keys = list(doc["state"]["names_"])
+    assert keys[-1] == "-1" and keys[0] == str(seg.states_[1])
+    assert json.dumps(segmenter_from_json(doc).to_json()) == json.dumps(doc)
 
 
 def test_causal_decoding_uses_the_past_only(tracks) -> None:  # type: ignore[no-untyped-def]
@@ -88,7 +115,7 @@ def test_default_beats_paper_on_jigsaws_knot_tying_loso(jigsaws_logs) -> None:  
     assert ours["mean"]["overlap"] > paper["mean"]["overlap"] + 0.1
     # the grammar is learned, not left-to-right: repeated gestures are decoded as such
     seg = HSMMSegmenter().fit(tr[1:], [t.labels for t in tr[1:]])
-    names = [seg.names_[int(v)] for v in runs(seg.predict(tr[0]))[2] if v >= 0]
+    names = [seg.label_name(int(v)) for v in runs(seg.predict(tr[0]))[2] if v >= 0]
     assert names.count("G13") >= 2 and names.count("G14") >= 2
 
 
