@@ -284,9 +284,14 @@ class SubtaskConstraints(BaseEstimator):
 
     @property
     def names_(self) -> dict[int, str]:
-        """Subtask id -> name."""
+        """Subtask id -> name (a view of ``subtasks_`` / ``subtask_names_``)."""
         check_fitted(self)
         return {int(s): str(n) for s, n in zip(self.subtasks_, self.subtask_names_, strict=True)}
+
+    def subtask_name(self, subtask_id: int) -> str:
+        """The name of subtask ``subtask_id``, ``str(subtask_id)`` for one not learned."""
+        r = int(self.rows(np.array([subtask_id], np.int64))[0])
+        return str(self.subtask_names_[r]) if r >= 0 else str(subtask_id)
 
     @property
     def keys(self) -> list[str]:

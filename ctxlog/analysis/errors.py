@@ -248,19 +248,6 @@ def context_features(track: Track, ctx: np.ndarray, env: Envelope, *, causal: bo
 # Forests as arrays (the JSON model file holds no pickles)
 
 
-def _forest_to_json(rf: RandomForestClassifier) -> list[dict[str, list[Any]]]:
-    out = []
-    pos = list(rf.classes_).index(1) if 1 in rf.classes_ else None
-    for est in rf.estimators_:
-        tr = est.tree_
-        val = tr.value[:, 0, :]
-        p1 = val[:, pos] / val.sum(axis=1) if pos is not None else np.zeros(len(val))
-        out.append({"left": tr.children_left.tolist(), "right": tr.children_right.tolist(),
-                    "feature": tr.feature.tolist(), "threshold": np.round(tr.threshold, 9).tolist(),
-                    "p": np.round(p1, 6).tolist()})
-    return out
-
-
 def _check_trees(trees: Any, n_features: int, where: str) -> None:
     """A forest read from a model file: node arrays of one length, children inside the tree
     (pointing forward, so traversal ends), features inside the feature vector, finite
@@ -286,13 +273,43 @@ def _check_trees(trees: Any, n_features: int, where: str) -> None:
                              "probabilities in [0, 1])")
 
 
-class _Forest:
-    """Probability of class 1 from a forest's node arrays (vectorized over rows, a loop over depth)."""
+TREE_ARRAYS = ("left", "right", "feature", "threshold", "p")  # a tree's node arrays, in the file's order
 
-    def __init__(self, trees: list[dict[str, list[Any]]]) -> None:
-        self.trees = [{k: np.asarray(v, float if k in ("threshold", "p") else np.int64) for k, v in t.items()}
-                      for t in trees]
-        self.doc = trees
+
+class _Forest:
+    """A random forest as node arrays, one dict per tree: ``left`` / ``right`` int64[n] (child
+    node, -1 at a leaf), ``feature`` int64[n] (column of the context features), ``threshold``
+    float[n] (go left where the feature <= it), ``p`` float[n] (probability of class 1 at the
+    node). Probabilities are vectorized over rows, with a loop over trees and depth."""
+
+    def __init__(self, trees: list[dict[str, np.ndarray]]) -> None:
+        self.trees = trees
+
+    @classmethod
+    def from_sklearn(cls, rf: RandomForestClassifier) -> _Forest:
+        """The node arrays of a fitted forest (thresholds rounded to 1e-9, probabilities to 1e-6,
+        as the model file keeps them)."""
+        pos = list(rf.classes_).index(1) if 1 in rf.classes_ else None
+        trees = []
+        for est in rf.estimators_:
+            tr = est.tree_
+            val = tr.value[:, 0, :]
+            p1 = val[:, pos] / val.sum(axis=1) if pos is not None else np.zeros(len(val))
+            trees.append({"left": np.asarray(tr.children_left, np.int64), "right": np.asarray(tr.children_right, np.int64),
+                          "feature": np.asarray(tr.feature, np.int64), "threshold": np.round(tr.threshold, 9),
+                          "p": np.round(p1, 6)})
+        return cls(trees)
+
+    @classmethod
+    def from_json(cls, trees: list[dict[str, list[Any]]]) -> _Forest:
+        """From the model file's list of trees (checked by :func:`_check_trees` first)."""
+        return cls([{k: np.asarray(v, float if k in ("threshold", "p") else np.int64) for k, v in t.items()}
+                    for t in trees])
+
+    def to_json(self) -> list[dict[str, list[Any]]]:
+        """The model file's list of trees (node arrays as lists)."""
+        return [{k: t[k].tolist() for k in (*TREE_ARRAYS, *(k for k in t if k not in TREE_ARRAYS))}
+                for t in self.trees]
 
     def proba(self, x: np.ndarray) -> np.ndarray:
         if not self.trees:
@@ -345,8 +362,11 @@ class ExecutionalErrorDetector(BaseEstimator):
             leave-one-subject-out on the training subjects (needs >= 3 subjects, else 0.5).
         random_state: seed of the forests.
 
-    Learned state: ``envelope_``, ``forests_`` ({"causal", "offline"} -> node arrays),
-    ``threshold_`` ({"causal", "offline"} -> float), ``inner_mcc_`` (the inner folds' best MCC).
+    Learned state: ``envelope_`` (:class:`Envelope`, arrays per gesture), ``forests_``
+    ({"causal", "offline"} -> the forest as node arrays per tree), ``threshold_`` ({"causal",
+    "offline"} -> float), ``inner_mcc_`` (the inner folds' best MCC per decoding, None without
+    inner folds): small records keyed by decoding, read by name (``threshold_[decoding]``), as the
+    model file stores them. JSON only at the file boundary (:meth:`to_json` / :meth:`from_json`).
     """
 
     _kind: ClassVar[str] = "ctxlog.ExecutionalErrorDetector"
@@ -377,14 +397,13 @@ class ExecutionalErrorDetector(BaseEstimator):
         for mode in ("causal", "offline"):
             x, y = _training_frames(tracks, gestures, errors, env, causal=mode == "causal")
             rf = self._forest().fit(x, y)
-            forests[mode] = _forest_to_json(rf)
+            forests[mode] = _Forest.from_sklearn(rf)
             if self.threshold is not None:
                 thr[mode], mcc[mode] = float(self.threshold), None
             else:
                 thr[mode], mcc[mode] = self._inner_threshold(tracks, gestures, errors, subjects, mode)
         self.envelope_ = env
         self.forests_ = forests
-        self._compiled = {m: _Forest(f) for m, f in forests.items()}
         self.threshold_ = thr
         self.inner_mcc_ = mcc
         return self
@@ -420,7 +439,7 @@ class ExecutionalErrorDetector(BaseEstimator):
         """(frame sample indices, probability of an executional error per frame) at 30 Hz."""
         check_fitted(self, ["envelope_", "forests_", "threshold_"])
         idx, f = features if features is not None else context_features(track, ctx, self.envelope_, causal=causal)
-        return idx, self._compiled["causal" if causal else "offline"].proba(f)
+        return idx, self.forests_["causal" if causal else "offline"].proba(f)
 
     def predict_proba(self, track: Track, ctx: np.ndarray, *, causal: bool,
                       features: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
@@ -468,7 +487,8 @@ class ExecutionalErrorDetector(BaseEstimator):
                 "params": {"parameters": list(self.parameters), "n_estimators": self.n_estimators,
                            "min_samples_leaf": self.min_samples_leaf, "max_depth": self.max_depth,
                            "threshold": self.threshold, "random_state": self.random_state},
-                "state": {"envelope_": self.envelope_.to_json(), "forests_": self.forests_,
+                "state": {"envelope_": self.envelope_.to_json(),
+                          "forests_": {m: f.to_json() for m, f in self.forests_.items()},
                           "threshold_": self.threshold_, "inner_mcc_": self.inner_mcc_,
                           "feature_names": feature_names(self.envelope_)}}
 
@@ -482,11 +502,10 @@ class ExecutionalErrorDetector(BaseEstimator):
         try:
             st = doc["state"]
             d.envelope_ = Envelope.from_json(st["envelope_"])
-            d.forests_ = st["forests_"]
             n_feat = len(feature_names(d.envelope_))
             for mode in ("causal", "offline"):
-                _check_trees(d.forests_[mode], n_feat, f"state.error_detector.state.forests_.{mode}")
-            d._compiled = {m: _Forest(f) for m, f in d.forests_.items()}
+                _check_trees(st["forests_"][mode], n_feat, f"state.error_detector.state.forests_.{mode}")
+            d.forests_ = {m: _Forest.from_json(f) for m, f in st["forests_"].items()}
             d.threshold_ = {k: float(v) for k, v in st["threshold_"].items()}
             d.inner_mcc_ = st.get("inner_mcc_", {})
         except (KeyError, TypeError, ValueError) as err:

@@ -318,7 +318,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
                 ids = subtask_ids[a:e]
                 seq = ids[np.r_[True, ids[1:] != ids[:-1]]].tolist()
                 # as a person reads them: "unlabelled", never "-1"; "G12 Reaching for needle with left hand"
-                names = tuple(readable_label(constraints.names_.get(int(i), str(i)), int(i)) for i in seq)
+                names = tuple(readable_label(constraints.subtask_name(int(i)), int(i)) for i in seq)
                 s = int(seq[0])
                 out.append(Violation(b["parameter"], b["arm"], s, names[0], bound, float(lim[a]), float(x),
                                      b["unit"], float(b["margin_sd"]), decoding, int(t[a]), int(t[e - 1]),

@@ -480,7 +480,7 @@ class Monitor:
         return []
 
     def _name(self, sid: int) -> str:
-        return readable_label(self.model.constraints.names_.get(sid, str(sid)), sid)
+        return readable_label(self.model.constraints.subtask_name(sid), sid)
 
     def _close(self, key: tuple[int, str], detected: int) -> list[Alert]:
         """The run ended (``detected``: the first sample back inside)."""

@@ -4,6 +4,7 @@ error-free clips, annotate's predicted errors, the export's columns and the wind
 from __future__ import annotations
 
 import csv
+import json
 import math
 import shutil
 
@@ -19,7 +20,6 @@ from ctxlog.analysis.constraints import STATS
 from ctxlog.analysis.errors import (
     ExecutionalErrorDetector,
     _Forest,
-    _forest_to_json,
     _training_frames,
 )
 from ctxlog.cli.app import app
@@ -123,7 +123,15 @@ def test_forest_arrays_equal_sklearn(suturing):
     env = Envelope.fit(tracks, [t.labels for t in tracks], [t.errors for t in tracks])
     x, y = _training_frames(tracks, [t.labels for t in tracks], [t.errors for t in tracks], env, causal=True)
     rf = RandomForestClassifier(n_estimators=12, min_samples_leaf=3, random_state=1).fit(x, y)
-    np.testing.assert_allclose(_Forest(_forest_to_json(rf)).proba(x), rf.predict_proba(x)[:, 1], atol=1e-5)
+    forest = _Forest.from_sklearn(rf)
+    np.testing.assert_allclose(forest.proba(x), rf.predict_proba(x)[:, 1], atol=1e-5)
+    # node arrays in memory, lists only in the file: a JSON round trip keeps every node and result
+    assert len(forest.trees) == 12 and all(t["left"].dtype == np.int64 and t["p"].dtype == float for t in forest.trees)
+    trees = json.loads(json.dumps(forest.to_json()))
+    assert [list(t) for t in trees] == [["left", "right", "feature", "threshold", "p"]] * 12
+    assert trees[0]["left"] == rf.estimators_[0].tree_.children_left.tolist()
+    back = _Forest.from_json(trees)
+    assert back.to_json() == trees and np.array_equal(back.proba(x), forest.proba(x))
 
 
 def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
@@ -232,7 +240,6 @@ def test_log_normalized_segmenter_ignores_where_the_tools_work(suturing):
 
 
 def test_a_damaged_error_detector_in_a_model_file_is_refused(suturing, tmp_path):
-    import json
 
     from ctxlog.analysis import load_model
     from ctxlog.errors import ModelError
