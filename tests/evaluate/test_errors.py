@@ -240,7 +240,6 @@ def test_log_normalized_segmenter_ignores_where_the_tools_work(suturing):
 
 
 def test_a_damaged_error_detector_in_a_model_file_is_refused(suturing, tmp_path):
-
     from ctxlog.analysis import load_model
     from ctxlog.errors import ModelError
 
