@@ -407,7 +407,7 @@ def _model(fmt: int, constraints: Check) -> Check:
     }, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
 
 
-MODELS = {1: _model(1, CONSTRAINTS), 2: _model(2, CONSTRAINTS_V2), 3: _model(3, CONSTRAINTS_V2)}
+MODELS = {1: _model(1, CONSTRAINTS), 2: _model(2, CONSTRAINTS_V2), 3: _model(3, CONSTRAINTS_V2), 4: _model(4, CONSTRAINTS_V2)}
 
 
 def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:
