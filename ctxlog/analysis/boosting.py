@@ -32,6 +32,7 @@ LEARNING_RATE = 0.1
 SUBSAMPLE = 0.5
 MIN_SAMPLES_LEAF = 20
 RANDOM_STATE = 0
+TRAIN_STEP = 2  # every second frame trains the trees (15 Hz: neighbouring 30 Hz frames are nearly the same)
 ROWS = 1024  # frames walked through the trees at once
 
 
@@ -82,10 +83,13 @@ class BoostedTrees:
 
     @classmethod
     def fit(cls, X: np.ndarray, y: np.ndarray) -> BoostedTrees:
-        """Fit on frames ``X`` float[m, d] with label ids ``y`` int64[m] (at least two labels)."""
+        """Fit on frames ``X`` float[m, d] with label ids ``y`` int64[m] (at least two labels): every
+        :data:`TRAIN_STEP`-th frame, or every frame if that would miss a label."""
         from sklearn.ensemble import GradientBoostingClassifier
 
         classes = np.unique(y)
+        if np.array_equal(np.unique(y[::TRAIN_STEP]), classes):
+            X, y = X[::TRAIN_STEP], y[::TRAIN_STEP]
         if len(classes) < 2:
             raise ModelError(f"boosted emissions need at least two labels in the demonstrations, got {classes.tolist()}")
         clf = GradientBoostingClassifier(n_estimators=N_STAGES, max_depth=MAX_DEPTH, learning_rate=LEARNING_RATE,

@@ -34,6 +34,7 @@ def test_node_arrays_score_what_sklearn_scores(held_out) -> None:  # type: ignor
     Xs = [seg._features(t) for t in train_tracks]
     X = np.concatenate([x for _, x in Xs])
     y = np.concatenate([t.labels[i] for t, (i, _) in zip(train_tracks, Xs, strict=True)])
+    X, y = X[::boosting.TRAIN_STEP], y[::boosting.TRAIN_STEP]  # as BoostedTrees.fit trains
     clf = GradientBoostingClassifier(n_estimators=boosting.N_STAGES, max_depth=boosting.MAX_DEPTH,
                                      learning_rate=boosting.LEARNING_RATE, subsample=boosting.SUBSAMPLE,
                                      max_features="sqrt", min_samples_leaf=boosting.MIN_SAMPLES_LEAF,
