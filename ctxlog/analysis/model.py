@@ -324,13 +324,18 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     seg_rows: dict[str, list[dict[str, float]]] = {"monitor": [], "all_signals": []}
     all_signals = ({**seg_params, "exclude": [], "grasper_gate": False}
                    if method == "hmm" and (seg_params.get("exclude") or seg_params.get("grasper_gate")) else None)
+    fitted: dict[tuple[int, ...], tuple[Segmenter, Segmenter | None]] = {}
     for i in range(n):
         # leave the demonstration out, and with >= 3 subjects its subject's other demonstrations
         # too, so the margins are measured on a subject the model has not seen
         keep = [j for j in range(n) if j != i and not (by_subject and subjects[j] == subjects[i])]
         tr = [tracks[j] for j in keep]
         ys = [labels[j] for j in keep]
-        seg = make_segmenter(method, **seg_params).fit(tr, ys)
+        # a subject's logs share one training set: its segmenters are fitted once (fits are deterministic)
+        if tuple(keep) not in fitted:
+            fitted[tuple(keep)] = (make_segmenter(method, **seg_params).fit(tr, ys),
+                                   None if all_signals is None else make_segmenter(method, **all_signals).fit(tr, ys))
+        seg, alls = fitted[tuple(keep)]
         cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, [safe[j] for j in keep])
         held = tracks[i]
         seq = reference_transitions(ys)["sequence"]
@@ -338,8 +343,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         preds["causal"] = seg.predict_causal(held) if seg.causal_supported else preds["offline"]
         overlaps.append(segment_overlap(preds["offline"], labels[i]))
         seg_rows["monitor"].append(_segmentation_row(held, preds, labels[i]))
-        if all_signals is not None:
-            alls = make_segmenter(method, **all_signals).fit(tr, ys)
+        if alls is not None:
             seg_rows["all_signals"].append(_segmentation_row(held, dict(zip(("offline", "causal"), alls.predict_both(held),
                                                                            strict=True)), labels[i]))
         for key in cons.keys:
@@ -500,8 +504,10 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
         segmenter_params: parameters of the segmenter; for ``hmm`` the default is
-            ``{"exclude": ["grasper"]}`` (``{"grasper_gate": True}``: every signal, the grasper
-            gated by the context decoded without it; ``{"exclude": []}``: every signal).
+            ``{"exclude": ["grasper"], "emission": "boosted", "emission_weight": 1.0}``
+            (``{"grasper_gate": True}``: every signal, the grasper gated by the context decoded
+            without it; ``{"exclude": []}``: every signal; ``{"emission": "gaussian"}``: the
+            LDA-Gaussian emissions at the segmenter's own weight).
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
@@ -512,6 +518,10 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         # and a context that moves with the jaws judges their every grasp onset in the previous
         # subtask (the causal decoding lags the jaws; measured in docs/analysis.md, grasper gate)
         seg_params.setdefault("exclude", [] if seg_params.get("grasper_gate") else ["grasper"])
+        # boosted emissions: the context on surgeons left out is 0.1-0.2 better in overlap than the
+        # Gaussian ones (docs/results.md); their scaled likelihood is used as it is (exponent 1)
+        if seg_params.setdefault("emission", "boosted") == "boosted":
+            seg_params.setdefault("emission_weight", 1.0)
     tracks = [load_track(p) for p in paths]
     if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]

@@ -66,6 +66,10 @@ def learn(
                                       "plausible for the context decoded without it (drops grasper from "
                                       "--segment-exclude). Better context on real surgeons, more grasper "
                                       "false alarms at grasp onsets on the simulator (docs/analysis.md)."),
+    emission: str = typer.Option("boosted", "--segment-emission",
+                                 help="hmm emissions: boosted (gradient-boosted trees on the features and "
+                                 "their changes over the last 1/3 s and 1 s, default) or gaussian (LDA-Gaussian, "
+                                 "faster to learn, less accurate on surgeons left out; docs/results.md)."),
     normalize: str = typer.Option("none", "--segment-normalize",
                                   help="hmm features: none (raw) or log (each feature standardized by the "
                                   "log's own running mean and sd, causal: a surgeon whose tools work "
@@ -111,7 +115,10 @@ def learn(
     if normalize not in ("none", "log"):
         raise InputError(f"--segment-normalize: expected none or log, got {normalize!r}")
     excl = [x.strip() for x in exclude.split(",") if x.strip() and not (grasper_gate and x.strip() == "grasper")]
-    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate} if method == "hmm" else {})
+    if emission not in ("boosted", "gaussian"):
+        raise InputError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
+    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate, "emission": emission}
+                  if method == "hmm" else {})
     model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
                         segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)
