@@ -51,6 +51,9 @@ def evaluate(
     grasper_gate: bool = typer.Option(False, "--grasper-gate", help="With --errors: segment with the grasper "
                                       "gate (the segmenter of `ctxlog learn --grasper-gate`) instead of "
                                       "learn's default, which leaves the grasper out."),
+    emission: str = typer.Option("boosted", "--segment-emission", help="With --errors: the segmenter's "
+                                 "emissions, boosted (learn's default) or gaussian (LDA-Gaussian; its "
+                                 "normalization is then chosen per fold by an inner leave one subject out)."),
     as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
 ) -> None:
     """Reproduce the study's tables.
@@ -75,7 +78,9 @@ def evaluate(
     from ..evaluate.segmentation import loso_segmentation
 
     if errors:
-        _evaluate_errors(errors, out, as_json, grasper_gate)
+        if emission not in ("boosted", "gaussian"):
+            raise EvaluateUsageError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
+        _evaluate_errors(errors, out, as_json, grasper_gate, emission)
         if sample_logs is None and campaign_dir is None and not logs:
             return
     if sample_logs is None and campaign_dir is None and not logs:
@@ -123,8 +128,9 @@ def evaluate(
     console.print(f"wrote {', '.join(Path(p).name for p in doc['files'].values())} to {out}", highlight=False)
 
 
-def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = False) -> None:
-    from ..evaluate.errors import evaluate_errors, pooled, report_markdown
+def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = False,
+                     emission: str = "boosted") -> None:
+    from ..evaluate.errors import MONITOR_SEGMENTER, evaluate_errors, pooled, report_markdown
     from ..log import write_text_atomic
 
     evs = []
@@ -140,8 +146,11 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: b
                 bar.update(task, description=f"{name}: {m} done")
                 if not show:
                     _say(f"{name}: {m} done")
-            evs.append(evaluate_errors(paths, task=name, on_progress=tick,
-                                       segmenter_params={"grasper_gate": True} if grasper_gate else None))
+            seg: dict[str, Any] = (dict(MONITOR_SEGMENTER) if emission == "boosted"
+                                   else {"exclude": ["grasper"], "emission": "gaussian"})
+            if grasper_gate:
+                seg = {**seg, "exclude": [], "grasper_gate": True}
+            evs.append(evaluate_errors(paths, task=name, on_progress=tick, segmenter_params=seg))
     if len(evs) > 1:
         evs.append(pooled(evs))
     out.mkdir(parents=True, exist_ok=True)

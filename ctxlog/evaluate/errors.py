@@ -165,6 +165,11 @@ def choose_normalize(train: list[Track], seg_params: dict[str, Any]) -> tuple[st
     return best, score
 
 
+# the monitor's segmenter, as `ctxlog learn` fits it by default (its normalization fixed: no inner choice)
+MONITOR_SEGMENTER: dict[str, Any] = {"exclude": ["grasper"], "emission": "boosted", "emission_weight": 1.0,
+                                     "normalize": "none"}
+
+
 def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, Any] | None = None,
                     detector_params: dict[str, Any] | None = None, margin_sd: float = 0.0,
                     on_progress: Callable[[str], None] | None = None, task: str | None = None) -> ErrorEvaluation:
@@ -180,7 +185,7 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
     subjects = sorted({t.subject for t in usable})
     if len(subjects) < 2:
         raise InputError(f"leave-one-subject-out needs at least 2 subjects, got {subjects}")
-    seg_params = dict(segmenter_params or {"exclude": ["grasper"]})  # the monitor's segmenter (ctxlog learn)
+    seg_params = dict(segmenter_params or MONITOR_SEGMENTER)
     if "grasper" in seg_params.get("exclude", []):
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(usable)]
     ev = ErrorEvaluation(task or usable[0].meta.get("task", Path(usable[0].path).stem.rsplit("_", 1)[0]))
