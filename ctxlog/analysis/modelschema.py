@@ -12,8 +12,8 @@ format 2 the learned arrays (``stats_`` [S, F, columns], ``edges_`` [S, F, 2, W,
 where a subtask has no statistics), checked as arrays. Format 3 adds the hmm segmenter's grasper
 gate (``state.segmenter.state.gate_``: the grasper-free segmenter, checked as a segmenter, and its
 grasper ranges ``lo`` / ``hi`` [arm, S], ``allowed`` [S, S]), ``null`` when there is none. Format 4
-adds its boosted emissions (``state.segmenter.state.boost_``: an object of node arrays with one
-class per label, checked further by :meth:`ctxlog.analysis.boosting.BoostedTrees.from_json`),
+adds its boosted emissions (``state.segmenter.state.boost_``: an object of node arrays whose
+classes are labels of ``states_``, checked further by :meth:`ctxlog.analysis.boosting.BoostedTrees.from_json`),
 ``null`` for the Gaussian ones. Keys not listed
 here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
 the listed type and range. Numbers must be finite everywhere in the document (the writer uses
@@ -253,8 +253,9 @@ def _segmenter_state(x: dict[str, Any], path: str) -> None:
     if boost is not None:
         if not isinstance(boost, dict) or not isinstance(boost.get("classes"), list):
             raise _Invalid(f"{path}.state.boost_", "boosted trees (an object with classes, roots, left, ...)", boost)
-        if len(boost["classes"]) != dims["S"]:
-            raise _Invalid(f"{path}.state.boost_.classes", f"one class per label ({dims['S']})", boost["classes"])
+        states = state["states_"]["ndarray"]
+        if not set(boost["classes"]) <= set(states) or len(set(boost["classes"])) != len(boost["classes"]):
+            raise _Invalid(f"{path}.state.boost_.classes", f"distinct labels of states_ {states}", boost["classes"])
     gate = state.get("gate_")
     if gate is not None:
         GATE(gate, f"{path}.state.gate_")

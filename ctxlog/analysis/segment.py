@@ -66,6 +66,7 @@ from .features import (
     runs,
 )
 
+UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
 FORMAT = 4  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
 # 3: no boosted emissions (read as emission="gaussian")
 
@@ -469,8 +470,9 @@ class HSMMSegmenter(Segmenter):
         self.dur_m_, self.dur_q_ = m_arr, q_arr
         self.trans_, self.start_, self.end_ = trans, start, end
         self.boost_ = None
-        if self.emission == "boosted":
-            self.boost_ = BoostedTrees.fit(X_all, y_all)
+        if self.emission == "boosted":  # on the labelled frames (see emission_loglik)
+            lab = y_all != UNLABELLED
+            self.boost_ = BoostedTrees.fit(X_all[lab], y_all[lab])
         self.gate_ = None
         if self.grasper_gate and "grasper" not in (self.exclude or ()):
             self.gate_ = GrasperGate.fit(self, tracks, labels)
@@ -511,7 +513,11 @@ class HSMMSegmenter(Segmenter):
             raise ModelError(f"{where}: {X.shape[1]} kinematic features, the model was trained on "
                              f"{self.feat_mean_.shape[0]} (different arms or fields)")
         if self.boost_ is not None:  # scaled likelihood: log p(label | x) - log p(label)
-            return self.emission_weight * (self.boost_.log_proba(X) - self.boost_.log_prior)
+            # frames outside every labelled clip carry some gesture nobody named: the trees learn the
+            # named ones only, and the unlabelled state stays in the grammar without being chosen
+            ll = np.full((len(X), len(self.states_)), UNLABELLED_LOG_RATIO)
+            ll[:, np.searchsorted(self.states_, self.boost_.classes)] = self.boost_.log_proba(X) - self.boost_.log_prior
+            return self.emission_weight * ll
         Z = ((X - self.feat_mean_) / self.feat_scale_) @ self.proj_ + self.proj_offset_
         ll = np.empty((len(Z), len(self.states_)))
         for i, (mu, L, logdet) in enumerate(self._cholesky()):

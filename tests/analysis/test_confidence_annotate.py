@@ -85,13 +85,14 @@ def test_review_shows_the_confidence(annotated, tmp_path: Path) -> None:  # type
 
 @pytest.fixture(scope="module")
 def needle_passing_d004(shared_data: Path, tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
-    """Needle_Passing_D004 and a model learned on six trials of subjects B, C and E."""
+    """Needle_Passing_D004 and a model learned on six trials of subjects B, C and E, with the
+    Gaussian emissions (the boosted ones are sure of D004's wrong context: docs/analysis.md)."""
     import converters
 
     out = tmp_path_factory.mktemp("np")
     converters.convert(shared_data / "JIGSAWS_errors" / "Needle_Passing", out)
     train = [out / f"Needle_Passing_{x}.mcap" for x in ("B001", "B003", "C004", "C005", "E001", "E004")]
-    m = learn(train, vision=False, margins=(3.0,), segmenter_params={"normalize": "log"})
+    m = learn(train, vision=False, margins=(3.0,), segmenter_params={"normalize": "log", "emission": "gaussian"})
     path = out / "model.json"
     m.save(path)
     return out / "Needle_Passing_D004.mcap", path
