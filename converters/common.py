@@ -226,50 +226,33 @@ def quaternions_from_rotations(R: np.ndarray) -> np.ndarray:
 
 
 def _quat_cols(m: list[list[np.ndarray]]) -> np.ndarray:
-    """Shepperd's method on the 9 element columns m[i][j] (float64[n] each) -> float[n, 4].
-
-    Each row uses the case of its largest of (trace, m00, m11, m22) (the first maximum on a
-    tie): r = 2 sqrt(1 + that case's term) is 4 times the largest component, the other three are
-    off-diagonal sums or differences over r. Rows of different cases are computed together on
-    1-D columns (one r per row, each component picked by case), then normalized and turned to
-    w >= 0, so no step works on short (n, 4) rows.
-    """
+    """Shepperd's method on the 9 element columns m[i][j] (float64[n] each) -> float[n, 4]."""
     m00, m11, m22 = m[0][0], m[1][1], m[2][2]
     tr = m00 + m11 + m22
     d21, d02, d10 = m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1]
-    w = np.where
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):
         k0 = (tr >= m00) & (tr >= m11) & (tr >= m22)
         if k0.all():  # the trace is largest everywhere
             r = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0  # r = 4 * w
-            qx, qy, qz, qw = d21 / r, d02 / r, d10 / r, r / 4
-        else:
+            q = np.column_stack([d21 / r, d02 / r, d10 / r, r / 4])
+        else:  # every case on every row (cheaper than gathers), then pick per row: the same
+            # numbers as argmax([tr, m00, m11, m22]) with its first-maximum tie rule
             k1 = ~k0 & (m00 >= m11) & (m00 >= m22)
             k2 = ~k0 & ~k1 & (m11 >= m22)
-            k3 = ~(k0 | k1 | k2)
             s01, s02, s12 = m[0][1] + m[1][0], m[0][2] + m[2][0], m[1][2] + m[2][1]
-            term = w(k0, tr, w(k1, m00 - m11 - m22, w(k2, m11 - m00 - m22, m22 - m00 - m11)))
-            r = np.sqrt(np.maximum(1.0 + term, 1e-300)) * 2.0  # r = 4 * (largest component)
-            r4 = r / 4
-            qx = w(k1, r4, w(k0, d21, w(k2, s01, s02)) / r)
-            qy = w(k2, r4, w(k0, d02, w(k1, s01, s12)) / r)
-            qz = w(k3, r4, w(k0, d10, w(k1, s02, s12)) / r)
-            qw = w(k0, r4, w(k1, d21, w(k2, d02, d10)) / r)
-        norm = qx * qx
-        norm += qy * qy
-        norm += qz * qz
-        norm += qw * qw
-        np.sqrt(norm, out=norm)
-    q = np.empty((len(tr), 4))
-    for j, c in enumerate((qx, qy, qz, qw)):
-        np.divide(c, norm, out=q[:, j])
-    neg = q[:, 3] < 0
-    if neg.any():
-        q[neg] *= -1.0
+            r0 = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0  # r = 4 * (largest component)
+            r1 = np.sqrt(np.maximum(1.0 + (m00 - m11 - m22), 1e-300)) * 2.0
+            r2 = np.sqrt(np.maximum(1.0 + (m11 - m00 - m22), 1e-300)) * 2.0
+            r3 = np.sqrt(np.maximum(1.0 + (m22 - m00 - m11), 1e-300)) * 2.0
+            w = np.where
+            q = np.column_stack([
+                w(k0, d21 / r0, w(k1, r1 / 4, w(k2, s01 / r2, s02 / r3))),
+                w(k0, d02 / r0, w(k1, s01 / r1, w(k2, r2 / 4, s12 / r3))),
+                w(k0, d10 / r0, w(k1, s02 / r1, w(k2, s12 / r2, r3 / 4))),
+                w(k0, r0 / 4, w(k1, d21 / r1, w(k2, d02 / r2, d10 / r3)))])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
     return q
-
-
-ROTATION_SLICE = 4096  # rows per pass of matrices_to_quaternions: its temporaries stay in cache
 
 
 def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.ndarray, np.ndarray]:
@@ -281,30 +264,16 @@ def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.n
     (> 1e-4) are projected onto the nearest rotation (SVD) first; NaN rows give NaN.
 
     Works on the 9 element columns (contiguous when ``flat9`` is column-major, e.g. a transposed
-    (9, n) block), so the common case (all rows finite and orthonormal) makes no per-row copies;
-    rows go in slices of :data:`ROTATION_SLICE` (each row's result is its own, whatever the
-    slicing).
+    (9, n) block), so the common case (all rows finite and orthonormal) makes no per-row copies.
     """
     f = np.asarray(flat9, np.float64).reshape(-1, 9)
-    n = f.shape[0]
-    if n <= ROTATION_SLICE:
-        return _matrices_to_quaternions(f, order)
-    q = np.empty((n, 4))
-    bad = np.empty(n, bool)
-    for s in range(0, n, ROTATION_SLICE):
-        q[s:s + ROTATION_SLICE], bad[s:s + ROTATION_SLICE] = _matrices_to_quaternions(
-            f[s:s + ROTATION_SLICE], order)
-    return q, bad
-
-
-def _matrices_to_quaternions(f: np.ndarray, order: str) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`matrices_to_quaternions` of the float[n, 9] rows ``f``, in one pass."""
     n = f.shape[0]
     cols = f.T  # (9, n); rows contiguous when f is column-major
     if order == "col":
         m = [[cols[3 * j + i] for j in range(3)] for i in range(3)]
     else:
         m = [[cols[3 * i + j] for j in range(3)] for i in range(3)]
+    q = np.full((n, 4), np.nan)
     with np.errstate(invalid="ignore"):
         finite = np.isfinite(cols).all(axis=0)
         err = _ortho_err_cols(m)
@@ -315,7 +284,6 @@ def _matrices_to_quaternions(f: np.ndarray, order: str) -> tuple[np.ndarray, np.
         ok = finite & nondeg
     if ok.all() and not off.any():
         return _quat_cols(m), bad
-    q = np.full((n, 4), np.nan)
     R = f.reshape(-1, 3, 3)
     if order == "col":
         R = R.transpose(0, 2, 1)
