@@ -20,7 +20,9 @@ message built, serialized and written with the mcap writer per row and arm.
 
 Prints best-of-N and median wall time, CPU time (time.process_time, all threads), rows/s, the
 converter's fraction of the parse-only rate (issue #15's floor; target >= 0.6) and of floor 2,
-each by wall time (best, median) and per CPU second, and the speed-up over the naive one.
+each by wall time (best, median) and per CPU second, and the speed-up over the naive one; and
+the converter's CPU by thread (median over its runs; time.thread_time of each thread it starts,
+so the parse and compression threads can be set against the floors measured alone).
 ``--what-if`` adds the converter writing zstd level 1, lz4 or uncompressed chunks instead
 (not what it ships), each against the parse in the same rounds, to show what the format costs.
 Usage: python bench/convert_raven.py [--seconds 120] [--full] [--repeat 5] [--what-if]
@@ -204,6 +206,63 @@ def what_if(src: Path, out: Path, repeat: int) -> None:
               f"{w_p / w:.2f} best, {c_p / c:.2f} per CPU s")
 
 
+# the converter's threads by name prefix (converters/raven.py, converters/common.py, ctxlog/log)
+THREAD_ROLES = {"ctxlog-csv-parse": "parse thread (Arrow + to numpy)", "ctxlog-write": "write thread",
+                "ctxlog-zstd": "zstd + CRC-32 pool", "ctxlog-sha256": "sha256",
+                "ctxlog-fsync": "fsync, unlink", "ctxlog-free-replaced": "fsync, unlink"}
+
+
+class ThreadCPU:
+    """CPU seconds per thread role of the calls made inside :meth:`run`: each thread's
+    ``time.thread_time`` when it ends (charged to the call that started it), the calling
+    thread's own, and the rest of the process's (threads Python did not start: Arrow's and
+    OpenBLAS's pools)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.runs: list[dict[str, float]] = []
+        self._current: dict[str, float] | None = None
+        self._lock = threading.Lock()
+        run = threading.Thread.run
+        cpu = self
+
+        def timed_run(thread: Any) -> None:
+            into = cpu._current
+            try:
+                run(thread)
+            finally:
+                if into is not None:
+                    name = next((r for p, r in THREAD_ROLES.items() if thread.name.startswith(p)), "other thread")
+                    with cpu._lock:
+                        into[name] = into.get(name, 0.0) + time.thread_time()
+
+        threading.Thread.run = timed_run  # type: ignore[method-assign]
+
+    def run(self, fn: Any) -> Any:
+        """``fn()``, its CPU by thread recorded as one more entry of :attr:`runs`."""
+        into: dict[str, float] = {}
+        self._current = into
+        p, t = time.process_time(), time.thread_time()
+        try:
+            return fn()
+        finally:
+            self._current = None
+            into["main thread (first block parse, numpy, finish)"] = time.thread_time() - t
+            into["process"] = time.process_time() - p
+            self.runs.append(into)
+
+    def medians(self, wait: float = 0.5) -> dict[str, float]:
+        """Median CPU s per role over the runs (after ``wait`` s for threads still ending);
+        "untracked" = the process's CPU during the call minus the roles'."""
+        time.sleep(wait)
+        keys = {k for r in self.runs for k in r}
+        med = {k: float(np.median([r.get(k, 0.0) for r in self.runs])) for k in keys}
+        med["untracked (Arrow's, BLAS's threads)"] = float(np.median(
+            [r["process"] - sum(v for k, v in r.items() if k != "process") for r in self.runs]))
+        return med
+
+
 def timed(fn: Any) -> tuple[float, float]:
     """(wall s, CPU s) of one call; CPU is time.process_time (all threads of this process: the
     parse, write and compression threads count too)."""
@@ -251,11 +310,13 @@ def main() -> None:
             payloads = chunk_payloads(out)
             runs: dict[str, list[tuple[float, float]]] = {"parse": [], "compress": [], "sha256": [],
                                                           "ours": []}
+            by_thread = ThreadCPU()
             for _ in range(args.repeat):  # interleaved rounds
                 runs["parse"].append(timed(lambda: parse_only(src)))
                 runs["compress"].append(timed(lambda: compress_only(payloads, level)))
                 runs["sha256"].append(timed(lambda: file_info(src)))
-                runs["ours"].append(timed(lambda: reps.append(converters.convert(src, out, force=True))))
+                runs["ours"].append(timed(lambda: by_thread.run(
+                    lambda: reps.append(converters.convert(src, out, force=True)))))
         rep = reps[-1]
         # floor 2 of each round: its parse + its compression (serial work, one core)
         runs["floor2"] = [(a + c, b + e) for (a, b), (c, e) in zip(runs["parse"], runs["compress"],
@@ -281,6 +342,13 @@ def main() -> None:
               f"(median {n / med['ours']:,.0f} rows/s) [{c_ours:.2f} CPU s, {n / c_ours:,.0f} rows per "
               f"CPU s] ({rep.rows['/kinematics/left']} samples/arm written, fields: position, "
               f"orientation, joints, grasper, position_desired, subtask labels)")
+        med_cpu = by_thread.medians()
+        order = sorted((k for k in med_cpu if k != "process"), key=lambda k: -med_cpu[k])
+        print(f"converter CPU by thread, median of {args.repeat}: "
+              + ", ".join(f"{k} {med_cpu[k]:.3f}" for k in order)
+              + f" (process {med_cpu['process']:.3f} s); alone: parse {float(np.median([c for _, c in runs['parse']])):.3f},"
+              f" compression {float(np.median([c for _, c in runs['compress']])):.3f},"
+              f" sha256 {float(np.median([c for _, c in runs['sha256']])):.3f} CPU s")
         frac = w_parse / w_ours
         print(f"converter / parse-only rate: {frac:.2f} best, {med['parse'] / med['ours']:.2f} median, "
               f"{c_parse / c_ours:.2f} per CPU s; target >= 0.6: {'met' if frac >= 0.6 else 'NOT met'}")
