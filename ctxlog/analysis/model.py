@@ -51,6 +51,7 @@ from .features import UNLABELLED, Track, grasper_joints, load_track, sha256_file
 from .jsonfile import read_json
 from .segment import (
     DEFAULT_METHOD,
+    MONITOR_PARAMS,
     Segmenter,
     frame_accuracy,
     make_segmenter,
@@ -517,11 +518,11 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         # log around itself (opening the jaws mid-carry would otherwise be decoded as "dropping"),
         # and a context that moves with the jaws judges their every grasp onset in the previous
         # subtask (the causal decoding lags the jaws; measured in docs/analysis.md, grasper gate)
-        seg_params.setdefault("exclude", [] if seg_params.get("grasper_gate") else ["grasper"])
+        seg_params.setdefault("exclude", [] if seg_params.get("grasper_gate") else MONITOR_PARAMS["exclude"])
         # boosted emissions: the context on surgeons left out is 0.1-0.2 better in overlap than the
         # Gaussian ones (docs/results.md); their scaled likelihood is used as it is (exponent 1)
-        if seg_params.setdefault("emission", "boosted") == "boosted":
-            seg_params.setdefault("emission_weight", 1.0)
+        if seg_params.setdefault("emission", MONITOR_PARAMS["emission"]) == "boosted":
+            seg_params.setdefault("emission_weight", MONITOR_PARAMS["emission_weight"])
     tracks = [load_track(p) for p in paths]
     if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]

@@ -66,6 +66,9 @@ from .features import (
     runs,
 )
 
+# The monitor's segmenter, as `ctxlog learn` fits it by default (the jaw joints that mirror the
+# grasper are excluded with it, found per data set by grasper_joints)
+MONITOR_PARAMS: dict[str, Any] = {"exclude": ["grasper"], "emission": "boosted", "emission_weight": 1.0}
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
 FORMAT = 4  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
 # 3: no boosted emissions (read as emission="gaussian")
@@ -992,6 +995,7 @@ def segmenter_from_json(doc: dict[str, Any]) -> Segmenter:
 __all__ = [
     "DEFAULT_METHOD",
     "METHODS",
+    "MONITOR_PARAMS",
     "ForwardFilter",
     "HSMMSegmenter",
     "PaperSegmenter",

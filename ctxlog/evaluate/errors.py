@@ -27,7 +27,7 @@ import numpy as np
 
 from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor, matthews
 from ..analysis.features import UNLABELLED, Track, grasper_joints, load_track
-from ..analysis.segment import frame_accuracy, make_segmenter, segment_overlap
+from ..analysis.segment import MONITOR_PARAMS, frame_accuracy, make_segmenter, segment_overlap
 from ..errors import InputError
 from ..log import LogReader, Topic
 
@@ -166,8 +166,7 @@ def choose_normalize(train: list[Track], seg_params: dict[str, Any]) -> tuple[st
 
 
 # the monitor's segmenter, as `ctxlog learn` fits it by default (its normalization fixed: no inner choice)
-MONITOR_SEGMENTER: dict[str, Any] = {"exclude": ["grasper"], "emission": "boosted", "emission_weight": 1.0,
-                                     "normalize": "none"}
+MONITOR_SEGMENTER: dict[str, Any] = {**MONITOR_PARAMS, "normalize": "none"}
 
 
 def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, Any] | None = None,

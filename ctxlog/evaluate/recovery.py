@@ -25,7 +25,7 @@ subtask span. Per run:
 The reference is the fault-free log's causal context, not the ground truth: the question is
 how long the fault's effect lasts, apart from the segmenter's ordinary errors.
 
-Three segmenters: ``monitor`` (``ctxlog learn``'s default: without the grasper and the jaw joints
+Three segmenters: ``monitor`` (``ctxlog learn``'s default, boosted emissions, without the grasper and the jaw joints
 that mirror it), ``grasper gated`` (``learn --grasper-gate``: every signal, the grasper read only
 where the grasper-free context finds it plausible) and ``all signals`` (the grasper read
 everywhere), so the grasper's and the gate's shares are visible.
@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis.features import Track, grasper_joints, load_track, runs
-from ..analysis.segment import HSMMSegmenter
+from ..analysis.segment import MONITOR_PARAMS, HSMMSegmenter
 from ..faults import FaultSpec, Window, faulty_kinematics
 
 # The perturbations of the study: (label, kind, magnitude, duration s, mode). A 2 cm jump is the
@@ -130,7 +130,7 @@ def _specs(track: Track, faults: Sequence[tuple[str, str, float, float, str]], o
 def _segmenters(train: list[Track]) -> dict[str, HSMMSegmenter]:
     jaw = [f"joint:{j}" for j in grasper_joints(train)]
     y = [t.labels for t in train]
-    return {"monitor": HSMMSegmenter(exclude=["grasper", *jaw]).fit(train, y),  # as ctxlog learn fits it
+    return {"monitor": HSMMSegmenter(**{**MONITOR_PARAMS, "exclude": ["grasper", *jaw]}).fit(train, y),  # as ctxlog learn fits it
             "grasper gated": HSMMSegmenter(grasper_gate=True).fit(train, y),
             "all signals": HSMMSegmenter(exclude=[]).fit(train, y)}
 
