@@ -118,3 +118,16 @@ def test_boosted_context_on_real_knot_tying_surgeon_held_out(jigsaws_logs: list[
     g = [segment_overlap(gauss.predict_causal(t), t.labels) for t in test]
     assert np.mean(b) > np.mean(g) + 0.1, (b, g)
     assert min(b) > 0.5, b
+
+
+def test_learn_fits_the_boosted_monitor_and_its_held_out_context_meets_the_jitter_target(model) -> None:  # type: ignore[no-untyped-def]
+    """``ctxlog learn``'s default (the session model of the fault-free sample logs): boosted, the
+    grasper and its jaw joints left out; its own leave-one-subject-out figures, as learn stores them."""
+    seg = model.segmenter
+    assert seg.emission == "boosted" and seg.boost_ is not None and seg.emission_weight == 1.0
+    assert "grasper" in seg.exclude and any(e.startswith("joint:") for e in seg.exclude)
+    mon = model.calibration.segmentation["monitor"]
+    assert mon["overlap"] > 0.8 and mon["overlap_causal"] > 0.8, mon
+    assert abs(mon["overlap"] - mon["overlap_causal"]) < 0.05  # the causal path within 5 points
+    assert mon["max_abs_jitter_s_causal"] <= 1.0  # at most 30 frames at 30 Hz
+    assert min(r["overlap_causal"] for r in mon["per_log"]) > 0.5
