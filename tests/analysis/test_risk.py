@@ -308,12 +308,17 @@ def _readable_alarm(fr: FailureRisk, violations: list[Violation]) -> tuple[int, 
     return None
 
 
-def test_vectorized_rules_equal_the_readable_rules_on_the_sample_logs(model, fault_free_logs, faulty_logs,
+def test_vectorized_rules_equal_the_readable_rules_on_the_sample_logs(fault_free_logs, faulty_logs,
                                                                       tmp_path) -> None:  # type: ignore[no-untyped-def]
     """A risk model fitted on the real violations of every sample log (margin 0, their simulator
     truth) raises, on each log, the alarm its readable rules give when checked one by one; so do
-    conjunctions of two keys and a rule that ties another, set from the readable form."""
+    conjunctions of two keys and a rule that ties another, set from the readable form. The
+    violations come from a model with the Gaussian emissions, whose context at 0 sd gives rules
+    for two failure types and excesses on several keys (the boosted default gives one)."""
+    from ctxlog.analysis import learn
     from ctxlog.analysis.annotate import annotate_log
+
+    model = learn(fault_free_logs, vision=False, segmenter_params={"emission": "gaussian"})
 
     from .conftest import truth_failures
 
