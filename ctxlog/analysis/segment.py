@@ -11,10 +11,13 @@ returns self, learned state ends in ``_``) plus JSON persistence::
 Methods:
 
 ``hmm`` (default)
-    A hidden semi-Markov model decoded over frames at ``frame_rate_hz`` (30 Hz). Emissions are
-    class-conditional Gaussians in the space of a shrinkage LDA fitted on causal windowed
-    kinematic features (joints, Cartesian position, grasper, orientation and their velocities;
-    see :func:`ctxlog.analysis.features.frame_features`), tempered by ``emission_weight``.
+    A hidden semi-Markov model decoded over frames at ``frame_rate_hz`` (30 Hz). Emissions
+    (``emission``) are class-conditional Gaussians in the space of a shrinkage LDA fitted on
+    causal windowed kinematic features (joints, Cartesian position, grasper, orientation and
+    their velocities; see :func:`ctxlog.analysis.features.frame_features`), or (``"boosted"``,
+    :data:`MONITOR_PARAMS`, ``ctxlog learn``'s default) the scaled likelihood of gradient-boosted
+    trees on those features and their recent changes (:mod:`ctxlog.analysis.boosting`); either
+    is tempered by ``emission_weight``.
     Durations are negative-binomial (each label is a chain of sub-states fitted to the mean and
     variance of the demonstrated durations). The label grammar (which label follows which, how a
     trial starts and ends) is learned from the labelled demonstrations, so repeated gesture
