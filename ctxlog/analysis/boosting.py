@@ -80,6 +80,17 @@ class BoostedTrees:
         self.classes, self.init, self.learning_rate = classes, init, learning_rate
         self.left, self.right, self.feature, self.threshold, self.value = left, right, feature, threshold, value
         self.roots, self.log_prior, self.n_features = roots, log_prior, n_features
+        # the walk's own layout: a leaf points at itself and lets every row pass (+inf), so each
+        # level is one step for every tree, without asking which nodes are leaves
+        leaf = left < 0
+        self._next = np.stack([np.where(leaf, np.arange(len(left)), left), np.where(leaf, np.arange(len(left)), right)], axis=1)
+        self._feature = np.where(leaf, 0, feature)
+        self._threshold = np.where(leaf, np.inf, threshold)
+        self._depth = 0  # the deepest tree's depth (children come after their parent: this ends)
+        frontier = roots.reshape(-1)
+        while len(frontier := frontier[~leaf[frontier]]):
+            frontier = np.concatenate([left[frontier], right[frontier]])
+            self._depth += 1
 
     @classmethod
     def fit(cls, X: np.ndarray, y: np.ndarray) -> BoostedTrees:
@@ -123,14 +134,12 @@ class BoostedTrees:
             return np.concatenate([self.raw(X[i:i + ROWS]) for i in range(0, len(X), ROWS)])
         m = len(X)
         X = np.asarray(X, np.float32)  # what sklearn's trees compare with their thresholds
-        node = np.broadcast_to(self.roots.reshape(1, -1), (m, self.roots.size)).copy()
-        rows = np.arange(m)[:, None]
-        while True:  # a level per pass: at most MAX_DEPTH
-            inner = self.left[node] >= 0
-            if not inner.any():
-                break
-            go_left = X[rows, self.feature[node]] <= self.threshold[node]
-            node = np.where(inner, np.where(go_left, self.left[node], self.right[node]), node)
+        node = np.broadcast_to(self.roots.reshape(1, -1), (m, self.roots.size))
+        flat, base = X.ravel(), np.arange(m)[:, None] * X.shape[1]
+        nxt = self._next.ravel()
+        for _ in range(self._depth):  # a level per pass
+            right = ~(flat[base + self._feature[node]] <= self._threshold[node])
+            node = nxt[2 * node + right]
         v = self.value[node].reshape(m, *self.roots.shape).sum(axis=1)
         return self.init + self.learning_rate * v
 
