@@ -57,7 +57,7 @@ sys.path.insert(0, str(ARGS.code.resolve()))
 
 from ctxlog.analysis import annotate_log, learn  # noqa: E402
 from ctxlog.analysis.features import load_track  # noqa: E402
-from ctxlog.analysis.segment import PaperSegmenter  # noqa: E402
+from ctxlog.analysis.segment import PaperSegmenter, make_segmenter  # noqa: E402
 from ctxlog.analysis.vision import analyse_video, auto_reduce  # noqa: E402
 from ctxlog.log import LogReader, LogWriter, Topic, rewrite  # noqa: E402
 
@@ -117,6 +117,10 @@ RUNS = (
     ("hmm   coarse, beside", "hmm", {"vision_mode": "coarse", "vision_workers": 1}, "coarse"),
     ("hmm   stride 3, beside", "hmm", {"vision_stride": 3, "vision_workers": 1}, "stride3"),
     ("hmm   vision off", "hmm", {"vision": False}, "none"),
+    # the same model with the Gaussian emissions instead of the boosted ones (learn's default):
+    # what the trees cost an annotate, in the same rounds
+    ("gauss full, beside", "gauss", {"vision_workers": 1}, "full"),
+    ("gauss vision off", "gauss", {"vision": False}, "none"),
 )
 PAPER_RUNS = (
     ("paper full, serial", "paper", {"vision_workers": 0}, "full"),
@@ -127,6 +131,9 @@ PAPER_RUNS = (
 def _models(train: list[Path], paper: bool) -> dict[str, Any]:
     model = learn(train)
     models = {"hmm": model}
+    tracks = [load_track(p) for p in train]
+    gauss = make_segmenter("hmm", **{**model.segmenter.get_params(), "emission": "gaussian", "emission_weight": 0.4})
+    models["gauss"] = dataclasses.replace(model, segmenter=gauss.fit(tracks, [t.labels for t in tracks]))
     if paper:
         models["paper"] = dataclasses.replace(model, segmenter=PaperSegmenter().fit(
             [load_track(p) for p in train], [load_track(p).labels for p in train]))
@@ -215,7 +222,7 @@ def main() -> int:
                 t0 = time.perf_counter()
                 call()
                 times[i].append(time.perf_counter() - t0)
-                if child is not None and not rnd % 2:
+                if child is not None and not rnd % 2 and runs[i][1] != "gauss":  # rows an older checkout lacks
                     other[i].append(against(i))
         if child is not None and child.stdin is not None:
             child.stdin.close()
