@@ -217,12 +217,12 @@ def main() -> int:
                 call()
                 ftimes[k].append(time.perf_counter() - t0)
             for i, call in enumerate(calls):
-                if child is not None and rnd % 2:
+                if child is not None and rnd % 2 and runs[i][1] != "gauss":  # rows an older checkout lacks
                     other[i].append(against(i))
                 t0 = time.perf_counter()
                 call()
                 times[i].append(time.perf_counter() - t0)
-                if child is not None and not rnd % 2 and runs[i][1] != "gauss":  # rows an older checkout lacks
+                if child is not None and not rnd % 2 and runs[i][1] != "gauss":
                     other[i].append(against(i))
         if child is not None and child.stdin is not None:
             child.stdin.close()
