@@ -35,7 +35,9 @@ def _cli(*args: str) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def jigsaws(shared_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Five real knot-tying trials converted with `ctxlog convert`, and a model learned from four."""
+    """Five real knot-tying trials converted with `ctxlog convert`, and a model learned from four,
+    with the Gaussian emissions: they decode the frames before the first gesture as "unlabelled"
+    (the boosted ones never choose it), so the name shows up where a person reads it."""
     src = shared_data / "JIGSAWS_Knot_Tying" / "kinematics" / "AllGestures"
     d = tmp_path_factory.mktemp("jigsaws_readable")
     out: dict[str, Path] = {}
@@ -44,7 +46,7 @@ def jigsaws(shared_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
         assert code == 0, stdout + stderr
         out[t] = d / f"{t}.mcap"
     model = d / "model.json"
-    learn([out[t] for t in TRAIN], vision=False).save(model)
+    learn([out[t] for t in TRAIN], vision=False, segmenter_params={"emission": "gaussian"}).save(model)
     out["model"] = model
     return out
 
