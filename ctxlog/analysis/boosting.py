@@ -177,23 +177,30 @@ class BoostedTrees:
             raise ModelError(f"{where}: expected boosted trees (classes, init, learning_rate, n_features, roots, "
                              f"left, right, feature, threshold, value, log_prior): {err}") from None
         n = len(ints["left"])
-        nodes = np.arange(n)
-        inner = ints["left"] >= 0
         k_raw = 1 if len(classes) == 2 else len(classes)
         ok = (n > 0 and all(a.ndim == 1 and len(a) == n for a in (*ints.values(), *flts.values()))
               and len(classes) >= 2 and init.shape == (k_raw,) and log_prior.shape == classes.shape
               and roots.ndim == 2 and roots.shape[1] == k_raw and ((roots >= 0) & (roots < n)).all()
               and np.isfinite(flts["threshold"]).all() and np.isfinite(flts["value"]).all()
               and np.isfinite(init).all() and np.isfinite(lr)
-              and (ints["left"][inner] > nodes[inner]).all() and (ints["right"][inner] > nodes[inner]).all()
-              and (ints["left"][inner] < n).all() and (ints["right"][inner] < n).all()
-              and ((ints["feature"][inner] >= 0) & (ints["feature"][inner] < n_feat)).all())
+              and node_links_ok(ints["left"], ints["right"], ints["feature"], n_feat))
         if not ok:
             raise ModelError(f"{where}: malformed boosted trees (node arrays of one length, children after their "
                              f"parent and inside the arrays, features < {n_feat}, finite numbers, roots "
                              f"[stages, {k_raw}] inside the arrays)")
         return cls(classes, init, lr, ints["left"], ints["right"], ints["feature"], flts["threshold"],
                    flts["value"], roots, log_prior, n_feat)
+
+
+def node_links_ok(left: np.ndarray, right: np.ndarray, feature: np.ndarray, n_features: int) -> bool:
+    """Node arrays of one or many trees (children as node indices, -1 at a leaf; arrays of one
+    length): every inner node's children come after it and inside the arrays, so a walk from any
+    root ends, and its feature indexes the feature vector."""
+    nodes = np.arange(len(left))
+    inner = left >= 0
+    return bool((left[inner] > nodes[inner]).all() and (right[inner] > nodes[inner]).all()
+                and (left[inner] < len(left)).all() and (right[inner] < len(left)).all()
+                and ((feature[inner] >= 0) & (feature[inner] < n_features)).all())
 
 
 def _init_raw(clf: Any, X: np.ndarray) -> np.ndarray:
@@ -206,4 +213,4 @@ def _init_raw(clf: Any, X: np.ndarray) -> np.ndarray:
     return (dec - clf.learning_rate * total)[0]
 
 
-__all__ = ["LAGS_S", "BoostedTrees", "Lags", "lag_frames"]
+__all__ = ["LAGS_S", "BoostedTrees", "Lags", "lag_frames", "node_links_ok"]

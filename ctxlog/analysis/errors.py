@@ -35,6 +35,7 @@ from sklearn.base import BaseEstimator
 from sklearn.ensemble import RandomForestClassifier
 
 from ..errors import ModelError
+from .boosting import node_links_ok
 from .constraints import MAX, MIN, SD, SD_FLOOR, SubtaskConstraints, parameter_values
 from .estimator import check_fitted
 from .features import UNLABELLED, Track, runs
@@ -260,13 +261,9 @@ def _check_trees(trees: Any, n_features: int, where: str) -> None:
         except (KeyError, TypeError, ValueError) as err:
             raise ModelError(f"{where}[{k}]: expected node arrays left, right, feature, threshold, p ({err})") from None
         n = len(a["left"])
-        nodes = np.arange(n)
-        inner = a["left"] >= 0
         ok = (n > 0 and all(v.ndim == 1 and len(v) == n for v in a.values())
               and np.isfinite(a["threshold"]).all() and ((a["p"] >= 0) & (a["p"] <= 1)).all()
-              and (a["right"][inner] > nodes[inner]).all() and (a["left"][inner] > nodes[inner]).all()
-              and (a["left"][inner] < n).all() and (a["right"][inner] < n).all()
-              and ((a["feature"][inner] >= 0) & (a["feature"][inner] < n_features)).all())
+              and node_links_ok(a["left"], a["right"], a["feature"], n_features))
         if not ok:
             raise ModelError(f"{where}[{k}]: malformed tree (node arrays of one length, children after "
                              f"their parent and inside the tree, features < {n_features}, finite thresholds, "
