@@ -198,6 +198,8 @@ class FrameFeatures:
         rate_hz: native sample rate (the frames are every :func:`frame_step`-th sample).
         frame_rate_hz: decoding rate (frames per second).
         exclude: signal groups or single joints left out (see :func:`frame_features`).
+        relative: also give each arm's position relative to its first frame and the vector from
+            the right tool tip to the left one (see :func:`frame_features`).
     """
 
     LAG = 5  # frames of raw history the backward differences need
@@ -208,10 +210,12 @@ class FrameFeatures:
         the backward differences): after that many clean frames a disturbance has left them."""
         return max(1, round(self.MEMORY_S / self.dt)) + self.LAG
 
-    def __init__(self, rate_hz: float, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = ()) -> None:
+    def __init__(self, rate_hz: float, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = (),
+                 relative: bool = False) -> None:
         self.step = frame_step(rate_hz, frame_rate_hz)
         self.dt = self.step / rate_hz if rate_hz > 0 else 1 / frame_rate_hz  # s between frames
         self.exclude = tuple(exclude)
+        self.relative = bool(relative)
         self.n = 0  # frames pushed so far
         self.t0: int | None = None
         self._state: dict[tuple[str, ...], object] = {}
@@ -287,13 +291,19 @@ class FrameFeatures:
         if len(pos) == 2:
             cols.append(np.linalg.norm(pos["left"] - pos["right"], axis=1, keepdims=True))
         cols.append(((t_ns - self.t0) / 1e9)[:, None])
+        if self.relative:
+            for arm, p in pos.items():
+                p0 = st.setdefault((arm, "origin"), p[:1].copy())
+                cols.append(p - p0)  # type: ignore[operator]
+            if len(pos) == 2:
+                cols.append(pos["left"] - pos["right"])
         self.n += b
         X = np.concatenate([np.asarray(c, np.float64).reshape(b, -1) for c in cols], axis=1)
         return np.nan_to_num(X, copy=False)
 
 
-def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = ()
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str, ...] = (),
+                   relative: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Causal per-frame features of a track.
 
     Returns (idx, X): native sample index of each frame (int64[m]) and float64[m, d] features:
@@ -303,10 +313,14 @@ def frame_features(track: Track, frame_rate_hz: float = 30.0, exclude: tuple[str
     elapsed time (s) and the cumulative path length of each arm (m). ``exclude`` drops signal
     groups ("grasper", "joints", "orientation", "position", "path": the cumulative path length, which
     keeps a position fault's extra distance for the rest of the log) or single joints ("joint:6").
+    ``relative`` appends, after the elapsed time, each arm's position minus its position at the
+    log's first frame (m) and the vector from the right tool tip to the left one (m, both arms
+    present): where a surgeon works, a few centimetres from where another does, then matters less
+    than how the tools move from where they started and relative to each other.
     :class:`FrameFeatures` computes the same rows frame by frame (the live monitor).
     """
     idx = track.frame_index(frame_rate_hz)
-    X = FrameFeatures(track.rate_hz, frame_rate_hz, exclude).push(track.t_ns[idx], track.arms, idx)
+    X = FrameFeatures(track.rate_hz, frame_rate_hz, exclude, relative).push(track.t_ns[idx], track.arms, idx)
     return idx, X
 
 

@@ -1,7 +1,7 @@
 """Leave-one-subject-out evaluation of the segmenters.
 
     python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--grasper-gate | --exclude grasper] [--normalize log]
-        [--emission boosted] [--json]
+        [--emission boosted] [--relative] [--json]
     python -m ctxlog.analysis.loso LOGS... --nested "normalize=none,log;emission_weight=0.2,0.4,0.8"
 
 For every subject, each method is fitted on the other subjects' labelled logs and scored on the
@@ -113,6 +113,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--emission", default="gaussian", choices=("gaussian", "boosted"),
                     help="hmm emissions: LDA-Gaussian, or boosted trees on the features and their recent "
                          "changes (see HSMMSegmenter)")
+    ap.add_argument("--relative", action="store_true",
+                    help="hmm: add each arm's position from where it started and the vector between the tool "
+                         "tips to the features (the monitor's segmenter, as `ctxlog learn` fits it)")
     ap.add_argument("--emission-weight", type=float, default=None,
                     help="hmm emission exponent (default: the segmenter's, 0.4; --nested may choose it)")
     ap.add_argument("--paper-max-iter", type=int, default=None, help="variational EM iterations of paper")
@@ -127,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "grasper" in excl:
         excl += [f"joint:{j}" for j in grasper_joints(tracks)]
     hmm: dict[str, object] = {"exclude": excl, "normalize": a.normalize, "grasper_gate": a.grasper_gate,
-                              "emission": a.emission}
+                              "emission": a.emission, "relative": a.relative}
     if a.emission_weight is not None:
         hmm["emission_weight"] = a.emission_weight
     params = {"hmm": hmm,

@@ -65,9 +65,9 @@ from .segment import (
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
-FORMAT = 4  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
+FORMAT = 5  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
 # 2: the segmenter has no grasper gate (read as an ungated segmenter, as written); 3: no boosted
-# emissions (read as the Gaussian ones, as written)
+# emissions (read as the Gaussian ones, as written); 4: no relative features (read without them)
 KIND = "ctxlog.ContextModel"
 FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calibrations without one
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
@@ -231,7 +231,7 @@ class ContextModel:
         if not isinstance(doc, dict) or doc.get("kind") != KIND:
             raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
                              f"expected {KIND!r})")
-        if doc.get("format") not in (1, 2, 3, FORMAT):
+        if doc.get("format") not in range(1, FORMAT + 1):
             raise ModelError(f"{source}: model format {doc.get('format')!r}, this ctxlog reads formats 1 to {FORMAT}")
         try:
             st = doc["state"]
@@ -504,24 +504,28 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
             it per decoding from the held-out boundary errors.
         parameters: monitored parameters (see :data:`ctxlog.analysis.constraints.PARAMETERS`).
         vision: learn the block reference track from the logs' videos.
-        segmenter_params: parameters of the segmenter; for ``hmm`` the default is
-            ``{"exclude": ["grasper"], "emission": "boosted", "emission_weight": 1.0}``
-            (``{"grasper_gate": True}``: every signal, the grasper gated by the context decoded
-            without it; ``{"exclude": []}``: every signal; ``{"emission": "gaussian"}``: the
-            LDA-Gaussian emissions at the segmenter's own weight).
+        segmenter_params: parameters of the segmenter; for ``hmm`` the defaults are
+            :data:`ctxlog.analysis.segment.MONITOR_PARAMS`: every signal with the grasper gated
+            by the context decoded without it, the relative features, boosted emissions at
+            exponent 1 (``{"exclude": ["grasper"]}``: the grasper and the jaw joints left out, no
+            gate; ``{"grasper_gate": False}``: the grasper read everywhere;
+            ``{"emission": "gaussian"}``: the LDA-Gaussian emissions at the segmenter's own weight).
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
     seg_params = dict(segmenter_params or {})
     if method == "hmm":
-        # the monitor's segmenter does not read the grasper: a grasper fault must not re-segment the
-        # log around itself (opening the jaws mid-carry would otherwise be decoded as "dropping"),
-        # and a context that moves with the jaws judges their every grasp onset in the previous
-        # subtask (the causal decoding lags the jaws; measured in docs/analysis.md, grasper gate)
-        seg_params.setdefault("exclude", [] if seg_params.get("grasper_gate") else MONITOR_PARAMS["exclude"])
-        # boosted emissions: the context on surgeons left out is 0.1-0.2 better in overlap than the
-        # Gaussian ones (docs/results.md); their scaled likelihood is used as it is (exponent 1)
-        if seg_params.setdefault("emission", MONITOR_PARAMS["emission"]) == "boosted":
+        # the monitor's segmenter reads the grasper through the gate only: a grasper fault must not
+        # re-segment the log around itself (opening the jaws mid-carry would otherwise be decoded
+        # as "dropping"), so where the jaws are implausible for the grasper-free context the frame
+        # is judged without them (docs/analysis.md, grasper gate). The relative features and the
+        # boosted emissions: the context on surgeons left out is better in overlap (docs/results.md);
+        # the boosted scaled likelihood is used as it is (exponent 1)
+        for key in ("exclude", "grasper_gate", "relative", "emission"):
+            seg_params.setdefault(key, MONITOR_PARAMS[key])
+        if "grasper" in seg_params["exclude"]:
+            seg_params["grasper_gate"] = False  # nothing to gate
+        if seg_params["emission"] == "boosted":
             seg_params.setdefault("emission_weight", MONITOR_PARAMS["emission_weight"])
     tracks = [load_track(p) for p in paths]
     if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it

@@ -71,10 +71,11 @@ from .features import (
 
 # The monitor's segmenter, as `ctxlog learn` fits it by default (the jaw joints that mirror the
 # grasper are excluded with it, found per data set by grasper_joints)
-MONITOR_PARAMS: dict[str, Any] = {"exclude": ["grasper"], "emission": "boosted", "emission_weight": 1.0}
+MONITOR_PARAMS: dict[str, Any] = {"exclude": [], "grasper_gate": True, "relative": True, "emission": "boosted",
+                                  "emission_weight": 1.0}
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
-FORMAT = 4  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
-# 3: no boosted emissions (read as emission="gaussian")
+FORMAT = 5  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
+# 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -262,8 +263,8 @@ class Segmenter(BaseEstimator):
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
-        """The segmenter of a model file's ``segmenter`` part (formats 1 to 4: see the subclasses)."""
-        if doc.get("kind") != cls.__name__ or doc.get("format") not in (1, 2, 3, FORMAT):
+        """The segmenter of a model file's ``segmenter`` part (formats 1 to 5: see the subclasses)."""
+        if doc.get("kind") != cls.__name__ or doc.get("format") not in range(1, FORMAT + 1):
             raise ModelError(f"expected a {cls.__name__} v1 to v{FORMAT} segmenter, got {doc.get('kind')!r} "
                              f"v{doc.get('format')!r}")
         seg = cls(**doc.get("params", {}))
@@ -335,6 +336,10 @@ class HSMMSegmenter(Segmenter):
         emission: ``"gaussian"`` (default): the LDA-Gaussian emissions; ``"boosted"``: boosted
             trees on the features and their recent changes (:mod:`ctxlog.analysis.boosting`),
             their scaled likelihood tempered by ``emission_weight``.
+        relative: add each arm's position relative to its first frame and the vector between the
+            tool tips to the features (:func:`ctxlog.analysis.features.frame_features`), so that
+            where a surgeon's tools work matters less than how they move. Default False (model
+            files written before this option load with it); :data:`MONITOR_PARAMS` sets it.
     """
 
     name = "hmm"
@@ -345,7 +350,7 @@ class HSMMSegmenter(Segmenter):
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
                  transition_floor: float = 1e-4, exclude: list[str] | None = None,
                  end_floor: float = 1e-4, normalize: str = "none", warmup_s: float = 1.0,
-                 grasper_gate: bool = False, emission: str = "gaussian") -> None:
+                 grasper_gate: bool = False, emission: str = "gaussian", relative: bool = False) -> None:
         self.frame_rate_hz = frame_rate_hz
         self.emission_weight = emission_weight
         self.max_substates = max_substates
@@ -358,6 +363,7 @@ class HSMMSegmenter(Segmenter):
         self.warmup_s = warmup_s
         self.grasper_gate = grasper_gate
         self.emission = emission
+        self.relative = relative
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
@@ -390,7 +396,7 @@ class HSMMSegmenter(Segmenter):
 
     def _features(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """(frame indices, features) as the emissions see them (normalized per log, see above)."""
-        idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()))
+        idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
         return idx, self.pipeline()(X)
 
     def pipeline(self) -> FeaturePipeline:
@@ -850,7 +856,7 @@ class CausalDecoder:
 
     def __init__(self, seg: HSMMSegmenter, rate_hz: float) -> None:
         self.seg = seg
-        self.ff = FrameFeatures(rate_hz, seg.frame_rate_hz, tuple(seg.exclude or ()))
+        self.ff = FrameFeatures(rate_hz, seg.frame_rate_hz, tuple(seg.exclude or ()), bool(seg.relative))
         self.norm = seg.pipeline()
         self.filt = ForwardFilter(seg)
         g = seg.gate_

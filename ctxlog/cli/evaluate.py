@@ -48,12 +48,14 @@ def evaluate(
                                       "executional-error labels (converted JIGSAWS errors/ trials; repeat "
                                       "per task): window F1 / accuracy / MCC, leave one subject out, nested; "
                                       "writes errors.md and errors.json."),
-    grasper_gate: bool = typer.Option(False, "--grasper-gate", help="With --errors: segment with the grasper "
-                                      "gate (the segmenter of `ctxlog learn --grasper-gate`) instead of "
-                                      "learn's default, which leaves the grasper out."),
+    grasper_gate: bool = typer.Option(True, "--grasper-gate/--no-grasper-gate", help="With --errors: segment "
+                                      "with the grasper gate (learn's default) or, --no-grasper-gate, "
+                                      "without the grasper and the jaw joints (`learn --segment-exclude "
+                                      "grasper`)."),
     emission: str = typer.Option("boosted", "--segment-emission", help="With --errors: the segmenter's "
-                                 "emissions, boosted (learn's default) or gaussian (LDA-Gaussian; its "
-                                 "normalization is then chosen per fold by an inner leave one subject out)."),
+                                 "emissions, boosted (learn's default) or gaussian (LDA-Gaussian, without the relative "
+                                 "features; its normalization is then chosen per fold by an inner leave one "
+                                 "subject out)."),
     as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
 ) -> None:
     """Reproduce the study's tables.
@@ -128,7 +130,7 @@ def evaluate(
     console.print(f"wrote {', '.join(Path(p).name for p in doc['files'].values())} to {out}", highlight=False)
 
 
-def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = False,
+def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = True,
                      emission: str = "boosted") -> None:
     from ..evaluate.errors import MONITOR_SEGMENTER, evaluate_errors, pooled, report_markdown
     from ..log import write_text_atomic
@@ -146,10 +148,12 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: b
                 bar.update(task, description=f"{name}: {m} done")
                 if not show:
                     _say(f"{name}: {m} done")
+            # the Gaussian emissions as they were measured (no relative features; the normalization
+            # chosen per fold by an inner leave one subject out)
             seg: dict[str, Any] = (dict(MONITOR_SEGMENTER) if emission == "boosted"
-                                   else {"exclude": ["grasper"], "emission": "gaussian"})
-            if grasper_gate:
-                seg = {**seg, "exclude": [], "grasper_gate": True}
+                                   else {"exclude": [], "grasper_gate": True, "emission": "gaussian"})
+            if not grasper_gate:
+                seg = {**seg, "exclude": ["grasper"], "grasper_gate": False}
             evs.append(evaluate_errors(paths, task=name, on_progress=tick, segmenter_params=seg))
     if len(evs) > 1:
         evs.append(pooled(evs))

@@ -56,16 +56,20 @@ def learn(
                                 "margin + 0.5."),
     persistence_ms: float = typer.Option(10.0, "--persistence-ms", help="Minimum violation duration (ms)."),
     no_vision: bool = typer.Option(False, "--no-vision", help="Do not learn the video reference track."),
-    exclude: str = typer.Option("grasper", "--segment-exclude",
+    exclude: str = typer.Option("", "--segment-exclude",
                                 help="Signals the hmm segmenter ignores (comma-separated: grasper, joints, "
                                 "orientation, path = the cumulative path length, which keeps a position "
-                                "fault for the rest of the log; '' for none). Default grasper, so a grasper fault cannot "
-                                "re-segment the log around itself."),
-    grasper_gate: bool = typer.Option(False, "--grasper-gate",
-                                      help="hmm: read the grasper for context, but only where its angle is "
-                                      "plausible for the context decoded without it (drops grasper from "
-                                      "--segment-exclude). Better context on real surgeons, more grasper "
-                                      "false alarms at grasp onsets on the simulator (docs/analysis.md)."),
+                                "fault for the rest of the log; default none). grasper also leaves out the "
+                                "jaw joints and switches the grasper gate off."),
+    grasper_gate: bool = typer.Option(True, "--grasper-gate/--no-grasper-gate",
+                                      help="hmm: read the grasper for context only where its angle is "
+                                      "plausible for the context decoded without it, so a grasper fault "
+                                      "cannot re-segment the log around itself (docs/analysis.md). "
+                                      "--no-grasper-gate reads it everywhere."),
+    relative: bool = typer.Option(True, "--segment-relative/--no-segment-relative",
+                                  help="hmm features: also each arm's position relative to where it "
+                                  "started and the vector between the tool tips (better context on "
+                                  "surgeons left out, docs/results.md)."),
     emission: str = typer.Option("boosted", "--segment-emission",
                                  help="hmm emissions: boosted (gradient-boosted trees on the features and "
                                  "their changes over the last 1/3 s and 1 s, default) or gaussian (LDA-Gaussian, "
@@ -114,11 +118,11 @@ def learn(
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
     if normalize not in ("none", "log"):
         raise InputError(f"--segment-normalize: expected none or log, got {normalize!r}")
-    excl = [x.strip() for x in exclude.split(",") if x.strip() and not (grasper_gate and x.strip() == "grasper")]
+    excl = [x.strip() for x in exclude.split(",") if x.strip()]
     if emission not in ("boosted", "gaussian"):
         raise InputError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
-    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate, "emission": emission}
-                  if method == "hmm" else {})
+    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate and "grasper" not in excl,
+                   "relative": relative, "emission": emission} if method == "hmm" else {})
     model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
                         segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)

@@ -25,9 +25,10 @@ subtask span. Per run:
 The reference is the fault-free log's causal context, not the ground truth: the question is
 how long the fault's effect lasts, apart from the segmenter's ordinary errors.
 
-Three segmenters: ``monitor`` (``ctxlog learn``'s default, boosted emissions, without the grasper and the jaw joints
-that mirror it), ``grasper gated`` (``learn --grasper-gate``: every signal, the grasper read only
-where the grasper-free context finds it plausible) and ``all signals`` (the grasper read
+Three segmenters, all with ``ctxlog learn``'s boosted emissions and relative features: ``monitor``
+(``learn``'s default: every signal, the grasper read only where the grasper-free context finds it
+plausible), ``grasper-free`` (``learn --segment-exclude grasper``: without the grasper and the jaw
+joints that mirror it) and ``all signals`` (``learn --no-grasper-gate``: the grasper read
 everywhere), so the grasper's and the gate's shares are visible.
 """
 
@@ -130,9 +131,10 @@ def _specs(track: Track, faults: Sequence[tuple[str, str, float, float, str]], o
 def _segmenters(train: list[Track]) -> dict[str, HSMMSegmenter]:
     jaw = [f"joint:{j}" for j in grasper_joints(train)]
     y = [t.labels for t in train]
-    return {"monitor": HSMMSegmenter(**{**MONITOR_PARAMS, "exclude": ["grasper", *jaw]}).fit(train, y),  # as ctxlog learn fits it
-            "grasper gated": HSMMSegmenter(grasper_gate=True).fit(train, y),
-            "all signals": HSMMSegmenter(exclude=[]).fit(train, y)}
+    return {"monitor": HSMMSegmenter(**MONITOR_PARAMS).fit(train, y),  # as ctxlog learn fits it
+            "grasper-free": HSMMSegmenter(**{**MONITOR_PARAMS, "exclude": ["grasper", *jaw],
+                                             "grasper_gate": False}).fit(train, y),
+            "all signals": HSMMSegmenter(**{**MONITOR_PARAMS, "grasper_gate": False}).fit(train, y)}
 
 
 def recovery_study(paths: Sequence[str | Path], *, faults: Sequence[tuple[str, str, float, float, str]] = DEFAULT_FAULTS,

@@ -35,17 +35,17 @@ def test_every_subtask_span_gets_each_fault(study) -> None:  # type: ignore[no-u
             assert r.observed_s == (0.0 if r.end_ns > t.t_ns[-1] else pytest.approx((t.t_ns[-1] - r.end_ns) / 1e9 + 1e-3))
 
 
-def test_a_grasper_fault_leaves_the_monitor_context_alone(study) -> None:  # type: ignore[no-untyped-def]
-    """The monitor's segmenter ignores the grasper: a forced opening cannot re-segment the log.
-    The grasper-gated one is disturbed for less of the time than the segmenter reading the
-    grasper everywhere."""
+def test_a_grasper_fault_moves_the_gated_monitor_less_than_reading_the_grasper_everywhere(study) -> None:  # type: ignore[no-untyped-def]
+    """The grasper-free segmenter ignores the grasper: a forced opening cannot re-segment the
+    log. The monitor (grasper gated) is disturbed for less of the time than the segmenter reading
+    the grasper everywhere, and it re-synchronises after every grasper fault."""
     _, rows = study
     g = [r for r in rows if r.fault.startswith("grasper")]
-    assert g and not any(r.diverged for r in g if r.segmenter == "monitor")
-    disturbed = {s: sum(r.disturbed_s for r in g if r.segmenter == s) for s in ("grasper gated", "all signals")}
+    assert g and not any(r.diverged for r in g if r.segmenter == "grasper-free")
+    disturbed = {s: sum(r.disturbed_s for r in g if r.segmenter == s) for s in ("monitor", "all signals")}
     assert any(r.diverged and r.resync_s > 0 for r in g if r.segmenter == "all signals")
-    # measured: 9.3 s against 19.5 s over these 42 runs (three logs, two subjects to learn from)
-    assert disturbed["grasper gated"] < 0.75 * disturbed["all signals"], disturbed
+    assert disturbed["monitor"] < 0.75 * disturbed["all signals"], disturbed
+    assert all(r.resynced for r in g if r.segmenter == "monitor" and r.observed_s > 0)
 
 
 def test_a_jump_diverges_only_after_it_starts(study) -> None:  # type: ignore[no-untyped-def]
@@ -105,7 +105,8 @@ def test_faulty_kinematics_is_what_inject_writes(sample_logs: Path, tmp_path: Pa
 def test_only_the_path_length_remembers_a_jump(sample_logs: Path) -> None:
     """After a jump and the trailing windows (2 s), every feature is back to its fault-free value
     except the cumulative path length, which keeps the jump's extra distance for the rest of the
-    log; ``exclude=("path",)`` leaves it out."""
+    log; ``exclude=("path",)`` leaves it out. The relative positions are back too (their origin
+    is the log's first frame)."""
     import dataclasses
 
     from ctxlog.analysis.features import frame_features
@@ -115,8 +116,9 @@ def test_only_the_path_length_remembers_a_jump(sample_logs: Path) -> None:
     kin, win = faulty_kinematics(t.path, spec)
     ft = dataclasses.replace(t, arms={**t.arms, "left": kin})
     for exclude, same in ((("grasper",), False), (("grasper", "path"), True)):
-        idx, a = frame_features(t, exclude=exclude)
-        _, b = frame_features(ft, exclude=exclude)
+        # the relative features keep the log's first position, which the jump does not move
+        idx, a = frame_features(t, exclude=exclude, relative=True)
+        _, b = frame_features(ft, exclude=exclude, relative=True)
         late = t.t_ns[idx] > win.end_ns + 2.2e9
         assert late.sum() > 30
         assert np.allclose(a[late], b[late]) == same
