@@ -122,12 +122,16 @@ def test_boosted_context_on_real_knot_tying_surgeon_held_out(jigsaws_logs: list[
 
 def test_learn_fits_the_boosted_monitor_and_its_held_out_context_meets_the_jitter_target(model) -> None:  # type: ignore[no-untyped-def]
     """``ctxlog learn``'s default (the session model of the fault-free sample logs): boosted, the
-    grasper and its jaw joints left out; its own leave-one-subject-out figures, as learn stores them."""
+    relative features, the grasper read through the gate (whose first stage leaves the grasper and
+    its jaw joints out); its own leave-one-subject-out figures, as learn stores them."""
     seg = model.segmenter
     assert seg.emission == "boosted" and seg.boost_ is not None and seg.emission_weight == 1.0
-    assert "grasper" in seg.exclude and any(e.startswith("joint:") for e in seg.exclude)
+    assert seg.relative and not seg.exclude and seg.gate_ is not None
+    stage1 = seg.gate_.stage1.exclude
+    assert "grasper" in stage1 and any(e.startswith("joint:") for e in stage1)
     mon = model.calibration.segmentation["monitor"]
-    assert mon["overlap"] > 0.8 and mon["overlap_causal"] > 0.8, mon
+    # the targets of issue #17 on the simulator: >= 0.90 on subjects left out (measured 0.914 / 0.912)
+    assert mon["overlap"] >= 0.9 and mon["overlap_causal"] >= 0.9, mon
     assert abs(mon["overlap"] - mon["overlap_causal"]) < 0.05  # the causal path within 5 points
     assert mon["max_abs_jitter_s_causal"] <= 1.0  # at most 30 frames at 30 Hz
     assert min(r["overlap_causal"] for r in mon["per_log"]) > 0.5
