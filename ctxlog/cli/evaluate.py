@@ -38,7 +38,8 @@ def evaluate(
     logs: list[Path] = typer.Option(None, "--log", help="Labelled logs for the segmentation evaluation."),
     out: Path = typer.Option(Path("eval_out"), "--out", "-o", help="Output directory (results.md, "
                              "detection.csv, evaluation.json, eval_*.png; campaign/ with --sample-logs)."),
-    methods: str = typer.Option("hmm,paper", "--methods", help="Segmentation methods to compare."),
+    methods: str = typer.Option("hmm,paper", "--methods", help="Segmentation methods to compare (hmm: the "
+                                "monitor's segmenter, as `ctxlog learn` fits it; paper: the study's DP-GMM)."),
     tol: float = typer.Option(1.0, "--tol", help="Transition-matching tolerance in s (transition Jaccard)."),
     workers: int = typer.Option(2, "--workers", "-j", help="Campaign worker processes."),
     no_segmentation: bool = typer.Option(False, "--no-segmentation", help="Skip the segmentation part."),

@@ -307,11 +307,13 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
                       on_progress=None) -> list[LosoResult]:  # type: ignore[no-untyped-def]
     """Fit each method on all subjects but one, score on the held-out subject's logs.
 
-    Labels are compared on frames at ``frame_rate_hz`` (every k-th native sample), so jitter is
-    in frames of that rate; ``tol_s`` is the transition-matching tolerance.
+    ``hmm`` is the monitor's segmenter, with ``ctxlog learn``'s default parameters
+    (:data:`ctxlog.analysis.segment.MONITOR_PARAMS`), so the figures are those of the context
+    ``annotate`` uses. Labels are compared on frames at ``frame_rate_hz`` (every k-th native
+    sample), so jitter is in frames of that rate; ``tol_s`` is the transition-matching tolerance.
     """
     from ..analysis.features import load_track
-    from ..analysis.segment import make_segmenter
+    from ..analysis.segment import MONITOR_PARAMS, make_segmenter
     from ..log import Topic
 
     tracks = [t for t in (load_track(p, Topic.LABEL_SUBTASK) for p in paths) if t.labels is not None]
@@ -327,7 +329,8 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
                 continue
             if on_progress:
                 on_progress(f"{method}: fold without subject {s}")
-            seg = make_segmenter(method).fit(train, [t.labels for t in train])
+            seg = make_segmenter(method, **(MONITOR_PARAMS if method == "hmm" else {})).fit(
+                train, [t.labels for t in train])
             for t in test:
                 idx = t.frame_index(frame_rate_hz)
                 gt = t.labels[idx]  # type: ignore[index]
