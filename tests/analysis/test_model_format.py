@@ -60,10 +60,11 @@ def test_a_format1_file_migrates_to_the_current_format_and_round_trips(sample_lo
     old = load_model(FORMAT1)
     p = old.save(tmp_path / "m2.json")
     doc = json.loads(p.read_text())
-    assert doc["format"] == FORMAT == 4 and doc["state"]["constraints"]["format"] == 2
+    assert doc["format"] == FORMAT == 5 and doc["state"]["constraints"]["format"] == 2
     assert doc["state"]["segmenter"]["state"]["gate_"] is None  # written before the grasper gate: none
     assert doc["state"]["segmenter"]["state"]["boost_"] is None  # and before boosted emissions: Gaussian
     assert doc["state"]["segmenter"]["params"]["emission"] == "gaussian"
+    assert doc["state"]["segmenter"]["params"]["relative"] is False  # and before the relative features
     # the label names, arrays in memory, are written back as the file had them (keys, order)
     names1 = json.loads(FORMAT1.read_text())["state"]["segmenter"]["state"]["names_"]
     assert list(doc["state"]["segmenter"]["state"]["names_"].items()) == list(names1.items())
@@ -125,9 +126,9 @@ def test_a_damaged_format1_file_is_refused_with_its_key_path(tmp_path: Path) -> 
     p.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match=rf"bad\.json: invalid model file .*stats_\[0\]\.stats\.{k}\.sd"):
         load_model(p)
-    doc["format"] = 5
+    doc["format"] = 6
     p.write_text(json.dumps(doc))
-    with pytest.raises(ModelError, match="model format 5; this ctxlog reads formats 1, 2, 3, 4"):
+    with pytest.raises(ModelError, match="model format 6; this ctxlog reads formats 1, 2, 3, 4, 5"):
         load_model(p)
 
 
