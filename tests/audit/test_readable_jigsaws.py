@@ -66,7 +66,11 @@ def test_annotate_prints_gesture_names_and_unlabelled(jigsaws: dict[str, Path], 
     named = re.findall(r"\bG(\d+) ([A-Z][a-z]+)", flat)
     assert len(named) >= 5 and all(GESTURES[int(g)].split()[0] == w for g, w in named), named
     # no bare gesture code and no -1 in a table cell or the subtask list
-    assert not re.search(r"\bG\d+\b(?=\s*(?:│|\||@|->|$))", text, re.MULTILINE), text
+    # (a code at the end of a line whose next line starts with its name is the console's word wrap)
+    bare = [m for m in re.finditer(r"\bG(\d+)\b(?=\s*(?:│|\||@|->|$))", text, re.MULTILINE)
+            if not (text[m.end():m.end() + 1] in (" ", "\n") and "\n" in text[m.end():m.end() + 3]
+                    and text[m.end():].lstrip().startswith(GESTURES.get(int(m.group(1)), "\0")))]
+    assert not bare, [repr(text[max(0, m.start() - 200):m.end() + 200]) for m in bare]
     assert not re.search(r"(?:│|\|)\s*-1\s*(?:│|\||$)", text, re.MULTILINE), text
     assert "'-1'" not in text and "unlabelled" in text
 
