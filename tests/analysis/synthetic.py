@@ -1,4 +1,5 @@
-"""A one-subtask 1 kHz left-arm track for violation tests, and constraints fitted on its calm twin."""
+"""A one-subtask 1 kHz left-arm track for violation tests, constraints fitted on its calm twin, and
+random block splits for the push-in-blocks tests."""
 
 from __future__ import annotations
 
@@ -24,3 +25,14 @@ def grasper_constraints(n: int, calm_rad: float = 0.5) -> SubtaskConstraints:
     """Grasper constraints fitted on an ``n``-sample track held at ``calm_rad``."""
     train = grasper_track(np.full(n, calm_rad), "train")
     return SubtaskConstraints(parameters=("grasper",), arms=("left",)).fit([train], [train.labels])
+
+
+def random_blocks(n: int, seed: int, longest: int) -> list[tuple[int, int]]:
+    """``[a, b)`` spans of random lengths 1 .. ``longest - 1`` that cover ``0 .. n`` in order."""
+    rng = np.random.default_rng(seed)
+    out, a = [], 0
+    while a < n:
+        b = min(n, a + int(rng.integers(1, longest)))
+        out.append((a, b))
+        a = b
+    return out

@@ -20,6 +20,8 @@ from ctxlog.errors import ModelError
 from ctxlog.faults.inject import faulty_kinematics
 from ctxlog.faults.models import FaultSpec, Window
 
+from .synthetic import random_blocks
+
 FORMAT1 = Path(__file__).parent / "data" / "model_format1.json"
 
 
@@ -74,12 +76,7 @@ def test_the_live_decoder_gives_the_whole_log_causal_context_in_any_blocks(fitte
     for track in (tr, dataclasses.replace(tr, arms={**tr.arms, "left": kin})):
         idx = track.frame_index(seg.frame_rate_hz)
         dec = seg.causal_decoder(track.rate_hz)
-        rng = np.random.default_rng(7)
-        out, a = [], 0
-        while a < len(idx):
-            b = min(len(idx), a + int(rng.integers(1, 90)))
-            out.append(dec.push(track.t_ns[idx[a:b]], track.arms, idx[a:b]))
-            a = b
+        out = [dec.push(track.t_ns[idx[a:b]], track.arms, idx[a:b]) for a, b in random_blocks(len(idx), 7, 90)]
         live = expand_to_samples(idx, seg.states_[np.concatenate(out)], len(track), causal=True)
         np.testing.assert_array_equal(live, seg.predict_causal(track))
 

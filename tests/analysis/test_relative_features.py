@@ -10,6 +10,8 @@ import numpy as np
 
 from ctxlog.analysis.features import FrameFeatures, frame_features, load_track
 
+from .synthetic import random_blocks
+
 
 def _shifted(track, d: np.ndarray):  # type: ignore[no-untyped-def]
     return dataclasses.replace(track, arms={a: dataclasses.replace(k, position=k.position + d)
@@ -40,10 +42,5 @@ def test_pushed_in_blocks_the_relative_features_equal_the_whole_log(sample_logs:
     t = load_track(sample_logs / "S3_T2.mcap")
     idx, whole = frame_features(t, relative=True)
     ff = FrameFeatures(t.rate_hz, 30.0, (), relative=True)
-    rng = np.random.default_rng(3)
-    parts, a = [], 0
-    while a < len(idx):
-        b = min(len(idx), a + int(rng.integers(1, 60)))
-        parts.append(ff.push(t.t_ns[idx[a:b]], t.arms, idx[a:b]))
-        a = b
+    parts = [ff.push(t.t_ns[idx[a:b]], t.arms, idx[a:b]) for a, b in random_blocks(len(idx), 3, 60)]
     np.testing.assert_array_equal(np.concatenate(parts), whole)
