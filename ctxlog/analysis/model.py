@@ -320,7 +320,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     signed: dict[str, list[dict[str, list[float]]]] = {"offline": [], "causal": []}
     subjects = [t.subject for t in tracks]
     by_subject = len(set(subjects)) >= 3
-    # the monitor's segmenter (without the grasper by default) and, for comparison, the same
+    # the monitor's segmenter (grasper gated by default) and, for comparison, the same
     # method on every signal: both scored on each held-out log
     seg_rows: dict[str, list[dict[str, float]]] = {"monitor": [], "all_signals": []}
     all_signals = ({**seg_params, "exclude": [], "grasper_gate": False}

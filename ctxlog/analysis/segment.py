@@ -15,7 +15,8 @@ Methods:
     (``emission``) are class-conditional Gaussians in the space of a shrinkage LDA fitted on
     causal windowed kinematic features (joints, Cartesian position, grasper, orientation and
     their velocities; see :func:`ctxlog.analysis.features.frame_features`), or (``"boosted"``,
-    :data:`MONITOR_PARAMS`, ``ctxlog learn``'s default) the scaled likelihood of gradient-boosted
+    :data:`MONITOR_PARAMS`, ``ctxlog learn``'s default, with ``relative=True``: each arm's position
+    from where it started and the vector between the tool tips) the scaled likelihood of gradient-boosted
     trees on those features and their recent changes (:mod:`ctxlog.analysis.boosting`); either
     is tempered by ``emission_weight``.
     Durations are negative-binomial (each label is a chain of sub-states fitted to the mean and
@@ -25,8 +26,8 @@ Methods:
     Offline: Viterbi; causal: forward filtering (argmax of the filtered label marginal). Both are
     vectorized over states with a Python loop over frames (30 Hz, not 1 kHz).
 
-    ``grasper_gate=True`` (``ctxlog learn --grasper-gate``; not the default, docs/analysis.md says
-    why) reads the grasper for context without
+    ``grasper_gate=True`` (:data:`MONITOR_PARAMS`, ``ctxlog learn``'s default) reads the grasper
+    for context without
     letting a grasper fault choose the context around itself: a first decode without the grasper
     and the jaw joints gives the grasper-free context; a frame's emissions include the grasper
     only where every arm's grasper angle lies in the range the demonstrations show for that
