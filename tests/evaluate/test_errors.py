@@ -201,7 +201,12 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
 
 def test_error_evaluation_rows_on_real_suturing(suturing):
     _, out = suturing
-    ev = evaluate_errors(sorted(out.glob("*.mcap")))
+    # two trials of each of the four subjects (the whole task takes minutes with the gated segmenter)
+    by_subject: dict[str, list] = {}
+    for p in sorted(out.glob("*.mcap")):
+        by_subject.setdefault(p.stem.split("_")[-1][0], []).append(p)
+    logs = [p for ps in by_subject.values() for p in ps[:2]]
+    ev = evaluate_errors(logs)
     sizes = {ev.rows[r]["n"] for r in ROWS}
     assert len(sizes) == 1  # every row scores the same windows
     allw = ev.rows["all windows erroneous"]
@@ -210,7 +215,7 @@ def test_error_evaluation_rows_on_real_suturing(suturing):
     # with ground-truth gestures, whole-gesture evidence separates erroneous clips from safe ones
     assert ev.rows["ctxlog detector, offline, oracle gestures"]["mcc"] > 0.2
     assert set(ev.thresholds) == {"B", "C", "D", "E"}
-    assert set(ev.segmentation) == {p.stem for p in out.glob("*.mcap")}
+    assert set(ev.segmentation) == {p.stem for p in logs}
 
 
 def test_log_normalized_segmenter_ignores_where_the_tools_work(suturing):
