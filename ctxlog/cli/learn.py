@@ -121,8 +121,8 @@ def learn(
     excl = [x.strip() for x in exclude.split(",") if x.strip()]
     if emission not in ("boosted", "gaussian"):
         raise InputError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
-    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate and "grasper" not in excl,
-                   "relative": relative, "emission": emission} if method == "hmm" else {})
+    seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate, "relative": relative,
+                   "emission": emission} if method == "hmm" else {})
     model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
                         segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)
