@@ -12,11 +12,11 @@ A log's context is **unreliable** when segments whose confidence is below
 offline decoding (the whole-log evidence). The monitor's bounds are per subtask, so on such a log
 they mean little. Both numbers come from leave-one-subject-out runs
 (``python -m ctxlog.evaluate.confidence``, docs/analysis.md): on the simulated sample logs
-low-confidence segments cover at most 20 % of a log; on the JIGSAWS trials, where the
-segmenter gets 0.2-0.75 overlap, up to 57-61 %. The segmenter is overconfident, though: some
-trials it gets wrong (Needle_Passing_D003, overlap 0.21) it decodes with confidence above 0.9
-almost everywhere, so a reliable verdict is no proof that the context is right; an unreliable
-one is a warning that it is not.
+low-confidence segments cover at most 18 % of a log with the monitor's segmenter; on JIGSAWS
+knot tying the verdict flags 3 of 13 trials, the task's worst among them. The segmenter is
+overconfident, though: the Needle Passing trials it gets most wrong (D003 and D004, overlap 0.24
+and 0.32) it decodes at a mean posterior of 0.96-0.98, so a reliable verdict is no proof that the
+context is right; an unreliable one is a warning that it is not.
 
 The ``paper`` baseline has no posterior: it gets no confidence and no verdict.
 """

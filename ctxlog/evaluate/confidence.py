@@ -1,11 +1,13 @@
 """Segment confidence against segmentation quality, leave one subject out: where the numbers of
 :mod:`ctxlog.analysis.confidence` come from.
 
-    python -m ctxlog.evaluate.confidence LOGS... [--normalize log] [--exclude grasper] [--json]
+    python -m ctxlog.evaluate.confidence LOGS... [--exclude grasper] [--no-grasper-gate] [--emission gaussian] [--json]
 
-For every subject, an ``hmm`` segmenter is fitted on the other subjects' labelled logs (the
-monitor's segmenter: without the grasper and the jaw joints that mirror it, as ``ctxlog learn``
-does by default) and run on the held-out subject's logs. Per log it prints the segment
+For every subject, an ``hmm`` segmenter is fitted on the other subjects' labelled logs (by
+default the monitor's segmenter, :data:`~ctxlog.analysis.segment.MONITOR_PARAMS`, as ``ctxlog
+learn`` fits it; ``--exclude grasper --no-grasper-gate --emission gaussian --no-relative`` gives
+the grasper-free Gaussian segmenter the thresholds were first chosen on) and run on the held-out
+subject's logs. Per log it prints the segment
 overlap of both decodings, the mean confidence, the fraction of the log in low-confidence segments (below
 ``--threshold``), the longest such stretch, and the verdict at ``--max-low-fraction``. The
 thresholds are not fitted here: they are the module's constants, chosen on the simulated sample
@@ -30,23 +32,25 @@ from ..analysis.confidence import (
     decode_with_confidence,
 )
 from ..analysis.features import Track, grasper_joints, load_track
-from ..analysis.segment import HSMMSegmenter, segment_overlap
+from ..analysis.segment import MONITOR_PARAMS, HSMMSegmenter, segment_overlap
 
 
-def confidence_loso(tracks: Sequence[Track], *, exclude: Sequence[str] = ("grasper",), normalize: str = "none",
-                    grasper_gate: bool = False,
+def confidence_loso(tracks: Sequence[Track], *, params: dict[str, Any] | None = None,
                     threshold: float = LOW_CONFIDENCE, max_low_fraction: float = MAX_LOW_FRACTION
                     ) -> list[dict[str, Any]]:
     """One row per labelled log: overlaps, confidence statistics and the reliability verdict of
-    the segmenter fitted without the log's subject."""
+    the ``hmm`` segmenter with ``params`` (default :data:`MONITOR_PARAMS`) fitted without the
+    log's subject. ``"grasper"`` in ``params["exclude"]`` drops the jaw joints that mirror it too."""
     tracks = [t for t in tracks if t.labels is not None]
-    excl = list(exclude)
+    params = dict(MONITOR_PARAMS if params is None else params)
+    excl = list(params.get("exclude", []))
     if "grasper" in excl:
         excl += [f"joint:{j}" for j in grasper_joints(list(tracks))]
+    params["exclude"] = excl
     rows = []
     for s in sorted({t.subject for t in tracks}):
         train = [t for t in tracks if t.subject != s]
-        seg = HSMMSegmenter(exclude=excl, normalize=normalize, grasper_gate=grasper_gate).fit(train, [t.labels for t in train])
+        seg = HSMMSegmenter(**params).fit(train, [t.labels for t in train])
         for t in (t for t in tracks if t.subject == s):
             ids, conf = decode_with_confidence(seg, t)
             assert conf is not None  # an HSMMSegmenter has posteriors
@@ -67,17 +71,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("logs", nargs="+", type=Path, help="labelled canonical logs (.mcap) of one task")
     ap.add_argument("--normalize", default="none", choices=("none", "log"), help="hmm feature normalization")
-    ap.add_argument("--exclude", default="grasper", help="signals the segmenter ignores ('' = none)")
-    ap.add_argument("--grasper-gate", action="store_true", help="read the grasper through the grasper gate "
-                    "(with --exclude '')")
+    ap.add_argument("--exclude", default="", help="signals the segmenter ignores, e.g. grasper (also switches "
+                    "the grasper gate off)")
+    ap.add_argument("--no-grasper-gate", action="store_true", help="read the grasper everywhere, not through "
+                    "the grasper gate")
+    ap.add_argument("--emission", default=MONITOR_PARAMS["emission"], choices=("gaussian", "boosted"),
+                    help="hmm emissions (default: the monitor's)")
+    ap.add_argument("--no-relative", action="store_true", help="without the relative position features")
     ap.add_argument("--threshold", type=float, default=LOW_CONFIDENCE, help="low segment confidence (unit 1)")
     ap.add_argument("--max-low-fraction", type=float, default=MAX_LOW_FRACTION,
                     help="largest fraction of a reliable log in low-confidence segments")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
-    rows = confidence_loso([load_track(p) for p in a.logs], exclude=[x for x in a.exclude.split(",") if x],
-                           normalize=a.normalize, grasper_gate=a.grasper_gate, threshold=a.threshold,
+    excl = [x for x in a.exclude.split(",") if x]
+    params = {**MONITOR_PARAMS, "exclude": excl, "normalize": a.normalize, "emission": a.emission,
+              "grasper_gate": not a.no_grasper_gate and "grasper" not in excl, "relative": not a.no_relative}
+    if a.emission != MONITOR_PARAMS["emission"]:
+        params.pop("emission_weight")  # the monitor's weight is the boosted emissions'; gaussian keeps its default
+    rows = confidence_loso([load_track(p) for p in a.logs], params=params, threshold=a.threshold,
                            max_low_fraction=a.max_low_fraction)
     if a.json:
         print(json.dumps(rows, indent=1))

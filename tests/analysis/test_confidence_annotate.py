@@ -116,3 +116,25 @@ def test_annotate_warns_when_the_context_is_unreliable(needle_passing_d004, tmp_
     res = CliRunner().invoke(app, ["annotate", str(log), "-m", str(model_path), "-o", str(out), "--no-vision",
                                    "--force"])
     assert res.exit_code == 0 and "context unreliable" in res.stderr
+
+
+def test_the_monitors_segmenter_flags_the_knot_tying_trial_it_gets_worst(jigsaws_logs: list[Path]) -> None:
+    """Leave subject G out of knot tying, fit the monitor's own segmenter (learn's default) on the
+    other ten trials: the verdict calls G001, whose context is the worst decoded of the task
+    (docs/analysis.md), unreliable and G002 reliable, and the unreliable one is decoded worse."""
+    from ctxlog.analysis.confidence import context_reliability
+    from ctxlog.analysis.segment import MONITOR_PARAMS, HSMMSegmenter, segment_overlap
+
+    tracks = [load_track(p) for p in jigsaws_logs]
+    train = [t for t in tracks if t.subject != "G"]
+    seg = HSMMSegmenter(**MONITOR_PARAMS).fit(train, [t.labels for t in train])
+    verdict, overlap = {}, {}
+    for t in (t for t in tracks if Path(t.path).stem in ("Knot_Tying_G001", "Knot_Tying_G002")):
+        ids, conf = decode_with_confidence(seg, t)
+        assert conf is not None
+        verdict[Path(t.path).stem] = context_reliability(t.t_ns, conf)
+        overlap[Path(t.path).stem] = segment_overlap(ids["offline"], t.labels)
+    bad, good = verdict["Knot_Tying_G001"], verdict["Knot_Tying_G002"]
+    assert not bad.reliable and bad.low_fraction["offline"] > bad.max_low_fraction
+    assert good.reliable
+    assert overlap["Knot_Tying_G001"] < overlap["Knot_Tying_G002"]
