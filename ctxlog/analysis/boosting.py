@@ -33,7 +33,7 @@ SUBSAMPLE = 0.5
 MIN_SAMPLES_LEAF = 20
 RANDOM_STATE = 0
 TRAIN_STEP = 2  # every second frame trains the trees (15 Hz: neighbouring 30 Hz frames are nearly the same)
-ROWS = 1024  # frames walked through the trees at once
+ROWS = 128  # frames walked through the trees at once (their node arrays stay in the CPU's cache)
 
 
 def lag_frames(frame_rate_hz: float) -> tuple[int, ...]:
@@ -129,17 +129,22 @@ class BoostedTrees:
 
     def raw(self, X: np.ndarray) -> np.ndarray:
         """Raw scores float[m, K'] (K' = K, or 1 for two classes): the init plus every tree's value
-        (rows in blocks of :data:`ROWS`, which bounds the memory of walking every tree at once)."""
+        (rows in blocks of :data:`ROWS`, which bounds the memory of walking every tree at once
+        and keeps it in the cache; every row is walked alone, so the blocks do not change a bit)."""
         if len(X) > ROWS:
             return np.concatenate([self.raw(X[i:i + ROWS]) for i in range(0, len(X), ROWS)])
         m = len(X)
         X = np.asarray(X, np.float32)  # what sklearn's trees compare with their thresholds
-        node = np.broadcast_to(self.roots.reshape(1, -1), (m, self.roots.size))
-        flat, base = X.ravel(), np.arange(m)[:, None] * X.shape[1]
+        roots = self.roots.reshape(-1)
         nxt = self._next.ravel()
-        for _ in range(self._depth):  # a level per pass
+        node = roots
+        if self._depth:  # the roots' level: one feature column and threshold per tree, for every row
+            node = nxt[2 * roots + ~(X[:, self._feature[roots]] <= self._threshold[roots])]
+        flat, base = X.ravel(), np.arange(m)[:, None] * X.shape[1]
+        for _ in range(self._depth - 1):  # a level per pass
             right = ~(flat[base + self._feature[node]] <= self._threshold[node])
             node = nxt[2 * node + right]
+        node = np.broadcast_to(node, (m, roots.size))  # trees that are a single leaf
         v = self.value[node].reshape(m, *self.roots.shape).sum(axis=1)
         return self.init + self.learning_rate * v
 

@@ -47,6 +47,25 @@ def test_node_arrays_score_what_sklearn_scores(held_out) -> None:  # type: ignor
     np.testing.assert_allclose(np.exp(seg.boost_.log_proba(X)), clf.predict_proba(X), rtol=1e-9, atol=1e-12)
 
 
+def test_walk_equals_a_tree_by_tree_walk_bit_for_bit_in_any_blocks(held_out) -> None:  # type: ignore[no-untyped-def]
+    """The level-by-level walk of every tree at once gives, to the bit, what following each tree
+    from its root to its leaf gives (the textbook walk), however the rows are split."""
+    seg, held = held_out
+    b = seg.boost_
+    _, X = seg._features(held[0])
+    assert len(X) > boosting.ROWS
+    raw = b.raw(X)
+    assert np.array_equal(np.concatenate([b.raw(X[i:i + 37]) for i in range(0, len(X), 37)]), raw)
+    x32 = np.asarray(X, np.float32)
+    for row in (0, 1, len(X) // 2, len(X) - 1):
+        leaves = np.empty(b.roots.shape, np.int64)
+        for (stage, k), node in np.ndenumerate(b.roots):
+            while b.left[node] >= 0:
+                node = b.left[node] if x32[row, b.feature[node]] <= b.threshold[node] else b.right[node]
+            leaves[stage, k] = node
+        assert np.array_equal(b.init + b.learning_rate * b.value[leaves].sum(axis=0), raw[row])
+
+
 def test_lags_are_causal_and_split_free(held_out) -> None:  # type: ignore[no-untyped-def]
     seg, held = held_out
     X = seg._features(held[0])[1][:, :5].copy()
