@@ -139,7 +139,7 @@ class Renderer:
         base *= (1.0 + 0.03 * fine)[..., None]  # soft mottling of the drape
         tex = np.clip(base, 0, 255).astype(np.uint8)
         # Homography: texture pixel (col, row) -> table point (x, y, table_z) -> image pixel.
-        src = np.float32([[0, 0], [tw - 1, 0], [tw - 1, th - 1], [0, th - 1]])
+        src = np.array([[0, 0], [tw - 1, 0], [tw - 1, th - 1], [0, th - 1]], np.float32)
         world = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
         pts = np.c_[world, np.full(4, self.scene.table_z)]
         dst = self.cam.project(pts).astype(np.float32)

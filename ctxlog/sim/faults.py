@@ -56,6 +56,8 @@ def perturb(kin: Kinematics, arm: RcmArm, fault: Fault) -> Kinematics:
     """The trajectory with ``fault`` added (new arrays; the input is untouched)."""
     if fault.type not in FAULT_TYPES:
         raise ValueError(f"unknown fault type {fault.type!r}; expected one of {FAULT_TYPES}")
+    if kin.position is None or kin.grasper_angle is None:
+        raise ValueError("perturb needs the arm's position and grasper_angle")
     w = fault.window(kin.t_ns)
     pos, pos_d = kin.position.copy(), (kin.position_desired if kin.position_desired is not None
                                        else kin.position).copy()

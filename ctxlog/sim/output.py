@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..log import Labels, LogWriter, Meta, Topic
+from ..log import Kinematics, Labels, LogWriter, Meta, Topic
 from .kinematics import matrix_from_quat
 from .replay import SimResult
 from .task import CONTROL_HZ, ROBOT, VIDEO_FPS
@@ -102,7 +102,7 @@ class _VideoOut:
             raise FileExistsError(f"{path}: exists (pass --force to replace it)")
         self.path = path
         self.part = path.with_name(path.stem + ".part" + path.suffix)  # keep the extension for FFMPEG
-        self.w = cv2.VideoWriter(str(self.part), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), VIDEO_FPS,
+        self.w = cv2.VideoWriter(str(self.part), cv2.VideoWriter.fourcc(*VIDEO_FOURCC), VIDEO_FPS,
                                  (width, height))
         if not self.w.isOpened():
             raise RuntimeError(f"{path}: OpenCV cannot open a {VIDEO_FOURCC} video writer")
@@ -150,6 +150,14 @@ def raven_columns() -> list[str]:
     return cols
 
 
+def _raven_field(kin: Kinematics, name: str, arm: str) -> np.ndarray:
+    """Field ``name`` of ``kin`` (SI units); ValueError if the arm does not carry it."""
+    v: np.ndarray | None = getattr(kin, name)
+    if v is None:
+        raise ValueError(f"the Raven CSV needs the {arm} arm's {name}, which the kinematics lack")
+    return v
+
+
 def write_raven_csv(res: SimResult, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
     """The ``raven_state`` topic as ``rostopic echo -p`` writes it (one row per 1 kHz sample).
 
@@ -169,12 +177,12 @@ def write_raven_csv(res: SimResult, path: str | os.PathLike[str], *, overwrite: 
     stamp = left.t_ns
     recv = stamp + rng.integers(80_000, 600_001, n)
     seg = (res.labels.at(stamp) if res.labels is not None else np.full(n, -1)).astype(np.int64)
-    pos = np.c_[left.position, right.position] * 1e6
-    pos_d = np.c_[left.position_desired, right.position_desired] * 1e6
-    ori = np.c_[matrix_from_quat(left.orientation).reshape(n, 9),
-                matrix_from_quat(right.orientation).reshape(n, 9)]
-    jpos = np.rad2deg(np.c_[left.joint_positions, right.joint_positions])
-    grasp = np.c_[left.grasper_angle, right.grasper_angle]
+    arms = (("left", left), ("right", right))
+    pos = np.c_[tuple(_raven_field(k, "position", a) for a, k in arms)] * 1e6
+    pos_d = np.c_[tuple(_raven_field(k, "position_desired", a) for a, k in arms)] * 1e6
+    ori = np.c_[tuple(matrix_from_quat(_raven_field(k, "orientation", a)).reshape(n, 9) for a, k in arms)]
+    jpos = np.rad2deg(np.c_[tuple(_raven_field(k, "joint_positions", a) for a, k in arms)])
+    grasp = np.c_[tuple(_raven_field(k, "grasper_angle", a) for a, k in arms)]
     cols: list[np.ndarray] = [recv, np.arange(n), stamp, np.full(n, 3), np.zeros(n, np.int64)]
     fmt = ["%d", "%d", "%d", FRAME_ID, "%d", "%d"]
     cols += list(np.round(pos).astype(np.int64).T)

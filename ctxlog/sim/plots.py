@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..log import LogReader, Topic
 from .task import SUBTASKS
 
@@ -29,6 +30,9 @@ def plot_demos(logs: list[Path], out: Path) -> Path:
             labels = r.labels(Topic.LABEL_SUBTASK)
             events = r.events(Topic.TRUTH_EVENTS)
             faults = r.events(Topic.TRUTH_FAULT) if r.has(Topic.TRUTH_FAULT) else []
+        if kin.position is None or kin.grasper_angle is None:
+            raise InputError(f"{path}: {Topic.KIN_LEFT} lacks position or grasper_angle; the demo plot "
+                             "shows both")
         t0 = kin.t_ns[0]
         t = (kin.t_ns - t0) / 1e9
         for col, (y, name) in enumerate(((kin.position[:, 0] * 1e3, "x (mm)"),

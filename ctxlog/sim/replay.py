@@ -82,6 +82,8 @@ def _tool_state(kin: Kinematics, i: int) -> tuple[np.ndarray, float, np.ndarray]
         axis = matrix_from_quat(kin.orientation[i:i + 1])[0, :, 0]
     else:
         axis = np.array([1.0, 0.0, 0.0])
+    # SimResult arms always carry position: simulate() rejects arms without it.
+    assert kin.position is not None
     return kin.position[i].copy(), g, axis
 
 
@@ -106,6 +108,8 @@ def infer_scene(left: Kinematics) -> Scene:
         g = left.grasper_angle
         idx = np.flatnonzero((g[1:] < GRASP_ANGLE) & (g[:-1] >= GRASP_ANGLE))
         if len(idx):
+            if left.position is None:
+                raise ValueError("the left arm's kinematics carry no position to place the block at")
             p = left.position[idx[0] + 1]
             sc.block_centre = [float(p[0]), float(p[1]), sc.table_z + 0.5 * sc.block_size]
     return sc

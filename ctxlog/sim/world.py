@@ -184,6 +184,8 @@ def simulate(left: Kinematics, scene: Scene, *, subtask: np.ndarray | None = Non
     t_ns = left.t_ns
     n = len(t_ns)
     tip = left.position
+    if tip is None:
+        raise ValueError("the left arm's kinematics carry no position")
     if left.grasper_angle is None:
         raise ValueError("the left arm's kinematics carry no grasper_angle")
     g = left.grasper_angle
@@ -269,6 +271,8 @@ def _drop_failed(t_ns: np.ndarray, tip: np.ndarray, state: np.ndarray, scene: Sc
 def collisions(kin: Kinematics, scene: Scene, arm: str) -> list[WorldEvent]:
     """Tool-tip contacts with the table and the obstacle (contacts < 50 ms apart merged)."""
     tip, t_ns = kin.position, kin.t_ns
+    if tip is None:
+        raise ValueError(f"the {arm} arm's kinematics carry no position")
     gap = 50
     out = []
     table = tip[:, 2] < scene.table_z
