@@ -87,7 +87,7 @@ def decode_with_confidence(seg: Segmenter, track: Track
         off, cau = seg.predict_both(track)
         return {"offline": off, "causal": cau}, None
     off, cau, p_off, p_cau = both(track)
-    col = np.searchsorted(seg.states_, np.r_[off, cau])  # type: ignore[attr-defined]
+    col = np.searchsorted(seg.states_, np.concatenate([off, cau]))  # type: ignore[attr-defined]
     n = len(off)
     rows = np.arange(n)
     conf = {"offline": DecodingConfidence("offline", off, p_off[rows, col[:n]]),

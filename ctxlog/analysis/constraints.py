@@ -239,10 +239,11 @@ class SubtaskConstraints(BaseEstimator):
         W = len(EDGE_WINDOWS_S)
         for arm in self.arms:
             for p in self.parameters:
-                vals = [parameter_values(t, arm, p, shared) for t in tracks]
-                if any(v is None for v in vals):
+                got = [parameter_values(t, arm, p, shared) for t in tracks]
+                vals = [v for v in got if v is not None]
+                if len(vals) < len(got):  # some log lacks the signal: no bound on it
                     continue
-                v_all = np.concatenate(vals)  # type: ignore[arg-type]
+                v_all = np.concatenate(vals)
                 fin = v_all[np.isfinite(v_all)]
                 floor = float(self.sd_floor_frac * (fin.max() - fin.min())) if len(fin) else 0.0
                 st = np.full((len(subtasks), len(STATS)), np.nan)
@@ -255,10 +256,10 @@ class SubtaskConstraints(BaseEstimator):
                     # per-demonstration extremes: their spread is how far a new demonstration's
                     # extreme may plausibly lie beyond the pooled one
                     ext = [(float(v[m].min()), float(v[m].max())) for v, y in zip(vals, labels, strict=True)
-                           if (m := (np.asarray(y) == s) & np.isfinite(v)).any()]  # type: ignore[arg-type]
+                           if (m := (np.asarray(y) == s) & np.isfinite(v)).any()]
                     mins, maxs = np.array([e[0] for e in ext]), np.array([e[1] for e in ext])
                     sd = float(x.std())
-                    edge = _edge_stats(vals, labels, tracks, s)  # type: ignore[arg-type]
+                    edge = _edge_stats(vals, labels, tracks, s)
                     whole = np.array([x.min(), x.max(), sd])
                     edge = np.where(np.isfinite(edge), edge, whole)  # windows no demonstration reaches
                     st[i] = (x.min(), x.max(), x.mean(), sd, len(x), len(ext),
@@ -375,7 +376,7 @@ class SubtaskConstraints(BaseEstimator):
         """The ``ctxlog.bounds.json`` attachment (docs/log-format.md). With per-parameter
         margins the top-level ``margin_sd`` is the largest one and ``margin_mode`` says so."""
         per = isinstance(margin_sd, dict)
-        top = max(margin_sd.values()) if per and margin_sd else margin_sd
+        top = max(margin_sd.values()) if isinstance(margin_sd, dict) and margin_sd else margin_sd
         B = self.bounds(margin_sd)
         subs = [str(int(s)) for s in self.subtasks_]
         params = []
@@ -435,7 +436,8 @@ def _nan_to_null(a: np.ndarray) -> list[Any]:
     """Nested lists of ``a`` with None (JSON null) for NaN."""
     if np.isfinite(a).all():
         return a.tolist()  # type: ignore[no-any-return]
-    return np.where(np.isfinite(a), a, None).tolist()  # type: ignore[no-any-return]
+    # numpy's stubs reject None as where's fill value, which gives a legal object array
+    return np.where(np.isfinite(a), a, None).tolist()  # type: ignore[call-overload]
 
 
 def _state_from_format1(st: dict[str, Any]) -> dict[str, np.ndarray]:

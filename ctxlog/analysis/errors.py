@@ -389,7 +389,9 @@ class ExecutionalErrorDetector(BaseEstimator):
         The forests learn on the ground-truth gestures as context (training on a segmenter's
         cross-fitted output instead was measured and was no better on unseen subjects)."""
         env = Envelope.fit(tracks, gestures, errors, tuple(self.parameters))
-        forests, thr, mcc = {}, {}, {}
+        forests: dict[str, _Forest] = {}
+        thr: dict[str, float] = {}
+        mcc: dict[str, float | None] = {}
         subjects = [t.subject for t in tracks]
         for mode in ("causal", "offline"):
             x, y = _training_frames(tracks, gestures, errors, env, causal=mode == "causal")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,6 +70,22 @@ class Track:
     def frame_index(self, frame_rate_hz: float) -> np.ndarray:
         """Native sample indices of the decimated frames (every ``step``-th sample)."""
         return np.arange(0, len(self), frame_step(self.rate_hz, frame_rate_hz))
+
+
+def labels_of(tracks: Sequence[Track]) -> list[np.ndarray]:
+    """Each track's ground-truth label ids (int64[n] per sample), for fitting or scoring.
+
+    Raises:
+        InputError: a track's log carries no label channel (``/labels/subtask`` or
+            ``/labels/gesture``); the message names the log.
+    """
+    out = []
+    for t in tracks:
+        if t.labels is None:
+            raise InputError(f"{t.path}: no label channel ({' or '.join(LABEL_TOPICS)}); "
+                             "this step needs labelled logs")
+        out.append(t.labels)
+    return out
 
 
 def sha256_file(path: str | Path) -> str:
@@ -218,13 +235,15 @@ class FrameFeatures:
         self.relative = bool(relative)
         self.n = 0  # frames pushed so far
         self.t0: int | None = None
-        self._state: dict[tuple[str, ...], object] = {}
+        self._trails: dict[tuple[str, ...], _Trailing] = {}  # trailing means by feature key
+        self._rows: dict[tuple[str, ...], np.ndarray] = {}  # raw history rows / the grasper's last second
+        self._paths: dict[str, tuple[np.ndarray, float]] = {}  # arm -> (last position [1, 3] m, path m)
 
     def _trail(self, key: tuple[str, ...], x: np.ndarray, w: int) -> np.ndarray:
-        tr = self._state.get(key)
+        tr = self._trails.get(key)
         if tr is None:
-            tr = self._state[key] = _Trailing(w)
-        return tr(x)  # type: ignore[operator]
+            tr = self._trails[key] = _Trailing(w)
+        return tr(x)
 
     def push(self, t_ns: np.ndarray, arms: dict[str, Kinematics], idx: np.ndarray | None = None) -> np.ndarray:
         """Features float64[b, d] of the next ``b`` frames: their times ``t_ns`` (int64[b]) and
@@ -238,7 +257,7 @@ class FrameFeatures:
         dt = self.dt
         fr = 1.0 / dt
         n0 = self.n
-        st = self._state
+        st = self._rows
         cols: list[np.ndarray] = []
         pos = {}
         for arm in ARMS:
@@ -255,7 +274,7 @@ class FrameFeatures:
                 cols.append(v)
                 if name in ("position", "grasper", "joints"):
                     hist = st.get((arm, name, "raw"))
-                    ext = v if hist is None else np.concatenate([hist, v])  # type: ignore[list-item]
+                    ext = v if hist is None else np.concatenate([hist, v])
                     s0 = n0 - (len(ext) - b)
                     v1 = _backdiff(ext, 1, dt, s0)[len(ext) - b:]
                     v5 = _backdiff(ext, 5, dt, s0)[len(ext) - b:]
@@ -270,7 +289,7 @@ class FrameFeatures:
                 from numpy.lib.stride_tricks import sliding_window_view
 
                 pad = st.get((arm, "grasper", "window"))
-                gp = np.concatenate([np.full(w - 1, g[0]) if pad is None else pad, g])  # type: ignore[list-item]
+                gp = np.concatenate([np.full(w - 1, g[0]) if pad is None else pad, g])
                 st[(arm, "grasper", "window")] = gp[len(gp) - (w - 1):]
                 win = sliding_window_view(gp, w)
                 cols += [win.min(axis=1)[:, None], win.max(axis=1)[:, None]]
@@ -278,15 +297,15 @@ class FrameFeatures:
                 p = sig["position"]
                 pos[arm] = p
             if "position" in sig and "path" not in self.exclude:
-                last = st.get((arm, "path"))
+                last = self._paths.get(arm)
                 if last is None:
                     step = np.r_[0.0, np.linalg.norm(np.diff(p, axis=0), axis=1)]
                     done = 0.0
                 else:
-                    lp, done = last  # type: ignore[misc]
+                    lp, done = last
                     step = np.linalg.norm(np.diff(np.concatenate([lp, p]), axis=0), axis=1)
                 path = np.cumsum(np.r_[done, step])[1:]
-                st[(arm, "path")] = (p[-1:], path[-1])
+                self._paths[arm] = (p[-1:], float(path[-1]))
                 cols.append(path[:, None])
         if len(pos) == 2:
             cols.append(np.linalg.norm(pos["left"] - pos["right"], axis=1, keepdims=True))

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .features import Track, grasper_joints, load_track
+from .features import Track, grasper_joints, labels_of, load_track
 from .segment import make_segmenter, scores, transition_errors_s
 
 
@@ -40,15 +40,15 @@ def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = N
     for s in subjects:
         train = [t for t in tracks if t.subject != s]
         test = [t for t in tracks if t.subject == s]
-        seg = make_segmenter(method, **(params or {})).fit(train, [t.labels for t in train])
-        for t in test:
+        seg = make_segmenter(method, **(params or {})).fit(train, labels_of(train))
+        for t, y in zip(test, labels_of(test), strict=True):
             pred = seg.predict(t)
-            row: dict[str, Any] = {"log": Path(t.path).name, "subject": s, **scores(pred, t.labels)}
-            te = transition_errors_s(pred, t.labels, t.t_ns)
+            row: dict[str, Any] = {"log": Path(t.path).name, "subject": s, **scores(pred, y)}
+            te = transition_errors_s(pred, y, t.t_ns)
             row["transition_error_s"] = float(np.median(te)) if te else float("nan")
             if causal and seg.causal_supported:
                 pc = seg.predict_causal(t)
-                row.update({f"causal_{k}": v for k, v in scores(pc, t.labels).items()})
+                row.update({f"causal_{k}": v for k, v in scores(pc, y).items()})
             per_log.append(row)
     keys = [k for k in per_log[0] if k not in ("log", "subject")]
     mean = {k: float(np.nanmean([r[k] for r in per_log if k in r])) for k in keys}

@@ -171,8 +171,8 @@ def write_plot_channels(w: LogWriter, t0: int, t1: int, viols: Sequence[Violatio
                        for r in rs), t0, t1)
         put(f"{PLOT_PREFIX}time_to_react/{dec}", t, s, "s", dec)
     if risk:
-        t, v = _edges([(alarm.t_ns, t1, 1.0)] if alarm is not None else [], t0, t1)
-        put(f"{PLOT_PREFIX}risk", t, v, "1")
+        t, alarmed = _edges([(alarm.t_ns, t1, 1.0)] if alarm is not None else [], t0, t1)
+        put(f"{PLOT_PREFIX}risk", t, alarmed, "1")
     return topics
 
 

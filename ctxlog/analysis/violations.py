@@ -28,7 +28,7 @@ subtasks' whole envelopes.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -112,7 +112,7 @@ def excess_steps(t_ns: np.ndarray, excess: np.ndarray, step: float) -> list[tupl
     return [(int(t_ns[i]), float(rm[i])) for i in keep]
 
 
-def sample_bounds(constraints: SubtaskConstraints, margin_sd: float | dict[str, float], subtask_ids: np.ndarray
+def sample_bounds(constraints: ConstraintTables, margin_sd: float | dict[str, float], subtask_ids: np.ndarray
                   ) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
     """Per feature (:meth:`SubtaskConstraints.entries`): (entry, lower[n], upper[n]) for the
     subtask of each sample (NaN where the subtask has no statistics, so nothing is flagged
@@ -149,13 +149,30 @@ def neighbour_subtask(t_ns: np.ndarray, ids: np.ndarray, tolerance_ms: float,
     return np.where(dist <= tolerance_ms * 1e6, other, ids)
 
 
+class ConstraintTables(Protocol):
+    """What :func:`sample_bounds` and :func:`context_bounds` read of the constraints: a fitted
+    :class:`SubtaskConstraints`, or a view of one (the live monitor memoizes the tables)."""
+
+    @property
+    def subtasks_(self) -> np.ndarray: ...  # int64[S], sorted subtask ids
+
+    def rows(self, subtask_ids: np.ndarray) -> np.ndarray: ...
+
+    def entries(self, margin_sd: float | dict[str, float]) -> list[dict[str, Any]]: ...
+
+    def bounds(self, margin_sd: float | dict[str, float]) -> np.ndarray: ...
+
+    def edge_tables(self, margin_sd: float | dict[str, float], side: str, keys: np.ndarray
+                    ) -> list[tuple[np.ndarray, np.ndarray]]: ...
+
+
 def transition_key(a: int, b: int) -> str:
     """Key of the transition ``a -> b`` in a windows map (``"2->3"``)."""
     return f"{int(a)}->{int(b)}"
 
 
-def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: SubtaskConstraints,
-                   margin_sd: float | dict[str, float], *, windows: dict[str, dict[str, float]] | None = None,
+def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: ConstraintTables,
+                   margin_sd: float | dict[str, float], *, windows: dict[str, dict[str, Any]] | None = None,
                    default_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None, last: int | None = None,
                    sequence: list[int] | None = None,
                    min_duration_s: dict[int, float] | None = None, causal: bool = False
@@ -205,7 +222,7 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
     bi = np.flatnonzero(ids[1:] != ids[:-1]) + 1
     st = np.r_[0, bi]  # predicted runs
     en = np.r_[bi, n]
-    bnds = [(int(ids[k - 1]), int(ids[k]), k, int(st[r]), int(en[r + 1])) for r, k in enumerate(bi)]
+    bnds = [(int(ids[k - 1]), int(ids[k]), int(k), int(st[r]), int(en[r + 1])) for r, k in enumerate(bi)]
     if first is not None and int(ids[0]) != first:
         bnds.append((int(first), int(ids[0]), 0, 0, int(en[0])))
     if last is not None and int(ids[-1]) != last and not causal:
@@ -220,7 +237,7 @@ def context_bounds(t_ns: np.ndarray, subtask_ids: np.ndarray, constraints: Subta
         HI[:, j] = np.fmax(HI[:, j], thi)
 
     for a, b, k, r0, r1 in bnds:
-        w = (windows or {}).get(transition_key(a, b), {})
+        w = (windows or {}).get(transition_key(a, b), {})  # late_ms / early_ms (ms), skipped (ids)
         tb = t_ns[k] if k < n else t_ns[-1] + 1
         # causal: a sample cannot know of a boundary that comes after it (no late window)
         for win_ms, lo_i, hi_i, (tlo, thi), s in ((0.0 if causal else w.get("late_ms", default_ms), r0, k,
@@ -263,7 +280,7 @@ def detect_violations(track: Track, subtask_ids: np.ndarray, constraints: Subtas
                       margin_sd: float | dict[str, float], *, persistence_ms: float = DEFAULT_PERSISTENCE_MS,
                       tolerance_ms: float = DEFAULT_TOLERANCE_MS, first: int | None = None,
                       last: int | None = None, decoding: str = "offline",
-                      windows: dict[str, dict[str, float]] | None = None, edges: bool = True,
+                      windows: dict[str, dict[str, Any]] | None = None, edges: bool = True,
                       sequence: list[int] | None = None, min_duration_s: dict[int, float] | None = None) -> list[Violation]:
     """Violations of ``track`` given its per-sample subtask ids of ``decoding`` ("offline" or
     "causal", which the violations record), sorted by start time.

@@ -58,7 +58,8 @@ def decode_frame(data: bytes, flag: int) -> tuple[np.ndarray, Block]:
         return np.zeros((1, 1), np.float32), (np.nan, np.nan, 0.0)
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
-    mask = cv2.inRange(hsv, (0, 110, 60), (10, 255, 255)) | cv2.inRange(hsv, (170, 110, 60), (180, 255, 255))
+    mask = cv2.bitwise_or(cv2.inRange(hsv, (0, 110, 60), (10, 255, 255)),
+                          cv2.inRange(hsv, (170, 110, 60), (180, 255, 255)))
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     h, w = mask.shape
     if contours:
