@@ -108,8 +108,12 @@ class McapTail:
                     op = k[0]
                     if op == Opcode.CHUNK:
                         recs += breakup_chunk(Chunk.read(body), validate_crc=True)
+                    elif op == Opcode.MESSAGE:  # an unchunked message: its length bounds the payload
+                        recs.append(Message.read(body, len(k) - _HEAD.size))
+                    elif op == Opcode.SCHEMA:
+                        recs.append(Schema.read(body))
                     else:
-                        recs.append({Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.MESSAGE: Message}[op].read(body))
+                        recs.append(Channel.read(body))
             except (McapError, ValueError, struct.error, EOFError) as err:
                 raise InputError(f"{self.path}: unreadable record before byte {self.offset}: "
                                  f"{type(err).__name__}: {err}") from err

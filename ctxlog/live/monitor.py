@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis.annotate import ViolationSettings
-from ..analysis.constraints import PARAMETERS, SPEED_WINDOW_S, parameter_values
+from ..analysis.constraints import PARAMETERS, SPEED_WINDOW_S, SubtaskConstraints, parameter_values
 from ..analysis.features import ARMS, Track, frame_step, runs
 from ..analysis.model import ContextModel, load_model
 from ..analysis.risk import FailureRisk, RiskAlarm, margin_key, record_setting
@@ -176,6 +176,7 @@ class Monitor:
         self._run_start_ns = 0
         self._prev_last: tuple[int, int] | None = None  # (time, id) of the sample before the run
         self._first: tuple[int, int] | None = None  # (time, id) of the log's first sample
+        self._last_t: int  # time (ns) of the last sample pushed; set by the first push, read after it
         self._open: dict[tuple[int, str], _Run] = {}
         self.violations: list[Violation] = []  # finished causal violations, in order of end
         self._pool: list[Violation] = []  # what the risk model reads (record-setting + open)
@@ -354,6 +355,7 @@ class Monitor:
         if n == 0:
             pre_t, pre_id, first = [], [], self.kw["first"]
         elif prev_last is None:  # still in the log's first run: from its first sample
+            assert self._first is not None  # set by the push that calls this, before the call
             pre_t, pre_id, first = [self._first[0]], [self._first[1]], self.kw["first"]
         else:
             pre_t, pre_id, first = [prev_last[0], run_start], [prev_last[1], sub], None
@@ -517,24 +519,36 @@ class _Memo:
     (:meth:`bounds`, :meth:`edge_tables`) computed once: the monitor asks for the same margin
     at every call."""
 
-    def __init__(self, cons: Any) -> None:
+    def __init__(self, cons: SubtaskConstraints) -> None:
         self._c = cons
-        self._memo: dict[Any, Any] = {}
+        self._bounds: dict[str, np.ndarray] = {}
+        self._edges: dict[tuple[str, str, tuple[int, ...]], list[tuple[np.ndarray, np.ndarray]]] = {}
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._c, name)
 
-    def bounds(self, margin_sd: Any) -> Any:
-        key = ("bounds", repr(margin_sd))
-        if key not in self._memo:
-            self._memo[key] = self._c.bounds(margin_sd)
-        return self._memo[key]
+    @property
+    def subtasks_(self) -> np.ndarray:
+        return self._c.subtasks_
 
-    def edge_tables(self, margin_sd: Any, side: str, keys: np.ndarray) -> Any:
-        key = ("edge", repr(margin_sd), side, tuple(int(k) for k in keys))
-        if key not in self._memo:
-            self._memo[key] = self._c.edge_tables(margin_sd, side, keys)
-        return self._memo[key]
+    def rows(self, subtask_ids: np.ndarray) -> np.ndarray:
+        return self._c.rows(subtask_ids)
+
+    def entries(self, margin_sd: float | dict[str, float]) -> list[dict[str, Any]]:
+        return self._c.entries(margin_sd)
+
+    def bounds(self, margin_sd: float | dict[str, float]) -> np.ndarray:
+        key = repr(margin_sd)
+        if key not in self._bounds:
+            self._bounds[key] = self._c.bounds(margin_sd)
+        return self._bounds[key]
+
+    def edge_tables(self, margin_sd: float | dict[str, float], side: str, keys: np.ndarray
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        key = (repr(margin_sd), side, tuple(int(k) for k in keys))
+        if key not in self._edges:
+            self._edges[key] = self._c.edge_tables(margin_sd, side, keys)
+        return self._edges[key]
 
 
 def _snapshot(v: Violation) -> Violation:
