@@ -344,7 +344,7 @@ def expand_runs(cfg: CampaignConfig, out: Path,
     if cfg.controls:
         runs.extend(RunSpec(scenario="none", fault=None, **base(p)) for p in cfg.logs)
     for sc in cfg.scenarios:
-        cell = []
+        cell: list[RunSpec] = []
         for p in cfg.logs:
             b = base(p)
             for seed in cfg.seeds:
@@ -481,13 +481,16 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
     runs = expand_runs(cfg, out, on_progress)
     ids = [r.run_id for r in runs]
     if len(set(ids)) != len(ids):
-        seen: set[str] = set()
-        runs = [r for r in runs if not (r.run_id in seen or seen.add(r.run_id))]  # type: ignore[func-returns-value]
+        unique: dict[str, RunSpec] = {}
+        for r in runs:
+            unique.setdefault(r.run_id, r)  # the first run of each id, in order
+        runs = list(unique.values())
     write_json_atomic(out / "campaign.json", {"format": CAMPAIGN_FORMAT, "ctxlog": __version__,
                                               "runs": [r.to_dict() for r in runs]})
     if on_start:
         on_start(len(runs))
-    pending, skipped, failed = [], 0, []
+    pending: list[dict[str, Any]] = []  # RunSpec.to_dict() of each run still to do
+    skipped, failed = 0, []
     for r in runs:
         prev = load_result(out / "runs" / f"{r.run_id}.json")
         if prev is not None and not (retry_failed and prev.error):
@@ -503,8 +506,8 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
     done = 0
     if pending:
         if workers <= 1:
-            for r in pending:
-                res = execute_run(r, str(out))
+            for spec in pending:
+                res = execute_run(spec, str(out))
                 done += 1
                 if res.error:
                     failed.append(res.run_id)
@@ -512,7 +515,7 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
                     on_run(res)
         else:
             with ProcessPoolExecutor(max_workers=workers) as ex:
-                futs = {ex.submit(execute_run, r, str(out)) for r in pending}
+                futs = {ex.submit(execute_run, spec, str(out)) for spec in pending}
                 while futs:
                     fin, futs = wait(futs, return_when=FIRST_COMPLETED)
                     for f in fin:

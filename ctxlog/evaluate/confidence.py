@@ -31,7 +31,7 @@ from ..analysis.confidence import (
     context_reliability,
     decode_with_confidence,
 )
-from ..analysis.features import Track, grasper_joints, load_track
+from ..analysis.features import Track, grasper_joints, labels_of, load_track
 from ..analysis.segment import MONITOR_PARAMS, HSMMSegmenter, segment_overlap
 
 
@@ -50,14 +50,15 @@ def confidence_loso(tracks: Sequence[Track], *, params: dict[str, Any] | None = 
     rows = []
     for s in sorted({t.subject for t in tracks}):
         train = [t for t in tracks if t.subject != s]
-        seg = HSMMSegmenter(**params).fit(train, [t.labels for t in train])
-        for t in (t for t in tracks if t.subject == s):
+        seg = HSMMSegmenter(**params).fit(train, labels_of(train))
+        test = [t for t in tracks if t.subject == s]
+        for t, y in zip(test, labels_of(test), strict=True):
             ids, conf = decode_with_confidence(seg, t)
             assert conf is not None  # an HSMMSegmenter has posteriors
             rel = context_reliability(t.t_ns, conf, threshold=threshold, max_low_fraction=max_low_fraction)
             rows.append({"log": Path(t.path).stem, "subject": s, "task": t.meta.get("task", ""),
-                         "overlap": segment_overlap(ids["offline"], t.labels),
-                         "causal_overlap": segment_overlap(ids["causal"], t.labels),
+                         "overlap": segment_overlap(ids["offline"], y),
+                         "causal_overlap": segment_overlap(ids["causal"], y),
                          **{f"{k}_{p}": v for k, d in (("low_fraction", rel.low_fraction),
                                                        ("longest_low_s", rel.longest_low_s),
                                                        ("mean_confidence", rel.mean_confidence))

@@ -281,12 +281,12 @@ def report_markdown(evs: Sequence[ErrorEvaluation]) -> str:
             "|---|---|---|---|---|---|"]
     seen = set()
     for e in evs:
-        for k, s in sorted(e.segmentation.items()):
+        for k, sc in sorted(e.segmentation.items()):
             if k in seen:
                 continue
             seen.add(k)
-            out.append(f"| {k} | {s['overlap']:.3f} | {s['causal_overlap']:.3f} | {s['accuracy']:.3f} | "
-                       f"{s['causal_accuracy']:.3f} | {s['labelled_fraction']:.2f} |")
+            out.append(f"| {k} | {sc['overlap']:.3f} | {sc['causal_overlap']:.3f} | {sc['accuracy']:.3f} | "
+                       f"{sc['causal_accuracy']:.3f} | {sc['labelled_fraction']:.2f} |")
     for e in evs:
         for s, c in e.segmenter_choice.items():
             out.append(f"\n{e.task}, fold {s}: segmenter normalization {c['normalize']} (inner causal overlap "

@@ -128,8 +128,8 @@ def export_tables(path: str | os.PathLike[str]) -> tuple[pa.Table, pa.Table]:
         except (KeyError, ValueError) as err:
             raise InputError(f"{path}: /ctxlog/violations event at {e.start_ns} ns lacks or mangles "
                              f"{err} (expected the keys of docs/log-format.md)") from None
-        for k, v in vals.items():
-            rows[k].append(v)
+        for name, v in vals.items():
+            rows[name].append(v)
     types = {"start_ns": pa.int64(), "end_ns": pa.int64(), "subtask": pa.int64(), Key.DECODING: pa.string(),
              "arm": pa.string(), "parameter": pa.string(), "bound": pa.string(), "subtask_name": pa.string(),
              "unit": pa.string()}

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.features import Track, grasper_joints, load_track, runs
+from ..analysis.features import Track, grasper_joints, labels_of, load_track, runs
 from ..analysis.segment import MONITOR_PARAMS, HSMMSegmenter
 from ..faults import FaultSpec, Window, faulty_kinematics
 
@@ -130,7 +130,7 @@ def _specs(track: Track, faults: Sequence[tuple[str, str, float, float, str]], o
 
 def _segmenters(train: list[Track]) -> dict[str, HSMMSegmenter]:
     jaw = [f"joint:{j}" for j in grasper_joints(train)]
-    y = [t.labels for t in train]
+    y = labels_of(train)
     return {"monitor": HSMMSegmenter(**MONITOR_PARAMS).fit(train, y),  # as ctxlog learn fits it
             "grasper-free": HSMMSegmenter(**{**MONITOR_PARAMS, "exclude": ["grasper", *jaw],
                                              "grasper_gate": False}).fit(train, y),

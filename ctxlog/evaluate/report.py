@@ -16,7 +16,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -27,8 +27,19 @@ from . import risk as risk_eval
 from .detection import Confusion, Outcome, VisionScore, confusion, score_vision
 from .results import RunResult, margins_of, models_of, run_margins, scenarios_of
 
+
+class StudyCell(TypedDict):
+    """One cell of the study's detection table: counts of runs and the mean reaction time (s)."""
+
+    tp: int
+    fp: int
+    fn: int
+    tn: int
+    react_mean_s: float
+
+
 # The study's published tables (Yasar & Alemzadeh, DSN 2020), for side-by-side reporting.
-STUDY = {
+STUDY: dict[tuple[str, str], StudyCell] = {
     ("sudden jump", "0"): {"tp": 10, "fp": 7, "fn": 0, "tn": 3, "react_mean_s": 1.7},
     ("block drop", "0"): {"tp": 6, "fp": 2, "fn": 0, "tn": 8, "react_mean_s": 14.4},
     ("block drop", "1"): {"tp": 6, "fp": 1, "fn": 0, "tn": 9, "react_mean_s": 11.4},

@@ -312,7 +312,7 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
     ``annotate`` uses. Labels are compared on frames at ``frame_rate_hz`` (every k-th native
     sample), so jitter is in frames of that rate; ``tol_s`` is the transition-matching tolerance.
     """
-    from ..analysis.features import load_track
+    from ..analysis.features import labels_of, load_track
     from ..analysis.segment import MONITOR_PARAMS, make_segmenter
     from ..log import Topic
 
@@ -330,10 +330,10 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
             if on_progress:
                 on_progress(f"{method}: fold without subject {s}")
             seg = make_segmenter(method, **(MONITOR_PARAMS if method == "hmm" else {})).fit(
-                train, [t.labels for t in train])
-            for t in test:
+                train, labels_of(train))
+            for t, y in zip(test, labels_of(test), strict=True):
                 idx = t.frame_index(frame_rate_hz)
-                gt = t.labels[idx]  # type: ignore[index]
+                gt = y[idx]
                 preds = {"offline": seg.predict(t)}
                 if seg.causal_supported:
                     preds["causal"] = seg.predict_causal(t)
