@@ -263,11 +263,11 @@ def read_findings(annotated: Path, *, source: str, fmt: str,
                 # counted once, under every subtask it spans ("G12 ... -> G13 ...")
                 where = " -> ".join(_readable(x.strip()) for x in m["subtasks"].split(" -> ")) \
                     if m.get("subtasks") else _readable(m.get("subtask_name", ""), m.get("subtask", ""))
-                key = (m.get("subtask", ""), where, m.get("parameter", "?"),
-                       m.get("arm", ""), m.get("bound", ""), decoding_of(m))
-                g = groups.setdefault(key, {
-                    "subtask_id": key[0], "subtask": key[1] or key[0] or "?", "parameter": key[2],
-                    "arm": key[3], "bound": key[4], Key.DECODING: key[5], "unit": m.get("unit", ""),
+                vkey = (m.get("subtask", ""), where, m.get("parameter", "?"),
+                        m.get("arm", ""), m.get("bound", ""), decoding_of(m))
+                g = groups.setdefault(vkey, {
+                    "subtask_id": vkey[0], "subtask": vkey[1] or vkey[0] or "?", "parameter": vkey[2],
+                    "arm": vkey[3], "bound": vkey[4], Key.DECODING: vkey[5], "unit": m.get("unit", ""),
                     "count": 0, "first_s": (ev.start_ns - t0) / 1e9, "worst_excess": 0.0})
                 g["count"] += 1
                 g["first_s"] = min(g["first_s"], (ev.start_ns - t0) / 1e9)

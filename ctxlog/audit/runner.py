@@ -25,12 +25,12 @@ import signal
 import socket
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 from ctxlog import __version__
 from ctxlog.errors import (
@@ -54,6 +54,9 @@ from .discover import (
 )
 from .findings import read_findings
 from .index import Index
+
+if TYPE_CHECKING:
+    from dask.typing import Key  # the key type of distributed's futures (the extra may be absent)
 
 Result = dict[str, Any]
 
@@ -220,15 +223,19 @@ def canonical_input(task: AuditTask, out: Path, convert: Callable[..., Any] | No
             src = dst
         if _is_canonical(src):
             return src, quality, {}
-    conv = convert
-    if conv is None:
-        from converters.api import convert as conv  # type: ignore[no-redef]
+    conv: Callable[..., Any]
+    if convert is not None:
+        conv = convert
+    else:
+        from converters.api import convert as api_convert
+
+        conv = api_convert
     dst = out / "converted.mcap"
     # several files only for ROS bags; a Raven CSV finds its video siblings, a JIGSAWS trial
     # its transcription and video, from the primary path
     src_arg: Any = paths if fmt in ("rosbag", "rosbag1") and len(paths) > 1 else paths[0]
-    rep = conv(src_arg, dst, **_accepted(conv, force=True))
-    return dst, quality, _summary_dict(rep)
+    conv_rep = conv(src_arg, dst, **_accepted(conv, force=True))
+    return dst, quality, _summary_dict(conv_rep)
 
 
 def _unknown(path: Path) -> None:
@@ -269,9 +276,8 @@ def default_annotate(src: Path, dst: Path, task: AuditTask) -> Any:
     from ctxlog.analysis import annotate_log
 
     opts = task.options
-    extra = {"risk": opts.risk} if opts.risk else {}
     return annotate_log(src, dst, _model(task), margin=opts.margin, vision=opts.vision,
-                        vision_mode=opts.vision_mode, overwrite=True, **extra)
+                        vision_mode=opts.vision_mode, overwrite=True, risk=opts.risk or None)
 
 
 def default_export(src: Path, dst: Path, task: AuditTask) -> Any:
@@ -399,10 +405,11 @@ def run_local(tasks: Iterable[AuditTask], fn: LogFn, workers: int) -> Iterator[R
                         break
                     task = suspects.popleft()
                 elif not exhausted:
-                    task = next(it, None)
-                    if task is None:
+                    nxt = next(it, None)
+                    if nxt is None:
                         exhausted = True
                         break
+                    task = nxt
                 else:
                     break
                 try:
@@ -479,7 +486,7 @@ def run_dask(tasks: Iterable[AuditTask], fn: LogFn, scheduler: Any) -> Iterator[
                            client.scheduler_info().get("workers", {}).values()))
         it = iter(tasks)
         ac = as_completed(loop=client.loop)
-        owner: dict[str, AuditTask] = {}
+        owner: dict[Key, AuditTask] = {}  # by Future.key (the str given to submit)
 
         def submit() -> bool:
             task = next(it, None)
@@ -509,7 +516,7 @@ def run_dask(tasks: Iterable[AuditTask], fn: LogFn, scheduler: Any) -> Iterator[
 
 
 def run_tasks(tasks: Iterable[AuditTask], fn: LogFn = process_log, *, workers: int = 1,
-              scheduler: Any = None) -> Iterator[Result]:
+              scheduler: Any = None) -> Generator[Result, None, None]:
     """Dispatch to the Dask cluster when ``scheduler`` is given, else a local process pool."""
     if scheduler is not None:
         yield from run_dask(tasks, fn, scheduler)
@@ -665,15 +672,16 @@ class Audit:
         import fcntl
 
         me = str(self.out.resolve())
-        self._lock_fh = open(self.out / "audit.lock", "w")  # noqa: SIM115 - held for the run
+        fh = open(self.out / "audit.lock", "w")  # noqa: SIM115 - held for the run
+        self._lock_fh: TextIO | None = fh
         try:
             if me in _LOCKED:  # POSIX locks do not conflict within one process
                 raise OSError
             # a POSIX record lock: not inherited by forked workers, released when this process dies
-            fcntl.lockf(self._lock_fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.lockf(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             _LOCKED.add(me)
         except OSError:
-            self._lock_fh.close()
+            fh.close()
             self._lock_fh = None
             raise OutputError(f"{self.out}: another `ctxlog audit` is writing to this directory "
                               f"(audit.lock is held); wait for it or choose another --out") from None
@@ -693,7 +701,7 @@ class Audit:
                                     format=t.format, out_dir=t.out_dir)
             yield t
 
-    def execute(self, plan: Plan) -> Iterator[Result]:
+    def execute(self, plan: Plan) -> Generator[Result, None, None]:
         """Run the tasks; yields each log's result as it finishes (already in the index)."""
         assert self.index is not None
         status = "interrupted"
