@@ -53,9 +53,9 @@ def config_from_options(grid: Path | None, logs: list[Path] | None, kind: str | 
         return CampaignConfig.from_toml(grid, over)
     if not (logs and kind and magnitudes):
         raise CampaignError("give a grid file, or --log, --type and --magnitude (and --subtask)")
-    scen = {"name": kind, "kind": kind, "magnitude": magnitudes,
+    scen: dict[str, Any] = {"name": kind, "kind": kind, "magnitude": magnitudes,
             "subtask": [int(s) if s.isdigit() else s for s in (subtasks or [])],
-            "duration_s": durations or [None]}
+            "duration_s": durations if durations else [None]}
     if not scen["subtask"]:
         scen["start_frac"] = [0.3]
     return CampaignConfig.from_dict({"campaign": over, "scenario": [scen]}, where="options")

@@ -46,6 +46,6 @@ def export(
     if as_json:
         typer.echo(json.dumps(done, indent=1))
         return
-    for p, outs in done.items():
-        console.print(f"{p} -> " + ", ".join(Path(o).name for o in outs), highlight=False)
+    for src, outs in done.items():
+        console.print(f"{src} -> " + ", ".join(Path(o).name for o in outs), highlight=False)
     err_console.print(f"wrote {sum(len(v) for v in done.values())} tables to {output}")

@@ -159,8 +159,8 @@ def learn(
     console.print(_margin_sentence(model.default_margin_sd, cal.uniform_margin_free_of_alarms),
                   highlight=False)
     per = cal.per_parameter
-    for p, d in per.items():
-        console.print(f"default (--margin auto), {p} decoding: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
+    for dec, d in per.items():
+        console.print(f"default (--margin auto), {dec} decoding: " + ", ".join(f"{k} {v:g}" for k, v in d.items())
                       + " sd", highlight=False)
     console.print(f"({cal.note})", highlight=False)
     el = cal.error_labels

@@ -115,8 +115,12 @@ def _samples(out: Path, only: list[str], force: bool, as_json: bool = False) -> 
     todo = names or list(SAMPLES)
     it = iter(progress(todo, total=len(todo), description="sample logs"))
     next(it, None)
+
+    def advance(_name: str) -> None:  # one step of the progress bar per finished log
+        next(it, None)
+
     try:
-        m = build_samples(out, names=names, overwrite=force, on_done=lambda _n: next(it, None))
+        m = build_samples(out, names=names, overwrite=force, on_done=advance)
     except FileExistsError as err:
         raise OutputError(f"{err}") from None
     except Exception as err:
@@ -167,6 +171,8 @@ def _replay(src: Path, seed: int, width: int, height: int, fps: float):  # type:
                 raise InputError(f"{src}: {Topic.KIN_LEFT} carries no grasper_angle")
             if r.has(Topic.KIN_RIGHT):
                 right = r.kinematics(Topic.KIN_RIGHT)
+                if right.position is None:
+                    raise InputError(f"{src}: {Topic.KIN_RIGHT} carries no position; replay needs it")
             else:
                 right = Kinematics(t_ns=left.t_ns, position=np.tile(RIGHT_IDLE, (len(left), 1)),
                                    grasper_angle=np.full(len(left), 0.9))
@@ -180,7 +186,7 @@ def _replay(src: Path, seed: int, width: int, height: int, fps: float):  # type:
             scene = Scene.from_dict(json.loads(prov["scene"]))
         except (ValueError, TypeError) as err:
             raise InputError(f"{src}: provenance 'scene' is not valid JSON: {err}") from None
-    keep = {k: prov[k] for k in ("subject", "trial", "name", "base", "fault") if k in prov}
+    keep: dict[str, str] = {k: prov[k] for k in ("subject", "trial", "name", "base", "fault") if k in prov}
     keep["replay_of"] = src.name
     res = replay(left, right, seed=seed, scene=scene, labels=labels, faults=faults, width=width,
                  height=height, fps=fps, provenance=keep)
