@@ -175,6 +175,9 @@ def _with_ik(src: Path, orig: Kinematics, faulty: Kinematics, scene_json: str | 
     scene = Scene.from_dict(json.loads(scene_json)) if scene_json else Scene()
     arm = arms(scene)[0]
     roll, wrist = roll_wrist(arm, orig)
+    if faulty.position is None:
+        raise FaultInjectionError(f"{src}: {Topic.KIN_LEFT} carries no position; the simulator's inverse "
+                                  "kinematics needs it")
     pos_d = faulty.position_desired if faulty.position_desired is not None else faulty.position
     g = faulty.grasper_angle if faulty.grasper_angle is not None else np.ones(len(faulty))
     ik = kinematics_from_path(arm, faulty.t_ns, faulty.position, pos_d, g, roll, wrist)
