@@ -74,6 +74,7 @@ _PARSE_ERRORS: tuple[type[BaseException], ...] = (McapError, struct.error, Value
                                                   IndexError, OverflowError, MemoryError)
 _DECODE_ERRORS: tuple[type[BaseException], ...] = (ValueError, TypeError, RuntimeError, IndexError, KeyError)
 _DECODE_ERRORS += (DecodeError,)  # protobuf's DecodeError is an Exception subclass of its own
+_HEADER_ERRORS: tuple[type[BaseException], ...] = (*_PARSE_ERRORS, IndexFormatError)  # a header read
 _CHUNK_CACHE = 4  # decompressed chunks kept (time-ordered reads of overlapping chunks revisit a few)
 
 # Parsed summary sections by file identity and footer (see LogReader.open): one annotate
@@ -397,7 +398,7 @@ class LogReader:
         """The header record's (profile, library)."""
         try:
             h = read_header(self.fh)
-        except (*_PARSE_ERRORS, IndexFormatError) as err:
+        except _HEADER_ERRORS as err:
             raise DamagedLogError(self.path, "header record", f"{type(err).__name__}: {err}") from None
         return h.profile, h.library
 

@@ -31,6 +31,7 @@ from .writer import LogWriter
 _RECORD_ERRORS: tuple[type[BaseException], ...] = (McapError, ValueError, zlib.error, zstandard.ZstdError,
                                                    RuntimeError, struct.error, EOFError, KeyError,
                                                    IndexError, OverflowError, MemoryError)
+_SUMMARY_ERRORS: tuple[type[BaseException], ...] = (*_RECORD_ERRORS, OSError)  # a summary read
 
 
 @dataclass
@@ -90,7 +91,7 @@ def _summary_records(src: Path, kind: type[Schema] | type[Channel]) -> dict[int,
     try:
         with open(src, "rb") as f:
             summary = SeekingReader(f, record_size_limit=1 << 28).get_summary()
-    except (*_RECORD_ERRORS, OSError):  # too short to seek to a footer, ...
+    except _SUMMARY_ERRORS:  # too short to seek to a footer, ...
         return {}
     if summary is None:
         return {}
