@@ -191,7 +191,9 @@ def convert(src: str | os.PathLike[str] | list[str | os.PathLike[str]], dst: str
         elif len(kinds) > 1:
             raise BadInputError(f"sources of different formats: {', '.join(sorted(map(str, kinds)))}")
         else:
-            fmt = kinds.pop()
+            only = kinds.pop()
+            assert only is not None  # an unrecognised source was rejected above
+            fmt = only
     if len(srcs) > 1 and fmt != "rosbag":
         raise BadInputError(f"{fmt}: convert one source per output (got {len(srcs)}); "
                             f"only ROS bags can be merged into one log")

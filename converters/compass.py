@@ -118,7 +118,7 @@ def convert_compass(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                 repairs.add("dropped_nan_rows", f"{src} line {row_ranges(data_rows[~ok] + 2)}",
                             f"{prefix}: dropped {int((~ok).sum())} rows with empty or NaN kinematics")
                 kin = kin.select(ok)
-            if "orientation" in kw and len(kin):
+            if kin.orientation is not None and len(kin):  # the CSV has the quaternion columns
                 nq = np.linalg.norm(kin.orientation, axis=1)
                 kin.orientation = kin.orientation / nq[:, None]
             topic = Topic.kinematics(arm)
@@ -132,14 +132,14 @@ def convert_compass(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
                 continue
             v = numeric(var)
             ids = np.where(np.isfinite(v), v, -1).astype(np.int64)
-            names = {int(i): f"{var}={int(i)}" for i in np.unique(ids) if i >= 0}
-            lab = Labels.from_samples(t, ids, names, end_ns=end)
+            id_names = {int(i): f"{var}={int(i)}" for i in np.unique(ids) if i >= 0}
+            lab = Labels.from_samples(t, ids, id_names, end_ns=end)
             w.write_labels(Topic.label(var), lab, kind=var, metadata={"source": src.name})
             report.rows[Topic.label(var)] = len(lab.ids)
         if "label" in col:
-            lab = np.char.strip(cells[:, col["label"]])
-            is_g = np.char.startswith(lab, "G") & np.char.isdigit(np.char.lstrip(lab, "G"))
-            ids = np.where(is_g, np.char.lstrip(lab, "G"), "-1").astype(np.int64)
+            text = np.char.strip(cells[:, col["label"]])
+            is_g = np.char.startswith(text, "G") & np.char.isdigit(np.char.lstrip(text, "G"))
+            ids = np.where(is_g, np.char.lstrip(text, "G"), "-1").astype(np.int64)
             if (ids >= 0).any():
                 lab = Labels.from_samples(t, ids, {int(g): f"G{g}" for g in np.unique(ids) if g >= 0},
                                           end_ns=end)

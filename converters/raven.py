@@ -111,7 +111,7 @@ def looks_like_raven_csv(path: Path) -> bool:
         return False
     if not names or names[0] != "%time":
         return False
-    return any(n.startswith("field.") and _NAME.match(n) and _NAME.match(n).group(1) in ARRAY_WIDTH
+    return any(n.startswith("field.") and (m := _NAME.match(n)) is not None and m.group(1) in ARRAY_WIDTH
                for n in names) or "field0" in names
 
 
@@ -742,7 +742,10 @@ def _feed_final(st: _Stream) -> None:
 def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, repairs: Repairs,
             runlevels: Any, video: Any, frame_times: Any, video_start_ns: Any, video_fps: Any,
             camera: str, jpeg_quality: int, sha: Any = None) -> ConversionReport:
-    rate = st.written / max((st.last_written - st.first_t) / 1e9, 1e-9) if st.written > 1 else 0.0
+    rate = 0.0
+    if st.written > 1:
+        assert st.first_t is not None and st.last_written is not None  # set with the first block written
+        rate = st.written / max((st.last_written - st.first_t) / 1e9, 1e-9)
     report = ConversionReport("raven-csv", [str(src)], str(dst), start_ns=st.first_t or 0,
                               end_ns=st.last_written or 0)
     report.rows.update(st.counts)
@@ -751,6 +754,7 @@ def _finish(w: LogWriter, src: Path, dst: Any, lay: RavenLayout, st: _Stream, re
     if st.label_t:
         lt = np.concatenate(st.label_t)
         li = np.concatenate(st.label_id)
+        assert st.last_written is not None  # labels are collected with the blocks written
         end = st.last_written + getattr(st, "prev_dt", 1_000_000)
         labels = Labels(np.r_[lt, end], np.r_[li, -1], dict(SUBTASK_NAMES))
         w.write_labels(Topic.LABEL_SUBTASK, labels, kind="subtask",

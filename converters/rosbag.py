@@ -205,7 +205,8 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
             fallback: set[str] = set()
             # (an empty connections list means "all" to rosbags: guard it)
             for conn, t_bag, raw in (reader.messages(connections=kin_conns) if kin_conns else ()):
-                msg = reader.deserialize(raw, conn.msgtype)
+                # rosbags types it object: the message class follows conn.msgtype at run time
+                msg: Any = reader.deserialize(raw, conn.msgtype)
                 d = col.setdefault(conn.topic, {"t": [], "type": [conn.msgtype]})
                 st = _stamp(msg) if time_source == "stamp" else None
                 if st is None or st == 0:
@@ -329,32 +330,32 @@ def convert_rosbag(srcs: str | os.PathLike[str] | list[Any], dst: str | os.PathL
             cam_times: dict[str, list[int]] = {}
             base: int | None = t0 if col_t else None  # messages give seconds from the first stamp
             for conn, t_bag, raw in (reader.messages(connections=cam_conns) if cam_conns else ()):
-                msg = reader.deserialize(raw, conn.msgtype)
+                cam: Any = reader.deserialize(raw, conn.msgtype)  # an Image or CompressedImage
                 name = roles[conn.topic].split(":", 1)[1]
                 topic_out = Topic.camera(name)
-                st = _stamp(msg) if time_source == "stamp" else None
-                t = int(st) if st else int(t_bag)
-                base = t if base is None else base
-                at = f"{conn.topic} at {listed_s([t], base)}"
-                if topic_out in last and t <= last[topic_out]:
+                st = _stamp(cam) if time_source == "stamp" else None
+                t_frame = int(st) if st else int(t_bag)
+                base = t_frame if base is None else base
+                at = f"{conn.topic} at {listed_s([t_frame], base)}"
+                if topic_out in last and t_frame <= last[topic_out]:
                     repairs.add("dropped_bad_frame_times", at, f"frame stamp repeats or goes backwards "
                                 f"(previous {listed_s([last[topic_out]], base)}); dropped")
                     continue
-                fmt = msg.format.lower() if conn.msgtype == COMPRESSED else ""
+                fmt = cam.format.lower() if conn.msgtype == COMPRESSED else ""
                 if "jpeg" in fmt or "jpg" in fmt:
-                    data = bytes(np.asarray(msg.data, np.uint8))
+                    data = bytes(np.asarray(cam.data, np.uint8))
                 else:
                     if conn.msgtype == COMPRESSED:
-                        img = cv2.imdecode(np.asarray(msg.data, np.uint8), cv2.IMREAD_COLOR)
+                        img = cv2.imdecode(np.asarray(cam.data, np.uint8), cv2.IMREAD_COLOR)
                         if img is None:
-                            raise BadInputError(f"{at}: cannot decode {msg.format!r} image")
+                            raise BadInputError(f"{at}: cannot decode {cam.format!r} image")
                     else:
-                        img = _to_bgr(msg, at)
+                        img = _to_bgr(cam, at)
                     ok, jpg = cv2.imencode(".jpg", img, params)
                     data = jpg.tobytes()
-                w.add_frame(topic_out, t, data, frame_id=name, metadata={"source": conn.topic})
-                last[topic_out] = t
-                cam_times.setdefault(topic_out, []).append(t)
+                w.add_frame(topic_out, t_frame, data, frame_id=name, metadata={"source": conn.topic})
+                last[topic_out] = t_frame
+                cam_times.setdefault(topic_out, []).append(t_frame)
             for topic_out, ts in cam_times.items():
                 report.rows[topic_out] = len(ts)
                 report.rate_hz[topic_out] = mean_rate(np.asarray(ts))
