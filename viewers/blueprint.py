@@ -25,6 +25,7 @@ Entity paths are built by :mod:`viewers.review`; this module only arranges views
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import rerun.blueprint as rrb
 import rerun.encodings as rre
@@ -156,11 +157,11 @@ def build_blueprint(layout: Layout) -> rrb.Blueprint:
         column_shares=[2.0, 3.0],
     )
     selection = None
-    loop = None
+    loop: Literal["Selection"] | None = None
     if layout.time_selection_s is not None:  # first violation -> failure: selected, and looped
         lo, hi = layout.time_selection_s
-        selection = rre.AbsoluteTimeRange(min=rre.TimeInt(nanos=round(lo * 1e9)),
-                                          max=rre.TimeInt(nanos=round(max(lo, hi) * 1e9)))
+        selection = rrb.components.AbsoluteTimeRange(min=rre.TimeInt(nanos=round(lo * 1e9)),
+                                                     max=rre.TimeInt(nanos=round(max(lo, hi) * 1e9)))
         loop = "Selection"
     time_panel = rrb.TimePanel(timeline=TIMELINE, state="collapsed", time_selection=selection,
                                loop_mode=loop, play_state="Playing" if loop else None)

@@ -486,10 +486,10 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
                 pts.setdefault(key, []).append((v.start_ns, val))
         for key, pv in pts.items():
             pv.sort()
-            style = rr.SeriesPoints(names="violation", colors=[(240, 170, 0)], markers="diamond",
+            marks = rr.SeriesPoints(names="violation", colors=[(240, 170, 0)], markers="diamond",
                                     marker_sizes=5.0)
             snd.scalars(f"{key}/violations", np.array([p[0] for p in pv], np.int64),
-                        np.array([p[1] for p in pv]), style)
+                        np.array([p[1] for p in pv]), marks)
         tt, st = span_states([(v.start_ns, v.end_ns, "{arm} {parameter} {bound} ({decoding})".format(
             arm=v.metadata.get("arm", "?"), parameter=v.metadata.get("parameter", "?"),
             bound=v.metadata.get("bound", "?"), decoding=decoding_of(v.metadata)))
@@ -507,9 +507,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
             if len(f.metadata) > 3 else ""), "ERROR") for f in failures]
         snd.text(f"{EVENTS_ROOT}/failures", entries)
         ft = np.sort(np.array([f.start_ns for f in failures], np.int64))
-        style = rr.SeriesPoints(names="failure", colors=[(220, 30, 30)], markers="cross",
+        marks = rr.SeriesPoints(names="failure", colors=[(220, 30, 30)], markers="cross",
                                 marker_sizes=10.0)
-        snd.scalars(f"{MONITOR_ROOT}/failure", ft, np.ones(len(ft)), style)
+        snd.scalars(f"{MONITOR_ROOT}/failure", ft, np.ones(len(ft)), marks)
         summary.failures = len(failures)
         summary.first_failure_s = _s(int(ft[0]), t0)
 
@@ -520,9 +520,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
             sub=readable_label(a.metadata.get("subtask_name", "?"))), "ERROR") for a in alarms]
         snd.text(f"{EVENTS_ROOT}/risk", entries)
         at = np.sort(np.array([a.start_ns for a in alarms], np.int64))
-        style = rr.SeriesPoints(names="predicted failure", colors=[(255, 90, 0)], markers="up",
+        marks = rr.SeriesPoints(names="predicted failure", colors=[(255, 90, 0)], markers="up",
                                 marker_sizes=10.0)
-        snd.scalars(f"{MONITOR_ROOT}/risk_alarm", at, np.full(len(at), 0.75), style)
+        snd.scalars(f"{MONITOR_ROOT}/risk_alarm", at, np.full(len(at), 0.75), marks)
         summary.risk_alarms = len(alarms)
         summary.first_risk_alarm_s = _s(int(at[0]), t0)
 
@@ -560,9 +560,9 @@ def _export(r: LogReader, rec: rr.RecordingStream, summary: ReviewSummary, layou
     # SSIM series.
     for topic in ssim_topics:
         cam = topic[len(Analysis.SSIM_PREFIX):].strip("/").replace("/", "_")
-        t, v = r.scalars(topic)
+        t, ssim = r.scalars(topic)
         style = rr.SeriesLines(names=f"SSIM {cam}", colors=[(90, 160, 200)], widths=1.0)
-        snd.scalars(f"{MONITOR_ROOT}/ssim/{cam}", t, v, style)
+        snd.scalars(f"{MONITOR_ROOT}/ssim/{cam}", t, ssim, style)
 
     # Ground-truth events (simulator / fault injection).
     for topic, ent in ((Topic.TRUTH_EVENTS, "truth"), (Topic.TRUTH_FAULT, "fault")):
