@@ -87,6 +87,7 @@ def decode_with_confidence(seg: Segmenter, track: Track
         off, cau = seg.predict_both(track)
         return {"offline": off, "causal": cau}, None
     off, cau, p_off, p_cau = both(track)
+    # Segmenter does not declare states_; every segmenter with posteriors (HSMMSegmenter) has it
     col = np.searchsorted(seg.states_, np.concatenate([off, cau]))  # type: ignore[attr-defined]
     n = len(off)
     rows = np.arange(n)
