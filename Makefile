@@ -31,6 +31,7 @@ demo: $(STAMP)
 test: $(DEVSTAMP)
 	$(VENV)/bin/ruff check ctxlog converters viewers tests bench
 	$(VENV)/bin/lint-imports
+	$(VENV)/bin/mypy
 	$(PY) -m pytest
 
 # tests/log and tests/converters once more in a throwaway venv with the lowest mcap versions

@@ -86,8 +86,11 @@ def render_preview(rrd: str | Path, png: str | Path, *, title: str | None = None
         i = max(0, int(np.searchsorted(d["t"], t_focus, side="right")) - 1)
         blob = np.asarray(d["EncodedImage:blob"][i][0], np.uint8)
         img = cv2.imdecode(blob, cv2.IMREAD_COLOR)
-        ax.imshow(img[:, :, ::-1])
-        ax.set_title(f"{cams[0]}  (frame at t = {d['t'][i]:.2f} s)")
+        if img is None:  # a damaged frame: say so instead of drawing nothing
+            ax.set_title(f"{cams[0]}  (frame at t = {d['t'][i]:.2f} s does not decode)")
+        else:
+            ax.imshow(img[:, :, ::-1])
+            ax.set_title(f"{cams[0]}  (frame at t = {d['t'][i]:.2f} s)")
     ax.set_axis_off()
 
     # Event log.

@@ -394,7 +394,9 @@ def start_video(plan: AnnotationPlan) -> VideoJob | None:
 def analyse_vision(plan: AnnotationPlan, kin: KinematicAnalysis, job: VideoJob | None) -> VisionAnalysis:
     """Vision failures (from ``job`` when one runs) and the times to react to them."""
     if plan.video is None:
-        fails, vinfo, va = [], {"ran": False, "reason": plan.video_skipped}, None
+        fails: list[Failure] = []
+        vinfo: dict[str, Any] = {"ran": False, "reason": plan.video_skipped}
+        va = None
     else:
         v = plan.video
         shared = job is not None

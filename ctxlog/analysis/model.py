@@ -47,7 +47,7 @@ from ..errors import ModelError
 from ..log import Analysis, LogReader, Topic, write_text_atomic
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
-from .features import UNLABELLED, Track, grasper_joints, load_track, sha256_file
+from .features import UNLABELLED, Track, grasper_joints, labels_of, load_track, sha256_file
 from .jsonfile import read_json
 from .segment import (
     DEFAULT_METHOD,
@@ -468,11 +468,11 @@ def transition_windows(errors: Sequence[dict[str, list[float]]], durations_s: di
     seq = [int(x) for x in (sequence or [])]
     for key in sorted(keys):
         a, b = (int(x) for x in key.split("->"))
-        v = np.asarray(pooled.get(key, []), float)
-        if len(v):
-            mu, sd = float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
-            late = max(v.max(), mu + z * sd, 0.0) * 1e3 + pad_ms
-            early = max(-v.min(), -(mu - z * sd), 0.0) * 1e3 + pad_ms
+        err_s = np.asarray(pooled.get(key, []), float)
+        if len(err_s):
+            mu, sd = float(err_s.mean()), float(err_s.std(ddof=1)) if len(err_s) > 1 else 0.0
+            late = max(err_s.max(), mu + z * sd, 0.0) * 1e3 + pad_ms
+            early = max(-err_s.min(), -(mu - z * sd), 0.0) * 1e3 + pad_ms
         else:
             late = early = default_ms
         skipped = seq[seq.index(a) + 1:seq.index(b)] if a in seq and b in seq and seq.index(b) > seq.index(a) + 1 \
@@ -527,11 +527,11 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
             seg_params["grasper_gate"] = False  # nothing to gate
         if seg_params["emission"] == "boosted":
             seg_params.setdefault("emission_weight", MONITOR_PARAMS["emission_weight"])
-    tracks = [load_track(p) for p in paths]
+    tracks = [load_track(Path(p)) for p in paths]
     if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]
     lab = _labelled(tracks)
-    labels = [t.labels for t in lab]  # type: ignore[misc]
+    labels = labels_of(lab)
     seg = make_segmenter(method, **seg_params).fit(lab, labels)
     # logs without labels are labelled by the fitted segmenter for the constraints
     extra = [t for t in tracks if all(t is not u for u in lab)]
@@ -555,7 +555,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         det = ExecutionalErrorDetector().fit(lab, labels, [t.errors for t in lab])
         cal.error_labels = _error_clip_counts(lab)
     vis = learn_vision(lab) if vision else None
-    inputs = [{"path": str(Path(p)), "sha256": sha256_file(p), "bytes": Path(p).stat().st_size} for p in paths]
+    inputs = [{"path": str(Path(p)), "sha256": sha256_file(Path(p)), "bytes": Path(p).stat().st_size} for p in paths]
     params = {"method": method, "segmenter_params": seg.get_params(), "margins": [float(m) for m in margins],
               "persistence_ms": float(persistence_ms),
               "tolerance_ms": None if tolerance_ms is None else float(tolerance_ms), "parameters": list(parameters), "vision": bool(vision)}

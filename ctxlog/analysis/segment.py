@@ -51,12 +51,13 @@ from __future__ import annotations
 import itertools
 import warnings
 from collections import Counter
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
 from sklearn.base import BaseEstimator
 
-from ..errors import ModelError
+from ..errors import InputError, ModelError
 from ..log import Kinematics
 from .boosting import BoostedTrees, Lags, lag_frames
 from .estimator import check_fitted
@@ -143,7 +144,8 @@ def median_durations_s(labels: list[np.ndarray], t_ns: list[np.ndarray], stat: s
         for a, b, c in zip(st, en, v, strict=True):
             if c != UNLABELLED:
                 d.setdefault(int(c), []).append((t[b - 1] - t[a]) / 1e9)
-    f = {"median": np.median, "min": np.min, "max": np.max}[stat]
+    reduce: dict[str, Callable[[list[float]], Any]] = {"median": np.median, "min": np.min, "max": np.max}
+    f = reduce[stat]
     return {c: float(f(x)) for c, x in d.items()}
 
 
@@ -888,6 +890,9 @@ def _paper_signal(track: Track, idx: np.ndarray) -> np.ndarray:
     kin = track.arms["left"] if "left" in track.arms else next(iter(track.arms.values()))
     if kin.joint_positions is not None:
         return kin.joint_positions[idx]
+    if kin.position is None:
+        raise InputError(f"{track.path}: arm without joint positions or position; the paper segmenter "
+                         "needs one of them")
     parts = [kin.position[idx]]
     if kin.orientation is not None:
         parts.append(kin.orientation[idx])
