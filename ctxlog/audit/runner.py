@@ -30,7 +30,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import Any, TextIO
 
 from ctxlog import __version__
 from ctxlog.errors import (
@@ -54,9 +54,6 @@ from .discover import (
 )
 from .findings import read_findings
 from .index import Index
-
-if TYPE_CHECKING:
-    from dask.typing import Key  # the key type of distributed's futures (the extra may be absent)
 
 Result = dict[str, Any]
 
@@ -486,7 +483,7 @@ def run_dask(tasks: Iterable[AuditTask], fn: LogFn, scheduler: Any) -> Iterator[
                            client.scheduler_info().get("workers", {}).values()))
         it = iter(tasks)
         ac = as_completed(loop=client.loop)
-        owner: dict[Key, AuditTask] = {}  # by Future.key (the str given to submit)
+        owner: dict[Any, AuditTask] = {}  # by Future.key (the str given to submit; dask types it Key)
 
         def submit() -> bool:
             task = next(it, None)
