@@ -73,6 +73,21 @@ def parse_grid(text: str) -> list[dict[str, Any]]:
     return [dict(zip([n for n, _ in axes], combo, strict=True)) for combo in itertools.product(*[v for _, v in axes])]
 
 
+def choose_params(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
+                  base: dict[str, Any] | None = None, metric: str = "causal_overlap"
+                  ) -> tuple[dict[str, Any], list[float]]:
+    """The entry of ``grid`` whose leave-one-subject-out mean ``metric`` over ``tracks`` is best
+    (ties: the earlier entry), and every entry's score. Needs >= 2 subjects; the held-out scores
+    of a choice made this way are those of :func:`nested_loso`."""
+    if len({t.subject for t in tracks}) < 2:
+        raise ValueError("choosing parameters by leave one subject out needs >= 2 subjects")
+    if not grid:
+        raise ValueError("choose_params: empty grid")
+    got = [float(loso(tracks, method, {**(base or {}), **g})["mean"].get(metric, float("nan"))) for g in grid]
+    i = max(range(len(grid)), key=lambda k: (np.nan_to_num(got[k], nan=-1.0), -k))
+    return dict(grid[i]), got
+
+
 def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
                 base: dict[str, Any] | None = None, metric: str = "causal_overlap") -> dict[str, Any]:
     """Leave-one-subject-out scores of ``method`` with its parameters chosen per held-out subject
@@ -85,9 +100,7 @@ def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, A
     for s in subjects:
         train = [t for t in tracks if t.subject != s]
         test = [t for t in tracks if t.subject == s]
-        inner = [(loso(train, method, {**(base or {}), **g})["mean"].get(metric, float("nan")), i)
-                 for i, g in enumerate(grid)]
-        best = grid[max(inner, key=lambda x: (np.nan_to_num(x[0], nan=-1.0), -x[1]))[1]]
+        best, _ = choose_params(train, method, grid, base, metric)
         res = loso([*train, *test], method, {**(base or {}), **best}, folds=[s])
         for row in res["logs"]:
             row["params"] = best

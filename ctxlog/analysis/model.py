@@ -49,6 +49,7 @@ from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
 from .features import UNLABELLED, Track, grasper_joints, labels_of, load_track, sha256_file
 from .jsonfile import read_json
+from .loso import choose_params
 from .segment import (
     DEFAULT_METHOD,
     MONITOR_PARAMS,
@@ -103,6 +104,9 @@ class Calibration:
     note: str = ""
     segmentation: dict[str, Any] | None = None  # held-out segmentation figures per segmenter
     error_labels: dict[str, int] | None = None  # clips with executional-error labels used / left out
+    # a segmenter parameter learn chose by leave one subject out over the training subjects
+    # (``--segment-normalize auto``): {"parameter", "values", "causal_overlap" (one per value), "chosen"}
+    segmenter_choice: dict[str, Any] | None = None
 
     @property
     def edges(self) -> bool:
@@ -532,6 +536,10 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]
     lab = _labelled(tracks)
     labels = labels_of(lab)
+    choice = None
+    if seg_params.get("normalize") == "auto":
+        choice = _choose_normalize(lab, method, seg_params)
+        seg_params["normalize"] = choice["chosen"]
     seg = make_segmenter(method, **seg_params).fit(lab, labels)
     # logs without labels are labelled by the fitted segmenter for the constraints
     extra = [t for t in tracks if all(t is not u for u in lab)]
@@ -550,6 +558,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     cal = calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
                     persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
                     constraint_labels=safe if has_errors else None)
+    cal.segmenter_choice = choice
     det = None
     if has_errors:
         det = ExecutionalErrorDetector().fit(lab, labels, [t.errors for t in lab])
@@ -562,6 +571,24 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     prov = {"inputs": inputs, "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "subjects": sorted({t.subject for t in lab})}
     return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov, det)
+
+
+def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any]) -> dict[str, Any]:
+    """``normalize="auto"``: the hmm's feature normalization (``none`` or ``log``) with the better
+    mean causal overlap when each training subject is held out in turn (the inner folds of
+    ``python -m ctxlog.analysis.loso --nested normalize=none,log``, so a model learned this way
+    scores on new subjects what that command prints)."""
+    values = ["none", "log"]
+    if method != "hmm":
+        raise ModelError(f"normalize='auto' is an option of the hmm segmenter, not of {method!r}")
+    subjects = sorted({t.subject for t in lab})
+    if len(subjects) < 2:
+        raise ModelError(f"--segment-normalize auto chooses by leaving each subject out and needs labelled logs of "
+                         f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none or log")
+    base = {k: v for k, v in seg_params.items() if k != "normalize"}
+    best, got = choose_params(lab, method, [{"normalize": v} for v in values], base)
+    return {"parameter": "normalize", "values": values, "causal_overlap": [x if np.isfinite(x) else None for x in got],
+            "chosen": best["normalize"], "folds": f"leave one subject out over {len(subjects)} training subjects"}
 
 
 def _error_clip_counts(tracks: list[Track]) -> dict[str, int]:

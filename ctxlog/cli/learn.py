@@ -78,7 +78,9 @@ def learn(
                                   help="hmm features: none (raw) or log (each feature standardized by the "
                                   "log's own running mean and sd, causal: a surgeon whose tools work "
                                   "elsewhere or faster is compared by the shape of the motion; see "
-                                  "docs/analysis.md for the measured effect)."),
+                                  "docs/analysis.md for the measured effect) or auto (whichever of the two "
+                                  "segments the training subjects better when each is left out in turn: "
+                                  "2 fits more per subject, needs >= 2 subjects; docs/results.md)."),
     parameters: str = typer.Option("x,y,z,grasper", "--parameters",
                                    help="Monitored parameters per arm (comma-separated): x, y, z (m), "
                                    "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), grasper_rate "
@@ -116,8 +118,10 @@ def learn(
         if not p.is_file():
             raise InputError(f"{p}: no such log file")
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
-    if normalize not in ("none", "log"):
-        raise InputError(f"--segment-normalize: expected none or log, got {normalize!r}")
+    if normalize not in ("none", "log", "auto"):
+        raise InputError(f"--segment-normalize: expected none, log or auto, got {normalize!r}")
+    if normalize == "auto" and method != "hmm":
+        raise InputError(f"--segment-normalize auto: an option of the hmm segmenter, not of --method {method}")
     excl = [x.strip() for x in exclude.split(",") if x.strip()]
     if emission not in ("boosted", "gaussian"):
         raise InputError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
@@ -154,6 +158,12 @@ def learn(
                                          for x in ("overlap", "overlap_causal", "accuracy", "accuracy_causal", "iou")),
                       "–" if m["max_abs_jitter_s_causal"] is None else f"{m['max_abs_jitter_s_causal']:.2f}")
         console.print(t)
+    ch = cal.segmenter_choice
+    if ch:
+        got = ", ".join(f"{v} {'–' if x is None else f'{x:.3f}'}" for v, x in zip(ch["values"], ch["causal_overlap"],
+                                                                                strict=True))
+        console.print(f"segmenter {ch['parameter']}: {ch['chosen']} (causal overlap, {ch['folds']}: {got})",
+                      highlight=False)
     console.print(f"smallest uniform margin free of false alarms: {model.default_margin_sd:g} sd"
                   + ("" if cal.uniform_margin_free_of_alarms else " (none in the grid: largest)"))
     console.print(_margin_sentence(model.default_margin_sd, cal.uniform_margin_free_of_alarms),

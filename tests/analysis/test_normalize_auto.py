@@ -1,0 +1,56 @@
+"""``learn`` with ``normalize="auto"``: the hmm's feature normalization chosen by leaving each
+training subject out in turn (the inner folds of ``loso --nested normalize=none,log``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from ctxlog.analysis import learn
+from ctxlog.analysis.features import load_track
+from ctxlog.analysis.loso import loso
+from ctxlog.analysis.model import load_model
+from ctxlog.cli.app import app
+from ctxlog.errors import ModelError
+
+# the Gaussian emissions without the grasper: the fastest hmm to fit, the choice is the same code
+PARAMS = {"emission": "gaussian", "exclude": ["grasper"]}
+
+
+def _logs(sample_logs: Path, subjects: tuple[int, ...]) -> list[Path]:
+    return [sample_logs / f"S{s}_T{t}.mcap" for s in subjects for t in (1, 2)]
+
+
+def test_auto_takes_the_normalization_that_segments_left_out_subjects_better(sample_logs: Path,
+                                                                            tmp_path: Path) -> None:
+    logs = _logs(sample_logs, (1, 2, 3))
+    model = learn(logs, vision=False, segmenter_params={**PARAMS, "normalize": "auto"})
+    ch = model.calibration.segmenter_choice
+    assert ch is not None and ch["parameter"] == "normalize" and ch["values"] == ["none", "log"]
+    # the stored scores are what leave one subject out measures for each value on these logs
+    tracks = [load_track(p) for p in logs]
+    base = dict(model.segmenter.get_params())
+    measured = [loso(tracks, "hmm", {**base, "normalize": v})["mean"]["causal_overlap"] for v in ch["values"]]
+    assert ch["causal_overlap"] == pytest.approx(measured, abs=1e-12)
+    assert measured[0] != measured[1]  # the two normalizations do segment these subjects differently
+    better = ch["values"][int(measured[1] > measured[0])]
+    assert ch["chosen"] == better and model.segmenter.normalize == better
+    # the choice travels with the model file
+    path = tmp_path / "auto.json"
+    model.save(path)
+    again = load_model(path)
+    assert again.calibration.segmenter_choice == ch and again.segmenter.normalize == better
+
+
+def test_auto_needs_two_subjects(sample_logs: Path) -> None:
+    with pytest.raises(ModelError, match=r"at least 2 subjects; got 1 .*pass none or log"):
+        learn(_logs(sample_logs, (4,)), vision=False, segmenter_params={**PARAMS, "normalize": "auto"})
+
+
+def test_cli_rejects_auto_for_the_paper_baseline(sample_logs: Path, tmp_path: Path) -> None:
+    out = tmp_path / "m.json"
+    res = CliRunner().invoke(app, ["learn", *map(str, _logs(sample_logs, (1, 2))), "-o", str(out),
+                                   "--method", "paper", "--segment-normalize", "auto"])
+    assert res.exit_code != 0 and "an option of the hmm segmenter" in res.output and not out.exists()
