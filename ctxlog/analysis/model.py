@@ -49,7 +49,6 @@ from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
 from .features import UNLABELLED, Track, grasper_joints, labels_of, load_track, sha256_file
 from .jsonfile import read_json
-from .loso import choose_params
 from .segment import (
     DEFAULT_METHOD,
     MONITOR_PARAMS,
@@ -578,6 +577,9 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
     mean causal overlap when each training subject is held out in turn (the inner folds of
     ``python -m ctxlog.analysis.loso --nested normalize=none,log``, so a model learned this way
     scores on new subjects what that command prints)."""
+    # imported here, not at the top: `python -m ctxlog.analysis.loso` runs that module as __main__
+    from .loso import choose_params
+
     values = ["none", "log"]
     if method != "hmm":
         raise ModelError(f"normalize='auto' is an option of the hmm segmenter, not of {method!r}")
