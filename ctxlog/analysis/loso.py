@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .features import Track, grasper_joints, labels_of, load_track
+from .labelcheck import shared_boundaries
 from .segment import make_segmenter, scores, transition_errors_s
 
 
@@ -139,6 +141,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     tracks = [load_track(p) for p in a.logs]
     tracks = [t for t in tracks if t.labels is not None]
+    for c in shared_boundaries(tracks):
+        print(f"warning: {c.message()}", file=sys.stderr)
     excl = [x for x in a.exclude.split(",") if x]
     if "grasper" in excl:
         excl += [f"joint:{j}" for j in grasper_joints(tracks)]

@@ -49,6 +49,7 @@ from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
 from .features import UNLABELLED, Track, grasper_joints, labels_of, load_track, sha256_file
 from .jsonfile import read_json
+from .labelcheck import shared_boundaries
 from .segment import (
     DEFAULT_METHOD,
     MONITOR_PARAMS,
@@ -106,6 +107,9 @@ class Calibration:
     # a segmenter parameter learn chose by leave one subject out over the training subjects
     # (``--segment-normalize auto``): {"parameter", "values", "causal_overlap" (one per value), "chosen"}
     segmenter_choice: dict[str, Any] | None = None
+    # pairs of training logs whose label boundaries nearly coincide (a copied transcription,
+    # ctxlog.analysis.labelcheck): {"a", "b" (file names), "shared" (fraction), "boundaries" [2]}
+    label_copies: list[dict[str, Any]] | None = None
 
     @property
     def edges(self) -> bool:
@@ -558,6 +562,9 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
                     persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
                     constraint_labels=safe if has_errors else None)
     cal.segmenter_choice = choice
+    cal.label_copies = [{"a": Path(c.a).name, "b": Path(c.b).name, "shared": round(c.shared, 3),
+                         "boundaries": list(c.boundaries), "message": c.message()}
+                        for c in shared_boundaries(lab)] or None
     det = None
     if has_errors:
         det = ExecutionalErrorDetector().fit(lab, labels, [t.errors for t in lab])
