@@ -131,8 +131,8 @@ def learn(
                         segmenter_params=seg_params, parameters=params)
     model.save(output, overwrite=force)
     cal = model.calibration
-    for c in cal.label_copies or []:  # on stderr, with --json too
-        err_console.print(f"[yellow]warning:[/] {c['message']}", highlight=False, soft_wrap=True)
+    for copied in cal.label_copies or []:  # on stderr, with --json too
+        err_console.print(f"[yellow]warning:[/] {copied['message']}", highlight=False, soft_wrap=True)
     if as_json:
         typer.echo(json.dumps(cal.to_json(), indent=1))
         return
