@@ -27,6 +27,7 @@ import numpy as np
 
 from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor, matthews
 from ..analysis.features import UNLABELLED, Track, grasper_joints, load_track
+from ..analysis.loso import choose_params
 from ..analysis.segment import MONITOR_PARAMS, frame_accuracy, make_segmenter, segment_overlap
 from ..errors import InputError
 from ..log import LogReader, Topic
@@ -147,22 +148,11 @@ NORMALIZE_CHOICES = ("none", "log")
 
 
 def choose_normalize(train: list[Track], seg_params: dict[str, Any]) -> tuple[str, dict[str, float]]:
-    """The ``hmm`` feature normalization with the best mean overlap on the training subjects
-    themselves (leave one of them out at a time): the nested choice, never the scored subject."""
-    subjects = sorted({t.subject for t in train})
-    score: dict[str, float] = {}
-    for norm in NORMALIZE_CHOICES:
-        ov = []
-        for s in subjects:
-            tr = [t for t in train if t.subject != s]
-            te = [t for t in train if t.subject == s]
-            if not tr:
-                continue
-            seg = make_segmenter("hmm", **{**seg_params, "normalize": norm}).fit(tr, [t.labels for t in tr])  # type: ignore[misc]
-            ov += [segment_overlap(seg.predict_causal(t), t.labels) for t in te]  # type: ignore[arg-type]
-        score[norm] = float(np.nanmean(ov)) if ov else float("nan")
-    best = max(NORMALIZE_CHOICES, key=lambda k: score[k] if np.isfinite(score[k]) else -1.0)
-    return best, score
+    """The ``hmm`` feature normalization with the best mean causal overlap on the training subjects
+    themselves (leave one of them out at a time): the nested choice, never the scored subject
+    (the same choice as ``ctxlog learn --segment-normalize auto``)."""
+    best, got = choose_params(train, "hmm", [{"normalize": v} for v in NORMALIZE_CHOICES], seg_params)
+    return best["normalize"], dict(zip(NORMALIZE_CHOICES, got, strict=True))
 
 
 # the monitor's segmenter, as `ctxlog learn` fits it by default (its normalization fixed: no inner choice)
