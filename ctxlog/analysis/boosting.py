@@ -10,8 +10,10 @@ frames only, so the causal decoder stays causal).
 
 The fitted trees are kept as node arrays (``left``, ``right``, ``feature``, ``threshold``,
 ``value``; every tree of every boosting stage and class in one set of arrays), read from the
-classifier's public ``estimators_[i, k].tree_`` once; a model file stores them as numbers, no
-pickle. :meth:`BoostedTrees.log_proba` walks every tree at once, level by level (the trees are
+classifier's public ``estimators_[i, k].tree_`` once; a model file stores the node arrays as
+packed arrays (:func:`~ctxlog.analysis.jsonfile.pack_array`: base64 of the little-endian int64 /
+float64 bytes, the same bits; files of model format 5 and earlier hold JSON lists of numbers and
+load as well), no pickle. :meth:`BoostedTrees.log_proba` walks every tree at once, level by level (the trees are
 at most :data:`MAX_DEPTH` deep), and equals the classifier's ``predict_proba`` (tested).
 """
 
@@ -22,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelError
+from .jsonfile import pack_array, unpack_array
 
 LAGS_S = (1 / 3, 1.0)  # s: the feature changes over these spans join the features
 # The classifier's settings, fixed a priori (sklearn's defaults but for a row and column subsample,
@@ -33,6 +36,8 @@ SUBSAMPLE = 0.5
 MIN_SAMPLES_LEAF = 20
 RANDOM_STATE = 0
 TRAIN_STEP = 2  # every second frame trains the trees (15 Hz: neighbouring 30 Hz frames are nearly the same)
+NODE_INTS = ("left", "right", "feature")  # the node arrays a model file packs as int64
+NODE_FLOATS = ("threshold", "value")  # and as float64
 ROWS = 128  # frames walked through the trees at once (their node arrays stay in the CPU's cache)
 
 
@@ -159,20 +164,23 @@ class BoostedTrees:
     # -- the model file -------------------------------------------------------------------
 
     def to_json(self) -> dict[str, Any]:
+        """The trees as JSON: the node arrays packed (int64 ``left``, ``right``, ``feature``; float64
+        ``threshold``, ``value``), the rest as lists of numbers."""
         return {"classes": self.classes.tolist(), "init": self.init.tolist(), "learning_rate": self.learning_rate,
-                "n_features": self.n_features, "roots": self.roots.tolist(), "left": self.left.tolist(),
-                "right": self.right.tolist(), "feature": self.feature.tolist(),
-                "threshold": self.threshold.tolist(), "value": self.value.tolist(),
+                "n_features": self.n_features, "roots": self.roots.tolist(),
+                **{k: pack_array(getattr(self, k), "<i8") for k in NODE_INTS},
+                **{k: pack_array(getattr(self, k), "<f8") for k in NODE_FLOATS},
                 "log_prior": self.log_prior.tolist()}
 
     @classmethod
     def from_json(cls, doc: Any, where: str = "boost_") -> BoostedTrees:
-        """Read and check node arrays of one length, children after their parent and inside the
+        """Read (packed node arrays, or the lists of numbers of model format 5 and earlier) and
+        check node arrays of one length, children after their parent and inside the
         arrays, features inside the feature vector, finite numbers, one root per stage and class."""
         try:
             n_feat = int(doc["n_features"])
-            ints = {k: np.asarray(doc[k], np.int64) for k in ("left", "right", "feature")}
-            flts = {k: np.asarray(doc[k], float) for k in ("threshold", "value")}
+            ints = {k: unpack_array(doc[k], "<i8", f"{where}.{k}") for k in NODE_INTS}
+            flts = {k: unpack_array(doc[k], "<f8", f"{where}.{k}") for k in NODE_FLOATS}
             classes = np.asarray(doc["classes"], np.int64)
             init = np.asarray(doc["init"], float)
             roots = np.asarray(doc["roots"], np.int64)

@@ -1,8 +1,11 @@
 """The model file: learning from fault-free demonstrations, JSON persistence, loading.
 
-A model file is versioned, human-readable JSON (``allow_nan=False``, no pickle)::
+A model file is versioned JSON (``allow_nan=False``, no pickle), human-readable but for the
+boosted trees' node arrays, which it stores packed (base64 of their int64 / float64 bytes,
+:func:`~ctxlog.analysis.jsonfile.pack_array`: the same bits, encoded and parsed in ~1 ms where
+their ~46,000 numbers as decimal text take ~35 ms to write)::
 
-    {"format": 2, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
+    {"format": 6, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
      "params": {"method", "margins", "persistence_ms", "vision", ...},
      "state": {"label_kind", "subtasks": {id: name}, "reference_transitions": {"sequence", "fractions"},
                "segmenter": {...}, "constraints": {... "stats_": [S][F][9], "edges_": ...},
@@ -26,7 +29,12 @@ boundary errors (nested), the stored windows use every fold.
 
 Format 1 (before the constraints' state became arrays) still loads: the constraints are migrated
 to the arrays and :meth:`Calibration.from_json` gives keys older files lack the former rules
-(no ``boundary_rule``: the fixed-tolerance rule with the neighbour's whole envelope).
+(no ``boundary_rule``: the fixed-tolerance rule with the neighbour's whole envelope). Files of
+formats 1 to 5 keep the sha256 of their own compact JSON as :attr:`ContextModel.read_sha256` (the
+identity the code that wrote them gave them; risk models fitted on their annotations record it).
+
+A model's JSON and sha256 are computed from its content each time they are asked for
+(:meth:`ContextModel.compact_json`, ~13 ms for learn's default model): nothing is cached.
 """
 
 from __future__ import annotations
@@ -65,9 +73,10 @@ from .segment import (
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
-FORMAT = 5  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
+FORMAT = 6  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
 # 2: the segmenter has no grasper gate (read as an ungated segmenter, as written); 3: no boosted
-# emissions (read as the Gaussian ones, as written); 4: no relative features (read without them)
+# emissions (read as the Gaussian ones, as written); 4: no relative features (read without them);
+# 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them as base64)
 KIND = "ctxlog.ContextModel"
 FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calibrations without one
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
@@ -169,7 +178,8 @@ class ContextModel:
     provenance: dict[str, Any] = field(default_factory=dict)
     errors: ExecutionalErrorDetector | None = None  # learned when the logs carry /labels/error
     source: str = field(default="", compare=False)  # the file it was read from (not stored in it)
-    # sha256 of a format-1 file's compact JSON, the model's sha256 as the former code computed it
+    # sha256 of an older format's file (1 to 5) as compact JSON, the model's sha256 as the code that
+    # wrote it computed it
     # (risk models fitted on its annotations record that one)
     read_sha256: str = field(default="", compare=False)
 
@@ -211,7 +221,7 @@ class ContextModel:
     @property
     def identities(self) -> list[str]:
         """The hashes this model is known by: :attr:`sha256`, and for a model read from a
-        format-1 file the sha256 the former code gave it (see :meth:`FailureRisk.check_context`)."""
+        file of an older format the sha256 the code that wrote it gave it (see :meth:`FailureRisk.check_context`)."""
         sha = self.sha256
         return [sha] + ([self.read_sha256] if self.read_sha256 and self.read_sha256 != sha else [])
 
@@ -226,8 +236,9 @@ class ContextModel:
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], source: str = "<model>") -> ContextModel:
-        """The model of a parsed model file: format 2, or format 1 migrated (the constraints'
-        dicts to arrays, :meth:`Calibration.from_json`'s defaults for keys older files lack)."""
+        """The model of a parsed model file: format 6, or an older format migrated (format 1: the
+        constraints' dicts to arrays; formats 2-5: what the parts' own ``from_json`` read;
+        :meth:`Calibration.from_json`'s defaults for keys older files lack)."""
         if not isinstance(doc, dict) or doc.get("kind") != KIND:
             raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
                              f"expected {KIND!r})")
@@ -259,7 +270,7 @@ def load_model(path: str | os.PathLike[str]) -> ContextModel:
     try:
         model = ContextModel.from_json(doc, str(path))
         model.source = str(path)
-        if doc.get("format") == 1:
+        if doc.get("format") != FORMAT:  # an older format: the identity its writer gave it
             legacy = json.dumps(doc, indent=None, allow_nan=False, separators=(",", ":"))
             model.read_sha256 = hashlib.sha256(legacy.encode()).hexdigest()
         return model

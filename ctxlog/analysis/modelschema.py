@@ -6,7 +6,7 @@ so every model file is validated against :data:`SCHEMA_VERSION` of this schema f
 names the file and the offending key path, e.g. ``state.constraints.state.stats_[3].stats.2.sd``,
 and what was expected there.
 
-Schema version 5 covers model formats 1 to 5 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
+Schema version 6 covers model formats 1 to 6 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
 differ in the constraints' state: format 1 holds a list of objects per feature and subtask,
 format 2 the learned arrays (``stats_`` [S, F, columns], ``edges_`` [S, F, 2, W, 3], ``null``
 where a subtask has no statistics), checked as arrays. Format 3 adds the hmm segmenter's grasper
@@ -15,7 +15,10 @@ grasper ranges ``lo`` / ``hi`` [arm, S], ``allowed`` [S, S]), ``null`` when ther
 adds its boosted emissions (``state.segmenter.state.boost_``: an object of node arrays whose
 classes are labels of ``states_``, checked further by :meth:`ctxlog.analysis.boosting.BoostedTrees.from_json`),
 ``null`` for the Gaussian ones. Format 5 adds the segmenter parameter ``relative`` (a boolean;
-absent: false). Keys not listed
+absent: false). Format 6 stores the boosted trees' node arrays (``left``, ``right``, ``feature``,
+``threshold``, ``value``) packed, ``{"dtype": "<i8" | "<f8", "base64": ...}``
+(:func:`ctxlog.analysis.jsonfile.unpack_array` checks them), where format 5 has lists of numbers.
+Keys not listed
 here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
 the listed type and range. Numbers must be finite everywhere in the document (the writer uses
 ``allow_nan=False``, so NaN or Infinity only appear in a damaged or hand-edited file).
@@ -30,7 +33,7 @@ from typing import Any
 
 from ..errors import ModelError
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
 
 Check = Callable[[Any, str], None]
@@ -409,7 +412,7 @@ def _model(fmt: int, constraints: Check) -> Check:
     }, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
 
 
-MODELS = {1: _model(1, CONSTRAINTS), **{f: _model(f, CONSTRAINTS_V2) for f in (2, 3, 4, 5)}}
+MODELS = {1: _model(1, CONSTRAINTS), **{f: _model(f, CONSTRAINTS_V2) for f in (2, 3, 4, 5, 6)}}
 
 
 def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:

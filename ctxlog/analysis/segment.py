@@ -76,8 +76,9 @@ from .features import (
 MONITOR_PARAMS: dict[str, Any] = {"exclude": [], "grasper_gate": True, "relative": True, "emission": "boosted",
                                   "emission_weight": 1.0}
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
-FORMAT = 5  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
-# 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False)
+FORMAT = 6  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
+# 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False);
+# 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them, the same bits)
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,7 +267,7 @@ class Segmenter(BaseEstimator):
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
-        """The segmenter of a model file's ``segmenter`` part (formats 1 to 5: see the subclasses)."""
+        """The segmenter of a model file's ``segmenter`` part (formats 1 to 6: see the subclasses)."""
         if doc.get("kind") != cls.__name__ or doc.get("format") not in range(1, FORMAT + 1):
             raise ModelError(f"expected a {cls.__name__} v1 to v{FORMAT} segmenter, got {doc.get('kind')!r} "
                              f"v{doc.get('format')!r}")

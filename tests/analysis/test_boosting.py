@@ -15,6 +15,7 @@ from sklearn.ensemble import GradientBoostingClassifier
 from ctxlog.analysis import boosting
 from ctxlog.analysis.boosting import BoostedTrees, Lags
 from ctxlog.analysis.features import Track, expand_to_samples, load_track
+from ctxlog.analysis.jsonfile import pack_array, unpack_array
 from ctxlog.analysis.segment import HSMMSegmenter, segment_overlap, segmenter_from_json
 from ctxlog.errors import ModelError
 
@@ -110,8 +111,10 @@ def test_trees_survive_the_model_file_and_damage_is_refused(held_out) -> None:  
     assert back.emission == "boosted"
     assert np.array_equal(back.predict(held[0]), seg.predict(held[0]))
     bad = json.loads(json.dumps(doc))
-    inner = next(i for i, v in enumerate(bad["state"]["boost_"]["left"]) if v >= 0)
-    bad["state"]["boost_"]["left"][inner] = inner  # a node pointing at itself: the walk would not end
+    left = unpack_array(bad["state"]["boost_"]["left"], "<i8", "left")  # packed in the file
+    inner = int(np.flatnonzero(left >= 0)[0])
+    left[inner] = inner  # a node pointing at itself: the walk would not end
+    bad["state"]["boost_"]["left"] = pack_array(left, "<i8")
     with pytest.raises(ModelError, match=r"segmenter\.state\.boost_: malformed boosted trees"):
         segmenter_from_json(bad)
     gone = json.loads(json.dumps(doc))

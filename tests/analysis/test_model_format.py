@@ -1,10 +1,15 @@
 """Model files across formats: a format-1 file written by the former ``ctxlog learn`` (1ec0e16)
 loads, migrates and annotates exactly as that code did; its calibration's missing keys take the
-former rules; risk models fitted on its annotations still apply."""
+former rules; risk models fitted on its annotations still apply. A format-5 file (e864b3f: the
+boosted trees' node arrays as lists of numbers) annotates bit for bit as that code did and
+migrates to format 6's packed arrays with the same bits."""
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import json
+import lzma
 from pathlib import Path
 
 import numpy as np
@@ -14,11 +19,17 @@ from ctxlog.analysis import annotate_log, load_model
 from ctxlog.analysis.model import FORMAT, FORMER_RULE, Calibration
 from ctxlog.analysis.risk import FailureRisk
 from ctxlog.errors import ModelError
+from ctxlog.log import Attachment, LogReader, Meta
 
 from .test_risk import DROPS, HARMLESS, drop_time
 
 DATA = Path(__file__).parent / "data"
 FORMAT1 = DATA / "model_format1.json"  # ctxlog learn S1_T1 S2_T1 S3_T1 --no-vision --margins 0,1,3, at 1ec0e16
+# ctxlog learn S1_T1 S2_T1 --no-vision --margins 0,1,3 at e864b3f (model format 5), xz-compressed (data/README.md)
+FORMAT5_XZ = DATA / "model_format5.json.xz"
+FORMAT5_SHA256 = "2c4cfdf701748865957b76c2bf0a76cbff8956861adf5f9d1a5f17fc5482d5b5"  # of the file as written
+EXPECTED5 = json.loads((DATA / "model_format5.expected.json").read_text())  # what e864b3f's annotate gave
+TREE_ARRAYS = {"left": "<i8", "right": "<i8", "feature": "<i8", "threshold": "<f8", "value": "<f8"}
 
 
 def _renamed(x):  # type: ignore[no-untyped-def]
@@ -60,7 +71,7 @@ def test_a_format1_file_migrates_to_the_current_format_and_round_trips(sample_lo
     old = load_model(FORMAT1)
     p = old.save(tmp_path / "m2.json")
     doc = json.loads(p.read_text())
-    assert doc["format"] == FORMAT == 5 and doc["state"]["constraints"]["format"] == 2
+    assert doc["format"] == FORMAT == 6 and doc["state"]["constraints"]["format"] == 2
     assert doc["state"]["segmenter"]["state"]["gate_"] is None  # written before the grasper gate: none
     assert doc["state"]["segmenter"]["state"]["boost_"] is None  # and before boosted emissions: Gaussian
     assert doc["state"]["segmenter"]["params"]["emission"] == "gaussian"
@@ -126,9 +137,9 @@ def test_a_damaged_format1_file_is_refused_with_its_key_path(tmp_path: Path) -> 
     p.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match=rf"bad\.json: invalid model file .*stats_\[0\]\.stats\.{k}\.sd"):
         load_model(p)
-    doc["format"] = 6
+    doc["format"] = 7
     p.write_text(json.dumps(doc))
-    with pytest.raises(ModelError, match="model format 6; this ctxlog reads formats 1, 2, 3, 4, 5"):
+    with pytest.raises(ModelError, match="model format 7; this ctxlog reads formats 1, 2, 3, 4, 5, 6"):
         load_model(p)
 
 
@@ -142,3 +153,104 @@ def test_statistics_at_the_edge_of_the_float_range_are_refused_not_written_as_in
     np.testing.assert_array_equal(m.constraints.bounds(0.0)[0, 0], [-1.7e308, m.constraints.stats_[0, 0, 1]])
     with pytest.raises(ModelError, match=r"bounds of left\.x in subtask \d+ overflow at 1 sd"):
         m.constraints.bounds(1.0)
+
+
+@pytest.fixture()
+def format5(tmp_path: Path) -> Path:
+    """The format-5 model file as e864b3f's ``ctxlog learn`` wrote it (byte for byte)."""
+    raw = lzma.decompress(FORMAT5_XZ.read_bytes())
+    assert hashlib.sha256(raw).hexdigest() == FORMAT5_SHA256
+    p = tmp_path / "model_format5.json"
+    p.write_bytes(raw)
+    return p
+
+
+def _channel_sha256(path: Path) -> dict[str, str]:
+    """sha256 per /ctxlog/ channel of its messages' (log time, publish time, bytes), as
+    data/write_model_format5_expected.py computes it."""
+    from mcap.reader import make_reader
+
+    out: dict[str, hashlib._Hash] = {}
+    with path.open("rb") as f:
+        for _, ch, msg in make_reader(f).iter_messages():
+            if ch.topic.startswith("/ctxlog/"):
+                out.setdefault(ch.topic, hashlib.sha256()).update(
+                    msg.log_time.to_bytes(8, "little") + msg.publish_time.to_bytes(8, "little") + msg.data)
+    return {k: v.hexdigest() for k, v in sorted(out.items())}
+
+
+@pytest.mark.parametrize("log", sorted(EXPECTED5["runs"]))
+def test_a_format5_file_annotates_bit_for_bit_as_the_code_that_wrote_it(sample_logs: Path, tmp_path: Path,
+                                                                       format5: Path, log: str) -> None:
+    model = load_model(format5)
+    assert json.loads(format5.read_text())["format"] == 5 and model.segmenter.gate_ is not None
+    out = tmp_path / "a.mcap"
+    s = annotate_log(sample_logs / f"{log}.mcap", out, model)
+    want = dict(EXPECTED5["runs"][log])
+    assert _channel_sha256(out) == want.pop("channel_sha256")  # every analysis channel, the same bytes
+    assert want.pop("model_sha256") == EXPECTED5["model_sha256"]
+    assert _summary(s, want) == want
+    # known by the hash e864b3f gave it (risk models fitted on its annotations record that one) and by
+    # the hash of its format-6 JSON, which the annotation records
+    assert model.read_sha256 == EXPECTED5["model_sha256"] != model.sha256 == s.model_sha256
+    assert model.identities == [model.sha256, EXPECTED5["model_sha256"]]
+
+
+def test_a_format5_file_migrates_to_packed_tree_arrays_with_the_same_bits(sample_logs: Path, tmp_path: Path,
+                                                                         format5: Path) -> None:
+    doc5 = json.loads(format5.read_text())
+    old = load_model(format5)
+    p = old.save(tmp_path / "m6.json")
+    doc6 = json.loads(p.read_text())
+    assert doc6["format"] == FORMAT == 6 and doc6["state"]["segmenter"]["format"] == 6
+    seg5, seg6 = doc5["state"]["segmenter"]["state"], doc6["state"]["segmenter"]["state"]
+    for where5, where6 in ((seg5["boost_"], seg6["boost_"]),  # the segmenter's trees and its gate's
+                           (seg5["gate_"]["stage1"]["state"]["boost_"], seg6["gate_"]["stage1"]["state"]["boost_"])):
+        for k, dtype in TREE_ARRAYS.items():
+            assert isinstance(where5[k], list) and set(where6[k]) == {"dtype", "base64"} and where6[k]["dtype"] == dtype
+            packed = np.frombuffer(base64.b64decode(where6[k]["base64"]), dtype)
+            listed = np.asarray(where5[k], dtype)  # the decimal text e864b3f wrote, parsed
+            assert packed.tobytes() == listed.tobytes()  # bit for bit, every value
+        # the other keys as they were
+        assert {k: v for k, v in where6.items() if k not in TREE_ARRAYS} == \
+            {k: v for k, v in where5.items() if k not in TREE_ARRAYS}
+    new = load_model(p)
+    assert new.read_sha256 == "" and new.identities == [new.sha256] == [old.sha256]
+    for a, b in ((old.segmenter.boost_, new.segmenter.boost_),
+                 (old.segmenter.gate_.stage1.boost_, new.segmenter.gate_.stage1.boost_)):
+        for k in TREE_ARRAYS:
+            x, y = getattr(a, k), getattr(b, k)
+            assert x.dtype == y.dtype and x.flags.writeable == y.flags.writeable and x.tobytes() == y.tobytes()
+    # the annotation attaches the model's compact JSON: the file's content, its sha256 recorded beside it
+    out = tmp_path / "a.mcap"
+    s = annotate_log(sample_logs / "F1_grasper_open.mcap", out, new, vision=False)
+    with LogReader(out) as r:
+        att = r.attachments()[Attachment.MODEL]
+        meta = r.metadata()[Meta.ANNOTATION]
+    assert att.decode() == new.compact_json()[0] and json.loads(att) == doc6 == new.to_json()
+    assert hashlib.sha256(att).hexdigest() == new.sha256 == meta["model_sha256"] == s.model_sha256
+    (tmp_path / "from_attachment.json").write_bytes(att)
+    again = load_model(tmp_path / "from_attachment.json")
+    assert again.sha256 == new.sha256 and again.segmenter.boost_.threshold.tobytes() == new.segmenter.boost_.threshold.tobytes()
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (lambda a: {**a, "base64": a["base64"][:-4] + "!!!!"}, r"boost_\.threshold: packed array: not base64 text"),
+    (lambda a: {**a, "base64": base64.b64encode(base64.b64decode(a["base64"])[:-3]).decode()},
+     r"boost_\.threshold: packed array of \d+ bytes, not a whole number of <f8 values"),
+    (lambda a: {**a, "dtype": "<f4"}, r"boost_\.threshold: expected a list of numbers or a packed array"),
+    (lambda a: {**a, "base64": base64.b64encode(base64.b64decode(a["base64"])[:-8]).decode()},
+     r"boost_: malformed boosted trees \(node arrays of one length"),
+    (lambda a: {**a, "base64": base64.b64encode(np.full(len(base64.b64decode(a["base64"])) // 8, np.nan).tobytes()
+                                                ).decode()},
+     r"boost_: malformed boosted trees .*finite numbers"),
+])
+def test_a_damaged_packed_tree_array_is_refused_with_its_key_path(tmp_path: Path, format5: Path, change,  # type: ignore[no-untyped-def]
+                                                                   message: str) -> None:
+    doc = json.loads(load_model(format5).dumps())
+    boost = doc["state"]["segmenter"]["state"]["boost_"]
+    boost["threshold"] = change(boost["threshold"])
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match=rf"bad\.json: .*{message}"):
+        load_model(p)
