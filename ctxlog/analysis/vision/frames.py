@@ -10,8 +10,10 @@ the red block's centroid, and :class:`VideoAnalysis` is what an analysis returns
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from concurrent.futures import CancelledError, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -170,6 +172,26 @@ class FrameSource:
         return out
 
 
+# Frames (or SSIM pairs) per task handed to the decoding pool: every hand-off holds the GIL while
+# it makes a future and signals its lock and condition (py-spy: ~12 % of the video's GIL time with
+# one frame per task), so a block of them per task makes the hand-offs 16x fewer; at least 4
+# tasks per call keep both threads busy
+TASK = 16
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def pool_map(pool: ThreadPoolExecutor | None, fn: Callable[[T], R], items: list[T]) -> list[R]:
+    """``[fn(x) for x in items]``, on ``pool``'s threads when given, :data:`TASK` items per task
+    (fewer for short lists: at least 4 tasks); the results in order, the same as in one thread."""
+    if pool is None or len(items) <= 1:
+        return [fn(x) for x in items]
+    step = max(1, min(TASK, len(items) // 4))
+    parts = pool.map(lambda part: [fn(x) for x in part], [items[i:i + step] for i in range(0, len(items), step)])
+    return [r for part in parts for r in part]
+
+
 class DecodedFrames:
     """Decoded frames of one camera, computed on demand (on ``pool``'s threads when given): per
     frame index the SSIM moments of the grey image (dropped by the callers once not needed) and
@@ -194,8 +216,7 @@ class DecodedFrames:
         blobs = self.source.read(todo)  # only these frames' bytes are held, and only until decoded
         data = [blobs[i] for i in todo]
         del blobs
-        res = list(self.pool.map(self._one, data)) if self.pool is not None and len(todo) > 1 \
-            else [self._one(d) for d in data]
+        res = pool_map(self.pool, self._one, data)
         for i, (g, b) in zip(todo, res, strict=True):
             self.grey[i], self.block[i] = g, b
 
@@ -204,8 +225,8 @@ class DecodedFrames:
         def one(ab: tuple[int, int]) -> float:
             return ssim_of_moments(self.grey[ab[0]], self.grey[ab[1]])
 
-        return list(self.pool.map(one, pairs)) if self.pool is not None and len(pairs) > 1 else [one(p) for p in pairs]
+        return pool_map(self.pool, one, pairs)
 
 
-__all__ = ["REDUCE_FLAGS", "DecodedFrames", "FrameSource", "VideoAnalysis", "auto_reduce", "decode_flag",
-           "decode_frame", "jpeg_width"]
+__all__ = ["REDUCE_FLAGS", "TASK", "DecodedFrames", "FrameSource", "VideoAnalysis", "auto_reduce", "decode_flag",
+           "decode_frame", "jpeg_width", "pool_map"]

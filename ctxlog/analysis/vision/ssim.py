@@ -22,20 +22,39 @@ def moments(a: np.ndarray) -> Moments:
     """(image, local mean, its square, local variance) of one float32 grey image."""
     mu = _gauss(a)
     mu2 = mu * mu
-    return a, mu, mu2, _gauss(a * a) - mu2
+    var = _gauss(a * a)
+    var -= mu2
+    return a, mu, mu2, var
 
 
 def ssim_of_moments(ma: Moments, mb: Moments, data_range: float = 255.0) -> float:
-    """Mean SSIM of two images given their :func:`moments` (0.0 when the shapes differ)."""
+    """Mean SSIM of two images given their :func:`moments` (0.0 when the shapes differ).
+
+    The SSIM map ``(2 mu_a mu_b + C1)(2 cov + C2) / ((mu_a^2 + mu_b^2 + C1)(var_a + var_b + C2))``
+    in float32, evaluated in place (scaling by 2 is exact, so ``mu_a mu_b`` serves both the
+    covariance and the numerator), and its mean as ``numpy.mean`` computes it (float32 pairwise
+    sum divided by the pixel count), without that function's per-call overhead."""
     a, mu_a, mu2_a, va = ma
     b, mu_b, mu2_b, vb = mb
     if a.shape != b.shape:
         return 0.0
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
-    cov = _gauss(a * b) - mu_a * mu_b
-    num = (2 * mu_a * mu_b + c1) * (2 * cov + c2)
-    den = (mu2_a + mu2_b + c1) * (va + vb + c2)
-    return float(np.mean(num / den))
+    num = mu_a * mu_b
+    cov = _gauss(a * b)
+    cov -= num
+    num *= 2
+    num += c1
+    cov *= 2
+    cov += c2
+    num *= cov
+    den = mu2_a + mu2_b
+    den += c1
+    var = va + vb
+    var += c2
+    den *= var
+    num /= den
+    total = np.add.reduce(num, axis=None)
+    return float(total.dtype.type(total / num.size))
 
 
 def ssim(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
