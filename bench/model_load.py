@@ -1,7 +1,7 @@
 """Benchmark: reading a model file (``load_model``) against parsing its JSON alone.
 
 In the same run, on a model file (default: the test fixture, format 1, written by ``ctxlog learn``
-at 1ec0e16; or ``--model PATH``) and the same model saved by this ctxlog (format 2):
+at 1ec0e16; or ``--model PATH``) and the same model saved by this ctxlog (the format it writes):
 
 - floor: ``json.loads`` of the file's text (no model can be read faster than it is parsed);
 - ``load_model``: parse + schema check (:func:`~ctxlog.analysis.modelschema.validate_model`) +
@@ -40,7 +40,7 @@ def best_ms(fn: Callable[[], Any], repeat: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--model", type=Path, default=FIXTURE, help="a model file (format 1 or 2)")
+    ap.add_argument("--model", type=Path, default=FIXTURE, help="a model file (any format this ctxlog reads)")
     ap.add_argument("--repeat", type=int, default=30)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:

@@ -173,9 +173,9 @@ class FrameSource:
 
 
 # Frames (or SSIM pairs) per task handed to the decoding pool: every hand-off holds the GIL while
-# it makes a future and signals its lock and condition (py-spy: ~12 % of the video's GIL time with
-# one frame per task), so a block of them per task makes the hand-offs 16x fewer; at least 4
-# tasks per call keep both threads busy
+# it makes a future and signals its lock and condition (py-spy: ~19 % of the video threads' GIL
+# time with one frame per task), so a block of them per task makes the hand-offs 16x fewer; at
+# least 4 tasks per call keep both threads busy
 TASK = 16
 
 T = TypeVar("T")
