@@ -54,12 +54,13 @@ def pack_array(a: np.ndarray, dtype: str) -> dict[str, str]:
 
 
 def unpack_array(doc: Any, dtype: str, where: str) -> np.ndarray:
-    """A 1-D array of ``dtype`` (native byte order) from a packed array, or from a JSON list of
-    numbers (files written before arrays were packed); a ModelError naming ``where`` otherwise."""
+    """An array of ``dtype`` (native byte order) from a packed array (1-D), or from a JSON list of
+    numbers as it is nested (files written before arrays were packed; the caller checks the
+    shape); a ModelError naming ``where`` otherwise."""
     want = np.dtype(dtype).newbyteorder("=")
     if isinstance(doc, list):
         try:
-            return np.asarray(doc, want).reshape(-1)
+            return np.asarray(doc, want)
         except (TypeError, ValueError) as err:
             raise ModelError(f"{where}: expected a list of numbers: {err}") from None
     if not isinstance(doc, dict) or doc.get("dtype") != dtype or not isinstance(doc.get("base64"), str):

@@ -2,7 +2,7 @@
 
 A model file is versioned JSON (``allow_nan=False``, no pickle), human-readable but for the
 boosted trees' node arrays, which it stores packed (base64 of their int64 / float64 bytes,
-:func:`~ctxlog.analysis.jsonfile.pack_array`: the same bits, encoded and parsed in ~1 ms where
+:func:`~ctxlog.analysis.jsonfile.pack_array`: the same bits, packed in ~3 ms where
 their ~46,000 numbers as decimal text take ~35 ms to write)::
 
     {"format": 6, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",

@@ -254,3 +254,13 @@ def test_a_damaged_packed_tree_array_is_refused_with_its_key_path(tmp_path: Path
     p.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match=rf"bad\.json: .*{message}"):
         load_model(p)
+
+
+def test_a_format5_tree_list_of_the_wrong_shape_is_refused(tmp_path: Path, format5: Path) -> None:
+    doc = json.loads(format5.read_text())
+    boost = doc["state"]["segmenter"]["state"]["boost_"]
+    boost["left"] = [boost["left"]]  # nested one level too deep: not a node array
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ModelError, match=r"bad\.json: .*boost_: malformed boosted trees \(node arrays of one length"):
+        load_model(p)
