@@ -70,7 +70,7 @@ def shared_boundaries(tracks: Sequence[Track], tolerance_s: float = TOLERANCE_S,
     out = []
     for pa, pb in itertools.combinations(sorted(b), 2):
         x, y = b[pa], b[pb]
-        if pa == pb or len(x) < min_boundaries or len(y) < min_boundaries:
+        if len(x) < min_boundaries or len(y) < min_boundaries:
             continue
         shared = min(_fraction_near(x, y, tolerance_s), _fraction_near(y, x, tolerance_s))
         if shared >= min_shared:

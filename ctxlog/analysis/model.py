@@ -117,7 +117,7 @@ class Calibration:
     # (``--segment-normalize auto``): {"parameter", "values", "causal_overlap" (one per value), "chosen"}
     segmenter_choice: dict[str, Any] | None = None
     # pairs of training logs whose label boundaries nearly coincide (a copied transcription,
-    # ctxlog.analysis.labelcheck): {"a", "b" (file names), "shared" (fraction), "boundaries" [2]}
+    # ctxlog.analysis.labelcheck): {"a", "b" (file names), "shared" (fraction), "boundaries" [2], "message"}
     label_copies: list[dict[str, Any]] | None = None
 
     @property
