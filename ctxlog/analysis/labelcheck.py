@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import Track
+from .features import Track, runs
 
 TOLERANCE_S = 0.5  # two boundaries "agree" when this close, measured from each log's first sample
 MIN_SHARED = 0.8  # of each log's boundaries
@@ -50,8 +50,7 @@ def boundaries_s(track: Track) -> np.ndarray:
     of unlabelled frames too); empty for an unlabelled log."""
     if track.labels is None or len(track.labels) < 2:
         return np.zeros(0)
-    y = np.asarray(track.labels)
-    ch = np.flatnonzero(y[1:] != y[:-1]) + 1
+    ch = runs(track.labels)[0][1:]  # every run's start but the first
     return (np.asarray(track.t_ns)[ch] - int(track.t_ns[0])) / 1e9
 
 
