@@ -32,8 +32,7 @@ def ssim_of_moments(ma: Moments, mb: Moments, data_range: float = 255.0) -> floa
 
     The SSIM map ``(2 mu_a mu_b + C1)(2 cov + C2) / ((mu_a^2 + mu_b^2 + C1)(var_a + var_b + C2))``
     in float32, evaluated in place (scaling by 2 is exact, so ``mu_a mu_b`` serves both the
-    covariance and the numerator), and its mean as ``numpy.mean`` computes it (float32 pairwise
-    sum divided by the pixel count), without that function's per-call overhead."""
+    covariance and the numerator), and its mean by ``numpy.mean`` (float32 pairwise sum)."""
     a, mu_a, mu2_a, va = ma
     b, mu_b, mu2_b, vb = mb
     if a.shape != b.shape:
@@ -53,8 +52,7 @@ def ssim_of_moments(ma: Moments, mb: Moments, data_range: float = 255.0) -> floa
     var += c2
     den *= var
     num /= den
-    total = np.add.reduce(num, axis=None)
-    return float(total.dtype.type(total / num.size))
+    return float(np.mean(num))
 
 
 def ssim(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
