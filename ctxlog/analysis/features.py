@@ -390,9 +390,19 @@ def grasper_joints(tracks: list[Track], threshold: float = 0.95) -> list[int]:
     return sorted(out or [])
 
 
+def with_jaw_joints(exclude: Sequence[str] | None, tracks: Sequence[Track]) -> list[str]:
+    """``exclude`` (signal groups left out of the features) and, when it leaves the grasper
+    out, the jaw joints that mirror it on ``tracks`` (:func:`grasper_joints`), which would
+    otherwise carry the grasper into the features under another name."""
+    excl = list(exclude or ())
+    if "grasper" in excl:
+        excl += [f"joint:{j}" for j in grasper_joints(list(tracks))]
+    return excl
+
+
 def json_dumps(doc: object) -> str:
     return json.dumps(doc, indent=1, allow_nan=False, sort_keys=False)
 
 
 __all__ = ["ARMS", "UNLABELLED", "FrameFeatures", "Track", "arm_signals", "expand_to_samples", "frame_features",
-           "frame_labels", "frame_step", "load_track", "runs", "sha256_file"]
+           "frame_labels", "frame_step", "load_track", "runs", "sha256_file", "with_jaw_joints"]

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .features import Track, grasper_joints, labels_of, load_track
+from .features import Track, labels_of, load_track, with_jaw_joints
 from .labelcheck import shared_boundaries
 from .segment import make_segmenter, scores, transition_errors_s
 
@@ -90,6 +90,21 @@ def choose_params(tracks: Sequence[Track], method: str, grid: Sequence[dict[str,
     return dict(grid[i]), got
 
 
+NORMALIZE_CHOICES = ("none", "log")  # the hmm's feature normalizations ``normalize="auto"`` chooses from
+
+
+def choose_normalize(tracks: Sequence[Track], base: dict[str, Any], method: str = "hmm"
+                     ) -> tuple[str, dict[str, float]]:
+    """The ``hmm`` feature normalization (:data:`NORMALIZE_CHOICES`) with the best mean causal
+    overlap when each subject of ``tracks`` is held out in turn, and each value's score: the
+    inner folds of ``--nested normalize=none,log``, so a model chosen this way scores on new
+    subjects what :func:`nested_loso` prints. ``ctxlog learn --segment-normalize auto`` and the
+    error evaluation's per-fold choice call this; ``base`` holds the other segmenter parameters."""
+    grid = [{"normalize": v} for v in NORMALIZE_CHOICES]
+    best, got = choose_params(tracks, method, grid, {k: v for k, v in base.items() if k != "normalize"})
+    return best["normalize"], dict(zip(NORMALIZE_CHOICES, got, strict=True))
+
+
 def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
                 base: dict[str, Any] | None = None, metric: str = "causal_overlap") -> dict[str, Any]:
     """Leave-one-subject-out scores of ``method`` with its parameters chosen per held-out subject
@@ -143,9 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tracks = [t for t in tracks if t.labels is not None]
     for c in shared_boundaries(tracks):
         print(f"warning: {c.message()}", file=sys.stderr)
-    excl = [x for x in a.exclude.split(",") if x]
-    if "grasper" in excl:
-        excl += [f"joint:{j}" for j in grasper_joints(tracks)]
+    excl = with_jaw_joints([x for x in a.exclude.split(",") if x], tracks)
     hmm: dict[str, object] = {"exclude": excl, "normalize": a.normalize, "grasper_gate": a.grasper_gate,
                               "emission": a.emission, "relative": a.relative}
     if a.emission_weight is not None:

@@ -55,7 +55,7 @@ from ..errors import ModelError
 from ..log import Analysis, LogReader, Topic, write_text_atomic
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
-from .features import UNLABELLED, Track, grasper_joints, labels_of, load_track, sha256_file
+from .features import UNLABELLED, Track, labels_of, load_track, sha256_file, with_jaw_joints
 from .jsonfile import read_json
 from .labelcheck import shared_boundaries
 from .segment import (
@@ -546,8 +546,8 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
         if seg_params["emission"] == "boosted":
             seg_params.setdefault("emission_weight", MONITOR_PARAMS["emission_weight"])
     tracks = [load_track(Path(p)) for p in paths]
-    if "grasper" in seg_params.get("exclude", []):  # and the jaw joints that mirror it
-        seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(tracks)]
+    if "exclude" in seg_params:
+        seg_params["exclude"] = with_jaw_joints(seg_params["exclude"], tracks)
     lab = _labelled(tracks)
     labels = labels_of(lab)
     choice = None
@@ -596,19 +596,18 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
     ``python -m ctxlog.analysis.loso --nested normalize=none,log``, so a model learned this way
     scores on new subjects what that command prints)."""
     # imported here, not at the top: `python -m ctxlog.analysis.loso` runs that module as __main__
-    from .loso import choose_params
+    from .loso import NORMALIZE_CHOICES, choose_normalize
 
-    values = ["none", "log"]
     if method != "hmm":
         raise ModelError(f"normalize='auto' is an option of the hmm segmenter, not of {method!r}")
     subjects = sorted({t.subject for t in lab})
     if len(subjects) < 2:
         raise ModelError(f"--segment-normalize auto chooses by leaving each subject out and needs labelled logs of "
                          f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none or log")
-    base = {k: v for k, v in seg_params.items() if k != "normalize"}
-    best, got = choose_params(lab, method, [{"normalize": v} for v in values], base)
-    return {"parameter": "normalize", "values": values, "causal_overlap": [x if np.isfinite(x) else None for x in got],
-            "chosen": best["normalize"], "folds": f"leave one subject out over {len(subjects)} training subjects"}
+    chosen, got = choose_normalize(lab, seg_params, method)
+    return {"parameter": "normalize", "values": list(NORMALIZE_CHOICES),
+            "causal_overlap": [x if np.isfinite(x) else None for x in got.values()],
+            "chosen": chosen, "folds": f"leave one subject out over {len(subjects)} training subjects"}
 
 
 def _error_clip_counts(tracks: list[Track]) -> dict[str, int]:

@@ -31,7 +31,7 @@ from ..analysis.confidence import (
     context_reliability,
     decode_with_confidence,
 )
-from ..analysis.features import Track, grasper_joints, labels_of, load_track
+from ..analysis.features import Track, labels_of, load_track, with_jaw_joints
 from ..analysis.segment import MONITOR_PARAMS, HSMMSegmenter, segment_overlap
 
 
@@ -43,10 +43,7 @@ def confidence_loso(tracks: Sequence[Track], *, params: dict[str, Any] | None = 
     log's subject. ``"grasper"`` in ``params["exclude"]`` drops the jaw joints that mirror it too."""
     tracks = [t for t in tracks if t.labels is not None]
     params = dict(MONITOR_PARAMS if params is None else params)
-    excl = list(params.get("exclude", []))
-    if "grasper" in excl:
-        excl += [f"joint:{j}" for j in grasper_joints(list(tracks))]
-    params["exclude"] = excl
+    params["exclude"] = with_jaw_joints(params.get("exclude"), tracks)
     rows = []
     for s in sorted({t.subject for t in tracks}):
         train = [t for t in tracks if t.subject != s]

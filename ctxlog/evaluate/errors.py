@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor, matthews
-from ..analysis.features import UNLABELLED, Track, grasper_joints, load_track
-from ..analysis.loso import choose_params
+from ..analysis.features import UNLABELLED, load_track, with_jaw_joints
+from ..analysis.loso import choose_normalize
 from ..analysis.segment import MONITOR_PARAMS, frame_accuracy, make_segmenter, segment_overlap
 from ..errors import InputError
 from ..log import LogReader, Topic
@@ -144,17 +144,6 @@ def _finish(ev: ErrorEvaluation) -> ErrorEvaluation:
     return ev
 
 
-NORMALIZE_CHOICES = ("none", "log")
-
-
-def choose_normalize(train: list[Track], seg_params: dict[str, Any]) -> tuple[str, dict[str, float]]:
-    """The ``hmm`` feature normalization with the best mean causal overlap on the training subjects
-    themselves (leave one of them out at a time): the nested choice, never the scored subject
-    (the same choice as ``ctxlog learn --segment-normalize auto``)."""
-    best, got = choose_params(train, "hmm", [{"normalize": v} for v in NORMALIZE_CHOICES], seg_params)
-    return best["normalize"], dict(zip(NORMALIZE_CHOICES, got, strict=True))
-
-
 # the monitor's segmenter, as `ctxlog learn` fits it by default (its normalization fixed: no inner choice)
 MONITOR_SEGMENTER: dict[str, Any] = {**MONITOR_PARAMS, "normalize": "none"}
 
@@ -175,8 +164,8 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
     if len(subjects) < 2:
         raise InputError(f"leave-one-subject-out needs at least 2 subjects, got {subjects}")
     seg_params = dict(segmenter_params or MONITOR_SEGMENTER)
-    if "grasper" in seg_params.get("exclude", []):
-        seg_params["exclude"] = list(seg_params["exclude"]) + [f"joint:{j}" for j in grasper_joints(usable)]
+    if "exclude" in seg_params:
+        seg_params["exclude"] = with_jaw_joints(seg_params["exclude"], usable)
     ev = ErrorEvaluation(task or usable[0].meta.get("task", Path(usable[0].path).stem.rsplit("_", 1)[0]))
     ev.windows = {r: {} for r in ROWS}
     ev.clips = {r: [] for r in ROWS}
