@@ -29,7 +29,7 @@ import numpy as np
 
 from .features import Track, labels_of, load_track, with_jaw_joints
 from .labelcheck import shared_boundaries
-from .segment import make_segmenter, scores, transition_errors_s
+from .segment import NORMALIZE, make_segmenter, scores, transition_errors_s
 
 
 def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = None,
@@ -138,8 +138,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--grasper-gate", action="store_true",
                     help="hmm: read the grasper only where it is plausible for the grasper-free context "
                          "(the monitor's segmenter, as `ctxlog learn` fits it)")
-    ap.add_argument("--normalize", default="none", choices=("none", "log"),
-                    help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd)")
+    ap.add_argument("--normalize", default="none", choices=NORMALIZE,
+                    help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd, "
+                         "both = the raw and the standardized features side by side)")
     ap.add_argument("--emission", default="gaussian", choices=("gaussian", "boosted"),
                     help="hmm emissions: LDA-Gaussian, or boosted trees on the features and their recent "
                          "changes (see HSMMSegmenter)")

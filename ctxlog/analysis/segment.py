@@ -75,6 +75,7 @@ from .features import (
 # grasper are excluded with it, found per data set by grasper_joints)
 MONITOR_PARAMS: dict[str, Any] = {"exclude": [], "grasper_gate": True, "relative": True, "emission": "boosted",
                                   "emission_weight": 1.0}
+NORMALIZE = ("none", "log", "both")  # the hmm's feature normalizations (HSMMSegmenter's normalize)
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
 FORMAT = 6  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
 # 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False);
@@ -332,8 +333,11 @@ class HSMMSegmenter(Segmenter):
             (over the frames so far, so it stays causal), the same in fitting and in both
             decodings: a surgeon whose tools work a few centimetres elsewhere, or faster, is then
             compared by the shape of the motion rather than by its absolute place. The first
-            ``warmup_s`` seconds give zeros (no evidence yet). ``"none"`` (default): the raw
-            features (model files written before this option load with it).
+            ``warmup_s`` seconds give zeros (no evidence yet). ``"both"``: the raw features and
+            the standardized ones side by side (twice the columns), so the emissions pick per
+            split where the absolute value tells and where the log's own scale does.
+            ``"none"`` (default): the raw features (model files written before this option
+            load with it).
         warmup_s: seconds of frames before the running statistics are used.
         grasper_gate: read the grasper only where it is plausible for the grasper-free
             context (see the module docstring); ignored when ``exclude`` drops the grasper.
@@ -406,12 +410,13 @@ class HSMMSegmenter(Segmenter):
     def pipeline(self) -> FeaturePipeline:
         """What the emissions see of the frame features, as a running state (frames pushed in
         blocks): the per-log normalization, then (boosted emissions) the recent changes."""
-        if self.normalize not in ("none", "log"):
-            raise ModelError(f"hmm: normalize must be 'log' or 'none', got {self.normalize!r}")
+        if self.normalize not in NORMALIZE:
+            raise ModelError(f"hmm: normalize must be one of {', '.join(NORMALIZE)}, got {self.normalize!r}")
         if self.emission not in ("gaussian", "boosted"):
             raise ModelError(f"hmm: emission must be 'gaussian' or 'boosted', got {self.emission!r}")
-        return FeaturePipeline(RunningNormalizer(self.normalize == "log", round(self.warmup_s * self.frame_rate_hz)),
-                               Lags(lag_frames(self.frame_rate_hz) if self.emission == "boosted" else ()))
+        lags = lag_frames(self.frame_rate_hz) if self.emission == "boosted" else ()
+        return FeaturePipeline(RunningNormalizer(self.normalize != "none", round(self.warmup_s * self.frame_rate_hz)),
+                               Lags(lags), Lags(lags) if self.normalize == "both" else None)
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -705,13 +710,16 @@ class HSMMSegmenter(Segmenter):
 
 
 class FeaturePipeline:
-    """The normalization and the lags of :meth:`HSMMSegmenter.pipeline`, one running state."""
+    """The normalization and the lags of :meth:`HSMMSegmenter.pipeline`, one running state.
+    With ``raw_lags`` (``normalize="both"``) the rows are ``[raw_lags(X), lags(norm(X))]``: the
+    raw features and their changes, then the standardized ones and theirs."""
 
-    def __init__(self, norm: RunningNormalizer, lags: Lags) -> None:
-        self.norm, self.lags = norm, lags
+    def __init__(self, norm: RunningNormalizer, lags: Lags, raw_lags: Lags | None = None) -> None:
+        self.norm, self.lags, self.raw_lags = norm, lags, raw_lags
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
-        return self.lags(self.norm(X))
+        Z = self.lags(self.norm(X))
+        return Z if self.raw_lags is None else np.concatenate([self.raw_lags(X), Z], axis=1)
 
 
 class RunningNormalizer:

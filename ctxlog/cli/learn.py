@@ -75,12 +75,13 @@ def learn(
                                  "their changes over the last 1/3 s and 1 s, default) or gaussian (LDA-Gaussian, "
                                  "faster to learn, less accurate on surgeons left out; docs/results.md)."),
     normalize: str = typer.Option("none", "--segment-normalize",
-                                  help="hmm features: none (raw) or log (each feature standardized by the "
+                                  help="hmm features: none (raw), log (each feature standardized by the "
                                   "log's own running mean and sd, causal: a surgeon whose tools work "
-                                  "elsewhere or faster is compared by the shape of the motion; see "
-                                  "docs/analysis.md for the measured effect) or auto (whichever of the two "
-                                  "segments the training subjects better when each is left out in turn: "
-                                  "2 fits more per subject, needs >= 2 subjects; docs/results.md)."),
+                                  "elsewhere or faster is compared by the shape of the motion), both (the "
+                                  "raw and the standardized features side by side; the best measured on "
+                                  "surgeons left out, docs/results.md) or auto (whichever of the three "
+                                  "segments the training subjects best when each is left out in turn: "
+                                  "3 fits more per subject, needs >= 2 subjects)."),
     parameters: str = typer.Option("x,y,z,grasper", "--parameters",
                                    help="Monitored parameters per arm (comma-separated): x, y, z (m), "
                                    "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), grasper_rate "
@@ -99,7 +100,7 @@ def learn(
     the boundary tolerance; all are stored in the model too.
     """
     from ..analysis import learn as learn_model
-    from ..analysis.segment import METHODS
+    from ..analysis.segment import METHODS, NORMALIZE
 
     if method not in METHODS:
         raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
@@ -118,8 +119,8 @@ def learn(
         if not p.is_file():
             raise InputError(f"{p}: no such log file")
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
-    if normalize not in ("none", "log", "auto"):
-        raise InputError(f"--segment-normalize: expected none, log or auto, got {normalize!r}")
+    if normalize not in (*NORMALIZE, "auto"):
+        raise InputError(f"--segment-normalize: expected {', '.join(NORMALIZE)} or auto, got {normalize!r}")
     if normalize == "auto" and method != "hmm":
         raise InputError(f"--segment-normalize auto: an option of the hmm segmenter, not of --method {method}")
     excl = [x.strip() for x in exclude.split(",") if x.strip()]

@@ -32,7 +32,7 @@ from ..analysis.confidence import (
     decode_with_confidence,
 )
 from ..analysis.features import Track, labels_of, load_track, with_jaw_joints
-from ..analysis.segment import MONITOR_PARAMS, HSMMSegmenter, segment_overlap
+from ..analysis.segment import MONITOR_PARAMS, NORMALIZE, HSMMSegmenter, segment_overlap
 
 
 def confidence_loso(tracks: Sequence[Track], *, params: dict[str, Any] | None = None,
@@ -68,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ctxlog.evaluate.confidence", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("logs", nargs="+", type=Path, help="labelled canonical logs (.mcap) of one task")
-    ap.add_argument("--normalize", default="none", choices=("none", "log"), help="hmm feature normalization")
+    ap.add_argument("--normalize", default="none", choices=NORMALIZE, help="hmm feature normalization")
     ap.add_argument("--exclude", default="", help="signals the segmenter ignores, e.g. grasper (also switches "
                     "the grasper gate off)")
     ap.add_argument("--no-grasper-gate", action="store_true", help="read the grasper everywhere, not through "

@@ -122,14 +122,16 @@ def test_rate_parameters_are_monitored_causally(sample_logs) -> None:  # type: i
         assert sorted(mon.violations, key=key) == sorted(batch, key=key)
 
 
-def test_a_log_normalized_segmenter_is_followed_frame_by_frame(sample_logs) -> None:  # type: ignore[no-untyped-def]
-    """normalize="log" standardizes each feature by the log's running mean and sd: the monitor
-    carries the running sums, and its subtasks and violations are still the batch causal decoding's."""
+@pytest.mark.parametrize("normalize", ["log", "both"])
+def test_a_log_normalized_segmenter_is_followed_frame_by_frame(sample_logs, normalize: str) -> None:  # type: ignore[no-untyped-def]
+    """normalize="log" standardizes each feature by the log's running mean and sd ("both": the raw
+    features beside them): the monitor carries the running sums, and its subtasks and violations
+    are still the batch causal decoding's."""
     from ctxlog.analysis import learn
 
     model = learn(sorted(sample_logs.glob("S*_T*.mcap"))[:6], vision=False,
-                  segmenter_params={"normalize": "log", "warmup_s": 0.5})
-    assert model.segmenter.normalize == "log"
+                  segmenter_params={"normalize": normalize, "warmup_s": 0.5})
+    assert model.segmenter.normalize == normalize
     log = sample_logs / "F1_grasper_open.mcap"
     tr, ids, batch = causal_violations(model, log)
     mon = Monitor(model, margin=0.0)
