@@ -156,6 +156,8 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: b
             if not grasper_gate:
                 seg = {**seg, "exclude": ["grasper"], "grasper_gate": False}
             evs.append(evaluate_errors(paths, task=name, on_progress=tick, segmenter_params=seg))
+        for m in evs[-1].label_copies:
+            err_console.print(f"warning: {m}", highlight=False, markup=False)
     if len(evs) > 1:
         evs.append(pooled(evs))
     out.mkdir(parents=True, exist_ok=True)

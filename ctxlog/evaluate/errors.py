@@ -27,6 +27,7 @@ import numpy as np
 
 from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor, matthews
 from ..analysis.features import UNLABELLED, load_track, with_jaw_joints
+from ..analysis.labelcheck import shared_boundaries
 from ..analysis.loso import choose_normalize
 from ..analysis.segment import MONITOR_PARAMS, frame_accuracy, make_segmenter, segment_overlap
 from ..errors import InputError
@@ -110,6 +111,7 @@ class ErrorEvaluation:
     segmentation: dict[str, dict[str, float]] = field(default_factory=dict)  # trial -> overlap etc.
     thresholds: dict[str, dict[str, float]] = field(default_factory=dict)  # subject -> mode -> threshold
     segmenter_choice: dict[str, dict[str, Any]] = field(default_factory=dict)  # subject -> nested choice
+    label_copies: list[str] = field(default_factory=list)  # pairs of logs sharing their label boundaries
     windows: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = field(default_factory=dict, repr=False)
     clips: dict[str, list[tuple[Clip, bool]]] = field(default_factory=dict, repr=False)
 
@@ -117,7 +119,7 @@ class ErrorEvaluation:
         return {"task": self.task, "rows": self.rows, "per_subject": self.per_subject,
                 "per_trial": self.per_trial, "per_clip": self.per_clip, "type_recall": self.type_recall,
                 "segmentation": self.segmentation, "thresholds": self.thresholds,
-                "segmenter_choice": self.segmenter_choice}
+                "segmenter_choice": self.segmenter_choice, "label_copies": self.label_copies}
 
 
 ROWS = ("ctxlog detector, causal, own segmentation", "ctxlog detector, offline, own segmentation",
@@ -167,6 +169,9 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
     if "exclude" in seg_params:
         seg_params["exclude"] = with_jaw_joints(seg_params["exclude"], usable)
     ev = ErrorEvaluation(task or usable[0].meta.get("task", Path(usable[0].path).stem.rsplit("_", 1)[0]))
+    # a transcription copied onto another trial scores (and trains) the detector on clips cut at
+    # another recording's boundaries: said in the report, the logs are the user's to drop
+    ev.label_copies = [c.message() for c in shared_boundaries(usable)]
     ev.windows = {r: {} for r in ROWS}
     ev.clips = {r: [] for r in ROWS}
     for s in subjects:
@@ -270,6 +275,9 @@ def report_markdown(evs: Sequence[ErrorEvaluation]) -> str:
         for s, c in e.segmenter_choice.items():
             out.append(f"\n{e.task}, fold {s}: segmenter normalization {c['normalize']} (inner causal overlap "
                        + ", ".join(f"{k} {v:.3f}" for k, v in c["inner_causal_overlap"].items()) + ")")
+    for e in evs:
+        for note in e.label_copies:
+            out.append(f"\n**Warning ({e.task}):** {note}")
     for e in evs:
         if e.segmentation and e.task != "pooled":
             ov = [s["overlap"] for s in e.segmentation.values()]

@@ -216,6 +216,7 @@ def test_error_evaluation_rows_on_real_suturing(suturing):
     assert ev.rows["ctxlog detector, offline, oracle gestures"]["mcc"] > 0.2
     assert set(ev.thresholds) == {"B", "C", "D", "E"}
     assert set(ev.segmentation) == {p.stem for p in logs}
+    assert ev.label_copies == [] and ev.to_dict()["label_copies"] == []  # no copied transcription here
 
 
 def test_log_normalized_segmenter_ignores_where_the_tools_work(suturing):
