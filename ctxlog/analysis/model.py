@@ -591,10 +591,10 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
 
 
 def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any]) -> dict[str, Any]:
-    """``normalize="auto"``: the hmm's feature normalization (``none`` or ``log``) with the better
-    mean causal overlap when each training subject is held out in turn (the inner folds of
-    ``python -m ctxlog.analysis.loso --nested normalize=none,log``, so a model learned this way
-    scores on new subjects what that command prints)."""
+    """``normalize="auto"``: the hmm's feature normalization (``none``, ``log`` or ``both``) with
+    the best mean causal overlap when each training subject is held out in turn (the inner folds
+    of ``python -m ctxlog.analysis.loso --nested normalize=none,log,both``, so a model learned this
+    way scores on new subjects what that command prints)."""
     # imported here, not at the top: `python -m ctxlog.analysis.loso` runs that module as __main__
     from .loso import NORMALIZE_CHOICES, choose_normalize
 
@@ -603,7 +603,7 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
     subjects = sorted({t.subject for t in lab})
     if len(subjects) < 2:
         raise ModelError(f"--segment-normalize auto chooses by leaving each subject out and needs labelled logs of "
-                         f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none or log")
+                         f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none, log or both")
     chosen, got = choose_normalize(lab, seg_params, method)
     return {"parameter": "normalize", "values": list(NORMALIZE_CHOICES),
             "causal_overlap": [x if np.isfinite(x) else None for x in got.values()],

@@ -1,5 +1,5 @@
 """``learn`` with ``normalize="auto"``: the hmm's feature normalization chosen by leaving each
-training subject out in turn (the inner folds of ``loso --nested normalize=none,log``)."""
+training subject out in turn (the inner folds of ``loso --nested normalize=none,log,both``)."""
 
 from __future__ import annotations
 
@@ -28,14 +28,14 @@ def test_auto_takes_the_normalization_that_segments_left_out_subjects_better(sam
     logs = _logs(sample_logs, (1, 2, 3))
     model = learn(logs, vision=False, segmenter_params={**PARAMS, "normalize": "auto"})
     ch = model.calibration.segmenter_choice
-    assert ch is not None and ch["parameter"] == "normalize" and ch["values"] == ["none", "log"]
+    assert ch is not None and ch["parameter"] == "normalize" and ch["values"] == ["none", "log", "both"]
     # the stored scores are what leave one subject out measures for each value on these logs
     tracks = [load_track(p) for p in logs]
     base = dict(model.segmenter.get_params())
     measured = [loso(tracks, "hmm", {**base, "normalize": v})["mean"]["causal_overlap"] for v in ch["values"]]
     assert ch["causal_overlap"] == pytest.approx(measured, abs=1e-12)
-    assert measured[0] != measured[1]  # the two normalizations do segment these subjects differently
-    better = ch["values"][int(measured[1] > measured[0])]
+    assert len(set(measured)) == 3  # the three normalizations do segment these subjects differently
+    better = ch["values"][max(range(3), key=lambda k: (measured[k], -k))]  # ties: the earlier value
     assert ch["chosen"] == better and model.segmenter.normalize == better
     # the choice travels with the model file
     path = tmp_path / "auto.json"
@@ -45,7 +45,7 @@ def test_auto_takes_the_normalization_that_segments_left_out_subjects_better(sam
 
 
 def test_auto_needs_two_subjects(sample_logs: Path) -> None:
-    with pytest.raises(ModelError, match=r"at least 2 subjects; got 1 .*pass none or log"):
+    with pytest.raises(ModelError, match=r"at least 2 subjects; got 1 .*pass none, log or both"):
         learn(_logs(sample_logs, (4,)), vision=False, segmenter_params={**PARAMS, "normalize": "auto"})
 
 
