@@ -581,37 +581,47 @@ class HSMMSegmenter(Segmenter):
         with np.errstate(divide="ignore"):
             return np.log(A), np.log(st), np.log(en), lab
 
+    def _chain(self) -> Chain:
+        """The expanded chain of :meth:`_expanded` and what the recursions derive from it,
+        computed once per fitted chain (both decodings, the posteriors and a live monitor's
+        filter ask for it)."""
+        arrays = (self.trans_, self.dur_m_, self.dur_q_, self.start_, self.end_, self.states_)
+        floors = (float(self.transition_floor), float(self.end_floor))
+        memo = self.__dict__.get("_chain_memo")
+        if memo is None or memo[1] != floors or any(a is not b for a, b in zip(memo[0], arrays, strict=True)):
+            memo = self.__dict__["_chain_memo"] = (arrays, floors, Chain(*self._expanded(), len(self.states_)))
+        return memo[2]
+
     def _viterbi(self, ll: np.ndarray) -> np.ndarray:
         """Most likely label path. The expanded chain is sparse (a sub-state is entered from
         itself, its predecessor in the duration chain, or the last sub-states of other labels),
         so each step maximises over each state's few predecessors (in index order, the first
         maximum wins, as over the dense matrix; a state no predecessor reaches gets 0)."""
-        logA, logs, loge, lab = self._expanded()
+        ch = self._chain()
+        lab = ch.lab
         B = ll[:, lab]
         Tn, N = B.shape
         if np.isnan(B).any() or np.isposinf(B).any():  # NaN (and +inf + -inf) ordering: the dense recursion
-            return lab[self._viterbi_dense(logA, logs, loge, B)]
-        fin = np.isfinite(logA)
-        K = max(int(fin.sum(axis=0).max()), 1)
-        P = np.full((N, K), N, np.int64)  # predecessors of each state, padded with a -inf slot
-        W = np.full((N, K), -np.inf)
-        for j in range(N):
-            pj = np.flatnonzero(fin[:, j])
-            P[j, : len(pj)], W[j, : len(pj)] = pj, logA[pj, j]
-        psi = np.empty((Tn, N), np.int64)
-        d = np.full(N + 1, -np.inf)
-        d[:N] = logs + B[0]
+            return lab[self._viterbi_dense(ch.logA, ch.logs, ch.loge, B)]
+        P, W = ch.P, ch.W
+        # per step: the best predecessor of every state (its slot in P) and that path's score;
+        # the predecessors themselves and the unreachable states (score -inf) after the loop
+        slot = np.zeros((Tn, N), np.intp)
+        best = np.zeros((Tn, N))
+        d = np.full(N + 1, -np.inf)  # the scores, and the padding slot's -inf
+        dN = d[:N]
+        np.add(ch.logs, B[0], out=dN)
         rows = np.arange(N)
         for t in range(1, Tn):
-            cand = d[P] + W
-            k = cand.argmax(axis=1)
-            best = cand[rows, k]
-            p = P[rows, k]
-            p[best == -np.inf] = 0
-            psi[t] = p
-            d[:N] = best + B[t]
+            cand = d[P]
+            cand += W
+            k = slot[t] = cand.argmax(axis=1)
+            b = best[t] = cand[rows, k]
+            np.add(b, B[t], out=dN)
+        psi = P[rows, slot]
+        psi[best == -np.inf] = 0
         path = np.empty(Tn, np.int64)
-        path[-1] = int(np.argmax(d[:N] + loge))
+        path[-1] = int((dN + ch.loge).argmax())
         for t in range(Tn - 1, 0, -1):
             path[t - 1] = psi[t, path[t]]
         return lab[path]
@@ -637,33 +647,12 @@ class HSMMSegmenter(Segmenter):
     def _posterior(self, ll: np.ndarray, causal: bool) -> np.ndarray:
         """Label marginals float[m, S] per frame: filtered p(label_t | frames <= t) when
         ``causal`` (forward recursion only), smoothed p(label_t | all frames) otherwise."""
-        logA, logs, loge, lab = self._expanded()
-        A = np.exp(logA)
-        B = np.exp(ll[:, lab] - ll.max(axis=1, keepdims=True))
-        Tn, N = B.shape
-        S = len(self.states_)
-        onehot = np.zeros((N, S))
-        onehot[np.arange(N), lab] = 1
-        alphas = np.empty((Tn, N))
-        alpha = np.exp(logs) * B[0]
-        for t in range(Tn):
-            if t:
-                alpha = (alpha @ A) * B[t]
-            tot = alpha.sum()
-            alpha = alpha / tot if tot > 0 else np.full(N, 1 / N)
-            alphas[t] = alpha
+        ch = self._chain()
+        B = ch.emissions(ll)
+        alphas, _ = ch.forward(B)
         if causal:
-            return alphas @ onehot
-        post = np.empty((Tn, N))
-        beta = np.exp(loge - loge.max())
-        for t in range(Tn - 1, -1, -1):
-            g = alphas[t] * beta
-            tot = g.sum()
-            post[t] = g / tot if tot > 0 else np.full(N, 1 / N)
-            beta = A @ (B[t] * beta)
-            tb = beta.sum()
-            beta = beta / tb if tb > 0 else np.full(N, 1 / N)
-        return post @ onehot
+            return alphas @ ch.onehot
+        return ch.smooth(alphas, B) @ ch.onehot
 
     def posterior(self, track: Track, causal: bool) -> np.ndarray:
         """Per native sample, the probability of each label (columns in ``states_`` order):
@@ -695,8 +684,10 @@ class HSMMSegmenter(Segmenter):
         frames = np.arange(len(idx))
         j_off = expand_to_samples(idx, frames, len(track), causal=False)
         j_cau = expand_to_samples(idx, frames, len(track), causal=True)
-        return (self.states_[self._viterbi(ll[False])][j_off], self.states_[self._filter(ll[True])][j_cau],
-                self._posterior(ll[False], False)[j_off], self._posterior(ll[True], True)[j_cau])
+        ch = self._chain()
+        alphas, causal = ch.forward(ch.emissions(ll[True]), labels=True)  # the filter's labels and marginals at once
+        return (self.states_[self._viterbi(ll[False])][j_off], self.states_[causal][j_cau],
+                self._posterior(ll[False], False)[j_off], (alphas @ ch.onehot)[j_cau])
 
     def causal_decoder(self, rate_hz: float) -> CausalDecoder:
         """The causal decoding as a running state for a live monitor (see :class:`CausalDecoder`)."""
@@ -744,6 +735,85 @@ class RunningNormalizer:
         return np.clip(Z, -10.0, 10.0)
 
 
+class Chain:
+    """The expanded chain of a fitted :class:`HSMMSegmenter` (:meth:`HSMMSegmenter._expanded`)
+    and the recursions over it: the forward filter and the forward-backward smoother (the
+    scaled recursions, normalized at every frame), and the predecessor lists of the sparse
+    Viterbi.
+
+    Attributes:
+        logA, logs, loge, lab: the chain (log transitions [N, N], log start and end [N], label
+            index of each sub-state [N]).
+        A, start: their exponentials; onehot: float[N, S], sub-state -> label.
+        P, W: int64[N, K] predecessors of each state (padded with the slot ``N``) and their log
+            transition weights (-inf in the padding).
+    """
+
+    def __init__(self, logA: np.ndarray, logs: np.ndarray, loge: np.ndarray, lab: np.ndarray, n_labels: int) -> None:
+        self.logA, self.logs, self.loge, self.lab = logA, logs, loge, lab
+        self.A, self.start = np.exp(logA), np.exp(logs)
+        N = len(lab)
+        self.onehot = np.zeros((N, n_labels))
+        self.onehot[np.arange(N), lab] = 1
+        fin = np.isfinite(logA)
+        K = max(int(fin.sum(axis=0).max()), 1) if N else 1
+        self.P = np.full((N, K), N, np.int64)
+        self.W = np.full((N, K), -np.inf)
+        for j in range(N):
+            pj = np.flatnonzero(fin[:, j])
+            self.P[j, : len(pj)], self.W[j, : len(pj)] = pj, logA[pj, j]
+
+    def emissions(self, ll: np.ndarray) -> np.ndarray:
+        """Per-frame emission likelihoods float[m, N] of the sub-states, scaled by each frame's
+        largest label likelihood (``ll`` float[m, S], log)."""
+        return np.exp(ll[:, self.lab] - ll.max(axis=1, keepdims=True))
+
+    def forward(self, B: np.ndarray, alpha: np.ndarray | None = None, *, labels: bool = False
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The filtered sub-state distributions float[m, N] of the frames with emissions ``B``
+        float[m, N] after the distribution ``alpha`` (None: the log's start), and with ``labels``
+        each frame's label index (argmax of its label marginal; else None). A frame no state
+        explains (all zero) gets the uniform distribution."""
+        Tn, N = B.shape
+        alphas = np.empty((Tn, N))
+        out = np.empty(Tn, np.int64) if labels else None
+        prev = alpha
+        for t in range(Tn):
+            a = alphas[t]
+            if prev is None:
+                np.multiply(self.start, B[t], out=a)
+            else:
+                np.matmul(prev, self.A, out=a)
+                a *= B[t]
+            tot = np.add.reduce(a)
+            if tot > 0:
+                a /= tot
+            else:
+                a[:] = 1 / N
+            if out is not None:
+                out[t] = (a @ self.onehot).argmax()
+            prev = a
+        return alphas, out
+
+    def smooth(self, alphas: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """The smoothed sub-state distributions float[m, N] (forward-backward) from the forward
+        pass ``alphas`` of the emissions ``B`` (the log's end weighs the last frame)."""
+        Tn, N = B.shape
+        betas = np.empty((Tn, N))
+        beta = np.exp(self.loge - self.loge.max())
+        for t in range(Tn - 1, -1, -1):
+            betas[t] = beta
+            beta = self.A @ (B[t] * beta)
+            tb = np.add.reduce(beta)
+            beta = beta / tb if tb > 0 else np.full(N, 1 / N)
+        post = alphas * betas
+        tot = post.sum(axis=1)
+        ok = tot > 0
+        post[ok] /= tot[ok, None]
+        post[~ok] = 1 / N
+        return post
+
+
 class ForwardFilter:
     """The causal decoder of :class:`HSMMSegmenter` as a running state: :meth:`step` takes the
     emission log-likelihoods of the next frames and returns their labels (argmax of the
@@ -751,25 +821,15 @@ class ForwardFilter:
     ``predict_causal``'s frame labels (it is the same recursion)."""
 
     def __init__(self, seg: HSMMSegmenter) -> None:
-        logA, logs, _, lab = seg._expanded()
-        self.A = np.exp(logA)
-        self.start = np.exp(logs)
-        self.lab = lab
-        self.onehot = np.zeros((len(lab), len(seg.states_)))
-        self.onehot[np.arange(len(lab)), lab] = 1
+        self.chain = seg._chain()
         self.alpha: np.ndarray | None = None  # filtered sub-state distribution after the last frame
 
     def step(self, ll: np.ndarray) -> np.ndarray:
         """Label indices (into ``states_``) int64[m] of the next ``m`` frames, ``ll`` float[m, S]."""
-        B = np.exp(ll[:, self.lab] - ll.max(axis=1, keepdims=True))
-        out = np.empty(len(B), np.int64)
-        alpha = self.alpha
-        for t in range(len(B)):
-            alpha = self.start * B[t] if alpha is None else (alpha @ self.A) * B[t]
-            tot = alpha.sum()
-            alpha = alpha / tot if tot > 0 else np.full_like(alpha, 1 / len(alpha))
-            out[t] = int(np.argmax(alpha @ self.onehot))
-        self.alpha = alpha
+        alphas, out = self.chain.forward(self.chain.emissions(ll), self.alpha, labels=True)
+        if len(alphas):
+            self.alpha = alphas[-1].copy()
+        assert out is not None
         return out
 
 
@@ -1012,6 +1072,7 @@ __all__ = [
     "DEFAULT_METHOD",
     "METHODS",
     "MONITOR_PARAMS",
+    "Chain",
     "ForwardFilter",
     "HSMMSegmenter",
     "PaperSegmenter",

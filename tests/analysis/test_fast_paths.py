@@ -5,7 +5,9 @@
 - coarse-to-fine vision (``vision_mode="coarse"``): the same block track (so the same DTW
   failures) and the same SSIM failures, within one frame, as analysing every frame,
 - the chunk copy on a thread: an analysis error leaves no output behind,
-- the skewed-layout DTW: the textbook path, ties included.
+- the skewed-layout DTW: the textbook path, ties included,
+- the HSMM recursions over the expanded chain (forward filter, smoother, Viterbi): the
+  frame-by-frame loops, bit for bit.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import pytest
 
 from ctxlog.analysis import annotate_log
 from ctxlog.analysis.features import load_track
+from ctxlog.analysis.segment import ForwardFilter
 from ctxlog.analysis.vision import (
     analyse_video,
     dtw_path,
@@ -204,3 +207,105 @@ def test_skewed_dtw_path_equals_the_textbook_one(seed: int) -> None:
             a[: n // 2, :2] = a[0, :2]
         assert np.array_equal(dtw_path(a, b), _dtw_reference(a, b)), (seed, t, n, m)
     assert dtw_path(np.zeros((0, 3)), np.zeros((4, 3))).shape == (0, 2)
+
+
+# --------------------------------------------------------------------------------------------
+# The HSMM recursions (ctxlog.analysis.segment.Chain) against the textbook loops, frame by frame
+
+
+def _plain_forward(logA, logs, lab, B):  # type: ignore[no-untyped-def]
+    """The scaled forward recursion one frame at a time (the filtered sub-state distributions
+    and the filter's labels, as ``ForwardFilter.step`` computed them before ``Chain``)."""
+    A, N = np.exp(logA), len(lab)
+    onehot = np.zeros((N, int(lab.max()) + 1))
+    onehot[np.arange(N), lab] = 1
+    alphas, labels = np.empty(B.shape), np.empty(len(B), np.int64)
+    alpha = np.exp(logs) * B[0]
+    for t in range(len(B)):
+        if t:
+            alpha = (alpha @ A) * B[t]
+        tot = alpha.sum()
+        alpha = alpha / tot if tot > 0 else np.full(N, 1 / N)
+        alphas[t] = alpha
+        labels[t] = int(np.argmax(alpha @ onehot))
+    return alphas, labels, onehot
+
+
+def _plain_smooth(logA, loge, alphas, B):  # type: ignore[no-untyped-def]
+    A, (Tn, N) = np.exp(logA), B.shape
+    post = np.empty((Tn, N))
+    beta = np.exp(loge - loge.max())
+    for t in range(Tn - 1, -1, -1):
+        g = alphas[t] * beta
+        tot = g.sum()
+        post[t] = g / tot if tot > 0 else np.full(N, 1 / N)
+        beta = A @ (B[t] * beta)
+        tb = beta.sum()
+        beta = beta / tb if tb > 0 else np.full(N, 1 / N)
+    return post
+
+
+def _plain_viterbi(logA, logs, loge, B):  # type: ignore[no-untyped-def]
+    """The sparse Viterbi one frame at a time, as before ``Chain`` (predecessor lists)."""
+    Tn, N = B.shape
+    fin = np.isfinite(logA)
+    K = max(int(fin.sum(axis=0).max()), 1)
+    P, W = np.full((N, K), N, np.int64), np.full((N, K), -np.inf)
+    for j in range(N):
+        pj = np.flatnonzero(fin[:, j])
+        P[j, : len(pj)], W[j, : len(pj)] = pj, logA[pj, j]
+    psi, d, rows = np.empty((Tn, N), np.int64), np.full(N + 1, -np.inf), np.arange(N)
+    d[:N] = logs + B[0]
+    for t in range(1, Tn):
+        cand = d[P] + W
+        k = cand.argmax(axis=1)
+        best = cand[rows, k]
+        p = P[rows, k]
+        p[best == -np.inf] = 0
+        psi[t] = p
+        d[:N] = best + B[t]
+    path = np.empty(Tn, np.int64)
+    path[-1] = int(np.argmax(d[:N] + loge))
+    for t in range(Tn - 1, 0, -1):
+        path[t - 1] = psi[t, path[t]]
+    return path
+
+
+def test_hsmm_recursions_equal_the_frame_by_frame_loops(model, tracks) -> None:  # type: ignore[no-untyped-def]
+    """The chain's forward filter, smoother and Viterbi give the plain loops' numbers bit for bit
+    on every fault-free sample log (both stages of the grasper gate, both decodings' emissions)
+    and on emissions built to tie or to be impossible (rounded, all equal, blocks of -inf); the
+    live filter stepped in uneven blocks gives the one-pass labels; ``predict_both_posterior``
+    equals the separate decodings."""
+    rng = np.random.default_rng(0)
+    segs = [model.segmenter, model.segmenter.gate_.stage1]
+    for tr in tracks:
+        _, lls = model.segmenter.decoding_loglik(tr)
+        for seg in segs:
+            ch = seg._chain()
+            logA, logs, loge, lab = seg._expanded()
+            assert all(np.array_equal(a, b) for a, b in zip((ch.logA, ch.logs, ch.loge, ch.lab),
+                                                            (logA, logs, loge, lab), strict=True))
+            ll = lls[True] if seg is model.segmenter else seg.frame_loglik(tr)[1]
+            blocked = ll.copy()
+            blocked[:40, 2:] = -np.inf
+            for v in (ll, np.round(ll), np.zeros_like(ll), rng.normal(size=ll.shape) * 50, blocked):
+                B = ch.emissions(v)
+                np.testing.assert_array_equal(B, np.exp(v[:, lab] - v.max(axis=1, keepdims=True)))
+                alphas, labels = ch.forward(B, labels=True)
+                ref_a, ref_l, onehot = _plain_forward(logA, logs, lab, B)
+                assert np.array_equal(alphas, ref_a) and np.array_equal(labels, ref_l)
+                np.testing.assert_array_equal(seg._posterior(v, True), ref_a @ onehot)
+                post = _plain_smooth(logA, loge, ref_a, B)
+                np.testing.assert_array_equal(ch.smooth(alphas, B), post)
+                np.testing.assert_array_equal(seg._posterior(v, False), post @ onehot)
+                assert np.array_equal(seg._viterbi(v), lab[_plain_viterbi(logA, logs, loge, v[:, lab])])
+                filt = ForwardFilter(seg)
+                cuts = np.sort(rng.choice(np.arange(1, len(v)), 5, replace=False))
+                stepped = np.concatenate([filt.step(part) for part in np.split(v, cuts)] + [filt.step(v[:0])])
+                assert np.array_equal(stepped, ref_l) and np.array_equal(seg._filter(v), ref_l)
+        off, cau, p_off, p_cau = model.segmenter.predict_both_posterior(tr)
+        assert np.array_equal(off, model.segmenter.predict(tr))
+        assert np.array_equal(cau, model.segmenter.predict_causal(tr))
+        np.testing.assert_array_equal(p_off, model.segmenter.posterior(tr, False))
+        np.testing.assert_array_equal(p_cau, model.segmenter.posterior(tr, True))
