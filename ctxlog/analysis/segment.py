@@ -584,7 +584,8 @@ class HSMMSegmenter(Segmenter):
     def _chain(self) -> Chain:
         """The expanded chain of :meth:`_expanded` and what the recursions derive from it,
         computed once per fitted chain (both decodings, the posteriors and a live monitor's
-        filter ask for it)."""
+        filter ask for it): kept while the fitted arrays are the same objects and the floors the
+        same values, as :meth:`_cholesky` keeps its factors (a refit or a new array rebuilds it)."""
         arrays = (self.trans_, self.dur_m_, self.dur_q_, self.start_, self.end_, self.states_)
         floors = (float(self.transition_floor), float(self.end_floor))
         memo = self.__dict__.get("_chain_memo")

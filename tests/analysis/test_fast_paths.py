@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import copy
 import threading
 from pathlib import Path
 
@@ -309,3 +310,43 @@ def test_hsmm_recursions_equal_the_frame_by_frame_loops(model, tracks) -> None: 
         assert np.array_equal(cau, model.segmenter.predict_causal(tr))
         np.testing.assert_array_equal(p_off, model.segmenter.posterior(tr, False))
         np.testing.assert_array_equal(p_cau, model.segmenter.posterior(tr, True))
+
+
+def test_the_chain_is_rebuilt_when_the_fitted_chain_changes(model, tracks) -> None:  # type: ignore[no-untyped-def]
+    """The memoised chain is the one of the segmenter's current transitions and floors: a new
+    floor (``set_params``) or a new transition array gives a new chain, and its decoding."""
+    seg = copy.deepcopy(model.segmenter)
+    ch = seg._chain()
+    assert seg._chain() is ch
+    _, ll = seg.frame_loglik(tracks[0])
+    seg.set_params(transition_floor=seg.transition_floor * 1e3)
+    ch2 = seg._chain()
+    assert ch2 is not ch and not np.array_equal(ch2.logA, ch.logA)
+    assert np.array_equal(ch2.logA, seg._expanded()[0])
+    fresh = copy.deepcopy(seg)
+    fresh.__dict__.pop("_chain_memo")
+    assert np.array_equal(seg._viterbi(ll), fresh._viterbi(ll))
+    seg.trans_ = seg.trans_ * 2.0
+    assert seg._chain() is not ch2
+
+
+@pytest.mark.parametrize("n_per_label", [1, 3, 20])
+def test_chain_recursions_equal_the_loops_on_long_chains(n_per_label) -> None:  # type: ignore[no-untyped-def]
+    """The same equality on chains longer than numpy's pairwise-summation block (128 sub-states):
+    10 labels of ``n_per_label`` sub-states, a random sparse transition matrix, peaked emissions."""
+    from ctxlog.analysis.segment import Chain
+
+    rng = np.random.default_rng(n_per_label)
+    lab = np.repeat(np.arange(10), n_per_label)
+    N = len(lab)
+    A = rng.random((N, N)) * (rng.random((N, N)) < 0.1) + np.eye(N)
+    with np.errstate(divide="ignore"):
+        logA = np.log(A / A.sum(axis=1, keepdims=True))
+        logs, loge = np.log(rng.random(N)), np.log(rng.random(N))
+    ch = Chain(logA, logs, loge, lab, 10)
+    ll = rng.normal(size=(300, 10)) * 20
+    B = ch.emissions(ll)
+    alphas, labels = ch.forward(B, labels=True)
+    ref_a, ref_l, _ = _plain_forward(logA, logs, lab, B)
+    assert np.array_equal(alphas, ref_a) and np.array_equal(labels, ref_l)
+    np.testing.assert_array_equal(ch.smooth(alphas, B), _plain_smooth(logA, loge, ref_a, B))
