@@ -90,19 +90,16 @@ def choose_params(tracks: Sequence[Track], method: str, grid: Sequence[dict[str,
     return dict(grid[i]), got
 
 
-NORMALIZE_CHOICES = NORMALIZE  # the hmm's feature normalizations ``normalize="auto"`` chooses from
-
-
 def choose_normalize(tracks: Sequence[Track], base: dict[str, Any], method: str = "hmm"
                      ) -> tuple[str, dict[str, float]]:
-    """The ``hmm`` feature normalization (:data:`NORMALIZE_CHOICES`) with the best mean causal
+    """The ``hmm`` feature normalization (:data:`~ctxlog.analysis.segment.NORMALIZE`) with the best mean causal
     overlap when each subject of ``tracks`` is held out in turn, and each value's score: the
     inner folds of ``--nested normalize=none,log,both``, so a model chosen this way scores on new
     subjects what :func:`nested_loso` prints. ``ctxlog learn --segment-normalize auto`` and the
     error evaluation's per-fold choice call this; ``base`` holds the other segmenter parameters."""
-    grid = [{"normalize": v} for v in NORMALIZE_CHOICES]
+    grid = [{"normalize": v} for v in NORMALIZE]
     best, got = choose_params(tracks, method, grid, {k: v for k, v in base.items() if k != "normalize"})
-    return best["normalize"], dict(zip(NORMALIZE_CHOICES, got, strict=True))
+    return best["normalize"], dict(zip(NORMALIZE, got, strict=True))
 
 
 def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],

@@ -596,7 +596,7 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
     of ``python -m ctxlog.analysis.loso --nested normalize=none,log,both``, so a model learned this
     way scores on new subjects what that command prints)."""
     # imported here, not at the top: `python -m ctxlog.analysis.loso` runs that module as __main__
-    from .loso import NORMALIZE_CHOICES, choose_normalize
+    from .loso import choose_normalize
 
     if method != "hmm":
         raise ModelError(f"normalize='auto' is an option of the hmm segmenter, not of {method!r}")
@@ -605,7 +605,7 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
         raise ModelError(f"--segment-normalize auto chooses by leaving each subject out and needs labelled logs of "
                          f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none, log or both")
     chosen, got = choose_normalize(lab, seg_params, method)
-    return {"parameter": "normalize", "values": list(NORMALIZE_CHOICES),
+    return {"parameter": "normalize", "values": list(got),
             "causal_overlap": [x if np.isfinite(x) else None for x in got.values()],
             "chosen": chosen, "folds": f"leave one subject out over {len(subjects)} training subjects"}
 
