@@ -20,7 +20,9 @@ message built, serialized and written with the mcap writer per row and arm.
 
 Prints best-of-N and median wall time, CPU time (time.process_time, all threads), rows/s, the
 converter's fraction of the parse-only rate (issue #15's floor; target >= 0.6) and of floor 2,
-each by wall time (best, median) and per CPU second, and the speed-up over the naive one; and
+each by wall time (best, median) and per CPU second, the most any converter writing this
+output could reach against that floor (the parse and the compression CPU spread perfectly over the
+cores, nothing else), and the speed-up over the naive one; and
 the converter's CPU by thread (median over its runs; time.thread_time of each thread it starts,
 so the parse and compression threads can be set against the floors measured alone).
 ``--what-if`` adds the converter writing zstd level 1, lz4 or uncompressed chunks instead
@@ -357,6 +359,14 @@ def main() -> None:
               f"threads side by side, so above 1 is possible with a free core)")
         print(f"parse + compression + sha256, the work every conversion to this format does: "
               f"{c_fl2 + c_sha:.2f} CPU s = {(c_fl2 + c_sha) / c_ours:.2f} of the converter's")
+        # The most any converter writing this output can reach against the parse-only floor: it
+        # parses (no faster than the parse alone, which is one streaming pass) and compresses
+        # (the same bytes), with at best every core busy on the two and nothing else.
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        bound = w_parse / max(w_parse, (c_parse + c_comp) / cores)
+        print(f"reachable at best with this output on {cores} cores (parse + compression CPU spread "
+              f"perfectly, no other work): {bound:.2f} of the parse-only rate; the converter "
+              f"reaches {frac / bound:.2f} of that")
         t, c = time.perf_counter(), time.process_time()
         naive(src, Path(d) / "naive.mcap")
         t_naive, c_naive = time.perf_counter() - t, time.process_time() - c

@@ -29,7 +29,7 @@ import numpy as np
 
 from .features import Track, labels_of, load_track, with_jaw_joints
 from .labelcheck import shared_boundaries
-from .segment import NORMALIZE, make_segmenter, scores, transition_errors_s
+from .segment import FEATURE_NORMALIZE, NORMALIZE, make_segmenter, scores, transition_errors_s
 
 
 def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = None,
@@ -92,14 +92,15 @@ def choose_params(tracks: Sequence[Track], method: str, grid: Sequence[dict[str,
 
 def choose_normalize(tracks: Sequence[Track], base: dict[str, Any], method: str = "hmm"
                      ) -> tuple[str, dict[str, float]]:
-    """The ``hmm`` feature normalization (:data:`~ctxlog.analysis.segment.NORMALIZE`) with the best mean causal
+    """The ``hmm`` feature normalization (:data:`~ctxlog.analysis.segment.FEATURE_NORMALIZE`: none,
+    log or both; the ensemble of the three is an option of its own, not chosen here) with the best mean causal
     overlap when each subject of ``tracks`` is held out in turn, and each value's score: the
     inner folds of ``--nested normalize=none,log,both``, so a model chosen this way scores on new
     subjects what :func:`nested_loso` prints. ``ctxlog learn --segment-normalize auto`` and the
     error evaluation's per-fold choice call this; ``base`` holds the other segmenter parameters."""
-    grid = [{"normalize": v} for v in NORMALIZE]
+    grid = [{"normalize": v} for v in FEATURE_NORMALIZE]
     best, got = choose_params(tracks, method, grid, {k: v for k, v in base.items() if k != "normalize"})
-    return best["normalize"], dict(zip(NORMALIZE, got, strict=True))
+    return best["normalize"], dict(zip(FEATURE_NORMALIZE, got, strict=True))
 
 
 def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
@@ -137,7 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "(the monitor's segmenter, as `ctxlog learn` fits it)")
     ap.add_argument("--normalize", default="none", choices=NORMALIZE,
                     help="hmm feature normalization (see HSMMSegmenter: log = per-log running mean and sd, "
-                         "both = the raw and the standardized features side by side)")
+                         "both = the raw and the standardized features side by side, ensemble = the "
+                         "none, log and both segmenters' emissions averaged)")
     ap.add_argument("--emission", default="gaussian", choices=("gaussian", "boosted"),
                     help="hmm emissions: LDA-Gaussian, or boosted trees on the features and their recent "
                          "changes (see HSMMSegmenter)")

@@ -74,10 +74,11 @@ from .segment import (
 )
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
-FORMAT = 6  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
+FORMAT = 7  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
 # 2: the segmenter has no grasper gate (read as an ungated segmenter, as written); 3: no boosted
 # emissions (read as the Gaussian ones, as written); 4: no relative features (read without them);
-# 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them as base64)
+# 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them as base64);
+# 6: the segmenter has no ensemble members (read as a single segmenter, as written)
 KIND = "ctxlog.ContextModel"
 FORMER_RULE = "whole neighbour envelope, fixed window"  # boundary rule of calibrations without one
 DEFAULT_MARGINS = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0)
@@ -243,8 +244,8 @@ class ContextModel:
 
     @classmethod
     def from_json(cls, doc: dict[str, Any], source: str = "<model>") -> ContextModel:
-        """The model of a parsed model file: format 6, or an older format migrated (format 1: the
-        constraints' dicts to arrays; formats 2-5: what the parts' own ``from_json`` read;
+        """The model of a parsed model file: format 7, or an older format migrated (format 1: the
+        constraints' dicts to arrays; formats 2-6: what the parts' own ``from_json`` read;
         :meth:`Calibration.from_json`'s defaults for keys older files lack)."""
         if not isinstance(doc, dict) or doc.get("kind") != KIND:
             raise ModelError(f"{source}: not a ctxlog model file (kind {doc.get('kind') if isinstance(doc, dict) else None!r}, "
@@ -603,7 +604,7 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
     subjects = sorted({t.subject for t in lab})
     if len(subjects) < 2:
         raise ModelError(f"--segment-normalize auto chooses by leaving each subject out and needs labelled logs of "
-                         f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none, log or both")
+                         f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none, log, both or ensemble")
     chosen, got = choose_normalize(lab, seg_params, method)
     return {"parameter": "normalize", "values": list(got),
             "causal_overlap": [x if np.isfinite(x) else None for x in got.values()],

@@ -6,7 +6,7 @@ so every model file is validated against :data:`SCHEMA_VERSION` of this schema f
 names the file and the offending key path, e.g. ``state.constraints.state.stats_[3].stats.2.sd``,
 and what was expected there.
 
-Schema version 6 covers model formats 1 to 6 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
+Schema version 7 covers model formats 1 to 7 (:data:`ctxlog.analysis.model.FORMAT`); 1 and 2
 differ in the constraints' state: format 1 holds a list of objects per feature and subtask,
 format 2 the learned arrays (``stats_`` [S, F, columns], ``edges_`` [S, F, 2, W, 3], ``null``
 where a subtask has no statistics), checked as arrays. Format 3 adds the hmm segmenter's grasper
@@ -18,7 +18,9 @@ classes are labels of ``states_``, checked further by :meth:`ctxlog.analysis.boo
 absent: false). Format 6 stores the boosted trees' node arrays (``left``, ``right``, ``feature``,
 ``threshold``, ``value``) packed, ``{"dtype": "<i8" | "<f8", "base64": ...}``
 (:func:`ctxlog.analysis.jsonfile.unpack_array` checks them), where format 5 has lists of numbers.
-Keys not listed
+Format 7 adds the hmm segmenter's ensemble members (``state.segmenter.state.members_``: a list of
+segmenters, each checked as one and with the segmenter's ``states_``, for ``normalize="ensemble"``;
+``null`` otherwise; absent in older files). Keys not listed
 here are allowed (later versions add keys; earlier readers ignore them); listed keys must have
 the listed type and range. Numbers must be finite everywhere in the document (the writer uses
 ``allow_nan=False``, so NaN or Infinity only appear in a damaged or hand-edited file).
@@ -33,7 +35,7 @@ from typing import Any
 
 from ..errors import ModelError
 
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
 
 Check = Callable[[Any, str], None]
@@ -260,6 +262,16 @@ def _segmenter_state(x: dict[str, Any], path: str) -> None:
         states = state["states_"]["ndarray"]
         if not set(boost["classes"]) <= set(states) or len(set(boost["classes"])) != len(boost["classes"]):
             raise _Invalid(f"{path}.state.boost_.classes", f"distinct labels of states_ {states}", boost["classes"])
+    members = state.get("members_")
+    if members is not None:
+        if not isinstance(members, list) or not members:
+            raise _Invalid(f"{path}.state.members_", "a list of segmenters (normalize='ensemble') or null", members)
+        for i, m in enumerate(members):
+            SEGMENTER(m, f"{path}.state.members_[{i}]")
+            if m.get("kind") != "HSMMSegmenter" or m["state"]["states_"]["ndarray"] != state["states_"]["ndarray"]:
+                raise _Invalid(f"{path}.state.members_[{i}].state.states_",
+                               f"an HSMMSegmenter with the segmenter's states {state['states_']['ndarray']}",
+                               m["state"].get("states_", {}).get("ndarray") if isinstance(m["state"].get("states_"), dict) else None)
     gate = state.get("gate_")
     if gate is not None:
         GATE(gate, f"{path}.state.gate_")
@@ -412,7 +424,7 @@ def _model(fmt: int, constraints: Check) -> Check:
     }, {"ctxlog_version": string, "provenance": mapping(lambda x, p: None)})
 
 
-MODELS = {1: _model(1, CONSTRAINTS), **{f: _model(f, CONSTRAINTS_V2) for f in (2, 3, 4, 5, 6)}}
+MODELS = {1: _model(1, CONSTRAINTS), **{f: _model(f, CONSTRAINTS_V2) for f in (2, 3, 4, 5, 6, 7)}}
 
 
 def _finite_everywhere(x: Any, path: str, depth: int = 0) -> None:

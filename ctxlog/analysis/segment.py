@@ -75,11 +75,14 @@ from .features import (
 # grasper are excluded with it, found per data set by grasper_joints)
 MONITOR_PARAMS: dict[str, Any] = {"exclude": [], "grasper_gate": True, "relative": True, "emission": "boosted",
                                   "emission_weight": 1.0}
-NORMALIZE = ("none", "log", "both")  # the hmm's feature normalizations (HSMMSegmenter's normalize)
+FEATURE_NORMALIZE = ("none", "log", "both")  # the hmm's feature normalizations, one feature set each
+NORMALIZE = (*FEATURE_NORMALIZE, "ensemble")  # HSMMSegmenter's normalize: one of them, or all three averaged
+ENSEMBLE = ("none", "log")  # normalize="ensemble": the members fitted beside the segmenter's own "both"
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
-FORMAT = 6  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
+FORMAT = 7  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
 # 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False);
-# 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them, the same bits)
+# 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them, the same bits);
+# 6: no ensemble members (read as members_ = None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -268,7 +271,7 @@ class Segmenter(BaseEstimator):
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Segmenter:
-        """The segmenter of a model file's ``segmenter`` part (formats 1 to 6: see the subclasses)."""
+        """The segmenter of a model file's ``segmenter`` part (formats 1 to 7: see the subclasses)."""
         if doc.get("kind") != cls.__name__ or doc.get("format") not in range(1, FORMAT + 1):
             raise ModelError(f"expected a {cls.__name__} v1 to v{FORMAT} segmenter, got {doc.get('kind')!r} "
                              f"v{doc.get('format')!r}")
@@ -336,6 +339,12 @@ class HSMMSegmenter(Segmenter):
             ``warmup_s`` seconds give zeros (no evidence yet). ``"both"``: the raw features and
             the standardized ones side by side (twice the columns), so the emissions pick per
             split where the absolute value tells and where the log's own scale does.
+            ``"ensemble"``: three segmenters, fitted alike on the same logs with ``both``
+            (this one's own features), ``none`` and ``log`` (:attr:`members_`, each with its
+            own grasper gate); a frame's emission is the mean of the three's (gated) tempered
+            log-likelihoods, decoded once over the shared duration model and grammar (the
+            labels give all three the same). No choice among the three is made, so none is
+            tuned on the logs scored; it costs three emission passes.
             ``"none"`` (default): the raw features (model files written before this option
             load with it).
         warmup_s: seconds of frames before the running statistics are used.
@@ -352,7 +361,7 @@ class HSMMSegmenter(Segmenter):
 
     name = "hmm"
     _state = ("states_", "labels_", "label_names_", "feat_mean_", "feat_scale_", "proj_", "proj_offset_",
-              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_", "gate_", "boost_")
+              "means_", "covs_", "dur_m_", "dur_q_", "trans_", "start_", "end_", "gate_", "boost_", "members_")
 
     def __init__(self, frame_rate_hz: float = 30.0, emission_weight: float = 0.4,
                  max_substates: int = 12, shrinkage: str | float = 0.7, cov_reg: float = 1e-3,
@@ -382,10 +391,21 @@ class HSMMSegmenter(Segmenter):
             doc = {**doc, "state": {**doc.get("state", {}), "gate_": None}}
         if "boost_" not in doc.get("state", {}):  # written before boosted emissions
             doc = {**doc, "state": {**doc.get("state", {}), "boost_": None}}
-        gate, boost = doc["state"]["gate_"], doc["state"]["boost_"]
-        seg = super().from_json({**doc, "state": {**doc["state"], "gate_": None, "boost_": None}})
+        if "members_" not in doc.get("state", {}):  # written before the ensemble (format 6 and earlier)
+            doc = {**doc, "state": {**doc.get("state", {}), "members_": None}}
+        gate, boost, members = doc["state"]["gate_"], doc["state"]["boost_"], doc["state"]["members_"]
+        seg = super().from_json({**doc, "state": {**doc["state"], "gate_": None, "boost_": None, "members_": None}})
         if gate is not None:
             seg.gate_ = GrasperGate.from_json(gate)  # type: ignore[attr-defined]
+        if (members is None) != (seg.normalize != "ensemble"):  # type: ignore[attr-defined]
+            raise ModelError(f"hmm segmenter: normalize={seg.normalize!r} "  # type: ignore[attr-defined]
+                             f"{'without' if members is None else 'with'} ensemble members in state.members_")
+        if members is not None:
+            seg.members_ = [HSMMSegmenter.from_json(m) for m in members]  # type: ignore[attr-defined]
+            for i, m in enumerate(seg.members_):  # type: ignore[attr-defined]
+                if not np.array_equal(m.states_, seg.states_):  # type: ignore[attr-defined]
+                    raise ModelError(f"segmenter.state.members_[{i}]: states {m.states_.tolist()}, the "
+                                     f"segmenter has {seg.states_.tolist()}")  # type: ignore[attr-defined]
         if (boost is None) != (seg.emission != "boosted"):  # type: ignore[attr-defined]
             raise ModelError(f"hmm segmenter: emission={seg.emission!r} "  # type: ignore[attr-defined]
                              f"{'without' if boost is None else 'with'} boosted trees in state.boost_")
@@ -400,6 +420,7 @@ class HSMMSegmenter(Segmenter):
         doc = super().to_json()
         doc["state"]["gate_"] = None if self.gate_ is None else self.gate_.to_json()
         doc["state"]["boost_"] = None if self.boost_ is None else self.boost_.to_json()
+        doc["state"]["members_"] = None if self.members_ is None else [m.to_json() for m in self.members_]
         return doc
 
     def _features(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
@@ -415,8 +436,13 @@ class HSMMSegmenter(Segmenter):
         if self.emission not in ("gaussian", "boosted"):
             raise ModelError(f"hmm: emission must be 'gaussian' or 'boosted', got {self.emission!r}")
         lags = lag_frames(self.frame_rate_hz) if self.emission == "boosted" else ()
-        return FeaturePipeline(RunningNormalizer(self.normalize != "none", round(self.warmup_s * self.frame_rate_hz)),
-                               Lags(lags), Lags(lags) if self.normalize == "both" else None)
+        own = self._own_normalize()
+        return FeaturePipeline(RunningNormalizer(own != "none", round(self.warmup_s * self.frame_rate_hz)),
+                               Lags(lags), Lags(lags) if own == "both" else None)
+
+    def _own_normalize(self) -> str:
+        """The normalization of this segmenter's own features (an ensemble's own are ``both``)."""
+        return "both" if self.normalize == "ensemble" else self.normalize
 
     # -- fitting -------------------------------------------------------------------------
 
@@ -497,13 +523,18 @@ class HSMMSegmenter(Segmenter):
         self.gate_ = None
         if self.grasper_gate and "grasper" not in (self.exclude or ()):
             self.gate_ = GrasperGate.fit(self, tracks, labels)
+        self.members_ = None
+        if self.normalize == "ensemble":
+            self.members_ = [HSMMSegmenter(**{**self.get_params(), "normalize": m}).fit(tracks, labels)
+                             for m in ENSEMBLE]
         return self
 
     # -- decoding ------------------------------------------------------------------------
 
     def frame_loglik(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """(frame sample indices, log-likelihood float[m, S] per label), tempered; every signal
-        (the grasper ungated: see :meth:`decoding_loglik`)."""
+        (the grasper ungated: see :meth:`decoding_loglik`); this segmenter's own features only
+        (an ensemble's members are averaged in :meth:`decoding_loglik`)."""
         self._check_fitted()
         idx, X = self._features(track)
         return idx, self.emission_loglik(X, track.path)
@@ -512,19 +543,24 @@ class HSMMSegmenter(Segmenter):
         """(frame sample indices, {causal: log-likelihood float[m, S]}) as the decoders use
         them: with a grasper gate, each frame's row is the every-signal one where the gate is
         open and the grasper-free one where it is shut; the gate follows the grasper-free
-        Viterbi path offline (``False``) and its forward filter causally (``True``)."""
+        Viterbi path offline (``False``) and its forward filter causally (``True``). An
+        ensemble's rows are the mean of its members' and its own (:func:`ensemble_mean`)."""
         idx, ll = self.frame_loglik(track)
         if self.gate_ is None:
-            return idx, {False: ll, True: ll}
-        st1 = self.gate_.stage1
-        _, ll1 = st1.frame_loglik(track)
-        g = self.gate_.grasper(track, idx)
-        out = {}
-        for causal in (False, True):
-            ctx = st1._filter(ll1) if causal else st1._viterbi(ll1)
-            open_, _ = self.gate_.open(g, ctx, -(1 << 62))
-            out[causal] = np.where(open_[:, None], ll, ll1)
-        return idx, out
+            out = {False: ll, True: ll}
+        else:
+            st1 = self.gate_.stage1
+            _, ll1 = st1.frame_loglik(track)
+            g = self.gate_.grasper(track, idx)
+            out = {}
+            for causal in (False, True):
+                ctx = st1._filter(ll1) if causal else st1._viterbi(ll1)
+                open_, _ = self.gate_.open(g, ctx, -(1 << 62))
+                out[causal] = np.where(open_[:, None], ll, ll1)
+        if self.members_ is None:
+            return idx, out
+        each = [m.decoding_loglik(track)[1] for m in self.members_] + [out]
+        return idx, {c: ensemble_mean([e[c] for e in each]) for c in (False, True)}
 
     def emission_loglik(self, X: np.ndarray, where: str = "features") -> np.ndarray:
         """Tempered log-likelihood float[m, S] per label of feature rows ``X`` (float[m, d], as
@@ -701,6 +737,17 @@ class HSMMSegmenter(Segmenter):
         return CausalDecoder(self, rate_hz)
 
 
+def ensemble_mean(lls: list[np.ndarray]) -> np.ndarray:
+    """The ensemble's emission: the mean of its segmenters' log-likelihoods float[m, S], added
+    in list order (the members, then the segmenter itself) so the offline and live decodings
+    agree bit for bit."""
+    out = lls[0].copy()
+    for ll in lls[1:]:
+        out += ll
+    out /= len(lls)
+    return out
+
+
 class FeaturePipeline:
     """The normalization and the lags of :meth:`HSMMSegmenter.pipeline`, one running state.
     With ``raw_lags`` (``normalize="both"``) the rows are ``[raw_lags(X), lags(norm(X))]``: the
@@ -847,7 +894,8 @@ class GrasperGate:
 
     Attributes:
         stage1: the grasper-free segmenter (same parameters, the grasper and the jaw joints
-            that mirror it excluded) whose context the grasper is checked against.
+            that mirror it excluded; an ensemble's own normalization, ``both``) whose context
+            the grasper is checked against.
         arms: the arms whose grasper is checked.
         lo, hi: float[arm, S] grasper angle range (rad) per arm and label: the labelled
             training frames' 1st to 99th percentile, widened by a tenth of the arm's 1-99 %
@@ -871,7 +919,8 @@ class GrasperGate:
         if not arms:
             return None
         jaws = [f"joint:{j}" for j in grasper_joints(tracks)]
-        params = {**seg.get_params(), "exclude": [*(seg.exclude or ()), "grasper", *jaws], "grasper_gate": False}
+        params = {**seg.get_params(), "exclude": [*(seg.exclude or ()), "grasper", *jaws], "grasper_gate": False,
+                  "normalize": seg._own_normalize()}  # an ensemble's members have gates of their own
         stage1 = HSMMSegmenter(**params).fit(tracks, labels)
         S = len(seg.states_)
         lo, hi = np.zeros((len(arms), S)), np.zeros((len(arms), S))
@@ -934,11 +983,13 @@ class CausalDecoder:
         self.filt = ForwardFilter(seg)
         g = seg.gate_
         self.stage1: CausalDecoder | None = None if g is None else CausalDecoder(g.stage1, rate_hz)
+        # an ensemble's members: their features, normalization and gate (their filters unused)
+        self.members = [CausalDecoder(m, rate_hz) for m in seg.members_ or ()]
         self.last_shut = -(1 << 62)
         self.n = 0
 
-    def push(self, t_ns: np.ndarray, arms: dict[str, Kinematics], idx: np.ndarray) -> np.ndarray:
-        """Label indices int64[b] of the next ``b`` frames: times ``t_ns`` and rows ``idx`` of ``arms``."""
+    def _loglik(self, t_ns: np.ndarray, arms: dict[str, Kinematics], idx: np.ndarray) -> np.ndarray:
+        """The decoding's log-likelihoods float[b, S] of the next frames (gated; an ensemble's mean)."""
         seg = self.seg
         ll = seg.emission_loglik(self.norm(self.ff.push(t_ns, arms, idx)), "live kinematics")
         if self.stage1 is not None and seg.gate_ is not None:
@@ -949,7 +1000,13 @@ class CausalDecoder:
             open_, self.last_shut = seg.gate_.open(g, ctx, self.last_shut, self.n)
             ll = np.where(open_[:, None], ll, ll1)
         self.n += len(idx)
-        return self.filt.step(ll)
+        if not self.members:
+            return ll
+        return ensemble_mean([m._loglik(t_ns, arms, idx) for m in self.members] + [ll])
+
+    def push(self, t_ns: np.ndarray, arms: dict[str, Kinematics], idx: np.ndarray) -> np.ndarray:
+        """Label indices int64[b] of the next ``b`` frames: times ``t_ns`` and rows ``idx`` of ``arms``."""
+        return self.filt.step(self._loglik(t_ns, arms, idx))
 
 
 # --------------------------------------------------------------------------------------------

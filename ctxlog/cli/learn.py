@@ -78,10 +78,12 @@ def learn(
                                   help="hmm features: none (raw), log (each feature standardized by the "
                                   "log's own running mean and sd, causal: a surgeon whose tools work "
                                   "elsewhere or faster is compared by the shape of the motion), both (the "
-                                  "raw and the standardized features side by side; the best measured on "
-                                  "surgeons left out, docs/results.md) or auto (whichever of the three "
-                                  "segments the training subjects best when each is left out in turn: "
-                                  "3 fits more per subject, needs >= 2 subjects)."),
+                                  "raw and the standardized features side by side), ensemble (the none, "
+                                  "log and both segmenters fitted alike, their emissions averaged: the best "
+                                  "measured on surgeons left out, docs/results.md; 3x the fitting and "
+                                  "emission time) or auto (whichever of none, log and both segments the "
+                                  "training subjects best when each is left out in turn: 3 fits more per "
+                                  "subject, needs >= 2 subjects)."),
     parameters: str = typer.Option("x,y,z,grasper", "--parameters",
                                    help="Monitored parameters per arm (comma-separated): x, y, z (m), "
                                    "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), grasper_rate "

@@ -2,7 +2,7 @@
 loads, migrates and annotates exactly as that code did; its calibration's missing keys take the
 former rules; risk models fitted on its annotations still apply. A format-5 file (e864b3f: the
 boosted trees' node arrays as lists of numbers) annotates bit for bit as that code did and
-migrates to format 6's packed arrays with the same bits."""
+migrates to the packed arrays of formats 6 and later with the same bits."""
 
 from __future__ import annotations
 
@@ -71,7 +71,8 @@ def test_a_format1_file_migrates_to_the_current_format_and_round_trips(sample_lo
     old = load_model(FORMAT1)
     p = old.save(tmp_path / "m2.json")
     doc = json.loads(p.read_text())
-    assert doc["format"] == FORMAT == 6 and doc["state"]["constraints"]["format"] == 2
+    assert doc["format"] == FORMAT == 7 and doc["state"]["constraints"]["format"] == 2
+    assert doc["state"]["segmenter"]["state"]["members_"] is None  # written before the ensemble: one segmenter
     assert doc["state"]["segmenter"]["state"]["gate_"] is None  # written before the grasper gate: none
     assert doc["state"]["segmenter"]["state"]["boost_"] is None  # and before boosted emissions: Gaussian
     assert doc["state"]["segmenter"]["params"]["emission"] == "gaussian"
@@ -137,9 +138,9 @@ def test_a_damaged_format1_file_is_refused_with_its_key_path(tmp_path: Path) -> 
     p.write_text(json.dumps(doc))
     with pytest.raises(ModelError, match=rf"bad\.json: invalid model file .*stats_\[0\]\.stats\.{k}\.sd"):
         load_model(p)
-    doc["format"] = 7
+    doc["format"] = 8
     p.write_text(json.dumps(doc))
-    with pytest.raises(ModelError, match="model format 7; this ctxlog reads formats 1, 2, 3, 4, 5, 6"):
+    with pytest.raises(ModelError, match="model format 8; this ctxlog reads formats 1, 2, 3, 4, 5, 6, 7"):
         load_model(p)
 
 
@@ -191,7 +192,7 @@ def test_a_format5_file_annotates_bit_for_bit_as_the_code_that_wrote_it(sample_l
     assert want.pop("model_sha256") == EXPECTED5["model_sha256"]
     assert _summary(s, want) == want
     # known by the hash e864b3f gave it (risk models fitted on its annotations record that one) and by
-    # the hash of its format-6 JSON, which the annotation records
+    # the hash of its current-format JSON, which the annotation records
     assert model.read_sha256 == EXPECTED5["model_sha256"] != model.sha256 == s.model_sha256
     assert model.identities == [model.sha256, EXPECTED5["model_sha256"]]
 
@@ -200,10 +201,11 @@ def test_a_format5_file_migrates_to_packed_tree_arrays_with_the_same_bits(sample
                                                                          format5: Path) -> None:
     doc5 = json.loads(format5.read_text())
     old = load_model(format5)
-    p = old.save(tmp_path / "m6.json")
+    p = old.save(tmp_path / "m7.json")
     doc6 = json.loads(p.read_text())
-    assert doc6["format"] == FORMAT == 6 and doc6["state"]["segmenter"]["format"] == 6
+    assert doc6["format"] == FORMAT == 7 and doc6["state"]["segmenter"]["format"] == 7
     seg5, seg6 = doc5["state"]["segmenter"]["state"], doc6["state"]["segmenter"]["state"]
+    assert "members_" not in seg5 and seg6["members_"] is None  # before the ensemble: one segmenter, as written
     for where5, where6 in ((seg5["boost_"], seg6["boost_"]),  # the segmenter's trees and its gate's
                            (seg5["gate_"]["stage1"]["state"]["boost_"], seg6["gate_"]["stage1"]["state"]["boost_"])):
         for k, dtype in TREE_ARRAYS.items():

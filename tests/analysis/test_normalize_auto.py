@@ -45,7 +45,7 @@ def test_auto_takes_the_normalization_that_segments_left_out_subjects_better(sam
 
 
 def test_auto_needs_two_subjects(sample_logs: Path) -> None:
-    with pytest.raises(ModelError, match=r"at least 2 subjects; got 1 .*pass none, log or both"):
+    with pytest.raises(ModelError, match=r"at least 2 subjects; got 1 .*pass none, log, both or ensemble"):
         learn(_logs(sample_logs, (4,)), vision=False, segmenter_params={**PARAMS, "normalize": "auto"})
 
 

@@ -122,7 +122,7 @@ def test_rate_parameters_are_monitored_causally(sample_logs) -> None:  # type: i
         assert sorted(mon.violations, key=key) == sorted(batch, key=key)
 
 
-@pytest.mark.parametrize("normalize", ["log", "both"])
+@pytest.mark.parametrize("normalize", ["log", "both", "ensemble"])
 def test_a_log_normalized_segmenter_is_followed_frame_by_frame(sample_logs, normalize: str) -> None:  # type: ignore[no-untyped-def]
     """normalize="log" standardizes each feature by the log's running mean and sd ("both": the raw
     features beside them): the monitor carries the running sums, and its subtasks and violations
