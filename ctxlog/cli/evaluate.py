@@ -57,6 +57,10 @@ def evaluate(
                                  "emissions, boosted (learn's default) or gaussian (LDA-Gaussian, without the relative "
                                  "features; its normalization is then chosen per fold by an inner leave one "
                                  "subject out)."),
+    normalize: str = typer.Option("none", "--segment-normalize", help="With --errors and boosted emissions: the "
+                                  "segmenter's feature normalization, as `ctxlog learn --segment-normalize` takes "
+                                  "it: none (learn's default), log, both, ensemble (the three averaged) or auto "
+                                  "(chosen per fold by an inner leave one subject out)."),
     as_json: bool = typer.Option(False, "--json", help="Print evaluation.json to stdout."),
 ) -> None:
     """Reproduce the study's tables.
@@ -81,9 +85,13 @@ def evaluate(
     from ..evaluate.segmentation import loso_segmentation
 
     if errors:
+        from ..analysis.segment import NORMALIZE
+
         if emission not in ("boosted", "gaussian"):
             raise EvaluateUsageError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
-        _evaluate_errors(errors, out, as_json, grasper_gate, emission)
+        if normalize not in (*NORMALIZE, "auto"):
+            raise EvaluateUsageError(f"--segment-normalize: expected {', '.join(NORMALIZE)} or auto, got {normalize!r}")
+        _evaluate_errors(errors, out, as_json, grasper_gate, emission, normalize)
         if sample_logs is None and campaign_dir is None and not logs:
             return
     if sample_logs is None and campaign_dir is None and not logs:
@@ -132,7 +140,7 @@ def evaluate(
 
 
 def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = True,
-                     emission: str = "boosted") -> None:
+                     emission: str = "boosted", normalize: str = "none") -> None:
     from ..evaluate.errors import MONITOR_SEGMENTER, evaluate_errors, pooled, report_markdown
     from ..log import write_text_atomic
 
@@ -151,8 +159,10 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: b
                     _say(f"{name}: {m} done")
             # the Gaussian emissions as they were measured (no relative features; the normalization
             # chosen per fold by an inner leave one subject out)
-            seg: dict[str, Any] = (dict(MONITOR_SEGMENTER) if emission == "boosted"
+            seg: dict[str, Any] = ({**MONITOR_SEGMENTER, "normalize": normalize} if emission == "boosted"
                                    else {"exclude": [], "grasper_gate": True, "emission": "gaussian"})
+            if seg.get("normalize") == "auto":  # evaluate_errors chooses per fold where none is set
+                del seg["normalize"]
             if not grasper_gate:
                 seg = {**seg, "exclude": ["grasper"], "grasper_gate": False}
             evs.append(evaluate_errors(paths, task=name, on_progress=tick, segmenter_params=seg))

@@ -63,3 +63,11 @@ def test_parse_learn_options():
         "tolerance_ms": 200, "method": "paper", "vision": False}
     with pytest.raises(CampaignError, match="KEY=VALUE"):
         parse_learn(["tolerance_ms"])
+
+
+def test_evaluate_errors_refuses_an_unknown_normalization(sample_logs: Path, tmp_path: Path):
+    r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), "--segment-normalize", "zscore",
+                            "--out", str(tmp_path / "ev")])
+    assert r.exit_code == EXIT_INPUT
+    assert "--segment-normalize: expected none, log, both, ensemble or auto, got 'zscore'" in r.output
+    assert not (tmp_path / "ev").exists()  # refused before anything is fitted or written
