@@ -36,7 +36,7 @@ from typing import Any
 from ..errors import ModelError
 
 SCHEMA_VERSION = 7
-MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (its deepest is 7)
+MAX_DEPTH = 32  # nesting deeper than any model file ctxlog writes (an ensemble's members, the deepest, reach 14)
 
 Check = Callable[[Any, str], None]
 
