@@ -738,14 +738,10 @@ class HSMMSegmenter(Segmenter):
 
 
 def ensemble_mean(lls: list[np.ndarray]) -> np.ndarray:
-    """The ensemble's emission: the mean of its segmenters' log-likelihoods float[m, S], added
-    in list order (the members, then the segmenter itself) so the offline and live decodings
-    agree bit for bit."""
-    out = lls[0].copy()
-    for ll in lls[1:]:
-        out += ll
-    out /= len(lls)
-    return out
+    """The ensemble's emission: the mean of its segmenters' log-likelihoods float[m, S] (the
+    members, then the segmenter itself; one function for the offline and the live decoding, so
+    they agree bit for bit)."""
+    return np.mean(lls, axis=0)
 
 
 class FeaturePipeline:
