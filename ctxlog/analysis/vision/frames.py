@@ -13,13 +13,13 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import CancelledError, ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
 from ...errors import InputError
 from ...log import LogReader
-from .ssim import Moments, moments, ssim_of_moments
+from .ssim import Moments, moments, pad, ssim_stack
 
 # libjpeg scaled decoding: reduction factor -> cv2 imdecode flag name
 REDUCE_FLAGS = {1: "IMREAD_COLOR", 2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4",
@@ -49,29 +49,79 @@ class VideoAnalysis:
         return np.r_[False, np.diff(self.frame_index) == 1]
 
 
-def decode_frame(data: bytes, flag: int) -> tuple[np.ndarray, Block]:
-    """Decode one JPEG with the imdecode ``flag`` (reduced size); returns (grey float32 image,
-    (cx, cy, visible) of the red block: HSV hue 0-10 or 170-180, S >= 110, V >= 60, largest
-    contour's centroid in normalized image coordinates; NaN, NaN, 0 when none is seen)."""
+def decode_frame(data: bytes, flag: int) -> np.ndarray | None:
+    """Decode one JPEG with the imdecode ``flag`` (reduced size): BGR uint8[h, w, 3], or None
+    when it cannot be decoded."""
     import cv2
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
-    if img is None:
-        return np.zeros((1, 1), np.float32), (np.nan, np.nan, 0.0)
-    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    return img if img is not None and img.ndim == 3 else None
+
+
+def grey_and_blocks(bgr: np.ndarray) -> tuple[np.ndarray, list[Block]]:
+    """Per image of a stack of BGR images uint8[n, h, w, 3]: the grey image (float32[n, h, w])
+    and (cx, cy, visible) of the red block: HSV hue 0-10 or 170-180, S >= 110, V >= 60, largest
+    contour's centroid in normalized image coordinates; NaN, NaN, 0 when none is seen. The
+    colour conversions and thresholds run once on the stack laid out as one tall image (they
+    are per pixel); the contours per image."""
+    import cv2
+
+    n, h, w, _ = bgr.shape
+    tall = bgr.reshape(n * h, w, 3)
+    grey = cv2.cvtColor(tall, cv2.COLOR_BGR2GRAY).reshape(n, h, w).astype(np.float32)
+    hsv = cv2.cvtColor(tall, cv2.COLOR_BGR2HSV)
     mask = cv2.bitwise_or(cv2.inRange(hsv, (0, 110, 60), (10, 255, 255)),
-                          cv2.inRange(hsv, (170, 110, 60), (180, 255, 255)))
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    h, w = mask.shape
-    if contours:
+                          cv2.inRange(hsv, (170, 110, 60), (180, 255, 255))).reshape(n, h, w)
+    blocks: list[Block] = []
+    seen_any = np.asarray(mask.reshape(n, -1).max(axis=1) > 0).tolist()
+    for k, seen in enumerate(seen_any):
+        contours = cv2.findContours(mask[k], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0] if seen else ()
+        if not contours:
+            blocks.append((np.nan, np.nan, 0.0))
+            continue
         c = max(contours, key=cv2.contourArea)
         m = cv2.moments(c)
         if m["m00"] > 0:
-            return grey, (m["m10"] / m["m00"] / w, m["m01"] / m["m00"] / h, 1.0)
-        x, y, bw, bh = cv2.boundingRect(c)
-        return grey, ((x + bw / 2) / w, (y + bh / 2) / h, 1.0)
-    return grey, (np.nan, np.nan, 0.0)
+            blocks.append((m["m10"] / m["m00"] / w, m["m01"] / m["m00"] / h, 1.0))
+        else:
+            x, y, bw, bh = cv2.boundingRect(c)
+            blocks.append(((x + bw / 2) / w, (y + bh / 2) / h, 1.0))
+    return grey, blocks
+
+
+class Held(NamedTuple):
+    """A decoded frame's SSIM record: position ``j`` in the :data:`~.ssim.Moments` stack of the
+    images it was decoded with (the stack is freed once none of its frames is held)."""
+
+    stack: Moments
+    j: int
+
+
+def frame_records(images: list[np.ndarray | None]) -> list[tuple[Held, Block]]:
+    """Per decoded image (None: not decodable, a 1x1 black image that sees no block): its SSIM
+    record and the block seen in it. Images of equal size are handled as one stack
+    (:func:`grey_and_blocks`, :func:`~.ssim.moments`)."""
+    out: list[tuple[Held, Block] | None] = [None] * len(images)
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for k, img in enumerate(images):
+        groups.setdefault(img.shape if img is not None else (), []).append(k)
+    for shape, ks in groups.items():
+        if shape:
+            grey, blocks = grey_and_blocks(np.stack([images[k] for k in ks]))  # type: ignore[misc]
+        else:
+            grey, blocks = np.zeros((len(ks), 1, 1), np.float32), [(np.nan, np.nan, 0.0)] * len(ks)
+        padded = pad(grey)
+        stack = (padded, *moments(padded))
+        for j, k in enumerate(ks):
+            out[k] = (Held(stack, j), blocks[j])
+    return out  # type: ignore[return-value]
+
+
+def _take(a: np.ndarray, idx: list[int]) -> np.ndarray:
+    """``a[idx]``: a view when ``idx`` is a run of consecutive positions (the usual case)."""
+    if idx == list(range(idx[0], idx[0] + len(idx))):
+        return a[idx[0]:idx[0] + len(idx)]
+    return a[idx]
 
 
 _SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
@@ -173,8 +223,8 @@ class FrameSource:
 
 
 # Frames (or SSIM pairs) per task handed to the decoding pool: every hand-off holds the GIL while
-# it makes a future and signals its lock and condition (py-spy: ~19 % of the video threads' GIL
-# time with one frame per task), so a block of them per task makes the hand-offs 16x fewer; at
+# it makes a future and signals its lock and condition, and each task handles its images as one
+# stack (a few OpenCV / numpy calls per task, not per image), so a block of them per task; at
 # least 4 tasks per call keep both threads busy
 TASK = 16
 
@@ -182,14 +232,16 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-def pool_map(pool: ThreadPoolExecutor | None, fn: Callable[[T], R], items: list[T]) -> list[R]:
-    """``[fn(x) for x in items]``, on ``pool``'s threads when given, :data:`TASK` items per task
-    (fewer for short lists: at least 4 tasks); the results in order, the same as in one thread."""
-    if pool is None or len(items) <= 1:
-        return [fn(x) for x in items]
+def map_blocks(pool: ThreadPoolExecutor | None, fn: Callable[[list[T]], list[R]], items: list[T]) -> list[R]:
+    """``fn(items)`` computed in blocks of :data:`TASK` items (fewer for short lists: at least 4
+    blocks), on ``pool``'s threads when given; ``fn`` maps a list to a list of the same length.
+    The results in order, the same as in one thread."""
+    if not items:
+        return []
     step = max(1, min(TASK, len(items) // 4))
-    parts = pool.map(lambda part: [fn(x) for x in part], [items[i:i + step] for i in range(0, len(items), step)])
-    return [r for part in parts for r in part]
+    parts = [items[i:i + step] for i in range(0, len(items), step)]
+    done = pool.map(fn, parts) if pool is not None and len(parts) > 1 else map(fn, parts)
+    return [r for part in done for r in part]
 
 
 class DecodedFrames:
@@ -201,12 +253,11 @@ class DecodedFrames:
     def __init__(self, source: FrameSource, flag: int, pool: ThreadPoolExecutor | None = None,
                  stop: threading.Event | None = None) -> None:
         self.source, self.flag, self.pool, self.stop = source, flag, pool, stop
-        self.grey: dict[int, Moments] = {}
+        self.grey: dict[int, Held] = {}
         self.block: dict[int, Block] = {}
 
-    def _one(self, data: bytes) -> tuple[Moments, Block]:
-        g, b = decode_frame(data, self.flag)
-        return moments(g), b
+    def _records(self, data: list[bytes]) -> list[tuple[Held, Block]]:
+        return frame_records([decode_frame(d, self.flag) for d in data])
 
     def decode(self, idx: list[int]) -> None:
         """Decode the frames ``idx`` not held yet."""
@@ -216,17 +267,31 @@ class DecodedFrames:
         blobs = self.source.read(todo)  # only these frames' bytes are held, and only until decoded
         data = [blobs[i] for i in todo]
         del blobs
-        res = pool_map(self.pool, self._one, data)
+        res = map_blocks(self.pool, self._records, data)
         for i, (g, b) in zip(todo, res, strict=True):
             self.grey[i], self.block[i] = g, b
 
+    def _ssim(self, pairs: list[tuple[int, int]]) -> list[float]:
+        out = [0.0] * len(pairs)  # 0.0 when the two images differ in size
+        # pairs grouped by the two stacks their frames sit in: one SSIM call per group
+        groups: dict[tuple[int, int], tuple[Moments, Moments, list[int], list[int], list[int]]] = {}
+        for k, (a, b) in enumerate(pairs):
+            ha, hb = self.grey[a], self.grey[b]
+            if ha.stack[0].shape[1:] == hb.stack[0].shape[1:]:
+                g = groups.setdefault((id(ha.stack), id(hb.stack)), (ha.stack, hb.stack, [], [], []))
+                g[2].append(ha.j)
+                g[3].append(hb.j)
+                g[4].append(k)
+        for sa, sb, ja, jb, ks in groups.values():
+            va = ssim_stack(tuple(_take(x, ja) for x in sa), tuple(_take(x, jb) for x in sb))  # type: ignore[arg-type]
+            for k, v in zip(ks, va.tolist(), strict=True):
+                out[k] = v
+        return out
+
     def ssim_pairs(self, pairs: list[tuple[int, int]]) -> list[float]:
         """SSIM of each pair of decoded frames (by frame index; 0.0 when their shapes differ)."""
-        def one(ab: tuple[int, int]) -> float:
-            return ssim_of_moments(self.grey[ab[0]], self.grey[ab[1]])
-
-        return pool_map(self.pool, one, pairs)
+        return map_blocks(self.pool, self._ssim, pairs)
 
 
-__all__ = ["REDUCE_FLAGS", "TASK", "DecodedFrames", "FrameSource", "VideoAnalysis", "auto_reduce", "decode_flag",
-           "decode_frame", "jpeg_width", "pool_map"]
+__all__ = ["REDUCE_FLAGS", "TASK", "DecodedFrames", "FrameSource", "Held", "VideoAnalysis", "auto_reduce", "decode_flag",
+           "decode_frame", "frame_records", "grey_and_blocks", "jpeg_width", "map_blocks"]

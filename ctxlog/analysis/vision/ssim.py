@@ -1,45 +1,65 @@
 """Structural similarity (Wang et al. 2004), Gaussian-weighted, on float32 grey images.
 
 11x11 window, sigma 1.5, C1 = (0.01 L)^2, C2 = (0.03 L)^2 with L the data range (255), computed
-with ``cv2.GaussianBlur`` (border reflected). The per-image half (local mean, its square, local
-variance: :func:`moments`) is computed once per frame, since a frame takes part in two pairs.
+with ``cv2.GaussianBlur``, each image's border reflected (``BORDER_REFLECT``). Images are handled
+in stacks of equal size, each padded by the window's half width (:func:`pad`), so that one blur
+of the stack laid out as one tall image gives every image's blur (a pixel's window never leaves
+its own padded image): the per-image numbers are those of blurring each image alone, bit for
+bit, with a few calls per stack instead of a dozen per image. The per-image half (local mean,
+its square, local variance: :func:`moments`) is computed once per frame, since a frame takes
+part in two pairs.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-Moments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # image, mean, mean^2, variance
+RADIUS = 5  # half width of the 11x11 window (px)
+
+# one image's record for SSIM: (padded image, local mean, mean^2, local variance), float32
+Moments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
-def _gauss(img: np.ndarray) -> np.ndarray:
+def pad(grey: np.ndarray) -> np.ndarray:
+    """float32[n, h, w] grey images -> float32[n, h + 10, w + 10], each reflected at its border
+    as ``cv2.BORDER_REFLECT`` does (``fedcba|abcdef``)."""
+    r = RADIUS
+    return np.pad(np.asarray(grey, np.float32), ((0, 0), (r, r), (r, r)), mode="symmetric")
+
+
+def _blur(padded: np.ndarray) -> np.ndarray:
+    """Gaussian blur of each image of a padded stack float32[n, H, W]: float32[n, H - 10, W - 10]."""
     import cv2
 
-    return cv2.GaussianBlur(img, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)
+    n, h, w = padded.shape
+    out = cv2.GaussianBlur(np.ascontiguousarray(padded).reshape(n * h, w), (11, 11), 1.5,
+                           borderType=cv2.BORDER_REFLECT)
+    r = RADIUS
+    return np.ascontiguousarray(out.reshape(n, h, w)[:, r:h - r, r:w - r])
 
 
-def moments(a: np.ndarray) -> Moments:
-    """(image, local mean, its square, local variance) of one float32 grey image."""
-    mu = _gauss(a)
+def moments(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(local mean, its square, local variance) of each image of a :func:`pad`-ded stack,
+    float32[n, h, w] each."""
+    mu = _blur(padded)
     mu2 = mu * mu
-    var = _gauss(a * a)
+    var = _blur(padded * padded)
     var -= mu2
-    return a, mu, mu2, var
+    return mu, mu2, var
 
 
-def ssim_of_moments(ma: Moments, mb: Moments, data_range: float = 255.0) -> float:
-    """Mean SSIM of two images given their :func:`moments` (0.0 when the shapes differ).
+def ssim_stack(a: Moments, b: Moments, data_range: float = 255.0) -> np.ndarray:
+    """Mean SSIM of each pair ``a[k]``, ``b[k]`` of two stacks of equal image size, given their
+    padded images and :func:`moments`: float64[n].
 
     The SSIM map ``(2 mu_a mu_b + C1)(2 cov + C2) / ((mu_a^2 + mu_b^2 + C1)(var_a + var_b + C2))``
     in float32, evaluated in place (scaling by 2 is exact, so ``mu_a mu_b`` serves both the
-    covariance and the numerator), and its mean by ``numpy.mean`` (float32 pairwise sum)."""
-    a, mu_a, mu2_a, va = ma
-    b, mu_b, mu2_b, vb = mb
-    if a.shape != b.shape:
-        return 0.0
+    covariance and the numerator), and each map's mean by ``numpy.mean`` (float32 pairwise sum)."""
+    pa, mu_a, mu2_a, va = a
+    pb, mu_b, mu2_b, vb = b
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     num = mu_a * mu_b
-    cov = _gauss(a * b)
+    cov = _blur(pa * pb)
     cov -= num
     num *= 2
     num += c1
@@ -52,12 +72,13 @@ def ssim_of_moments(ma: Moments, mb: Moments, data_range: float = 255.0) -> floa
     var += c2
     den *= var
     num /= den
-    return float(np.mean(num))
+    return num.reshape(len(num), -1).mean(axis=1).astype(np.float64)
 
 
 def ssim(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
     """Mean Gaussian-weighted SSIM of two float32 grey images of the same shape (in [-1, 1])."""
-    return ssim_of_moments(moments(a), moments(b), data_range)
+    pa, pb = pad(np.asarray(a, np.float32)[None]), pad(np.asarray(b, np.float32)[None])
+    return float(ssim_stack((pa, *moments(pa)), (pb, *moments(pb)), data_range)[0])
 
 
-__all__ = ["Moments", "moments", "ssim", "ssim_of_moments"]
+__all__ = ["RADIUS", "Moments", "moments", "pad", "ssim", "ssim_stack"]
