@@ -190,6 +190,8 @@ class ContextModel:
     # wrote it computed it
     # (risk models fitted on its annotations record that one)
     read_sha256: str = field(default="", compare=False)
+    # the last compact encoding: (its content read back, an independent copy; the text; its sha256)
+    _compact: tuple[dict[str, Any], str, str] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def default_margin_sd(self) -> float:
@@ -215,11 +217,7 @@ class ContextModel:
 
     def dumps(self, indent: int | None = 1) -> str:
         """The model file's JSON; ``indent=None`` gives the compact form (C encoder, ~10x faster)."""
-        try:
-            return json.dumps(self.to_json(), indent=indent, allow_nan=False,
-                              separators=None if indent is not None else (",", ":"))
-        except ValueError as err:
-            raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
+        return _dumps(self.to_json(), indent)
 
     @property
     def sha256(self) -> str:
@@ -234,9 +232,20 @@ class ContextModel:
         return [sha] + ([self.read_sha256] if self.read_sha256 and self.read_sha256 != sha else [])
 
     def compact_json(self) -> tuple[str, str]:
-        """(the compact JSON of :meth:`dumps`, its sha256), from the model's current content."""
-        text = self.dumps(indent=None)
-        return text, hashlib.sha256(text.encode()).hexdigest()
+        """(the compact JSON of :meth:`dumps`, its sha256), from the model's current content.
+
+        The last encoding is kept with its content read back from the text (a copy that shares
+        nothing with the model): while :meth:`to_json` compares equal to it, its text is the
+        encoding (``annotate`` attaches the model to every log it writes, and encoding a 1.5 MB
+        model costs ~20 ms where building and comparing its content costs ~3 ms); an in-place
+        change makes a new one. Equal means equal as JSON values (``1 == 1.0``)."""
+        doc = self.to_json()
+        if self._compact is not None and self._compact[0] == doc:
+            return self._compact[1], self._compact[2]
+        text = _dumps(doc, None)
+        sha = hashlib.sha256(text.encode()).hexdigest()
+        self._compact = (json.loads(text), text, sha)
+        return text, sha
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
         """Write atomically (``path.part`` then rename)."""
@@ -266,6 +275,13 @@ class ContextModel:
                        if st.get("error_detector") is not None else None)
         except KeyError as err:
             raise ModelError(f"{source}: model file lacks {err}") from err
+
+
+def _dumps(doc: dict[str, Any], indent: int | None) -> str:
+    try:
+        return json.dumps(doc, indent=indent, allow_nan=False, separators=None if indent is not None else (",", ":"))
+    except ValueError as err:
+        raise ModelError(f"model holds a non-finite number ({err}); refusing to write invalid JSON") from err
 
 
 def load_model(path: str | os.PathLike[str]) -> ContextModel:
