@@ -8,6 +8,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from scipy.ndimage import gaussian_filter
 
 from ctxlog.analysis.vision.frames import DecodedFrames, FrameSource, frame_records, grey_and_blocks
@@ -50,23 +51,32 @@ def test_ssim_is_the_published_one(sample_logs: Path) -> None:
     assert ssim(grey[0], shifted) < 0.9 * ssim(grey[0], grey[1])  # a jump of the scene drops it
 
 
-def test_a_stack_gives_each_image_its_own_numbers(sample_logs: Path) -> None:
-    """One blur of the padded stack laid out as a tall image equals each image blurred alone, bit
-    for bit: no image's window reaches its neighbour's pixels."""
+@pytest.mark.parametrize("size", [None, (90, 72), (125, 90)])  # the sample's 96x72; widths not multiples of 8
+def test_a_stack_gives_each_image_its_own_numbers(sample_logs: Path, size: tuple[int, int] | None) -> None:
+    """One blur of the padded stack laid out as a tall image equals ``cv2.GaussianBlur`` of each
+    image alone, bit for bit (no image's window reaches its neighbour's pixels, and each image's
+    columns meet OpenCV's vector and scalar code as they do alone), and so do the grey image and
+    the block seen."""
     imgs = _frames(sample_logs)
+    if size is not None:
+        imgs = [cv2.resize(i, size) for i in imgs]
     imgs[-1] = cv2.cvtColor(cv2.cvtColor(imgs[-1], cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)  # no red: no block
     grey, blocks = grey_and_blocks(np.stack(imgs))
     padded = pad(grey)
     mu, mu2, var = moments(padded)
     pairs = ssim_stack((padded[:-1], mu[:-1], mu2[:-1], var[:-1]), (padded[1:], mu[1:], mu2[1:], var[1:]))
-    assert any(b[2] > 0 for b in blocks) and any(b[2] == 0 for b in blocks)  # the block seen and hidden
+    assert any(b[2] > 0 for b in blocks) and blocks[-1][2] == 0  # the block seen and hidden
+
+    def blur(x: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(x, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)
+
     for k, img in enumerate(imgs):
         g1, b1 = grey_and_blocks(img[None])
         assert np.array_equal(g1[0], grey[k]) and np.array_equal(b1[0], blocks[k], equal_nan=True)
-        p1 = pad(g1)
-        m1 = moments(p1)
-        assert all(np.array_equal(x[0], y[k]) for x, y in zip(m1, (mu, mu2, var), strict=True))
-        assert np.array_equal(p1[0], padded[k])
+        alone = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        m = blur(alone)
+        assert np.array_equal(alone, grey[k]) and np.array_equal(m, mu[k])
+        assert np.array_equal(m * m, mu2[k]) and np.array_equal(blur(alone * alone) - m * m, var[k])
         if k:
             assert pairs[k - 1] == ssim(grey[k - 1], grey[k])
 
@@ -78,7 +88,7 @@ def test_frames_of_other_sizes_and_undecodable_ones(sample_logs: Path) -> None:
     imgs[3] = cv2.resize(imgs[3], (40, 30))  # type: ignore[arg-type]
     imgs[5] = None
     rec = frame_records(imgs)
-    assert rec[3][0].stack[0].shape[1:] == (30 + 10, 40 + 10) and rec[5][1][2] == 0.0
+    assert rec[3][0].stack[0].shape[1:] == (30 + 10, 40) and rec[5][1][2] == 0.0
     assert rec[0][0].stack is rec[7][0].stack and rec[3][0].stack is not rec[0][0].stack
     fr = DecodedFrames.__new__(DecodedFrames)
     fr.grey = {i: r[0] for i, r in enumerate(rec)}

@@ -2,12 +2,13 @@
 
 11x11 window, sigma 1.5, C1 = (0.01 L)^2, C2 = (0.03 L)^2 with L the data range (255), computed
 with ``cv2.GaussianBlur``, each image's border reflected (``BORDER_REFLECT``). Images are handled
-in stacks of equal size, each padded by the window's half width (:func:`pad`), so that one blur
-of the stack laid out as one tall image gives every image's blur (a pixel's window never leaves
-its own padded image): the per-image numbers are those of blurring each image alone, bit for
-bit, with a few calls per stack instead of a dozen per image. The per-image half (local mean,
-its square, local variance: :func:`moments`) is computed once per frame, since a frame takes
-part in two pairs.
+in stacks of equal size laid out as one tall image, each padded above and below by the window's
+half width (:func:`pad`), so that one blur of the stack gives every image's blur: no window
+reaches a neighbour's rows, and the columns (left and right borders, and OpenCV's vector and
+scalar column ranges) are those of the image alone, so the numbers are those of blurring each
+image alone, bit for bit, with a few calls per stack instead of a dozen per image. The per-image
+half (local mean, its square, local variance: :func:`moments`) is computed once per frame, since
+a frame takes part in two pairs.
 """
 
 from __future__ import annotations
@@ -21,21 +22,24 @@ Moments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def pad(grey: np.ndarray) -> np.ndarray:
-    """float32[n, h, w] grey images -> float32[n, h + 10, w + 10], each reflected at its border
-    as ``cv2.BORDER_REFLECT`` does (``fedcba|abcdef``)."""
+    """float32[n, h, w] grey images -> float32[n, h + 10, w], each reflected at its top and
+    bottom as ``cv2.BORDER_REFLECT`` does (``fedcba|abcdef``). The columns are left to the blur,
+    which reflects them as it does for one image: padding them too would move the image's
+    columns relative to OpenCV's vectorized and scalar ranges, and change the last bits of the
+    columns past the last multiple of the vector width."""
     r = RADIUS
-    return np.pad(np.asarray(grey, np.float32), ((0, 0), (r, r), (r, r)), mode="symmetric")
+    return np.pad(np.asarray(grey, np.float32), ((0, 0), (r, r), (0, 0)), mode="symmetric")
 
 
 def _blur(padded: np.ndarray) -> np.ndarray:
-    """Gaussian blur of each image of a padded stack float32[n, H, W]: float32[n, H - 10, W - 10]."""
+    """Gaussian blur of each image of a padded stack float32[n, H, w]: float32[n, H - 10, w]."""
     import cv2
 
     n, h, w = padded.shape
     out = cv2.GaussianBlur(np.ascontiguousarray(padded).reshape(n * h, w), (11, 11), 1.5,
                            borderType=cv2.BORDER_REFLECT)
     r = RADIUS
-    return np.ascontiguousarray(out.reshape(n, h, w)[:, r:h - r, r:w - r])
+    return np.ascontiguousarray(out.reshape(n, h, w)[:, r:h - r])
 
 
 def moments(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
