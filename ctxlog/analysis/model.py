@@ -33,8 +33,9 @@ to the arrays and :meth:`Calibration.from_json` gives keys older files lack the 
 formats 1 to 5 keep the sha256 of their own compact JSON as :attr:`ContextModel.read_sha256` (the
 identity the code that wrote them gave them; risk models fitted on their annotations record it).
 
-A model's JSON and sha256 are computed from its content each time they are asked for
-(:meth:`ContextModel.compact_json`, ~13 ms for learn's default model): nothing is cached.
+A model's JSON and sha256 follow its current content (:meth:`ContextModel.compact_json`): the last
+encoding is reused while the content is exactly the one it encodes, which costs ~3 ms against
+~15-20 ms to encode learn's default model.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import datetime as dt
 import hashlib
 import json
 import os
+import pickle
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -190,8 +192,8 @@ class ContextModel:
     # wrote it computed it
     # (risk models fitted on its annotations record that one)
     read_sha256: str = field(default="", compare=False)
-    # the last compact encoding: (its content read back, an independent copy; the text; its sha256)
-    _compact: tuple[dict[str, Any], str, str] | None = field(default=None, init=False, repr=False, compare=False)
+    # the last compact encoding: (the pickle of the content it encodes, the text, its sha256)
+    _compact: tuple[bytes, str, str] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def default_margin_sd(self) -> float:
@@ -234,17 +236,22 @@ class ContextModel:
     def compact_json(self) -> tuple[str, str]:
         """(the compact JSON of :meth:`dumps`, its sha256), from the model's current content.
 
-        The last encoding is kept with its content read back from the text (a copy that shares
-        nothing with the model): while :meth:`to_json` compares equal to it, its text is the
-        encoding (``annotate`` attaches the model to every log it writes, and encoding a 1.5 MB
-        model costs ~20 ms where building and comparing its content costs ~3 ms); an in-place
-        change makes a new one. Equal means equal as JSON values (``1 == 1.0``)."""
+        ``annotate`` attaches the model to every log it writes, and encoding a 1.5 MB model costs
+        ~15-20 ms where building its content (:meth:`to_json`) and pickling it costs ~3 ms: so the
+        last encoding is kept with the pickle of the content it encodes, a snapshot in memory that
+        holds the types, the values bit for bit (``-0.0``, ``1`` against ``1.0`` or ``True``) and
+        the key order, everything the JSON text depends on, and it is reused while the content's
+        pickle is the same bytes. Any in-place change makes a new encoding; a content whose
+        pickle differs without its JSON differing (e.g. a list that appears twice) only encodes
+        again. Nothing is pickled to a file."""
         doc = self.to_json()
-        if self._compact is not None and self._compact[0] == doc:
-            return self._compact[1], self._compact[2]
+        key = pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL)
+        memo = self._compact  # read once: another thread may replace it meanwhile
+        if memo is not None and memo[0] == key:
+            return memo[1], memo[2]
         text = _dumps(doc, None)
         sha = hashlib.sha256(text.encode()).hexdigest()
-        self._compact = (json.loads(text), text, sha)
+        self._compact = (key, text, sha)
         return text, sha
 
     def save(self, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:

@@ -267,13 +267,26 @@ def test_model_file_round_trip_and_errors(model, tmp_path) -> None:  # type: ign
     assert 0.0 in cal["margins"] and 1.0 in cal["margins"] and len(cal["false_alarm_rate"]["any"]) == len(cal["margins"])
     m2 = load_model(p)
     assert m2.sha256 == model.sha256
-    # the compact encoding is remembered per content, never stale: an in-place change is seen
+    # the compact encoding is reused while the content is unchanged, never stale: an in-place change is seen
     text, sha = m2.compact_json()
     assert text == m2.dumps(indent=None) and sha == model.sha256
     m2.params["persistence_ms"] = float(m2.params.get("persistence_ms", 10.0)) + 0.5
     assert m2.sha256 != sha and json.loads(m2.compact_json()[0])["params"] == m2.params
     m2.params["persistence_ms"] -= 0.5
     assert m2.compact_json() == (text, sha)
+    # changes that Python calls equal but that encode otherwise are seen too
+    value = m2.params["persistence_ms"]
+    for change in ("int", "order", "negative zero"):
+        if change == "int":
+            m2.params["persistence_ms"] = int(value)  # 10.0 -> 10
+        elif change == "order":
+            m2.params["persistence_ms"] = value
+            m2.params["method"] = m2.params.pop("method")
+        else:
+            k = m2.calibration.margins.index(0.0)
+            m2.calibration.margins[k] = -0.0
+        got = m2.compact_json()
+        assert got[0] == m2.dumps(indent=None) and got[0] != text and got[1] != sha, change
     bad = tmp_path / "bad.json"
     bad.write_text('{"kind": "something else"}')
     with pytest.raises(ModelError):
