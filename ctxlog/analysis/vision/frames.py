@@ -55,7 +55,7 @@ def decode_frame(data: bytes, flag: int) -> np.ndarray | None:
     import cv2
 
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
-    return img if img is not None and img.ndim == 3 else None
+    return img  # the colour flags give 3 channels, also for a grey JPEG
 
 
 def grey_and_blocks(bgr: np.ndarray) -> tuple[np.ndarray, list[Block]]:
