@@ -17,7 +17,7 @@ import numpy as np
 
 RADIUS = 5  # half width of the 11x11 window (px)
 
-# one image's record for SSIM: (padded image, local mean, mean^2, local variance), float32
+# a stack's record for SSIM: (padded images, local means, their squares, local variances), float32[n, ...]
 Moments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
@@ -80,7 +80,10 @@ def ssim_stack(a: Moments, b: Moments, data_range: float = 255.0) -> np.ndarray:
 
 
 def ssim(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
-    """Mean Gaussian-weighted SSIM of two float32 grey images of the same shape (in [-1, 1])."""
+    """Mean Gaussian-weighted SSIM of two float32 grey images (in [-1, 1]; 0.0 when their shapes
+    differ)."""
+    if np.shape(a) != np.shape(b):
+        return 0.0
     pa, pb = pad(np.asarray(a, np.float32)[None]), pad(np.asarray(b, np.float32)[None])
     return float(ssim_stack((pa, *moments(pa)), (pb, *moments(pb)), data_range)[0])
 
