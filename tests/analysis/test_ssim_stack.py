@@ -113,3 +113,23 @@ def test_decoded_frames_in_any_order_and_pool(sample_logs: Path) -> None:
     grey = {i: cv2.cvtColor(cv2.imdecode(np.frombuffer(d, np.uint8), flag), cv2.COLOR_BGR2GRAY).astype(np.float32)
             for i, d in data.items()}
     assert got == [ssim(grey[a], grey[b]) for a, b in pairs]
+
+
+def test_a_frame_kept_for_later_does_not_keep_its_block(sample_logs: Path) -> None:
+    """Dropping most frames of a decoding block copies the ones still held out of it (the block's
+    memory goes), with the same SSIM; a block mostly still held stays as it is."""
+    with LogReader(sample_logs / "S2_T1.mcap") as r:
+        fr = DecodedFrames(FrameSource(r, CAM), cv2.IMREAD_REDUCED_COLOR_2)
+        fr.decode(list(range(32)))  # 4 blocks of 8 frames
+        assert len({id(h.stack) for h in fr.grey.values()}) == 4
+        pairs = [(3, 20), (3, 4), (20, 21), (9, 10)]
+        before = fr.ssim_pairs(pairs)
+        block_of_9 = fr.grey[9].stack
+        for i in range(32):
+            if i not in (3, 4, 9, 10, 11, 12, 13, 20, 21):
+                fr.drop(i)
+        fr.decode([])
+        assert all(len(fr.grey[i].stack[0]) == 1 for i in (3, 4, 20, 21))  # 2 of 8 held: copied out
+        assert fr.grey[9].stack is block_of_9  # 5 of 8 held: left in its block
+        assert fr.ssim_pairs(pairs) == before
+        assert sorted(fr.grey) == [3, 4, 9, 10, 11, 12, 13, 20, 21] and len(fr.block) == 32

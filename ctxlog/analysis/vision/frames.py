@@ -255,6 +255,8 @@ class DecodedFrames:
         self.source, self.flag, self.pool, self.stop = source, flag, pool, stop
         self.grey: dict[int, Held] = {}
         self.block: dict[int, Block] = {}
+        self._members: dict[int, set[int]] = {}  # id of a stack -> the frames still held in it
+        self._dropped: set[int] = set()  # stacks that lost frames since the last decoding
 
     def _records(self, data: list[bytes]) -> list[tuple[Held, Block]]:
         return frame_records([decode_frame(d, self.flag) for d in data])
@@ -263,13 +265,40 @@ class DecodedFrames:
         """Decode the frames ``idx`` not held yet."""
         if self.stop is not None and self.stop.is_set():
             raise CancelledError(f"{self.source.r.path}: {self.source.camera}: video analysis cancelled")
+        self._settle()
         todo = [int(i) for i in idx if int(i) not in self.grey]
         blobs = self.source.read(todo)  # only these frames' bytes are held, and only until decoded
         data = [blobs[i] for i in todo]
         del blobs
         res = map_blocks(self.pool, self._records, data)
         for i, (g, b) in zip(todo, res, strict=True):
-            self.grey[i], self.block[i] = g, b
+            self._hold(i, g)
+            self.block[i] = b
+
+    def _hold(self, i: int, held: Held) -> None:
+        self.grey[i] = held
+        self._members.setdefault(id(held.stack), set()).add(i)
+
+    def drop(self, i: int) -> None:
+        """Let go of frame ``i``'s SSIM record (its block stays known)."""
+        h = self.grey.pop(i, None)
+        if h is not None:
+            self._members[id(h.stack)].discard(i)
+            self._dropped.add(id(h.stack))
+
+    def _settle(self) -> None:
+        """Frames still held in stacks at least half of whose frames were dropped are copied out
+        into stacks of their own, so that a frame kept for later (coarse to fine) does not keep
+        the rest of its block in memory; run before each decoding, so a batch's drops are done."""
+        for key in self._dropped:
+            rest = self._members[key]
+            if rest and 2 * len(rest) > len(self.grey[next(iter(rest))].stack[0]):
+                continue
+            del self._members[key]
+            for k in rest:
+                hk = self.grey[k]
+                self._hold(k, Held(tuple(x[hk.j:hk.j + 1].copy() for x in hk.stack), 0))  # type: ignore[arg-type]
+        self._dropped.clear()
 
     def _ssim(self, pairs: list[tuple[int, int]]) -> list[float]:
         out = [0.0] * len(pairs)  # 0.0 when the two images differ in size

@@ -119,7 +119,7 @@ class _FirstPass:
         last = b if b == len(c) else b - 1  # the last position's decision waits for its next pair
         for j in range(self.undecided, last):
             if not (self.may_refine(j - 1) or self.may_refine(j)):
-                fr.grey.pop(int(c[j]), None)
+                fr.drop(int(c[j]))
         self.undecided = last
 
     def run_all(self, batch: int | None = None) -> None:
@@ -150,7 +150,7 @@ def _fine_gaps(fr: DecodedFrames, c: np.ndarray, gaps: list[int], block: int = 2
             out[k] = np.asarray(vals[pos:pos + len(g) - 1], float)
             pos += len(g) - 1
             for i in g[1:-1]:
-                fr.grey.pop(i, None)
+                fr.drop(i)
     return out
 
 
