@@ -11,6 +11,7 @@ import struct
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -114,7 +115,12 @@ def test_rerun_viewer_proxy_receives_the_alerts(live_model, sample_logs, tmp_pat
             time.sleep(0.05)
     assert rrd.exists() and rrd.stat().st_size > 0
     texts = []
-    for chunk in RrdReader(str(rrd)).stream():
+    with warnings.catch_warnings():
+        # `rerun --save` writes the stream as it arrives, without the footer a finished .rrd has:
+        # rerun-sdk says so and reads it by scanning, which `stream()` does anyway
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = RrdReader(str(rrd))
+    for chunk in reader.stream():
         if str(chunk.entity_path) == "/alerts":
             texts += [str(x) for row in chunk.to_record_batch().column("TextLog:text").to_pylist() for x in (row or [])]
     sent = [f"{a.kind}: {a.message}" for _, al in blocks for a in al]
