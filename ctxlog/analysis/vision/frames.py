@@ -246,7 +246,7 @@ def map_blocks(pool: ThreadPoolExecutor | None, fn: Callable[[list[T]], list[R]]
 
 class DecodedFrames:
     """Decoded frames of one camera, computed on demand (on ``pool``'s threads when given): per
-    frame index the SSIM moments of the grey image (dropped by the callers once not needed) and
+    frame index the SSIM record of the grey image (:class:`Held`; the callers :meth:`drop` it once not needed) and
     the block seen in it. ``stop``: once set, the next :meth:`decode` raises
     :class:`concurrent.futures.CancelledError` (an abandoned analysis ends within one batch)."""
 
