@@ -54,8 +54,7 @@ def decode_frame(data: bytes, flag: int) -> np.ndarray | None:
     when it cannot be decoded."""
     import cv2
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
-    return img  # the colour flags give 3 channels, also for a grey JPEG
+    return cv2.imdecode(np.frombuffer(data, np.uint8), flag)  # the colour flags give 3 channels, also for a grey JPEG
 
 
 def grey_and_blocks(bgr: np.ndarray) -> tuple[np.ndarray, list[Block]]:
@@ -91,7 +90,8 @@ def grey_and_blocks(bgr: np.ndarray) -> tuple[np.ndarray, list[Block]]:
 
 class Held(NamedTuple):
     """A decoded frame's SSIM record: position ``j`` in the :data:`~.ssim.Moments` stack of the
-    images it was decoded with (the stack is freed once none of its frames is held)."""
+    images it was decoded with (once at least half of a stack's frames are dropped, the ones still
+    held are copied into stacks of their own: :meth:`DecodedFrames.drop`)."""
 
     stack: Moments
     j: int
