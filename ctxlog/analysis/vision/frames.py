@@ -58,7 +58,7 @@ def decode_frame(data: bytes, flag: int) -> np.ndarray | None:
 
 
 def grey_and_blocks(bgr: np.ndarray) -> tuple[np.ndarray, list[Block]]:
-    """Per image of a stack of BGR images uint8[n, h, w, 3]: the grey image (float32[n, h, w])
+    """Per image of a stack of BGR images uint8[n, h, w, 3]: the grey image (uint8[n, h, w])
     and (cx, cy, visible) of the red block: HSV hue 0-10 or 170-180, S >= 110, V >= 60, largest
     contour's centroid in normalized image coordinates; NaN, NaN, 0 when none is seen. The
     colour conversions and thresholds run once on the stack laid out as one tall image (they
@@ -67,7 +67,7 @@ def grey_and_blocks(bgr: np.ndarray) -> tuple[np.ndarray, list[Block]]:
 
     n, h, w, _ = bgr.shape
     tall = bgr.reshape(n * h, w, 3)
-    grey = cv2.cvtColor(tall, cv2.COLOR_BGR2GRAY).reshape(n, h, w).astype(np.float32)
+    grey = cv2.cvtColor(tall, cv2.COLOR_BGR2GRAY).reshape(n, h, w)
     hsv = cv2.cvtColor(tall, cv2.COLOR_BGR2HSV)
     mask = cv2.bitwise_or(cv2.inRange(hsv, (0, 110, 60), (10, 255, 255)),
                           cv2.inRange(hsv, (170, 110, 60), (180, 255, 255))).reshape(n, h, w)
@@ -109,7 +109,7 @@ def frame_records(images: list[np.ndarray | None]) -> list[tuple[Held, Block]]:
         if shape:
             grey, blocks = grey_and_blocks(np.stack([images[k] for k in ks]))  # type: ignore[misc]
         else:
-            grey, blocks = np.zeros((len(ks), 1, 1), np.float32), [(np.nan, np.nan, 0.0)] * len(ks)
+            grey, blocks = np.zeros((len(ks), 1, 1), np.uint8), [(np.nan, np.nan, 0.0)] * len(ks)
         padded = pad(grey)
         stack = (padded, *moments(padded))
         for j, k in enumerate(ks):

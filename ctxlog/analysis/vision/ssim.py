@@ -22,24 +22,33 @@ Moments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def pad(grey: np.ndarray) -> np.ndarray:
-    """float32[n, h, w] grey images -> float32[n, h + 10, w], each reflected at its top and
-    bottom as ``cv2.BORDER_REFLECT`` does (``fedcba|abcdef``). The columns are left to the blur,
-    which reflects them as it does for one image: padding them too would move the image's
+    """Grey images [n, h, w] (uint8 or float) -> float32[n, h + 10, w], each reflected at its top
+    and bottom as ``cv2.BORDER_REFLECT`` does (``fedcba|abcdef``; as ``np.pad`` mode
+    ``symmetric``), converted to float32 as they are copied in. The columns are left to the
+    blur, which reflects them as it does for one image: padding them too would move the image's
     columns relative to OpenCV's vectorized and scalar ranges, and change the last bits of the
     columns past the last multiple of the vector width."""
     r = RADIUS
-    return np.pad(np.asarray(grey, np.float32), ((0, 0), (r, r), (0, 0)), mode="symmetric")
+    n, h, w = np.shape(grey)
+    if h < r:  # images shorter than the window: np.pad's rule, reflected repeatedly
+        return np.pad(np.asarray(grey, np.float32), ((0, 0), (r, r), (0, 0)), mode="symmetric")
+    out = np.empty((n, h + 2 * r, w), np.float32)
+    out[:, r:r + h] = grey
+    out[:, :r] = out[:, 2 * r - 1:r - 1:-1]  # rows r-1 .. 0 above mirror image rows 0 .. r-1
+    out[:, r + h:] = out[:, r + h - 1:h - 1:-1]  # and below, image rows h-1 .. h-r
+    return out
 
 
 def _blur(padded: np.ndarray) -> np.ndarray:
-    """Gaussian blur of each image of a padded stack float32[n, H, w]: float32[n, H - 10, w]."""
+    """Gaussian blur of each image of a padded stack float32[n, H, w]: float32[n, H - 10, w], a
+    view of the blurred stack without its padding rows (not copied: every use reads it once)."""
     import cv2
 
     n, h, w = padded.shape
     out = cv2.GaussianBlur(np.ascontiguousarray(padded).reshape(n * h, w), (11, 11), 1.5,
                            borderType=cv2.BORDER_REFLECT)
     r = RADIUS
-    return np.ascontiguousarray(out.reshape(n, h, w)[:, r:h - r])
+    return out.reshape(n, h, w)[:, r:h - r]
 
 
 def moments(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
