@@ -234,7 +234,7 @@ def _quat_cols(m: list[list[np.ndarray]]) -> np.ndarray:
         k0 = (tr >= m00) & (tr >= m11) & (tr >= m22)
         if k0.all():  # the trace is largest everywhere
             r = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2.0  # r = 4 * w
-            q = np.column_stack([d21 / r, d02 / r, d10 / r, r / 4])
+            x, y, z, w = d21 / r, d02 / r, d10 / r, r / 4
         else:  # every case on every row (cheaper than gathers), then pick per row: the same
             # numbers as argmax([tr, m00, m11, m22]) with its first-maximum tie rule
             k1 = ~k0 & (m00 >= m11) & (m00 >= m22)
@@ -244,15 +244,17 @@ def _quat_cols(m: list[list[np.ndarray]]) -> np.ndarray:
             r1 = np.sqrt(np.maximum(1.0 + (m00 - m11 - m22), 1e-300)) * 2.0
             r2 = np.sqrt(np.maximum(1.0 + (m11 - m00 - m22), 1e-300)) * 2.0
             r3 = np.sqrt(np.maximum(1.0 + (m22 - m00 - m11), 1e-300)) * 2.0
-            w = np.where
-            q = np.column_stack([
-                w(k0, d21 / r0, w(k1, r1 / 4, w(k2, s01 / r2, s02 / r3))),
-                w(k0, d02 / r0, w(k1, s01 / r1, w(k2, r2 / 4, s12 / r3))),
-                w(k0, d10 / r0, w(k1, s02 / r1, w(k2, s12 / r2, r3 / 4))),
-                w(k0, r0 / 4, w(k1, d21 / r1, w(k2, d02 / r2, d10 / r3)))])
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1.0
-    return q
+            sel = np.where
+            x = sel(k0, d21 / r0, sel(k1, r1 / 4, sel(k2, s01 / r2, s02 / r3)))
+            y = sel(k0, d02 / r0, sel(k1, s01 / r1, sel(k2, r2 / 4, s12 / r3)))
+            z = sel(k0, d10 / r0, sel(k1, s02 / r1, sel(k2, s12 / r2, r3 / 4)))
+            w = sel(k0, r0 / 4, sel(k1, d21 / r1, sel(k2, d02 / r2, d10 / r3)))
+    # normalized and w >= 0 column by column: an (n, 4) array's row norm and broadcast division
+    # cost several times more; the sum is np.linalg.norm's, in its order (the same bits)
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    w = w / norm
+    flip = np.where(w < 0, -1.0, 1.0)  # NaN rows stay as they are
+    return np.column_stack([x / norm * flip, y / norm * flip, z / norm * flip, w * flip])
 
 
 def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.ndarray, np.ndarray]:
@@ -273,7 +275,6 @@ def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.n
         m = [[cols[3 * j + i] for j in range(3)] for i in range(3)]
     else:
         m = [[cols[3 * i + j] for j in range(3)] for i in range(3)]
-    q = np.full((n, 4), np.nan)
     with np.errstate(invalid="ignore"):
         finite = np.isfinite(cols).all(axis=0)
         err = _ortho_err_cols(m)
@@ -284,6 +285,7 @@ def matrices_to_quaternions(flat9: np.ndarray, order: str = "row") -> tuple[np.n
         ok = finite & nondeg
     if ok.all() and not off.any():
         return _quat_cols(m), bad
+    q = np.full((n, 4), np.nan)
     R = f.reshape(-1, 3, 3)
     if order == "col":
         R = R.transpose(0, 2, 1)
