@@ -40,15 +40,14 @@ def pad(grey: np.ndarray) -> np.ndarray:
 
 
 def _blur(padded: np.ndarray) -> np.ndarray:
-    """Gaussian blur of each image of a padded stack float32[n, H, w]: float32[n, H - 10, w], a
-    view of the blurred stack without its padding rows (not copied: every use reads it once)."""
+    """Gaussian blur of each image of a padded stack float32[n, H, w]: float32[n, H - 10, w]."""
     import cv2
 
     n, h, w = padded.shape
     out = cv2.GaussianBlur(np.ascontiguousarray(padded).reshape(n * h, w), (11, 11), 1.5,
                            borderType=cv2.BORDER_REFLECT)
     r = RADIUS
-    return out.reshape(n, h, w)[:, r:h - r]
+    return np.ascontiguousarray(out.reshape(n, h, w)[:, r:h - r])
 
 
 def moments(padded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
