@@ -79,6 +79,9 @@ FEATURE_NORMALIZE = ("none", "log", "both")  # the hmm's feature normalizations,
 NORMALIZE = (*FEATURE_NORMALIZE, "ensemble")  # HSMMSegmenter's normalize: one of them, or all three averaged
 ENSEMBLE = ("none", "log")  # normalize="ensemble": the members fitted beside the segmenter's own "both"
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
+# frame features of one track by their settings (rate, excluded signals, relative): (frame
+# indices, features), computed once per decoding for all the segmenters that ask (HSMMSegmenter._features)
+SharedFeatures = dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]]
 FORMAT = 7  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
 # 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False);
 # 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them, the same bits);
@@ -423,9 +426,17 @@ class HSMMSegmenter(Segmenter):
         doc["state"]["members_"] = None if self.members_ is None else [m.to_json() for m in self.members_]
         return doc
 
-    def _features(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
-        """(frame indices, features) as the emissions see them (normalized per log, see above)."""
-        idx, X = frame_features(track, self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
+    def _features(self, track: Track, shared: SharedFeatures | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(frame indices, features) as the emissions see them (normalized per log, see above).
+        ``shared``: the frame features of ``track`` by their settings, filled and reused by the
+        segmenters of one decoding (an ensemble's members and their gates ask for the same two)."""
+        key = (self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
+        got = None if shared is None else shared.get(key)
+        if got is None:
+            got = frame_features(track, *key)
+            if shared is not None:
+                shared[key] = got
+        idx, X = got
         return idx, self.pipeline()(X)
 
     def pipeline(self) -> FeaturePipeline:
@@ -531,26 +542,30 @@ class HSMMSegmenter(Segmenter):
 
     # -- decoding ------------------------------------------------------------------------
 
-    def frame_loglik(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
+    def frame_loglik(self, track: Track, shared: SharedFeatures | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(frame sample indices, log-likelihood float[m, S] per label), tempered; every signal
         (the grasper ungated: see :meth:`decoding_loglik`); this segmenter's own features only
-        (an ensemble's members are averaged in :meth:`decoding_loglik`)."""
+        (an ensemble's members are averaged in :meth:`decoding_loglik`). ``shared``: see
+        :meth:`_features`."""
         self._check_fitted()
-        idx, X = self._features(track)
+        idx, X = self._features(track, shared)
         return idx, self.emission_loglik(X, track.path)
 
-    def decoding_loglik(self, track: Track) -> tuple[np.ndarray, dict[bool, np.ndarray]]:
+    def decoding_loglik(self, track: Track, shared: SharedFeatures | None = None
+                        ) -> tuple[np.ndarray, dict[bool, np.ndarray]]:
         """(frame sample indices, {causal: log-likelihood float[m, S]}) as the decoders use
         them: with a grasper gate, each frame's row is the every-signal one where the gate is
         open and the grasper-free one where it is shut; the gate follows the grasper-free
         Viterbi path offline (``False``) and its forward filter causally (``True``). An
-        ensemble's rows are the mean of its members' and its own (:func:`ensemble_mean`)."""
-        idx, ll = self.frame_loglik(track)
+        ensemble's rows are the mean of its members' and its own (:func:`ensemble_mean`); they
+        and the gates compute each set of frame features once (``shared``, see :meth:`_features`)."""
+        shared = {} if shared is None else shared
+        idx, ll = self.frame_loglik(track, shared)
         if self.gate_ is None:
             out = {False: ll, True: ll}
         else:
             st1 = self.gate_.stage1
-            _, ll1 = st1.frame_loglik(track)
+            _, ll1 = st1.frame_loglik(track, shared)
             g = self.gate_.grasper(track, idx)
             out = {}
             for causal in (False, True):
@@ -559,7 +574,7 @@ class HSMMSegmenter(Segmenter):
                 out[causal] = np.where(open_[:, None], ll, ll1)
         if self.members_ is None:
             return idx, out
-        each = [m.decoding_loglik(track)[1] for m in self.members_] + [out]
+        each = [m.decoding_loglik(track, shared)[1] for m in self.members_] + [out]
         return idx, {c: ensemble_mean([e[c] for e in each]) for c in (False, True)}
 
     def emission_loglik(self, X: np.ndarray, where: str = "features") -> np.ndarray:

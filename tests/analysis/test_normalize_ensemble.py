@@ -10,7 +10,12 @@ import pytest
 
 from ctxlog.analysis.features import labels_of, load_track
 from ctxlog.analysis.modelschema import validate_model
-from ctxlog.analysis.segment import MONITOR_PARAMS, HSMMSegmenter, segmenter_from_json
+from ctxlog.analysis.segment import (
+    MONITOR_PARAMS,
+    HSMMSegmenter,
+    ensemble_mean,
+    segmenter_from_json,
+)
 from ctxlog.errors import ModelError
 
 
@@ -42,6 +47,20 @@ def test_the_ensemble_decodes_a_held_out_log_with_its_posterior(fitted) -> None:
     assert np.allclose(p_off.sum(axis=1), 1.0) and np.allclose(p_cau.sum(axis=1), 1.0)
     # held out, the log is segmented, not labelled at chance (the sample logs: ~0.9 overlap)
     assert np.mean(off == test.labels) > 0.8 and np.mean(cau == test.labels) > 0.8
+
+
+def test_the_segmenters_of_one_decoding_share_the_frame_features_each_would_compute(fitted) -> None:  # type: ignore[no-untyped-def]
+    seg, _, test = fitted
+    shared: dict = {}
+    idx, ll = seg.decoding_loglik(test, shared)
+    # six segmenters (three, each with its grasper-free gate) ask for two sets: with and without the grasper
+    assert len(shared) == 2 and {bool(k[1]) for k in shared} == {False, True}
+    # and each gets what it computes alone: the mean of the members' and the own rows, decoded alone
+    own = copy.copy(seg)
+    own.members_ = None
+    alone = [m.decoding_loglik(test)[1] for m in seg.members_] + [own.decoding_loglik(test)[1]]
+    for causal in (False, True):
+        assert np.array_equal(ll[causal], ensemble_mean([a[causal] for a in alone]))
 
 
 def test_an_ensemble_round_trips_through_its_file_and_a_bad_member_is_named(fitted) -> None:  # type: ignore[no-untyped-def]
