@@ -135,7 +135,7 @@ def test_threaded_and_serial_vision_write_the_same_channels(model, sample_logs, 
 
 
 def test_analysis_error_leaves_no_output(model, sample_logs, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    def broken(track):  # type: ignore[no-untyped-def]
+    def broken(track, shared=None):  # type: ignore[no-untyped-def]
         raise ModelError("features do not match")
 
     monkeypatch.setattr(model.segmenter, "frame_loglik", broken)  # under every decoding annotate uses
