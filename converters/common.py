@@ -253,7 +253,7 @@ def _quat_cols(m: list[list[np.ndarray]]) -> np.ndarray:
     # cost several times more; the sum is np.linalg.norm's, in its order (the same bits)
     norm = np.sqrt(x * x + y * y + z * z + w * w)
     w = w / norm
-    flip = np.where(w < 0, -1.0, 1.0)  # NaN rows stay as they are
+    flip = np.where(w < 0, w.dtype.type(-1), w.dtype.type(1))  # NaN rows stay as they are; w's dtype
     return np.column_stack([x / norm * flip, y / norm * flip, z / norm * flip, w * flip])
 
 

@@ -79,9 +79,10 @@ FEATURE_NORMALIZE = ("none", "log", "both")  # the hmm's feature normalizations,
 NORMALIZE = (*FEATURE_NORMALIZE, "ensemble")  # HSMMSegmenter's normalize: one of them, or all three averaged
 ENSEMBLE = ("none", "log")  # normalize="ensemble": the members fitted beside the segmenter's own "both"
 UNLABELLED_LOG_RATIO = -30.0  # boosted emissions: the unlabelled state's log scaled likelihood (never chosen)
-# frame features of one track by their settings (rate, excluded signals, relative): (frame
-# indices, features), computed once per decoding for all the segmenters that ask (HSMMSegmenter._features)
-SharedFeatures = dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]]
+# frame features by track and settings (id of the track, rate, excluded signals, relative): (the
+# track, frame indices, features), computed once per decoding for all the segmenters that ask
+# (HSMMSegmenter._features)
+SharedFeatures = dict[tuple[Any, ...], tuple[Track, np.ndarray, np.ndarray]]
 FORMAT = 7  # 1: the paper segmenter's sequence_ / fractions_ as lists (read and migrated); 2: no grasper gate;
 # 3: no boosted emissions (read as emission="gaussian"); 4: no relative features (read as relative=False);
 # 5: the boosted trees' node arrays as lists of numbers (read as they are; 6 packs them, the same bits);
@@ -428,15 +429,16 @@ class HSMMSegmenter(Segmenter):
 
     def _features(self, track: Track, shared: SharedFeatures | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(frame indices, features) as the emissions see them (normalized per log, see above).
-        ``shared``: the frame features of ``track`` by their settings, filled and reused by the
-        segmenters of one decoding (an ensemble's members and their gates ask for the same two)."""
-        key = (self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
+        ``shared``: frame features by track and settings, filled and reused by the segmenters of
+        one decoding (an ensemble's members and their gates ask for the same two per track)."""
+        args = (self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
+        key = (id(track), *args)  # the track is kept in the entry: its id is not reused meanwhile
         got = None if shared is None else shared.get(key)
-        if got is None:
-            got = frame_features(track, *key)
+        if got is None or got[0] is not track:
+            got = (track, *frame_features(track, *args))
             if shared is not None:
                 shared[key] = got
-        idx, X = got
+        _, idx, X = got
         return idx, self.pipeline()(X)
 
     def pipeline(self) -> FeaturePipeline:

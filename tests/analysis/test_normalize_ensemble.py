@@ -49,18 +49,23 @@ def test_the_ensemble_decodes_a_held_out_log_with_its_posterior(fitted) -> None:
     assert np.mean(off == test.labels) > 0.8 and np.mean(cau == test.labels) > 0.8
 
 
-def test_the_segmenters_of_one_decoding_share_the_frame_features_each_would_compute(fitted) -> None:  # type: ignore[no-untyped-def]
+def test_the_segmenters_of_one_decoding_share_the_frame_features_each_would_compute(fitted, sample_logs) -> None:  # type: ignore[no-untyped-def]
     seg, _, test = fitted
     shared: dict = {}
     idx, ll = seg.decoding_loglik(test, shared)
     # six segmenters (three, each with its grasper-free gate) ask for two sets: with and without the grasper
-    assert len(shared) == 2 and {bool(k[1]) for k in shared} == {False, True}
+    assert len(shared) == 2 and {bool(k[2]) for k in shared} == {False, True}
     # and each gets what it computes alone: the mean of the members' and the own rows, decoded alone
     own = copy.copy(seg)
     own.members_ = None
     alone = [m.decoding_loglik(test)[1] for m in seg.members_] + [own.decoding_loglik(test)[1]]
     for causal in (False, True):
         assert np.array_equal(ll[causal], ensemble_mean([a[causal] for a in alone]))
+    # the same dict passed for another log gives that log's own features, not the first's
+    other = load_track(sample_logs / "S5_T2.mcap")
+    idx2, ll2 = seg.decoding_loglik(other, shared)
+    idx_alone, ll_alone = seg.decoding_loglik(other)
+    assert np.array_equal(idx2, idx_alone) and all(np.array_equal(ll2[c], ll_alone[c]) for c in (False, True))
 
 
 def test_an_ensemble_round_trips_through_its_file_and_a_bad_member_is_named(fitted) -> None:  # type: ignore[no-untyped-def]

@@ -30,7 +30,7 @@ def pad(grey: np.ndarray) -> np.ndarray:
     columns past the last multiple of the vector width."""
     r = RADIUS
     n, h, w = np.shape(grey)
-    if h < r:  # images shorter than the window: np.pad's rule, reflected repeatedly
+    if h < r:  # images shorter than the window's half width: np.pad's rule, reflected repeatedly
         return np.pad(np.asarray(grey, np.float32), ((0, 0), (r, r), (0, 0)), mode="symmetric")
     out = np.empty((n, h + 2 * r, w), np.float32)
     out[:, r:r + h] = grey
