@@ -432,9 +432,9 @@ class HSMMSegmenter(Segmenter):
         ``shared``: frame features by track and settings, filled and reused by the segmenters of
         one decoding (an ensemble's members and their gates ask for the same two per track)."""
         args = (self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
-        key = (id(track), *args)  # the track is kept in the entry: its id is not reused meanwhile
+        key = (id(track), *args)  # the entry keeps the track alive, so no other track takes its id
         got = None if shared is None else shared.get(key)
-        if got is None or got[0] is not track:
+        if got is None:
             got = (track, *frame_features(track, *args))
             if shared is not None:
                 shared[key] = got
