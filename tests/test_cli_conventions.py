@@ -29,6 +29,13 @@ def test_short_f_means_force_everywhere() -> None:
             assert owner == [], (name, owner)  # -f is never something else
 
 
+def test_short_j_means_workers_everywhere() -> None:
+    owners = {name: [n for n, spellings in _options(cmd).items() if "-j" in spellings]
+              for name, cmd in COMMAND.commands.items()}
+    assert {n: o for n, o in owners.items() if o} == {"learn": ["workers"], "campaign": ["workers"],
+                                                      "evaluate": ["workers"], "audit": ["workers"]}
+
+
 def test_reporting_commands_have_json() -> None:
     for name in ("info", "convert", "learn", "annotate", "inject", "campaign", "evaluate", "review", "cut",
                  "audit"):

@@ -30,19 +30,22 @@ import numpy as np
 from .features import Track, labels_of, load_track, with_jaw_joints
 from .labelcheck import shared_boundaries
 from .segment import FEATURE_NORMALIZE, NORMALIZE, make_segmenter, scores, transition_errors_s
+from .threads import map_threads
 
 
 def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = None,
-         causal: bool = True, folds: Sequence[str] | None = None) -> dict[str, Any]:
+         causal: bool = True, folds: Sequence[str] | None = None, workers: int | None = None) -> dict[str, Any]:
     """Leave-one-subject-out scores of ``method`` over labelled ``tracks`` (every subject held out
-    in turn, or only those of ``folds``)."""
+    in turn, or only those of ``folds``); ``workers`` folds at a time, on threads (None: one per
+    CPU; the same scores, :mod:`ctxlog.analysis.threads`)."""
     subjects = sorted({t.subject for t in tracks}) if folds is None else list(folds)
-    per_log: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    for s in subjects:
+
+    def fold(s: str) -> list[dict[str, Any]]:
         train = [t for t in tracks if t.subject != s]
         test = [t for t in tracks if t.subject == s]
         seg = make_segmenter(method, **(params or {})).fit(train, labels_of(train))
+        rows = []
         for t, y in zip(test, labels_of(test), strict=True):
             pred = seg.predict(t)
             row: dict[str, Any] = {"log": Path(t.path).name, "subject": s, **scores(pred, y)}
@@ -51,7 +54,10 @@ def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = N
             if causal and seg.causal_supported:
                 pc = seg.predict_causal(t)
                 row.update({f"causal_{k}": v for k, v in scores(pc, y).items()})
-            per_log.append(row)
+            rows.append(row)
+        return rows
+
+    per_log = [row for rows in map_threads(fold, subjects, workers) for row in rows]
     keys = [k for k in per_log[0] if k not in ("log", "subject")]
     mean = {k: float(np.nanmean([r[k] for r in per_log if k in r])) for k in keys}
     return {"method": method, "subjects": subjects, "mean": mean, "logs": per_log,
@@ -76,7 +82,7 @@ def parse_grid(text: str) -> list[dict[str, Any]]:
 
 
 def choose_params(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
-                  base: dict[str, Any] | None = None, metric: str = "causal_overlap"
+                  base: dict[str, Any] | None = None, metric: str = "causal_overlap", workers: int | None = None
                   ) -> tuple[dict[str, Any], list[float]]:
     """The entry of ``grid`` whose leave-one-subject-out mean ``metric`` over ``tracks`` is best
     (ties: the earlier entry), and every entry's score. Needs >= 2 subjects; the held-out scores
@@ -85,13 +91,14 @@ def choose_params(tracks: Sequence[Track], method: str, grid: Sequence[dict[str,
         raise ValueError("choosing parameters by leave one subject out needs >= 2 subjects")
     if not grid:
         raise ValueError("choose_params: empty grid")
-    got = [float(loso(tracks, method, {**(base or {}), **g})["mean"].get(metric, float("nan"))) for g in grid]
+    got = [float(loso(tracks, method, {**(base or {}), **g}, workers=workers)["mean"].get(metric, float("nan")))
+           for g in grid]
     i = max(range(len(grid)), key=lambda k: (np.nan_to_num(got[k], nan=-1.0), -k))
     return dict(grid[i]), got
 
 
-def choose_normalize(tracks: Sequence[Track], base: dict[str, Any], method: str = "hmm"
-                     ) -> tuple[str, dict[str, float]]:
+def choose_normalize(tracks: Sequence[Track], base: dict[str, Any], method: str = "hmm",
+                     workers: int | None = None) -> tuple[str, dict[str, float]]:
     """The ``hmm`` feature normalization (:data:`~ctxlog.analysis.segment.FEATURE_NORMALIZE`: none,
     log or both; the ensemble of the three is an option of its own, not chosen here) with the best mean causal
     overlap when each subject of ``tracks`` is held out in turn, and each value's score: the
@@ -99,14 +106,16 @@ def choose_normalize(tracks: Sequence[Track], base: dict[str, Any], method: str 
     subjects what :func:`nested_loso` prints. ``ctxlog learn --segment-normalize auto`` and the
     error evaluation's per-fold choice call this; ``base`` holds the other segmenter parameters."""
     grid = [{"normalize": v} for v in FEATURE_NORMALIZE]
-    best, got = choose_params(tracks, method, grid, {k: v for k, v in base.items() if k != "normalize"})
+    best, got = choose_params(tracks, method, grid, {k: v for k, v in base.items() if k != "normalize"}, workers=workers)
     return best["normalize"], dict(zip(FEATURE_NORMALIZE, got, strict=True))
 
 
 def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, Any]],
-                base: dict[str, Any] | None = None, metric: str = "causal_overlap") -> dict[str, Any]:
+                base: dict[str, Any] | None = None, metric: str = "causal_overlap",
+                workers: int | None = None) -> dict[str, Any]:
     """Leave-one-subject-out scores of ``method`` with its parameters chosen per held-out subject
-    from ``grid`` by an inner leave-one-subject-out on the other subjects (best mean ``metric``)."""
+    from ``grid`` by an inner leave-one-subject-out on the other subjects (best mean ``metric``;
+    ``workers``: the inner folds fitted at a time, see :func:`loso`)."""
     subjects = sorted({t.subject for t in tracks})
     if len(subjects) < 3:
         raise ValueError(f"nested leave one subject out needs >= 3 subjects, got {len(subjects)}")
@@ -115,7 +124,7 @@ def nested_loso(tracks: Sequence[Track], method: str, grid: Sequence[dict[str, A
     for s in subjects:
         train = [t for t in tracks if t.subject != s]
         test = [t for t in tracks if t.subject == s]
-        best, _ = choose_params(train, method, grid, base, metric)
+        best, _ = choose_params(train, method, grid, base, metric, workers)
         res = loso([*train, *test], method, {**(base or {}), **best}, folds=[s])
         for row in res["logs"]:
             row["params"] = best
@@ -153,7 +162,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help='choose the hmm parameters per held-out subject by inner leave one subject out '
                          'over GRID, e.g. "normalize=none,log;emission_weight=0.2,0.4,0.8"')
     ap.add_argument("--json", action="store_true", help="print the full result as JSON")
+    ap.add_argument("--workers", "-j", type=int, default=0,
+                    help="folds fitted at a time, on threads (default 0: one per CPU; the scores are the same)")
     a = ap.parse_args(argv)
+    if a.workers < 0:
+        ap.error(f"--workers: expected a number of threads >= 1 (0 = one per CPU), got {a.workers}")
     tracks = [load_track(p) for p in a.logs]
     tracks = [t for t in tracks if t.labels is not None]
     for c in shared_boundaries(tracks):
@@ -166,8 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     params = {"hmm": hmm,
               "paper": {"max_iter": a.paper_max_iter} if a.paper_max_iter else {}}
     grid = parse_grid(a.nested) if a.nested else None
-    out = [nested_loso(tracks, m, grid, params.get(m)) if grid and m == "hmm" else loso(tracks, m, params.get(m))
-           for m in a.methods.split(",")]
+    out = [nested_loso(tracks, m, grid, params.get(m), workers=a.workers) if grid and m == "hmm"
+           else loso(tracks, m, params.get(m), workers=a.workers) for m in a.methods.split(",")]
     if a.json:
         print(json.dumps(out, indent=1))
     else:

@@ -74,6 +74,7 @@ from .segment import (
     signed_transition_errors_s,
     transition_errors_s,
 )
+from .threads import map_threads, resolve_workers
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
 FORMAT = 7  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
@@ -332,7 +333,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
               tolerance_ms: float | None = None, safety: float = 1.5, cap_frac: float = 0.5,
               on_progress: Callable[[str], None] | None = None,
-              constraint_labels: list[np.ndarray] | None = None) -> Calibration:
+              constraint_labels: list[np.ndarray] | None = None, workers: int | None = None) -> Calibration:
     """Leave-one-demonstration-out false-alarm rates per margin (see the module docstring).
 
     Also calibrates one margin per monitored ``arm.parameter``: the smallest margin of the grid
@@ -346,6 +347,10 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     ``constraint_labels`` (logs with executional-error labels): the constraints are fitted on
     these (error-free clips only) and a held-out violation counts as a false alarm only when it
     starts inside a clip labelled error-free.
+
+    ``workers``: segmenters fitted at a time, on threads (None: one per CPU; the same model as one
+    at a time, :mod:`ctxlog.analysis.threads`). ``on_progress`` gets a message per segmenter
+    fitted and per held-out log scored.
     """
     n = len(tracks)
     safe = constraint_labels if constraint_labels is not None else labels
@@ -367,18 +372,29 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     seg_rows: dict[str, list[dict[str, float]]] = {"monitor": [], "all_signals": []}
     all_signals = ({**seg_params, "exclude": [], "grasper_gate": False}
                    if method == "hmm" and (seg_params.get("exclude") or seg_params.get("grasper_gate")) else None)
+    # leave the demonstration out, and with >= 3 subjects its subject's other demonstrations
+    # too, so the margins are measured on a subject the model has not seen
+    keeps = [tuple(j for j in range(n) if j != i and not (by_subject and subjects[j] == subjects[i]))
+             for i in range(n)]
+    # a subject's logs share one training set: its segmenters are fitted once, all of them side by side
+    sets = list(dict.fromkeys(keeps))
+    specs = [(k, p) for k in sets for p in ([seg_params] if all_signals is None else [seg_params, all_signals])]
+
+    def fit(spec: tuple[tuple[int, ...], dict[str, Any]]) -> Segmenter:
+        keep, params = spec
+        return make_segmenter(method, **params).fit([tracks[j] for j in keep], [labels[j] for j in keep])
+
+    segs = map_threads(fit, specs, workers, on_done=None if on_progress is None else
+                    lambda d, t: on_progress(f"segmenter {d}/{t} fitted"))
     fitted: dict[tuple[int, ...], tuple[Segmenter, Segmenter | None]] = {}
+    for ts in sets:
+        got = [sg for (k, _), sg in zip(specs, segs, strict=True) if k == ts]
+        fitted[ts] = (got[0], got[1] if len(got) > 1 else None)
     for i in range(n):
-        # leave the demonstration out, and with >= 3 subjects its subject's other demonstrations
-        # too, so the margins are measured on a subject the model has not seen
-        keep = [j for j in range(n) if j != i and not (by_subject and subjects[j] == subjects[i])]
+        keep = list(keeps[i])
         tr = [tracks[j] for j in keep]
         ys = [labels[j] for j in keep]
-        # a subject's logs share one training set: its segmenters are fitted once (fits are deterministic)
-        if tuple(keep) not in fitted:
-            fitted[tuple(keep)] = (make_segmenter(method, **seg_params).fit(tr, ys),
-                                   None if all_signals is None else make_segmenter(method, **all_signals).fit(tr, ys))
-        seg, alls = fitted[tuple(keep)]
+        seg, alls = fitted[keeps[i]]
         cons = SubtaskConstraints(parameters=tuple(parameters)).fit(tr, [safe[j] for j in keep])
         held = tracks[i]
         seq = reference_transitions(ys)["sequence"]
@@ -397,7 +413,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
             errs[p] += transition_errors_s(preds[p], labels[i], held.t_ns)
             signed[p].append(signed_transition_errors_s(preds[p], labels[i], held.t_ns))
         if on_progress:
-            on_progress(Path(held.path).name)
+            on_progress(f"{Path(held.path).name} scored")
     if tolerance_ms is None:
         q = {"offline": 50, "causal": 90}  # the causal decoding lags: its boundary error has a long tail
         tol = {p: float(np.clip(np.percentile(e, q[p]) * 1e3 + 50, 100, 1500)) if e else DEFAULT_TOLERANCE_MS
@@ -415,7 +431,7 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
     for i, (held, cons, seq, preds) in enumerate(folds):
         # nested: the held-out log's windows come from the other subjects' boundary errors only,
         # so the false-alarm rates below are not fitted to the log they are measured on
-        others = [j for j in range(n) if j != i and not (by_subject and subjects[j] == subjects[i])]
+        others = keeps[i]
         for p, ids in preds.items():
             w_i = {} if fixed else transition_windows([signed[p][j] for j in others], durations,
                                                       default_ms=tol[p], cap_frac=cap_frac, sequence=seq,
@@ -534,7 +550,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
           tolerance_ms: float | None = None,
           parameters: Sequence[str] = DEFAULT_PARAMETERS, vision: bool = True,
           segmenter_params: dict[str, Any] | None = None,
-          on_progress: Callable[[str], None] | None = None) -> ContextModel:
+          on_progress: Callable[[str], None] | None = None, workers: int | None = None) -> ContextModel:
     """Learn a context model from fault-free canonical logs (with ground-truth labels).
 
     Args:
@@ -552,6 +568,9 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
             exponent 1 (``{"exclude": ["grasper"]}``: the grasper and the jaw joints left out, no
             gate; ``{"grasper_gate": False}``: the grasper read everywhere;
             ``{"emission": "gaussian"}``: the LDA-Gaussian emissions at the segmenter's own weight).
+        on_progress: called with a short message per segmenter fitted and per held-out log scored.
+        workers: segmenters fitted at a time, on threads (None: one per CPU); the model is the same
+            with any number (:mod:`ctxlog.analysis.threads`).
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
@@ -576,26 +595,38 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     labels = labels_of(lab)
     choice = None
     if seg_params.get("normalize") == "auto":
-        choice = _choose_normalize(lab, method, seg_params)
+        choice = _choose_normalize(lab, method, seg_params, workers)
         seg_params["normalize"] = choice["chosen"]
-    seg = make_segmenter(method, **seg_params).fit(lab, labels)
-    # logs without labels are labelled by the fitted segmenter for the constraints
-    extra = [t for t in tracks if all(t is not u for u in lab)]
-    all_tr = lab + extra
-    all_y = labels + [seg.predict(t) for t in extra]
     has_errors = any(t.errors is not None for t in lab)
     # with executional-error labels the constraints are what error-free clips do: erroneous
     # clips and frames outside every labelled clip (unlabelled, not known to be safe) are left out
     safe = [safe_labels(y, t.errors) if t.errors is not None else y for t, y in zip(lab, labels, strict=True)]
+
+    def fit_final() -> Segmenter:
+        seg = make_segmenter(method, **seg_params).fit(lab, labels)
+        if on_progress:
+            on_progress("segmenter on every log fitted")
+        return seg
+
+    def run_calibration() -> Calibration:
+        return calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
+                         persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
+                         constraint_labels=safe if has_errors else None, workers=workers)
+
+    # the segmenter on every log is fitted beside the calibration's (one thread more)
+    both: list[Any] = map_threads(lambda task: task(), [fit_final, run_calibration], 1 if resolve_workers(workers) == 1 else 2)
+    seg: Segmenter = both[0]
+    cal: Calibration = both[1]
+    # logs without labels are labelled by the fitted segmenter for the constraints
+    extra = [t for t in tracks if all(t is not u for u in lab)]
+    all_tr = lab + extra
+    all_y = labels + [seg.predict(t) for t in extra]
     cons = SubtaskConstraints(parameters=tuple(parameters)).fit(all_tr, safe + all_y[len(lab):])
     ref = reference_transitions(labels)
     names: dict[int, str] = {}
     for t in lab:
         names.update(t.label_names)
     subtasks = {int(s): names.get(int(s), str(s)) for s in cons.subtasks_}
-    cal = calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
-                    persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
-                    constraint_labels=safe if has_errors else None)
     cal.segmenter_choice = choice
     cal.label_copies = [{"a": Path(c.a).name, "b": Path(c.b).name, "shared": round(c.shared, 3),
                          "boundaries": list(c.boundaries), "message": c.message()}
@@ -614,7 +645,8 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     return ContextModel(params, lab[0].label_kind or "subtask", subtasks, ref, seg, cons, cal, vis, prov, det)
 
 
-def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any]) -> dict[str, Any]:
+def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any],
+                      workers: int | None = None) -> dict[str, Any]:
     """``normalize="auto"``: the hmm's feature normalization (``none``, ``log`` or ``both``) with
     the best mean causal overlap when each training subject is held out in turn (the inner folds
     of ``python -m ctxlog.analysis.loso --nested normalize=none,log,both``, so a model learned this
@@ -628,7 +660,7 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any])
     if len(subjects) < 2:
         raise ModelError(f"--segment-normalize auto chooses by leaving each subject out and needs labelled logs of "
                          f"at least 2 subjects; got {len(subjects)} ({', '.join(subjects)}): pass none, log, both or ensemble")
-    chosen, got = choose_normalize(lab, seg_params, method)
+    chosen, got = choose_normalize(lab, seg_params, method, workers)
     return {"parameter": "normalize", "values": list(got),
             "causal_overlap": [x if np.isfinite(x) else None for x in got.values()],
             "chosen": chosen, "folds": f"leave one subject out over {len(subjects)} training subjects"}

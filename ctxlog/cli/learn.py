@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from ..errors import InputError
-from .output import console, err_console, handle_errors
+from .output import console, err_console, handle_errors, progress_bar
 
 
 def register(app: typer.Typer) -> None:
@@ -89,6 +89,8 @@ def learn(
                                    "grasper (rad), vx, vy, vz, speed (m/s, causal 10 ms difference), grasper_rate "
                                    "(rad/s), "
                                    "j0..j7 (joint positions)."),
+    workers: int = typer.Option(0, "--workers", "-j", help="Segmenters fitted at a time, on threads (default 0: one "
+                             "per CPU). The model is the same with any number."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
 ) -> None:
@@ -107,6 +109,8 @@ def learn(
     if method not in METHODS:
         raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
     grid = _margins(margins)
+    if workers < 0:
+        raise InputError(f"--workers: expected a number of threads >= 1 (0 = one per CPU), got {workers}")
     from ..analysis.constraints import PARAMETERS
 
     params = [x.strip() for x in parameters.split(",") if x.strip()]
@@ -130,8 +134,10 @@ def learn(
         raise InputError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
     seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate, "relative": relative,
                    "emission": emission} if method == "hmm" else {})
-    model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
-                        segmenter_params=seg_params, parameters=params)
+    with progress_bar("learning", steps=False) as (bar, task, _):
+        model = learn_model(logs, method=method, margins=grid, persistence_ms=persistence_ms, vision=not no_vision,
+                            segmenter_params=seg_params, parameters=params, workers=workers,
+                            on_progress=lambda m: bar.update(task, description=f"learning: {m}"))
     model.save(output, overwrite=force)
     cal = model.calibration
     for copied in cal.label_copies or []:  # on stderr, with --json too

@@ -11,7 +11,15 @@ from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    SpinnerColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from ..errors import EXIT_INTERNAL, CtxlogError
 
@@ -55,11 +63,15 @@ def progress_shown() -> bool:
 
 
 @contextmanager
-def progress_bar(description: str, total: int | None = None) -> Iterator[tuple[Progress, Any, bool]]:
-    """A rich progress bar for work reported by callbacks: yields (bar, task id, shown)."""
+def progress_bar(description: str, total: int | None = None,
+                 steps: bool = True) -> Iterator[tuple[Progress, Any, bool]]:
+    """A rich progress bar for work reported by callbacks: yields (bar, task id, shown).
+    ``steps=False``: work with no step count known ahead (a spinner, the description and the
+    time so far)."""
     show = progress_shown()
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=err_console, transient=True, disable=not show) as bar:
+    cols = ((TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()) if steps
+            else (SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn()))
+    with Progress(*cols, console=err_console, transient=True, disable=not show) as bar:
         yield bar, bar.add_task(description, total=total), show
 
 

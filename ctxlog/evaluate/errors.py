@@ -30,6 +30,7 @@ from ..analysis.features import UNLABELLED, load_track, with_jaw_joints
 from ..analysis.labelcheck import shared_boundaries
 from ..analysis.loso import choose_normalize
 from ..analysis.segment import MONITOR_PARAMS, frame_accuracy, make_segmenter, segment_overlap
+from ..analysis.threads import map_threads
 from ..errors import InputError
 from ..log import LogReader, Topic
 
@@ -152,11 +153,13 @@ MONITOR_SEGMENTER: dict[str, Any] = {**MONITOR_PARAMS, "normalize": "none"}
 
 def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, Any] | None = None,
                     detector_params: dict[str, Any] | None = None, margin_sd: float = 0.0,
-                    on_progress: Callable[[str], None] | None = None, task: str | None = None) -> ErrorEvaluation:
+                    on_progress: Callable[[str], None] | None = None, task: str | None = None,
+                    workers: int | None = None) -> ErrorEvaluation:
     """Leave-one-subject-out evaluation on labelled logs of one task (see the module docstring).
 
     Unless ``segmenter_params`` sets ``normalize``, each fold's segmenter normalization is chosen
-    by :func:`choose_normalize` on that fold's training subjects (nested)."""
+    by :func:`choose_normalize` on that fold's training subjects (nested). ``workers``: folds
+    fitted at a time, on threads (None: one per CPU; the same figures)."""
     tracks = [load_track(p) for p in paths]
     usable = [t for t in tracks if t.errors is not None and t.labels is not None]
     if len(usable) < 2:
@@ -174,28 +177,32 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
     ev.label_copies = [c.message() for c in shared_boundaries(usable)]
     ev.windows = {r: {} for r in ROWS}
     ev.clips = {r: [] for r in ROWS}
-    for s in subjects:
+
+    def fold(s: str) -> dict[str, Any]:
+        """Fit on the other subjects, score subject ``s``'s logs (merged into ``ev`` in order)."""
         train = [t for t in usable if t.subject != s]
         test = [t for t in usable if t.subject == s]
         gtr = [t.labels for t in train]
         etr = [t.errors for t in train]
+        out: dict[str, Any] = {"choice": None, "segmentation": {}, "windows": {r: {} for r in ROWS},
+                               "clips": {r: [] for r in ROWS}}
         fold_params = dict(seg_params)
         if "normalize" not in seg_params:
-            fold_params["normalize"], inner = choose_normalize(train, seg_params)
-            ev.segmenter_choice[s] = {"normalize": fold_params["normalize"], "inner_causal_overlap": inner}
+            fold_params["normalize"], inner = choose_normalize(train, seg_params, workers=1)
+            out["choice"] = {"normalize": fold_params["normalize"], "inner_causal_overlap": inner}
         seg = make_segmenter("hmm", **fold_params).fit(train, gtr)  # type: ignore[arg-type]
         det = ExecutionalErrorDetector(**(detector_params or {})).fit(train, gtr, etr)  # type: ignore[arg-type]
         mm = MinMaxErrorMonitor(margin_sd=margin_sd).fit(train, gtr, etr)  # type: ignore[arg-type]
-        ev.thresholds[s] = dict(det.threshold_)
+        out["thresholds"] = dict(det.threshold_)
         for t in test:
             name = Path(t.path).stem
             off, cau = seg.predict_both(t)
             gt = t.labels
             assert gt is not None and t.errors is not None
             lab = gt != UNLABELLED
-            ev.segmentation[name] = {"overlap": segment_overlap(off, gt), "causal_overlap": segment_overlap(cau, gt),
-                                     "accuracy": frame_accuracy(off, gt), "causal_accuracy": frame_accuracy(cau, gt),
-                                     "labelled_fraction": float(lab.mean())}
+            out["segmentation"][name] = {"overlap": segment_overlap(off, gt), "causal_overlap": segment_overlap(cau, gt),
+                                         "accuracy": frame_accuracy(off, gt), "causal_accuracy": frame_accuracy(cau, gt),
+                                         "labelled_fraction": float(lab.mean())}
             flags = {
                 ROWS[0]: det.predict(t, cau, causal=True), ROWS[1]: det.predict(t, off, causal=False),
                 ROWS[2]: det.predict(t, gt, causal=True), ROWS[3]: det.predict(t, gt, causal=False),
@@ -205,10 +212,23 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
             truth = t.errors[idx]
             clips = read_clips(t.path, t.t_ns)
             for row, f in flags.items():
-                ev.windows[row][name] = score_windows(truth, f[idx])
-                ev.clips[row] += [(c, bool(f[c.start:c.end].any())) for c in clips]
+                out["windows"][row][name] = score_windows(truth, f[idx])
+                out["clips"][row] += [(c, bool(f[c.start:c.end].any())) for c in clips]
+        return out
+
+    def done(d: int, n: int) -> None:
         if on_progress:
-            on_progress(f"subject {s}")
+            on_progress(f"subject {subjects[d - 1]}")
+
+    # the folds side by side on threads (each fit is deterministic: the same figures as one at a time)
+    for s, got in zip(subjects, map_threads(fold, subjects, workers, on_done=done), strict=True):
+        if got["choice"] is not None:
+            ev.segmenter_choice[s] = got["choice"]
+        ev.thresholds[s] = got["thresholds"]
+        ev.segmentation.update(got["segmentation"])
+        for r in ROWS:
+            ev.windows[r].update(got["windows"][r])
+            ev.clips[r] += got["clips"][r]
     return _finish(ev)
 
 

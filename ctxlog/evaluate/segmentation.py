@@ -24,6 +24,7 @@ Metrics:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -304,33 +305,39 @@ class LosoResult:
 
 def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
                       frame_rate_hz: float = 30.0, tol_s: float = 1.0,
-                      on_progress=None) -> list[LosoResult]:  # type: ignore[no-untyped-def]
+                      on_progress=None, workers: int | None = None) -> list[LosoResult]:  # type: ignore[no-untyped-def]
     """Fit each method on all subjects but one, score on the held-out subject's logs.
 
     ``hmm`` is the monitor's segmenter, with ``ctxlog learn``'s default parameters
     (:data:`ctxlog.analysis.segment.MONITOR_PARAMS`), so the figures are those of the context
     ``annotate`` uses. Labels are compared on frames at ``frame_rate_hz`` (every k-th native
     sample), so jitter is in frames of that rate; ``tol_s`` is the transition-matching tolerance.
+    ``workers``: folds fitted at a time, on threads (None: one per CPU; the same figures).
     """
     from ..analysis.features import labels_of, load_track
     from ..analysis.segment import MONITOR_PARAMS, make_segmenter
+    from ..analysis.threads import map_threads
     from ..log import Topic
 
     tracks = [t for t in (load_track(p, Topic.LABEL_SUBTASK) for p in paths) if t.labels is not None]
     subjects = sorted({t.subject for t in tracks})
+    folds = [s for s in subjects if any(t.subject != s for t in tracks)]
     tol = max(1, round(tol_s * frame_rate_hz))
     results: list[LosoResult] = []
     for method in methods:
         res = {d: LosoResult(method, d, frame_rate_hz, tol) for d in ("offline", "causal")}
-        for s in subjects:
+
+        def fit(s: str, method: str = method) -> Any:
             train = [t for t in tracks if t.subject != s]
-            test = [t for t in tracks if t.subject == s]
-            if not train:
-                continue
+            return make_segmenter(method, **(MONITOR_PARAMS if method == "hmm" else {})).fit(train, labels_of(train))
+
+        def done(d: int, n: int, method: str = method) -> None:
             if on_progress:
-                on_progress(f"{method}: fold without subject {s}")
-            seg = make_segmenter(method, **(MONITOR_PARAMS if method == "hmm" else {})).fit(
-                train, labels_of(train))
+                on_progress(f"{method}: {d} of {n} folds fitted")
+
+        segs = map_threads(fit, folds, workers, on_done=done)
+        for s, seg in zip(folds, segs, strict=True):
+            test = [t for t in tracks if t.subject == s]
             for t, y in zip(test, labels_of(test), strict=True):
                 idx = t.frame_index(frame_rate_hz)
                 gt = y[idx]
