@@ -1,7 +1,7 @@
 """Leave-one-subject-out evaluation of the segmenters.
 
     python -m ctxlog.analysis.loso LOGS... [--methods hmm,paper] [--grasper-gate | --exclude grasper] [--normalize log]
-        [--emission boosted] [--relative] [--json]
+        [--emission boosted] [--relative] [--workers N] [--json]
     python -m ctxlog.analysis.loso LOGS... --nested "normalize=none,log;emission_weight=0.2,0.4,0.8"
 
 For every subject, each method is fitted on the other subjects' labelled logs and scored on the
@@ -29,8 +29,15 @@ import numpy as np
 
 from .features import Track, labels_of, load_track, with_jaw_joints
 from .labelcheck import shared_boundaries
-from .segment import FEATURE_NORMALIZE, NORMALIZE, make_segmenter, scores, transition_errors_s
-from .threads import map_threads
+from .segment import (
+    FEATURE_NORMALIZE,
+    NORMALIZE,
+    Segmenter,
+    make_segmenter,
+    scores,
+    transition_errors_s,
+)
+from .threads import map_threads, resolve_workers
 
 
 def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = None,
@@ -41,11 +48,15 @@ def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = N
     subjects = sorted({t.subject for t in tracks}) if folds is None else list(folds)
     t0 = time.perf_counter()
 
-    def fold(s: str) -> list[dict[str, Any]]:
+    def fit(s: str) -> Segmenter:
         train = [t for t in tracks if t.subject != s]
+        return make_segmenter(method, **(params or {})).fit(train, labels_of(train))
+
+    # the folds are fitted side by side; the held-out logs are decoded here, one at a time
+    # (the paper baseline's decoding silences a warning, and warning filters are per process)
+    per_log: list[dict[str, Any]] = []
+    for s, seg in zip(subjects, map_threads(fit, subjects, workers), strict=True):
         test = [t for t in tracks if t.subject == s]
-        seg = make_segmenter(method, **(params or {})).fit(train, labels_of(train))
-        rows = []
         for t, y in zip(test, labels_of(test), strict=True):
             pred = seg.predict(t)
             row: dict[str, Any] = {"log": Path(t.path).name, "subject": s, **scores(pred, y)}
@@ -54,10 +65,7 @@ def loso(tracks: Sequence[Track], method: str, params: dict[str, Any] | None = N
             if causal and seg.causal_supported:
                 pc = seg.predict_causal(t)
                 row.update({f"causal_{k}": v for k, v in scores(pc, y).items()})
-            rows.append(row)
-        return rows
-
-    per_log = [row for rows in map_threads(fold, subjects, workers) for row in rows]
+            per_log.append(row)
     keys = [k for k in per_log[0] if k not in ("log", "subject")]
     mean = {k: float(np.nanmean([r[k] for r in per_log if k in r])) for k in keys}
     return {"method": method, "subjects": subjects, "mean": mean, "logs": per_log,
@@ -165,8 +173,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--workers", "-j", type=int, default=0,
                     help="folds fitted at a time, on threads (default 0: one per CPU; the scores are the same)")
     a = ap.parse_args(argv)
-    if a.workers < 0:
-        ap.error(f"--workers: expected a number of threads >= 1 (0 = one per CPU), got {a.workers}")
+    try:
+        resolve_workers(a.workers)
+    except ValueError as err:
+        ap.error(f"--workers: {err}")
     tracks = [load_track(p) for p in a.logs]
     tracks = [t for t in tracks if t.labels is not None]
     for c in shared_boundaries(tracks):

@@ -74,7 +74,7 @@ from .segment import (
     signed_transition_errors_s,
     transition_errors_s,
 )
-from .threads import map_threads, resolve_workers
+from .threads import map_threads, run_beside
 from .violations import DEFAULT_PERSISTENCE_MS, DEFAULT_TOLERANCE_MS, detect_violations
 
 FORMAT = 7  # 1: constraints as dicts per feature and subtask, calibration read key by key (migrated);
@@ -384,12 +384,12 @@ def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg
         keep, params = spec
         return make_segmenter(method, **params).fit([tracks[j] for j in keep], [labels[j] for j in keep])
 
-    segs = map_threads(fit, specs, workers, on_done=None if on_progress is None else
-                    lambda d, t: on_progress(f"segmenter {d}/{t} fitted"))
-    fitted: dict[tuple[int, ...], tuple[Segmenter, Segmenter | None]] = {}
-    for ts in sets:
-        got = [sg for (k, _), sg in zip(specs, segs, strict=True) if k == ts]
-        fitted[ts] = (got[0], got[1] if len(got) > 1 else None)
+    def done(k: int, total: int) -> None:
+        if on_progress:
+            on_progress(f"segmenter {k}/{total} fitted")
+
+    got = iter(map_threads(fit, specs, workers, on_done=done))  # in the order of specs
+    fitted = {k: (next(got), None if all_signals is None else next(got)) for k in sets}
     for i in range(n):
         keep = list(keeps[i])
         tr = [tracks[j] for j in keep]
@@ -569,8 +569,9 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
             gate; ``{"grasper_gate": False}``: the grasper read everywhere;
             ``{"emission": "gaussian"}``: the LDA-Gaussian emissions at the segmenter's own weight).
         on_progress: called with a short message per segmenter fitted and per held-out log scored.
-        workers: segmenters fitted at a time, on threads (None: one per CPU); the model is the same
-            with any number (:mod:`ctxlog.analysis.threads`).
+        workers: the calibration's segmenters fitted at a time, on threads (None: one per CPU),
+            beside the segmenter on every log (one thread more); the model is the same with any
+            number (:mod:`ctxlog.analysis.threads`). ``on_progress`` is called in the calling thread.
     """
     if not paths:
         raise ModelError("learn needs at least one training log")
@@ -602,21 +603,15 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     # clips and frames outside every labelled clip (unlabelled, not known to be safe) are left out
     safe = [safe_labels(y, t.errors) if t.errors is not None else y for t, y in zip(lab, labels, strict=True)]
 
-    def fit_final() -> Segmenter:
-        seg = make_segmenter(method, **seg_params).fit(lab, labels)
-        if on_progress:
-            on_progress("segmenter on every log fitted")
-        return seg
-
-    def run_calibration() -> Calibration:
-        return calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
-                         persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
-                         constraint_labels=safe if has_errors else None, workers=workers)
-
-    # the segmenter on every log is fitted beside the calibration's (one thread more)
-    both: list[Any] = map_threads(lambda task: task(), [fit_final, run_calibration], 1 if resolve_workers(workers) == 1 else 2)
-    seg: Segmenter = both[0]
-    cal: Calibration = both[1]
+    # the segmenter on every log is fitted on a thread of its own, beside the calibration's fits
+    seg, cal = run_beside(
+        lambda: make_segmenter(method, **seg_params).fit(lab, labels),
+        lambda: calibrate(lab, labels, method=method, seg_params=seg_params, parameters=parameters, margins=margins,
+                          persistence_ms=persistence_ms, tolerance_ms=tolerance_ms, on_progress=on_progress,
+                          constraint_labels=safe if has_errors else None, workers=workers),
+        workers)
+    if on_progress:
+        on_progress("segmenter on every log fitted")
     # logs without labels are labelled by the fitted segmenter for the constraints
     extra = [t for t in tracks if all(t is not u for u in lab)]
     all_tr = lab + extra

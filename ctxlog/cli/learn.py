@@ -90,7 +90,7 @@ def learn(
                                    "(rad/s), "
                                    "j0..j7 (joint positions)."),
     workers: int = typer.Option(0, "--workers", "-j", help="Segmenters fitted at a time, on threads (default 0: one "
-                             "per CPU). The model is the same with any number."),
+                             "per CPU), beside the one on every log. The model is the same with any number."),
     force: bool = typer.Option(False, "--force", "-f", help="Overwrite OUTPUT if it exists."),
     as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
 ) -> None:
@@ -105,12 +105,15 @@ def learn(
     """
     from ..analysis import learn as learn_model
     from ..analysis.segment import METHODS, NORMALIZE
+    from ..analysis.threads import resolve_workers
 
     if method not in METHODS:
         raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
     grid = _margins(margins)
-    if workers < 0:
-        raise InputError(f"--workers: expected a number of threads >= 1 (0 = one per CPU), got {workers}")
+    try:
+        resolve_workers(workers)
+    except ValueError as err:
+        raise InputError(f"--workers: {err}") from None
     from ..analysis.constraints import PARAMETERS
 
     params = [x.strip() for x in parameters.split(",") if x.strip()]

@@ -216,9 +216,9 @@ def evaluate_errors(paths: Sequence[str | Path], *, segmenter_params: dict[str, 
                 out["clips"][row] += [(c, bool(f[c.start:c.end].any())) for c in clips]
         return out
 
-    def done(d: int, n: int) -> None:
+    def done(k: int, _total: int) -> None:
         if on_progress:
-            on_progress(f"subject {subjects[d - 1]}")
+            on_progress(f"subject {subjects[k - 1]}")
 
     # the folds side by side on threads (each fit is deterministic: the same figures as one at a time)
     for s, got in zip(subjects, map_threads(fold, subjects, workers, on_done=done), strict=True):

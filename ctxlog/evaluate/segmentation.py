@@ -24,7 +24,6 @@ Metrics:
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -315,7 +314,7 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
     ``workers``: folds fitted at a time, on threads (None: one per CPU; the same figures).
     """
     from ..analysis.features import labels_of, load_track
-    from ..analysis.segment import MONITOR_PARAMS, make_segmenter
+    from ..analysis.segment import MONITOR_PARAMS, Segmenter, make_segmenter
     from ..analysis.threads import map_threads
     from ..log import Topic
 
@@ -327,7 +326,7 @@ def loso_segmentation(paths: list, methods: tuple[str, ...] = ("hmm", "paper"),
     for method in methods:
         res = {d: LosoResult(method, d, frame_rate_hz, tol) for d in ("offline", "causal")}
 
-        def fit(s: str, method: str = method) -> Any:
+        def fit(s: str, method: str = method) -> Segmenter:
             train = [t for t in tracks if t.subject != s]
             return make_segmenter(method, **(MONITOR_PARAMS if method == "hmm" else {})).fit(train, labels_of(train))
 
