@@ -10,8 +10,8 @@ whatever order the threads finish in; ``tests/analysis/test_threads.py`` checks 
 learned models.
 
 The callbacks run in the calling thread. On an error or Ctrl-C the calls not yet started are
-cancelled at once; a fit already running cannot be stopped from outside and ends on its own
-thread (the interpreter waits for it before it exits).
+cancelled at once and the error reaches the caller; a fit already running cannot be stopped
+from outside and ends on its own thread (the interpreter waits for it before it exits).
 """
 
 from __future__ import annotations
