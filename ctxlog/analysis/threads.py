@@ -4,7 +4,7 @@
 folds and ``evaluate --errors`` fit one segmenter per training set (per held-out subject);
 those fits share nothing. scikit-learn's tree builders and numpy's kernels release the GIL, so
 fits on separate threads use the machine's cores (``bench/learn.py``: ``learn`` on the 10
-sample logs 1.43x faster on 2 vCPUs). Every fit is deterministic (fixed seeds, no global random
+sample logs 1.43-1.69x faster on 2 vCPUs). Every fit is deterministic (fixed seeds, no global random
 state, no state shared between estimators), so the results equal a serial run's bit for bit,
 whatever order the threads finish in; ``tests/analysis/test_threads.py`` checks that on
 learned models.
