@@ -96,12 +96,9 @@ def map_threads(fn: Callable[[T], R], items: Sequence[T], workers: int | None = 
                 if on_done:
                     on_done(reported, len(items))
         return [res[i] for i in range(len(items))]
-    except BaseException:  # Ctrl-C too: nothing more starts, and the caller does not wait
+    finally:  # on Ctrl-C too: nothing more starts, and the caller does not wait
         stop.set()
         ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    finally:
-        ex.shutdown(wait=False)
 
 
 def run_beside(side: Callable[[], A], main: Callable[[], B], workers: int | None = None) -> tuple[A, B]:
@@ -115,11 +112,8 @@ def run_beside(side: Callable[[], A], main: Callable[[], B], workers: int | None
         fut = ex.submit(side)
         b = main()
         return fut.result(), b
-    except BaseException:
+    finally:  # on an error in main or Ctrl-C, a side call not yet started is cancelled
         ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    finally:
-        ex.shutdown(wait=False)
 
 
 class _Skipped(Exception):
