@@ -10,6 +10,10 @@ import base64
 import hashlib
 import json
 import lzma
+import os
+import platform
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -180,21 +184,53 @@ def _channel_sha256(path: Path) -> dict[str, str]:
     return {k: v.hexdigest() for k, v in sorted(out.items())}
 
 
+# numpy picks its float64 kernels (exp, log, sums) by CPU, and its AVX-512 ones round some results
+# differently from its AVX2 ones. The expectations were written on an AVX2 machine; with AVX-512 one
+# /ctxlog/subtask_causal message of F1_grasper_open differs (measured: a span's confidence, 0.99226,
+# in its last two bits; the labels and every other channel are the same). The annotate runs in a child held
+# to numpy's AVX2 kernels (NPY_DISABLE_CPU_FEATURES) and OpenBLAS's Haswell ones, so the comparison is bit
+# for bit on any x86-64 machine with AVX2; data/README.md says how the expectations were written.
+PINNED_KERNELS = {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR", "OPENBLAS_CORETYPE": "Haswell"}
+_ANNOTATE_CHILD = """
+import json, sys
+from pathlib import Path
+from ctxlog.analysis import annotate_log, load_model
+model = load_model(Path(sys.argv[1]))
+s = annotate_log(Path(sys.argv[2]), Path(sys.argv[3]), model)
+print(json.dumps({"summary": s.to_dict(), "read_sha256": model.read_sha256, "sha256": model.sha256,
+                  "identities": model.identities, "gate": model.segmenter.gate_ is not None}))
+"""
+
+
+def _has_avx2() -> bool:
+    try:
+        return platform.machine() in ("x86_64", "AMD64") and " avx2" in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _has_avx2(), reason="the expectations hold for numpy's x86-64 AVX2 kernels; "
+                                            "this CPU has none (see PINNED_KERNELS)")
 @pytest.mark.parametrize("log", sorted(EXPECTED5["runs"]))
 def test_a_format5_file_annotates_bit_for_bit_as_the_code_that_wrote_it(sample_logs: Path, tmp_path: Path,
                                                                        format5: Path, log: str) -> None:
-    model = load_model(format5)
-    assert json.loads(format5.read_text())["format"] == 5 and model.segmenter.gate_ is not None
+    assert json.loads(format5.read_text())["format"] == 5
     out = tmp_path / "a.mcap"
-    s = annotate_log(sample_logs / f"{log}.mcap", out, model)
+    child = subprocess.run([sys.executable, "-c", _ANNOTATE_CHILD, str(format5), str(sample_logs / f"{log}.mcap"),
+                            str(out)],
+                           env={**os.environ, **PINNED_KERNELS}, capture_output=True, text=True, check=False)
+    assert child.returncode == 0, child.stderr
+    got = json.loads(child.stdout.splitlines()[-1])
+    assert got["gate"]  # a format-5 model has the grasper gate
     want = dict(EXPECTED5["runs"][log])
     assert _channel_sha256(out) == want.pop("channel_sha256")  # every analysis channel, the same bytes
     assert want.pop("model_sha256") == EXPECTED5["model_sha256"]
-    assert _summary(s, want) == want
+    summary = got["summary"]
+    assert set(want) <= set(summary) and {k: summary[k] for k in want} == want
     # known by the hash e864b3f gave it (risk models fitted on its annotations record that one) and by
     # the hash of its current-format JSON, which the annotation records
-    assert model.read_sha256 == EXPECTED5["model_sha256"] != model.sha256 == s.model_sha256
-    assert model.identities == [model.sha256, EXPECTED5["model_sha256"]]
+    assert got["read_sha256"] == EXPECTED5["model_sha256"] != got["sha256"] == summary["model_sha256"]
+    assert got["identities"] == [got["sha256"], EXPECTED5["model_sha256"]]
 
 
 def test_a_format5_file_migrates_to_packed_tree_arrays_with_the_same_bits(sample_logs: Path, tmp_path: Path,
