@@ -329,6 +329,25 @@ def _labelled(tracks: list[Track]) -> list[Track]:
     return lab
 
 
+def _layout(t: Track) -> dict[str, tuple[str, ...]]:
+    """Per arm, the kinematic fields a log records (joints with their count)."""
+    return {arm: tuple(f"{f}[{k.n_joints}]" if f in ("joint_positions", "joint_velocities") else f
+                       for f in k.present) for arm, k in t.arms.items()}
+
+
+def _check_layouts(lab: list[Track], extra: list[Track]) -> None:
+    want = _layout(lab[0])
+    for t in extra:
+        got = _layout(t)
+        if got != want:
+            diff = "; ".join(f"{arm}: {', '.join(got.get(arm, ())) or 'none'} where {Path(lab[0].path).name} has "
+                             f"{', '.join(want.get(arm, ())) or 'none'}"
+                             for arm in sorted(set(got) | set(want)) if got.get(arm) != want.get(arm))
+            raise ModelError(f"{t.path}: an unlabelled log records other arms or fields than the labelled ones "
+                             f"({diff}); learn segments unlabelled logs with the labelled logs' segmenter, so "
+                             "they must come from the same robot and recording")
+
+
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
               parameters: Sequence[str], margins: Sequence[float], persistence_ms: float,
               tolerance_ms: float | None = None, safety: float = 1.5, cap_frac: float = 0.5,
@@ -593,6 +612,9 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     if "exclude" in seg_params:
         seg_params["exclude"] = with_jaw_joints(seg_params["exclude"], tracks)
     lab = _labelled(tracks)
+    # unlabelled logs are segmented by the fitted segmenter for the constraints: refuse one that
+    # records other arms or fields now, not after the calibration's fits
+    _check_layouts(lab, [t for t in tracks if all(t is not u for u in lab)])
     labels = labels_of(lab)
     choice = None
     if seg_params.get("normalize") == "auto":

@@ -357,3 +357,33 @@ def test_track_loading_rejects_logs_without_kinematics(tmp_path) -> None:
     with pytest.raises(InputError, match="kinematics"):
         load_track(p)
     assert Path(p).exists()
+
+
+@pytest.mark.shared
+def test_learn_refuses_an_unlabelled_log_of_other_fields_before_fitting(fault_free_logs, shared_data,  # type: ignore[no-untyped-def]
+                                                                        tmp_path) -> None:
+    import converters
+
+    real = tmp_path / "range.mcap"  # the real Raven II recording: positions only, no labels
+    converters.convert(shared_data / "raven2_sim" / "teleop_data" / "range.csv", real)
+    seen: list[str] = []
+    with pytest.raises(ModelError, match=r"range\.mcap: an unlabelled log records other arms or fields than the "
+                                         r"labelled ones \(left: position where S1_T1\.mcap has position, orientation, "
+                                         r"joint_positions\[8\], grasper_angle"):
+        learn([*fault_free_logs[:2], real], vision=False, on_progress=seen.append)
+    assert seen == []  # refused before any fit
+
+
+def test_learn_labels_an_unlabelled_log_of_the_same_fields_with_its_segmenter(fault_free_logs, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from ctxlog.log.rewrite import rewrite
+
+    bare = tmp_path / "bare.mcap"  # a demonstration with its labels removed
+    rewrite(fault_free_logs[4], bare, drop=lambda topic: topic.startswith("/labels/"))
+    assert load_track(bare).labels is None
+    m = learn([fault_free_logs[0], fault_free_logs[2], bare], vision=False, margins=(0, 1))
+    labelled = learn([fault_free_logs[0], fault_free_logs[2]], vision=False, margins=(0, 1))
+    # its samples widen the constraints (at 0 sd the bounds are the extremes of every log used)
+    lo, hi = m.constraints.bounds(0.0)[..., 0], m.constraints.bounds(0.0)[..., 1]
+    lo2, hi2 = labelled.constraints.bounds(0.0)[..., 0], labelled.constraints.bounds(0.0)[..., 1]
+    assert (lo <= lo2).all() and (hi >= hi2).all() and ((lo < lo2) | (hi > hi2)).any()
+    assert m.provenance["subjects"] == labelled.provenance["subjects"]  # the segmentation learned from labels only
