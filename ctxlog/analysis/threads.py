@@ -16,7 +16,6 @@ from outside and ends on its own thread (the interpreter waits for it before it 
 
 from __future__ import annotations
 
-import os
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed, wait
@@ -29,11 +28,12 @@ B = TypeVar("B")
 
 
 def cpu_count() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # macOS, Windows
-        return max(1, os.cpu_count() or 1)
+    """CPUs this process may use: the fewest of the machine's, its affinity mask's and its cgroup
+    CPU quota's (a container's ``--cpus``), or ``LOKY_MAX_CPU_COUNT`` where set, as joblib counts
+    them (imported here: scikit-learn imports it with every fit in any case)."""
+    from joblib import cpu_count as joblib_cpu_count
+
+    return max(1, int(joblib_cpu_count()))
 
 
 def resolve_workers(workers: int | None) -> int:

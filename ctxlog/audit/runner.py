@@ -590,7 +590,12 @@ class Audit:
         self.model = Path(model)
         self.out = Path(out_dir)
         self.options = options or AuditOptions()
-        self.workers = int(workers or os.cpu_count() or 1)
+        if not workers:
+            # imported here, as the analyzer is: ctxlog.analysis imports it
+            from ctxlog.analysis.threads import cpu_count
+
+            workers = cpu_count()  # the affinity mask and the cgroup CPU quota, as the analysis counts
+        self.workers = int(workers)
         self.scheduler = scheduler
         self.retry_errors = retry_errors
         self.force = force

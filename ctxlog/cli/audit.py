@@ -26,8 +26,9 @@ def audit(
                              help="Output folder: audit.sqlite, report.html/.md/.csv, audit_*.png, "
                                   "logs/<log>-<key>/ (annotated MCAP, .rrd, findings.json). Never "
                                   "searched for logs."),
-    workers: int = typer.Option(0, "--workers", "-j", help="Local worker processes (0 = one per CPU "
-                                "core). Each worker holds one log at a time."),
+    workers: int = typer.Option(0, "--workers", "-j", help="Local worker processes (0 = one per CPU this "
+                                "process may use: its affinity and cgroup quota). Each worker holds one log "
+                                "at a time."),
     scheduler: str = typer.Option(None, "--scheduler", help="Run on a Dask distributed cluster "
                                   "instead, e.g. tcp://10.0.0.5:8786 (workers must see the same paths)."),
     review: bool = typer.Option(False, "--review", help="Also export a Rerun review (.rrd) per log."),

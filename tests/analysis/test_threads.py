@@ -81,6 +81,15 @@ def test_resolve_workers() -> None:
         resolve_workers(-2)
 
 
+def test_one_per_cpu_counts_the_cpus_this_process_may_use(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from ctxlog.audit.runner import Audit
+
+    monkeypatch.setenv("LOKY_MAX_CPU_COUNT", "1")  # as a cgroup quota of one CPU caps it
+    assert resolve_workers(None) == resolve_workers(0) == 1
+    assert Audit(tmp_path, tmp_path / "m.json", tmp_path / "out").workers == 1  # the audit's processes too
+    assert Audit(tmp_path, tmp_path / "m.json", tmp_path / "out", workers=3).workers == 3
+
+
 def _model_doc(path: Path) -> dict:  # type: ignore[type-arg]
     doc = json.loads(path.read_text())
     doc["provenance"].pop("created_utc")
