@@ -16,13 +16,7 @@ samples of **error-free** clips only, and the median and maximum duration (s) of
     the gesture, and the gesture's error rate in the training clips. The **causal** forest sees
     the gesture so far (what a live monitor knows); the **offline** forest sees whole gestures.
     The decision threshold is chosen by leave-one-subject-out inside the training subjects
-    (never on the subject being scored), maximising Matthews' correlation over the windows of
-    the published protocol (below), the unit the detector is scored by.
-
-The protocol's windows: kinematics sampled at 5 Hz (every 6th 30 Hz frame), windows of 10
-samples (2 s) every 6 samples (1.2 s); only samples inside labelled gesture clips count. A window
-is erroneous when one of its labelled samples lies in an erroneous clip, and predicted erroneous
-when the detector flags one of its labelled samples (:func:`score_windows`).
+    (never on the subject being scored), maximising Matthews' correlation over frames.
 
 Context (the gesture in force at each sample) comes from ctxlog's own segmentation or, for
 comparison, from ground-truth gestures ("oracle context"). Frames are decimated to 30 Hz.
@@ -37,7 +31,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
-from sklearn.base import BaseEstimator, clone
+from sklearn.base import BaseEstimator
 from sklearn.ensemble import RandomForestClassifier
 
 from ..errors import ModelError
@@ -51,40 +45,7 @@ FRAME_RATE_HZ = 30.0
 ERROR_PARAMETERS = ("x", "y", "z", "grasper", "speed")
 ARMS = ("left", "right")
 TRAIN_STEP = 6  # training frames every 6th 30 Hz frame (5 Hz, the published protocol's rate)
-_THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.025), 3)
-MODES = ("causal", "offline")
-SAMPLE_STEP = 6  # 30 Hz frames per 5 Hz sample
-WINDOW = 10  # samples per window (2 s)
-STRIDE = 6  # samples between window starts (1.2 s)
-
-
-def window_samples(n_frames: int, step: int = SAMPLE_STEP, size: int = WINDOW, stride: int = STRIDE
-                   ) -> list[np.ndarray]:
-    """Frame indices (0-based, 30 Hz) of the samples of every full window of a trial."""
-    samples = np.arange(0, n_frames, step)
-    return [samples[s:s + size] for s in range(0, len(samples) - size + 1, stride)]
-
-
-def score_windows(truth: np.ndarray, flagged: np.ndarray, **kw: int) -> tuple[np.ndarray, np.ndarray]:
-    """(truth, prediction) per scored window from per-frame error labels (1 / 0 / -1 unlabelled)
-    and per-frame flags (30 Hz); see the module docstring for the rule."""
-    y, peak = window_peaks(truth, np.asarray(flagged, bool).astype(float), **kw)
-    return y, peak >= 1.0
-
-
-def window_peaks(truth: np.ndarray, proba: np.ndarray, **kw: int) -> tuple[np.ndarray, np.ndarray]:
-    """(truth, highest probability over the labelled samples) per scored window: the window is
-    predicted erroneous at threshold ``th`` exactly when its peak is ``>= th``."""
-    truth = np.asarray(truth)
-    proba = np.asarray(proba, float)
-    ys, peaks = [], []
-    for w in window_samples(len(truth), **kw):
-        lab = truth[w] >= 0
-        if not lab.any():
-            continue
-        ys.append(bool((truth[w][lab] == 1).any()))
-        peaks.append(float(proba[w][lab].max()))
-    return np.array(ys, bool), np.array(peaks, float)
+_THRESHOLDS = np.round(np.arange(0.2, 0.71, 0.025), 3)
 
 
 def safe_labels(gestures: np.ndarray, errors: np.ndarray | None) -> np.ndarray:
@@ -429,53 +390,48 @@ class ExecutionalErrorDetector(BaseEstimator):
         cross-fitted output instead was measured and was no better on unseen subjects)."""
         env = Envelope.fit(tracks, gestures, errors, tuple(self.parameters))
         forests: dict[str, _Forest] = {}
-        for mode in MODES:
+        thr: dict[str, float] = {}
+        mcc: dict[str, float | None] = {}
+        subjects = [t.subject for t in tracks]
+        for mode in ("causal", "offline"):
             x, y = _training_frames(tracks, gestures, errors, env, causal=mode == "causal")
-            forests[mode] = _Forest.from_sklearn(self._forest().fit(x, y))
-        if self.threshold is not None:
-            thr: dict[str, float] = {m: float(self.threshold) for m in MODES}
-            mcc: dict[str, float | None] = {m: None for m in MODES}
-        else:
-            thr, mcc = self._inner_thresholds(tracks, gestures, errors, [t.subject for t in tracks])
+            rf = self._forest().fit(x, y)
+            forests[mode] = _Forest.from_sklearn(rf)
+            if self.threshold is not None:
+                thr[mode], mcc[mode] = float(self.threshold), None
+            else:
+                thr[mode], mcc[mode] = self._inner_threshold(tracks, gestures, errors, subjects, mode)
         self.envelope_ = env
         self.forests_ = forests
         self.threshold_ = thr
         self.inner_mcc_ = mcc
         return self
 
-    def _inner_thresholds(self, tracks: list[Track], gestures: list[np.ndarray], errors: list[np.ndarray | None],
-                          subjects: list[str]) -> tuple[dict[str, float], dict[str, float | None]]:
-        """Per decoding, the threshold maximising Matthews' correlation over the protocol's windows
-        of the training subjects' own out-of-fold predictions (each left out in turn; the true
-        gestures as context, as the forests learn), and that correlation."""
+    def _inner_threshold(self, tracks: list[Track], gestures: list[np.ndarray], errors: list[np.ndarray | None],
+                         subjects: list[str], mode: str) -> tuple[float, float | None]:
+        """Threshold maximising MCC on out-of-fold frames of the training subjects themselves."""
         subs = sorted({s for s, e in zip(subjects, errors, strict=True) if e is not None})
         if len(subs) < 3:
-            return {m: 0.5 for m in MODES}, {m: None for m in MODES}
-        ys: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
-        peaks: dict[str, list[np.ndarray]] = {m: [] for m in MODES}
+            return 0.5, None
+        ys, ps = [], []
         for s in subs:
             tr = [i for i, x in enumerate(subjects) if x != s]
-            # a fixed threshold: no inner folds inside the inner folds
-            inner = clone(self).set_params(threshold=0.5).fit(
-                [tracks[i] for i in tr], [gestures[i] for i in tr], [errors[i] for i in tr])
-            for i, x in enumerate(subjects):
-                e = errors[i]
-                if x != s or e is None:
-                    continue
-                idx = tracks[i].frame_index(FRAME_RATE_HZ)
-                for m in MODES:
-                    p = inner.predict_proba(tracks[i], gestures[i], causal=m == "causal")
-                    y, peak = window_peaks(np.asarray(e)[idx], p[idx])
-                    ys[m].append(y)
-                    peaks[m].append(peak)
-        thr: dict[str, float] = {}
-        mcc: dict[str, float | None] = {}
-        for m in MODES:
-            y, peak = np.concatenate(ys[m]), np.concatenate(peaks[m])
-            scores = [matthews(y, peak >= th) for th in _THRESHOLDS]
-            best = int(np.argmax(scores))
-            thr[m], mcc[m] = float(_THRESHOLDS[best]), float(scores[best])
-        return thr, mcc
+            te = [i for i, x in enumerate(subjects) if x == s and errors[i] is not None]
+            env = Envelope.fit([tracks[i] for i in tr], [gestures[i] for i in tr], [errors[i] for i in tr],
+                               tuple(self.parameters))
+            x, y = _training_frames([tracks[i] for i in tr], [gestures[i] for i in tr],
+                                       [errors[i] for i in tr], env, causal=mode == "causal")
+            rf = self._forest().fit(x, y)
+            xt, yt = _training_frames([tracks[i] for i in te], [gestures[i] for i in te],
+                                         [errors[i] for i in te], env, causal=mode == "causal")
+            pos = list(rf.classes_).index(1) if 1 in rf.classes_ else None
+            ps.append(rf.predict_proba(xt)[:, pos] if pos is not None else np.zeros(len(xt)))
+            ys.append(yt)
+        y = np.concatenate(ys).astype(bool)
+        p = np.concatenate(ps)
+        scores = [matthews(y, p >= th) for th in _THRESHOLDS]
+        best = int(np.argmax(scores))
+        return float(_THRESHOLDS[best]), float(scores[best])
 
     def frame_proba(self, track: Track, ctx: np.ndarray, *, causal: bool,
                     features: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:

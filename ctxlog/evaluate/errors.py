@@ -1,8 +1,7 @@
 """Executional-error detection scored on real labelled logs, with the published protocol.
 
-Protocol (as the kinematics-only and multimodal detectors on JIGSAWS Suturing / Needle Passing;
-its windows are defined in :mod:`ctxlog.analysis.errors`, whose detector chooses its threshold
-by them): kinematics sampled at 5 Hz (every 6th 30 Hz frame), windows of 10 samples (2 s) every 6 samples
+Protocol (as the kinematics-only and multimodal detectors on JIGSAWS Suturing / Needle Passing):
+kinematics sampled at 5 Hz (every 6th 30 Hz frame), windows of 10 samples (2 s) every 6 samples
 (1.2 s). Only samples inside labelled gesture clips count: a window with no labelled sample is
 not scored, a window is erroneous when one of its labelled samples lies in an erroneous clip,
 and it is predicted erroneous when the detector flags one of its labelled samples. Metrics:
@@ -26,13 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.errors import (
-    ExecutionalErrorDetector,
-    MinMaxErrorMonitor,
-    matthews,
-    score_windows,
-    window_samples,
-)
+from ..analysis.errors import ExecutionalErrorDetector, MinMaxErrorMonitor, matthews
 from ..analysis.features import UNLABELLED, load_track, with_jaw_joints
 from ..analysis.labelcheck import shared_boundaries
 from ..analysis.loso import choose_normalize
@@ -40,6 +33,32 @@ from ..analysis.segment import MONITOR_PARAMS, frame_accuracy, make_segmenter, s
 from ..analysis.threads import map_threads
 from ..errors import InputError
 from ..log import LogReader, Topic
+
+SAMPLE_STEP = 6  # 30 Hz frames per 5 Hz sample
+WINDOW = 10  # samples per window (2 s)
+STRIDE = 6  # samples between window starts (1.2 s)
+
+
+def window_samples(n_frames: int, step: int = SAMPLE_STEP, size: int = WINDOW, stride: int = STRIDE
+                   ) -> list[np.ndarray]:
+    """Frame indices (0-based, 30 Hz) of the samples of every full window of a trial."""
+    samples = np.arange(0, n_frames, step)
+    return [samples[s:s + size] for s in range(0, len(samples) - size + 1, stride)]
+
+
+def score_windows(truth: np.ndarray, flagged: np.ndarray, **kw: int) -> tuple[np.ndarray, np.ndarray]:
+    """(truth, prediction) per scored window from per-frame error labels (1 / 0 / -1 unlabelled)
+    and per-frame flags; see the module docstring for the rule."""
+    truth = np.asarray(truth)
+    flagged = np.asarray(flagged, bool)
+    ys, ps = [], []
+    for w in window_samples(len(truth), **kw):
+        lab = truth[w] >= 0
+        if not lab.any():
+            continue
+        ys.append(bool((truth[w][lab] == 1).any()))
+        ps.append(bool(flagged[w][lab].any()))
+    return np.array(ys, bool), np.array(ps, bool)
 
 
 def metrics(y: np.ndarray, p: np.ndarray) -> dict[str, float]:

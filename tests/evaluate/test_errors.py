@@ -21,12 +21,9 @@ from ctxlog.analysis.errors import (
     ExecutionalErrorDetector,
     _Forest,
     _training_frames,
-    score_windows,
-    window_peaks,
-    window_samples,
 )
 from ctxlog.cli.app import app
-from ctxlog.evaluate.errors import ROWS, evaluate_errors, metrics
+from ctxlog.evaluate.errors import ROWS, evaluate_errors, metrics, score_windows, window_samples
 from ctxlog.log import LogReader, Topic
 
 pytestmark = pytest.mark.filterwarnings("ignore::ctxlog.errors.RepairWarning")
@@ -113,15 +110,6 @@ def test_window_scoring_hand_made_case():
     m = metrics(*score_windows(truth, flags))
     assert (m["tp"], m["fp"], m["fn"], m["tn"]) == (2, 0, 0, 2) and m["mcc"] == 1.0
     assert math.isnan(metrics(np.zeros(3, bool), np.zeros(3, bool))["f1"])
-    # the detector chooses its threshold on window peaks: the highest probability over a window's
-    # labelled samples, so a window is flagged at th exactly when its peak is >= th
-    proba = np.zeros(200)
-    proba[[42, 90, 120, 150, 0]] = [0.3, 0.6, 0.45, 0.99, 0.99]  # 150 and 0 are unlabelled; 45 no sample
-    proba[45] = 0.95
-    y, peak = window_peaks(truth, proba)
-    assert y.tolist() == [True, True, False, False] and peak.tolist() == [0.3, 0.6, 0.6, 0.45]
-    for th in (0.2, 0.3, 0.5, 0.6, 0.7):
-        assert (peak >= th).tolist() == score_windows(truth, proba >= th)[1].tolist()
 
 
 def test_forest_arrays_equal_sklearn(suturing):
