@@ -41,7 +41,10 @@ def evaluate(
     methods: str = typer.Option("hmm,paper", "--methods", help="Segmentation methods to compare (hmm: the "
                                 "monitor's segmenter, as `ctxlog learn` fits it; paper: the study's DP-GMM)."),
     tol: float = typer.Option(1.0, "--tol", help="Transition-matching tolerance in s (transition Jaccard)."),
-    workers: int = typer.Option(2, "--workers", "-j", help="Campaign worker processes."),
+    workers: int = typer.Option(None, "--workers", "-j", show_default=False,
+                                help="Campaign worker processes (default 2) and the threads of the leave one "
+                                     "subject out fits, segmentation and --errors (default one per CPU); "
+                                     "0 = one per CPU for both."),
     no_segmentation: bool = typer.Option(False, "--no-segmentation", help="Skip the segmentation part."),
     learn: list[str] = typer.Option(None, "--learn", help="With --sample-logs: option of `ctxlog learn` for "
                                     "the campaign's models, KEY=VALUE (repeat), e.g. tolerance_ms=200."),
@@ -80,10 +83,15 @@ def evaluate(
 
     One command from the sample logs: ctxlog evaluate --sample-logs sample_logs --out eval_out
     """
+    from ..analysis.threads import resolve_workers
     from ..evaluate.campaign import CampaignConfig, load_results, run_campaign
     from ..evaluate.report import write_report
     from ..evaluate.segmentation import loso_segmentation
 
+    if workers is not None and workers < 0:
+        raise EvaluateUsageError(f"--workers: expected a number >= 1 (0 = one per CPU), got {workers}")
+    processes = 2 if workers is None else resolve_workers(workers)  # the campaign's
+    folds = None if workers is None else resolve_workers(workers)  # the leave one subject out fits' threads
     if errors:
         from ..analysis.segment import NORMALIZE
 
@@ -91,7 +99,7 @@ def evaluate(
             raise EvaluateUsageError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
         if normalize not in (*NORMALIZE, "auto"):
             raise EvaluateUsageError(f"--segment-normalize: expected {', '.join(NORMALIZE)} or auto, got {normalize!r}")
-        _evaluate_errors(errors, out, as_json, grasper_gate, emission, normalize)
+        _evaluate_errors(errors, out, as_json, grasper_gate, emission, normalize, folds)
         if sample_logs is None and campaign_dir is None and not logs:
             return
     if sample_logs is None and campaign_dir is None and not logs:
@@ -118,7 +126,7 @@ def evaluate(
             over["learn"] = parse_learn(learn)  # type: ignore[assignment]
         cfg = CampaignConfig.from_toml(g, over)
         with progress_bar("campaign") as (bar, task, show):
-            summ = run_campaign(cfg, out / "campaign", workers=workers,
+            summ = run_campaign(cfg, out / "campaign", workers=processes,
                                 on_progress=lambda m: (bar.update(task, description=m), None if show else _say(m)),
                                 on_start=lambda n: bar.update(task, total=n, description="runs"),
                                 on_run=lambda r: bar.advance(task))
@@ -130,7 +138,8 @@ def evaluate(
         results = load_results(campaign_dir)
     seg = []
     if seg_logs and not no_segmentation:
-        seg = loso_segmentation(seg_logs, tuple(m for m in methods.split(",") if m), tol_s=tol, on_progress=_say)
+        seg = loso_segmentation(seg_logs, tuple(m for m in methods.split(",") if m), tol_s=tol, on_progress=_say,
+                                workers=folds)
     doc = write_report(out, results, seg)
     if as_json:
         typer.echo(json.dumps(doc, indent=1, default=str))
@@ -140,7 +149,7 @@ def evaluate(
 
 
 def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: bool = True,
-                     emission: str = "boosted", normalize: str = "none") -> None:
+                     emission: str = "boosted", normalize: str = "none", workers: int | None = None) -> None:
     from ..evaluate.errors import MONITOR_SEGMENTER, evaluate_errors, pooled, report_markdown
     from ..log import write_text_atomic
 
@@ -165,7 +174,7 @@ def _evaluate_errors(dirs: list[Path], out: Path, as_json: bool, grasper_gate: b
                 del seg["normalize"]
             if not grasper_gate:
                 seg = {**seg, "exclude": ["grasper"], "grasper_gate": False}
-            evs.append(evaluate_errors(paths, task=name, on_progress=tick, segmenter_params=seg))
+            evs.append(evaluate_errors(paths, task=name, on_progress=tick, segmenter_params=seg, workers=workers))
         for m in evs[-1].label_copies:
             err_console.print(f"warning: {m}", highlight=False, markup=False)
     if len(evs) > 1:

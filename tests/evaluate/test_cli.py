@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from ctxlog.cli.app import app
@@ -71,3 +72,22 @@ def test_evaluate_errors_refuses_an_unknown_normalization(sample_logs: Path, tmp
     assert r.exit_code == EXIT_INPUT
     assert "--segment-normalize: expected none, log, both, ensemble or auto, got 'zscore'" in r.output
     assert not (tmp_path / "ev").exists()  # refused before anything is fitted or written
+
+
+def test_evaluate_workers_reach_the_fold_threads(sample_logs: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import ctxlog.evaluate.errors as ev_errors
+
+    got: list[object] = []
+
+    def record(paths, **kw):  # type: ignore[no-untyped-def]
+        got.append(kw["workers"])
+        raise ev_errors.InputError("stop here")
+
+    monkeypatch.setattr(ev_errors, "evaluate_errors", record)
+    for args, want in (([], None), (["-j", "1"], 1), (["--workers", "3"], 3)):
+        r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), *args, "--out", str(tmp_path / "ev")])
+        assert r.exit_code == EXIT_INPUT and "stop here" in r.output
+        assert got.pop() == want  # by default one thread per CPU (None), else what -j says
+    r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), "-j", "-1", "--out", str(tmp_path / "ev")])
+    assert r.exit_code == EXIT_INPUT and "--workers: expected a number >= 1 (0 = one per CPU), got -1" in r.output
+    assert got == [] and not (tmp_path / "ev").exists()
