@@ -57,7 +57,15 @@ from ..errors import ModelError
 from ..log import Analysis, LogReader, Topic, write_text_atomic
 from .constraints import DEFAULT_PARAMETERS, SubtaskConstraints
 from .errors import ExecutionalErrorDetector, safe_labels
-from .features import UNLABELLED, Track, labels_of, load_track, sha256_file, with_jaw_joints
+from .features import (
+    UNLABELLED,
+    Track,
+    frame_features,
+    labels_of,
+    load_track,
+    sha256_file,
+    with_jaw_joints,
+)
 from .jsonfile import read_json
 from .labelcheck import shared_boundaries
 from .segment import (
@@ -330,22 +338,29 @@ def _labelled(tracks: list[Track]) -> list[Track]:
 
 
 def _layout(t: Track) -> dict[str, tuple[str, ...]]:
-    """Per arm, the kinematic fields a log records (joints with their count)."""
-    return {arm: tuple(f"{f}[{k.n_joints}]" if f in ("joint_positions", "joint_velocities") else f
-                       for f in k.present) for arm, k in t.arms.items()}
+    """Per arm, the kinematic fields a log records."""
+    return {arm: k.present for arm, k in t.arms.items()}
 
 
-def _check_layouts(lab: list[Track], extra: list[Track]) -> None:
-    want = _layout(lab[0])
+def _check_unlabelled(lab: list[Track], extra: list[Track], method: str, seg_params: dict[str, Any]) -> None:
+    """Refuse an unlabelled log the hmm segmenter fitted on ``lab`` could not decode: other
+    segmentation features than the labelled logs' (their widths differ; fitting checks the
+    labelled logs among themselves)."""
+    if method != "hmm" or not extra:
+        return
+    seg = make_segmenter(method, **seg_params)  # unfitted: its feature settings only
+    args = (seg.frame_rate_hz, tuple(seg.exclude or ()), bool(seg.relative))
+    want = frame_features(lab[0], *args)[1].shape[1]
     for t in extra:
-        got = _layout(t)
-        if got != want:
-            diff = "; ".join(f"{arm}: {', '.join(got.get(arm, ())) or 'none'} where {Path(lab[0].path).name} has "
-                             f"{', '.join(want.get(arm, ())) or 'none'}"
-                             for arm in sorted(set(got) | set(want)) if got.get(arm) != want.get(arm))
-            raise ModelError(f"{t.path}: an unlabelled log records other arms or fields than the labelled ones "
-                             f"({diff}); learn segments unlabelled logs with the labelled logs' segmenter, so "
-                             "they must come from the same robot and recording")
+        got = frame_features(t, *args)[1].shape[1]
+        if got == want:
+            continue
+        a, b = _layout(t), _layout(lab[0])
+        diff = "; ".join(f"{arm}: {', '.join(a.get(arm, ())) or 'nothing'} where {Path(lab[0].path).name} records "
+                         f"{', '.join(b.get(arm, ())) or 'nothing'}" for arm in sorted(set(a) | set(b)) if a.get(arm) != b.get(arm))
+        raise ModelError(f"{t.path}: an unlabelled log gives {got} segmentation features where the labelled logs give "
+                         f"{want} ({diff or 'other joint counts'}); learn labels unlabelled logs with the segmenter "
+                         "fitted on the labelled ones, so they must record the signals it reads")
 
 
 def calibrate(tracks: list[Track], labels: list[np.ndarray], *, method: str, seg_params: dict[str, Any],
@@ -612,9 +627,9 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     if "exclude" in seg_params:
         seg_params["exclude"] = with_jaw_joints(seg_params["exclude"], tracks)
     lab = _labelled(tracks)
-    # unlabelled logs are segmented by the fitted segmenter for the constraints: refuse one that
-    # records other arms or fields now, not after the calibration's fits
-    _check_layouts(lab, [t for t in tracks if all(t is not u for u in lab)])
+    # unlabelled logs are segmented by the fitted segmenter for the constraints: refuse one it
+    # could not decode now, not after the calibration's fits
+    _check_unlabelled(lab, [t for t in tracks if all(t is not u for u in lab)], method, seg_params)
     labels = labels_of(lab)
     choice = None
     if seg_params.get("normalize") == "auto":

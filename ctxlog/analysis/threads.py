@@ -16,10 +16,13 @@ from outside and ends on its own thread (the interpreter waits for it before it 
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed, wait
 from typing import TypeVar
+
+from ..errors import InputError
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -29,11 +32,19 @@ B = TypeVar("B")
 
 def cpu_count() -> int:
     """CPUs this process may use: the fewest of the machine's, its affinity mask's and its cgroup
-    CPU quota's (a container's ``--cpus``), or ``LOKY_MAX_CPU_COUNT`` where set, as joblib counts
-    them (imported here: scikit-learn imports it with every fit in any case)."""
+    CPU quota's (a container's ``--cpus``), capped by ``LOKY_MAX_CPU_COUNT`` where set, as joblib
+    counts them (imported here: scikit-learn imports it with every fit in any case).
+
+    Raises:
+        InputError: ``LOKY_MAX_CPU_COUNT`` is not a whole number.
+    """
     from joblib import cpu_count as joblib_cpu_count
 
-    return max(1, int(joblib_cpu_count()))
+    try:
+        return max(1, int(joblib_cpu_count()))
+    except ValueError:
+        raise InputError(f"LOKY_MAX_CPU_COUNT={os.environ.get('LOKY_MAX_CPU_COUNT')!r}: expected a whole number "
+                         "of CPUs (it caps the threads and processes started one per CPU)") from None
 
 
 def resolve_workers(workers: int | None) -> int:

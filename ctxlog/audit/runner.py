@@ -590,12 +590,12 @@ class Audit:
         self.model = Path(model)
         self.out = Path(out_dir)
         self.options = options or AuditOptions()
-        if not workers:
+        if not workers and scheduler is None:  # a scheduler's cluster has its own workers
             # imported here, as the analyzer is: ctxlog.analysis imports it
             from ctxlog.analysis.threads import cpu_count
 
             workers = cpu_count()  # the affinity mask and the cgroup CPU quota, as the analysis counts
-        self.workers = int(workers)
+        self.workers = int(workers or 1)
         self.scheduler = scheduler
         self.retry_errors = retry_errors
         self.force = force

@@ -41,7 +41,7 @@ def evaluate(
     methods: str = typer.Option("hmm,paper", "--methods", help="Segmentation methods to compare (hmm: the "
                                 "monitor's segmenter, as `ctxlog learn` fits it; paper: the study's DP-GMM)."),
     tol: float = typer.Option(1.0, "--tol", help="Transition-matching tolerance in s (transition Jaccard)."),
-    workers: int = typer.Option(None, "--workers", "-j", show_default=False,
+    workers: int | None = typer.Option(None, "--workers", "-j", show_default=False,
                                 help="Campaign worker processes (default 2) and the threads of the leave one "
                                      "subject out fits, segmentation and --errors (default one per CPU); "
                                      "0 = one per CPU for both."),
@@ -89,7 +89,7 @@ def evaluate(
     from ..evaluate.segmentation import loso_segmentation
 
     if workers is not None and workers < 0:
-        raise EvaluateUsageError(f"--workers: expected a number >= 1 (0 = one per CPU), got {workers}")
+        raise EvaluateUsageError(f"--workers: expected a number >= 0 (0 = one per CPU), got {workers}")
     processes = 2 if workers is None else resolve_workers(workers)  # the campaign's
     folds = None if workers is None else resolve_workers(workers)  # the leave one subject out fits' threads
     if errors:

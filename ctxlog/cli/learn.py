@@ -46,8 +46,8 @@ def learn(
                                       "with executional-error labels (/labels/error, JIGSAWS errors/) "
                                       "may hold errors: the constraints then use error-free clips only "
                                       "and an error detector is learned from the labels. Logs without labels "
-                                      "(of the same arms and fields) add their samples to the constraints, "
-                                      "labelled by the segmenter fitted on the labelled ones.",
+                                      "(recording the signals the segmenter reads) add their samples to the "
+                                      "constraints, labelled by the segmenter fitted on the labelled ones.",
                                       show_default=False),
     output: Path = typer.Option(..., "--output", "-o", help="Model file to write (JSON)."),
     method: str = typer.Option("hmm", "--method", help="Segmentation method: hmm (hidden semi-Markov, "

@@ -190,10 +190,17 @@ def _channel_sha256(path: Path) -> dict[str, str]:
 # in its last two bits; the labels and every other channel are the same). The annotate runs in a child held
 # to numpy's AVX2 kernels (NPY_DISABLE_CPU_FEATURES) and OpenBLAS's Haswell ones, so the comparison is bit
 # for bit on any x86-64 machine with AVX2; data/README.md says how the expectations were written.
-PINNED_KERNELS = {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR", "OPENBLAS_CORETYPE": "Haswell"}
+# numpy >= 2.4 names its AVX-512 dispatch groups X86_V4, AVX512_ICL, AVX512_SPR; earlier numpy 2 AVX512F,
+# AVX512_SKX, ...: both sets are named (numpy warns of the names it does not dispatch on), and the child
+# checks that AVX-512 is off before it annotates
+PINNED_KERNELS = {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512CD AVX512_KNL AVX512_KNM "
+                                              "AVX512_SKX AVX512_CLX AVX512_CNL",
+                  "OPENBLAS_CORETYPE": "Haswell"}
 _ANNOTATE_CHILD = """
 import json, sys
 from pathlib import Path
+from numpy._core._multiarray_umath import __cpu_features__ as cpu
+assert not cpu.get("X86_V4", cpu.get("AVX512F")), "numpy still dispatches to AVX-512"
 from ctxlog.analysis import annotate_log, load_model
 model = load_model(Path(sys.argv[1]))
 s = annotate_log(Path(sys.argv[2]), Path(sys.argv[3]), model)

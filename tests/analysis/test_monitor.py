@@ -367,9 +367,9 @@ def test_learn_refuses_an_unlabelled_log_of_other_fields_before_fitting(fault_fr
     real = tmp_path / "range.mcap"  # the real Raven II recording: positions only, no labels
     converters.convert(shared_data / "raven2_sim" / "teleop_data" / "range.csv", real)
     seen: list[str] = []
-    with pytest.raises(ModelError, match=r"range\.mcap: an unlabelled log records other arms or fields than the "
-                                         r"labelled ones \(left: position where S1_T1\.mcap has position, orientation, "
-                                         r"joint_positions\[8\], grasper_angle"):
+    with pytest.raises(ModelError, match=r"range\.mcap: an unlabelled log gives 35 segmentation features where the "
+                                         r"labelled logs give 109 \(left: position where S1_T1\.mcap records position, "
+                                         r"orientation, joint_positions, grasper_angle"):
         learn([*fault_free_logs[:2], real], vision=False, on_progress=seen.append)
     assert seen == []  # refused before any fit
 

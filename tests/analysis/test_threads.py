@@ -15,6 +15,7 @@ from ctxlog.analysis.features import labels_of, load_track
 from ctxlog.analysis.loso import loso
 from ctxlog.analysis.segment import make_segmenter, segment_overlap
 from ctxlog.analysis.threads import map_threads, resolve_workers, run_beside
+from ctxlog.errors import InputError
 
 
 def test_map_threads_keeps_the_order_and_runs_side_by_side() -> None:
@@ -88,6 +89,9 @@ def test_one_per_cpu_counts_the_cpus_this_process_may_use(monkeypatch: pytest.Mo
     assert resolve_workers(None) == resolve_workers(0) == 1
     assert Audit(tmp_path, tmp_path / "m.json", tmp_path / "out").workers == 1  # the audit's processes too
     assert Audit(tmp_path, tmp_path / "m.json", tmp_path / "out", workers=3).workers == 3
+    monkeypatch.setenv("LOKY_MAX_CPU_COUNT", "1.5")
+    with pytest.raises(InputError, match=r"LOKY_MAX_CPU_COUNT='1\.5': expected a whole number of CPUs"):
+        resolve_workers(None)
 
 
 def _model_doc(path: Path) -> dict:  # type: ignore[type-arg]

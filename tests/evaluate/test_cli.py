@@ -84,10 +84,12 @@ def test_evaluate_workers_reach_the_fold_threads(sample_logs: Path, tmp_path: Pa
         raise ev_errors.InputError("stop here")
 
     monkeypatch.setattr(ev_errors, "evaluate_errors", record)
-    for args, want in (([], None), (["-j", "1"], 1), (["--workers", "3"], 3)):
+    from ctxlog.analysis.threads import cpu_count
+
+    for args, want in (([], None), (["-j", "1"], 1), (["--workers", "3"], 3), (["-j", "0"], cpu_count())):
         r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), *args, "--out", str(tmp_path / "ev")])
         assert r.exit_code == EXIT_INPUT and "stop here" in r.output
         assert got.pop() == want  # by default one thread per CPU (None), else what -j says
     r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), "-j", "-1", "--out", str(tmp_path / "ev")])
-    assert r.exit_code == EXIT_INPUT and "--workers: expected a number >= 1 (0 = one per CPU), got -1" in r.output
+    assert r.exit_code == EXIT_INPUT and "--workers: expected a number >= 0 (0 = one per CPU), got -1" in r.output
     assert got == [] and not (tmp_path / "ev").exists()
