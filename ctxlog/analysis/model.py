@@ -71,6 +71,7 @@ from .labelcheck import shared_boundaries
 from .segment import (
     DEFAULT_METHOD,
     MONITOR_PARAMS,
+    HSMMSegmenter,
     Segmenter,
     frame_accuracy,
     make_segmenter,
@@ -346,10 +347,12 @@ def _check_unlabelled(lab: list[Track], extra: list[Track], method: str, seg_par
     """Refuse an unlabelled log the hmm segmenter fitted on ``lab`` could not decode: other
     segmentation features than the labelled logs' (their widths differ; fitting checks the
     labelled logs among themselves)."""
-    if method != "hmm" or not extra:
+    if not extra:
         return
     seg = make_segmenter(method, **seg_params)  # unfitted: its feature settings only
-    args = (seg.frame_rate_hz, tuple(seg.exclude or ()), bool(seg.relative))
+    if not isinstance(seg, HSMMSegmenter):  # paper reads each log on its own
+        return
+    args = seg.feature_settings()
     want = frame_features(lab[0], *args)[1].shape[1]
     for t in extra:
         got = frame_features(t, *args)[1].shape[1]
@@ -629,7 +632,8 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     lab = _labelled(tracks)
     # unlabelled logs are segmented by the fitted segmenter for the constraints: refuse one it
     # could not decode now, not after the calibration's fits
-    _check_unlabelled(lab, [t for t in tracks if all(t is not u for u in lab)], method, seg_params)
+    extra = [t for t in tracks if all(t is not u for u in lab)]
+    _check_unlabelled(lab, extra, method, seg_params)
     labels = labels_of(lab)
     choice = None
     if seg_params.get("normalize") == "auto":
@@ -650,7 +654,6 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     if on_progress:
         on_progress("segmenter on every log fitted")
     # logs without labels are labelled by the fitted segmenter for the constraints
-    extra = [t for t in tracks if all(t is not u for u in lab)]
     all_tr = lab + extra
     all_y = labels + [seg.predict(t) for t in extra]
     cons = SubtaskConstraints(parameters=tuple(parameters)).fit(all_tr, safe + all_y[len(lab):])

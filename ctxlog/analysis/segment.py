@@ -431,7 +431,7 @@ class HSMMSegmenter(Segmenter):
         """(frame indices, features) as the emissions see them (normalized per log, see above).
         ``shared``: frame features by track and settings, filled and reused by the segmenters of
         one decoding (an ensemble's members and their gates ask for the same two per track)."""
-        args = (self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative))
+        args = self.feature_settings()
         key = (id(track), *args)  # the entry keeps the track alive, so no other track takes its id
         got = None if shared is None else shared.get(key)
         if got is None:
@@ -440,6 +440,11 @@ class HSMMSegmenter(Segmenter):
                 shared[key] = got
         _, idx, X = got
         return idx, self.pipeline()(X)
+
+    def feature_settings(self) -> tuple[float, tuple[str, ...], bool]:
+        """The arguments after the track of :func:`~ctxlog.analysis.features.frame_features` for
+        this segmenter (frame rate in Hz, excluded signals, relative features): what it reads of a log."""
+        return self.frame_rate_hz, tuple(self.exclude or ()), bool(self.relative)
 
     def pipeline(self) -> FeaturePipeline:
         """What the emissions see of the frame features, as a running state (frames pushed in

@@ -88,10 +88,11 @@ def evaluate(
     from ..evaluate.report import write_report
     from ..evaluate.segmentation import loso_segmentation
 
-    if workers is not None and workers < 0:
-        raise EvaluateUsageError(f"--workers: expected a number >= 0 (0 = one per CPU), got {workers}")
-    processes = 2 if workers is None else resolve_workers(workers)  # the campaign's
-    folds = None if workers is None else resolve_workers(workers)  # the leave one subject out fits' threads
+    try:  # the leave one subject out fits' threads (None: one per CPU); the campaign's processes
+        folds = None if workers is None else resolve_workers(workers)
+    except ValueError as err:
+        raise EvaluateUsageError(f"--workers: {err}") from None
+    processes = 2 if folds is None else folds
     if errors:
         from ..analysis.segment import NORMALIZE
 

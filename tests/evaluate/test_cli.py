@@ -91,5 +91,5 @@ def test_evaluate_workers_reach_the_fold_threads(sample_logs: Path, tmp_path: Pa
         assert r.exit_code == EXIT_INPUT and "stop here" in r.output
         assert got.pop() == want  # by default one thread per CPU (None), else what -j says
     r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), "-j", "-1", "--out", str(tmp_path / "ev")])
-    assert r.exit_code == EXIT_INPUT and "--workers: expected a number >= 0 (0 = one per CPU), got -1" in r.output
+    assert r.exit_code == EXIT_INPUT and "--workers: expected a number of threads >= 1 (0 = one per CPU), got -1" in r.output
     assert got == [] and not (tmp_path / "ev").exists()
