@@ -125,7 +125,9 @@ class Calibration:
     loo_overlap: float | None = None
     note: str = ""
     segmentation: dict[str, Any] | None = None  # held-out segmentation figures per segmenter
-    error_labels: dict[str, int] | None = None  # clips with executional-error labels used / left out
+    # clips with executional-error labels used / left out, and the labelled logs without such labels
+    # (every clip of theirs taken as error-free): see _error_clip_counts
+    error_labels: dict[str, Any] | None = None
     # a segmenter parameter learn chose by leave one subject out over the training subjects
     # (``--segment-normalize auto``): {"parameter", "values", "causal_overlap" (one per value), "chosen"}
     segmenter_choice: dict[str, Any] | None = None
@@ -701,12 +703,17 @@ def _choose_normalize(lab: list[Track], method: str, seg_params: dict[str, Any],
             "chosen": chosen, "folds": f"leave one subject out over {len(subjects)} training subjects"}
 
 
-def _error_clip_counts(tracks: list[Track]) -> dict[str, int]:
+def _error_clip_counts(tracks: list[Track]) -> dict[str, Any]:
     """Labelled gesture clips used for the constraints (error-free) and left out (erroneous),
-    counted from the logs' ``/labels/error_clips`` events."""
-    out = {"error_free_clips": 0, "erroneous_clips_left_out": 0, "logs_with_error_labels": 0}
+    counted from the logs' ``/labels/error_clips`` events, and ``logs_without_error_labels``: the
+    names of the labelled logs that have none, whose every clip the constraints and the error
+    envelope take as error-free, as they take any demonstration (the error detector's forests
+    learn from the logs with labels only)."""
+    out: dict[str, Any] = {"error_free_clips": 0, "erroneous_clips_left_out": 0, "logs_with_error_labels": 0,
+                           "logs_without_error_labels": []}
     for t in tracks:
         if t.errors is None:
+            out["logs_without_error_labels"].append(Path(t.path).name)
             continue
         out["logs_with_error_labels"] += 1
         with LogReader(t.path) as r:

@@ -45,7 +45,9 @@ def learn(
                                       "ground-truth labels (/labels/subtask or /labels/gesture). Logs "
                                       "with executional-error labels (/labels/error, JIGSAWS errors/) "
                                       "may hold errors: the constraints then use error-free clips only "
-                                      "and an error detector is learned from the labels. Logs without labels "
+                                      "and an error detector is learned from the labels (a labelled log "
+                                      "without them beside such logs counts as error-free throughout: "
+                                      "learn warns, naming it). Logs without labels "
                                       "(recording the signals the segmenter reads) add their samples to the "
                                       "constraints, labelled by the segmenter fitted on the labelled ones.",
                                       show_default=False),
@@ -147,6 +149,13 @@ def learn(
     cal = model.calibration
     for copied in cal.label_copies or []:  # on stderr, with --json too
         err_console.print(f"[yellow]warning:[/] {copied['message']}", highlight=False, soft_wrap=True)
+    unlabelled = (cal.error_labels or {}).get("logs_without_error_labels") or []  # None: no log has error labels
+    if unlabelled:  # on stderr, with --json too: the constraints are not what error-free clips do alone
+        err_console.print(f"[yellow]warning:[/] {len(unlabelled)} of the labelled logs "
+                          f"{'has' if len(unlabelled) == 1 else 'have'} no executional-error labels (/labels/error): {', '.join(unlabelled)}; every clip of theirs is taken as "
+                          "error-free for the constraints and the error envelope (the error detector's "
+                          "forests learn from the other logs only). Leave them out to learn from known "
+                          "error-free clips alone.", highlight=False, soft_wrap=True)
     if as_json:
         typer.echo(json.dumps(cal.to_json(), indent=1))
         return
@@ -192,8 +201,11 @@ def learn(
     el = cal.error_labels
     if el and model.errors is not None:
         thr = model.errors.threshold_
+        bare = len(el.get("logs_without_error_labels") or [])
         console.print(f"executional-error labels in {el['logs_with_error_labels']} logs: constraints learned from "
-                      f"{el['error_free_clips']} error-free clips; {el['erroneous_clips_left_out']} erroneous clips "
+                      f"{el['error_free_clips']} error-free clips"
+                      + (f" and every clip of the {bare} log{'' if bare == 1 else 's'} without such labels" if bare else "")
+                      + f"; {el['erroneous_clips_left_out']} erroneous clips "
                       "left out (the segmenter still learns every gesture)", highlight=False)
         console.print(f"error detector: random forest on gesture context, threshold causal {thr['causal']:g} / "
                       f"offline {thr['offline']:g} (chosen by leave-one-subject-out on the training subjects)",

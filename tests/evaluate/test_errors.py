@@ -199,6 +199,46 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
     assert len(csv_rows) == n + 1
 
 
+def test_learn_names_labelled_logs_without_error_labels_and_takes_their_clips_as_error_free(suturing, tmp_path):
+    """A training set mixing trials with and without /labels/error: learn warns, naming the
+    trial without them, and the constraints hold every one of its clips besides the others'
+    error-free ones (the forests learn from the labelled trials only)."""
+    from ctxlog.log import rewrite
+
+    task, out = suturing
+    bare = tmp_path / "Suturing_D001.mcap"  # D001 as it would be converted without errors/D001.csv
+    rewrite(out / "Suturing_D001.mcap", bare,
+            drop=lambda t: t in (Topic.LABEL_ERROR, Topic.LABEL_ERROR_CLIPS))
+    with LogReader(bare) as r:
+        assert not r.has(Topic.LABEL_ERROR) and r.has(Topic.LABEL_GESTURE)
+    logs = [out / "Suturing_B002.mcap", out / "Suturing_C001.mcap", bare]
+    mpath = tmp_path / "m.json"
+    res = CliRunner().invoke(app, ["learn", *map(str, logs), "-o", str(mpath), "--no-vision", "--margins", "0,1"])
+    assert res.exit_code == 0, res.output
+    said = " ".join(res.output.split())
+    assert "1 of the labelled logs has no executional-error labels (/labels/error): Suturing_D001.mcap" in said
+    assert "taken as error-free" in said and "and every clip of the 1 log without such labels" in said
+    from ctxlog.analysis import load_model
+
+    model = load_model(mpath)
+    counts = model.calibration.error_labels
+    labelled = [_csv_clips(task / "errors" / f"{p.stem}.csv") for p in logs[:2]]
+    assert counts["logs_with_error_labels"] == 2 and counts["logs_without_error_labels"] == ["Suturing_D001.mcap"]
+    assert counts["error_free_clips"] == sum(1 - c[3] for cs in labelled for c in cs)
+    # per gesture: the error-free clips' samples of B002 and C001 plus every clip sample of D001
+    n_rows = {p.stem: sum(1 for ln in (task / "kinematics" / "AllGestures" / f"{p.stem}.txt").read_text()
+                          .splitlines() if ln.strip()) for p in (logs[0], logs[1], out / "Suturing_D001.mcap")}
+    expect: dict[str, int] = {}
+    for stem, cs in zip(("Suturing_B002", "Suturing_C001", "Suturing_D001"),
+                        [*labelled, _csv_clips(task / "errors" / "Suturing_D001.csv")], strict=True):
+        for s_, e_, g, err, _ in cs:
+            if not err or stem == "Suturing_D001":
+                expect[g[1:]] = expect.get(g[1:], 0) + min(e_, n_rows[stem]) - s_ + 1
+    cons = model.constraints
+    n = cons.stats_[:, cons.keys.index("left.grasper"), STATS.index("n")]
+    assert {str(s): int(c) for s, c in zip(cons.subtasks_, n, strict=True) if np.isfinite(c)} == expect
+
+
 def test_error_evaluation_rows_on_real_suturing(suturing):
     _, out = suturing
     # two trials of each of the four subjects (the whole task takes minutes with the gated segmenter)
