@@ -42,9 +42,9 @@ def evaluate(
                                 "monitor's segmenter, as `ctxlog learn` fits it; paper: the study's DP-GMM)."),
     tol: float = typer.Option(1.0, "--tol", help="Transition-matching tolerance in s (transition Jaccard)."),
     workers: int | None = typer.Option(None, "--workers", "-j", show_default=False,
-                                help="Campaign worker processes (default 2) and the threads of the leave one "
-                                     "subject out fits, segmentation and --errors (default one per CPU); "
-                                     "0 = one per CPU for both."),
+                                help="Campaign worker processes (default 2) and the threads of the fits: the "
+                                     "campaign's models, the leave one subject out segmentation and --errors "
+                                     "(default one per CPU); 0 = one per CPU for both."),
     no_segmentation: bool = typer.Option(False, "--no-segmentation", help="Skip the segmentation part."),
     learn: list[str] = typer.Option(None, "--learn", help="With --sample-logs: option of `ctxlog learn` for "
                                     "the campaign's models, KEY=VALUE (repeat), e.g. tolerance_ms=200."),
@@ -127,7 +127,7 @@ def evaluate(
             over["learn"] = parse_learn(learn)  # type: ignore[assignment]
         cfg = CampaignConfig.from_toml(g, over)
         with progress_bar("campaign") as (bar, task, show):
-            summ = run_campaign(cfg, out / "campaign", workers=processes,
+            summ = run_campaign(cfg, out / "campaign", workers=processes, learn_workers=folds,
                                 on_progress=lambda m: (bar.update(task, description=m), None if show else _say(m)),
                                 on_start=lambda n: bar.update(task, total=n, description="runs"),
                                 on_run=lambda r: bar.advance(task))

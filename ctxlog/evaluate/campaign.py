@@ -283,9 +283,12 @@ def write_json_atomic(path: Path, doc: Any) -> None:
 
 
 def prepare_models(kind: str, cfg: CampaignConfig, out: Path, subjects: dict[Path, str],
-                   on_progress: Callable[[str], None] | None = None) -> dict[str, Path]:
+                   on_progress: Callable[[str], None] | None = None,
+                   learn_workers: int | None = None) -> dict[str, Path]:
     """Model file per subject for ``kind`` ("all", "loso" or a path), learned once and cached
-    under out/models (the cache key is the training logs' sha256 and the ctxlog version)."""
+    under out/models (the cache key is the training logs' sha256 and the ctxlog version).
+    ``learn_workers``: the threads of each ``learn`` (None: one per CPU; a model is the same
+    with any number, so it is not in the key); ``learn.workers`` in the grid wins."""
     if kind not in ("loso", "all"):
         p = Path(kind)
         if not p.is_file():
@@ -311,7 +314,7 @@ def prepare_models(kind: str, cfg: CampaignConfig, out: Path, subjects: dict[Pat
             if on_progress:
                 on_progress(f"learning model {'without subject ' + s if kind == 'loso' else 'on all demos'} "
                             f"({len(fold)} logs)")
-            analyzer.learn_to(fold, dst, **cfg.learn)
+            analyzer.learn_to(fold, dst, **{"workers": learn_workers, **cfg.learn})
         models[s] = dst
     if kind == "all":
         return {s: models["*"] for s in set(subjects.values())}
@@ -319,7 +322,8 @@ def prepare_models(kind: str, cfg: CampaignConfig, out: Path, subjects: dict[Pat
 
 
 def expand_runs(cfg: CampaignConfig, out: Path,
-                on_progress: Callable[[str], None] | None = None) -> list[RunSpec]:
+                on_progress: Callable[[str], None] | None = None,
+                learn_workers: int | None = None) -> list[RunSpec]:
     """All runs of the grid (models are learned here, once, if needed). With ``per_scenario``,
     each scenario keeps that many of its (log x fault) runs: :func:`subsample`, keyed on each
     log's provenance (:func:`subsample_identity`) and the fault."""
@@ -327,7 +331,7 @@ def expand_runs(cfg: CampaignConfig, out: Path,
     subjects = {p: log_subject(p) for p in cfg.logs}
     identity = {str(p): subsample_identity(p, shas[p]) for p in cfg.logs} if cfg.per_scenario is not None else {}
     kinds = [cfg.model, *[m for m in cfg.compare_models if m != cfg.model]]
-    models = {k: prepare_models(k, cfg, out, subjects, on_progress) if cfg.margins else
+    models = {k: prepare_models(k, cfg, out, subjects, on_progress, learn_workers) if cfg.margins else
               {s: Path(k) for s in set(subjects.values())} for k in kinds}
     msha = {m: (sha256_file(m) if m.is_file() else "") for per in models.values() for m in per.values()}
 
@@ -463,7 +467,7 @@ class CampaignSummary:
 
 
 def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: int = 2,
-                 retry_failed: bool = False, limit: int | None = None,
+                 learn_workers: int | None = None, retry_failed: bool = False, limit: int | None = None,
                  on_progress: Callable[[str], None] | None = None,
                  on_run: Callable[[RunResult], None] | None = None,
                  on_start: Callable[[int], None] | None = None) -> CampaignSummary:
@@ -471,6 +475,8 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
 
     ``on_progress(msg)`` gets stage messages; ``on_run(result)`` is called after each finished
     or skipped run (for a progress bar). ``limit`` caps how many runs are executed this call.
+    ``workers``: the runs' processes; ``learn_workers``: the threads of the models' fits
+    (:func:`prepare_models`).
     """
     t0 = time.perf_counter()
     out = Path(out)
@@ -478,7 +484,7 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
         (out / "runs").mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(f"{out}: cannot create the campaign directory: {err}") from None
-    runs = expand_runs(cfg, out, on_progress)
+    runs = expand_runs(cfg, out, on_progress, learn_workers)
     ids = [r.run_id for r in runs]
     if len(set(ids)) != len(ids):
         unique: dict[str, RunSpec] = {}

@@ -93,3 +93,22 @@ def test_evaluate_workers_reach_the_fold_threads(sample_logs: Path, tmp_path: Pa
     r = runner.invoke(app, ["evaluate", "--errors", str(sample_logs), "-j", "-1", "--out", str(tmp_path / "ev")])
     assert r.exit_code == EXIT_INPUT and "--workers: expected a number of threads >= 1 (0 = one per CPU), got -1" in r.output
     assert got == [] and not (tmp_path / "ev").exists()
+
+
+def test_evaluate_workers_reach_the_campaign_models_fits(sample_logs: Path, tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch):
+    """-j N also sets the threads of the campaign's own `learn` fits (the default: one per CPU)."""
+    import ctxlog.evaluate.analyzer as analyzer
+    from ctxlog.errors import InputError
+
+    got: list[object] = []
+
+    def record(paths, dst, **kw):  # type: ignore[no-untyped-def]
+        got.append(kw["workers"])
+        raise InputError("stop here")
+
+    monkeypatch.setattr(analyzer, "learn_to", record)
+    for args, want in (([], None), (["-j", "1"], 1)):
+        r = runner.invoke(app, ["evaluate", "--sample-logs", str(sample_logs), *args, "--out", str(tmp_path / "ev")])
+        assert r.exit_code == EXIT_INPUT and "stop here" in r.output
+        assert got.pop() == want
