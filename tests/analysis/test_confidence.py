@@ -17,13 +17,14 @@ from ctxlog.analysis.confidence import (
     decode_with_confidence,
 )
 from ctxlog.analysis.features import grasper_joints, load_track
-from ctxlog.analysis.segment import HSMMSegmenter, PaperSegmenter, segment_overlap
+from ctxlog.analysis.segment import MONITOR_PARAMS, HSMMSegmenter, PaperSegmenter, segment_overlap
 from ctxlog.log import Labels, LogReader, LogWriter
 from ctxlog.log.schemas import LABEL_SCHEMA, file_descriptor_set_bytes
 
 
 def _monitor_segmenter(train, **kw):  # type: ignore[no-untyped-def]
-    """The monitor's segmenter (``ctxlog learn``'s default: no grasper, no jaw joints)."""
+    """The grasper-free Gaussian segmenter (no grasper, no jaw joints) the confidence thresholds
+    were first chosen on (``ctxlog learn`` now fits the gated boosted one, ``MONITOR_PARAMS``)."""
     excl = ["grasper"] + [f"joint:{j}" for j in grasper_joints(train)]
     return HSMMSegmenter(exclude=excl, **kw).fit(train, [t.labels for t in train])
 
@@ -137,14 +138,22 @@ def needle_passing(shared_data: Path, tmp_path_factory: pytest.TempPathFactory) 
 
 
 def test_a_badly_segmented_needle_passing_trial_is_unreliable(needle_passing) -> None:  # type: ignore[no-untyped-def]
-    """Needle_Passing_D004 (docs/errors.md: the worst trial) with a segmenter fitted on subjects
-    B, C and E only: its overlap is low, and the verdict says the context cannot be relied on."""
-    train = [t for t in needle_passing if t.subject != "D"]
-    seg = _monitor_segmenter(train, normalize="log")
-    t = next(t for t in needle_passing if Path(t.path).stem == "Needle_Passing_D004")
-    ids, conf = decode_with_confidence(seg, t)
-    assert segment_overlap(ids["offline"], t.labels) < 0.3
+    """Needle_Passing_B002 held out with the monitor's segmenter (``MONITOR_PARAMS``) fitted on
+    subjects C, D and E (D004 left out: its transcription is C004's, docs/results.md): the novice's
+    trial is among the task's worst decoded, and the verdict says the context cannot be relied on;
+    E005, decoded well by a segmenter that never saw subject E, is reliable."""
+    def fit(held_out: str) -> HSMMSegmenter:
+        train = [t for t in needle_passing if t.subject != held_out and Path(t.path).stem != "Needle_Passing_D004"]
+        return HSMMSegmenter(**MONITOR_PARAMS).fit(train, [t.labels for t in train])
+
+    t = next(t for t in needle_passing if Path(t.path).stem == "Needle_Passing_B002")
+    ids, conf = decode_with_confidence(fit("B"), t)
+    assert segment_overlap(ids["offline"], t.labels) < 0.7
     rel = context_reliability(t.t_ns, conf)
     assert not rel.reliable, rel.message()
     assert rel.low_fraction["offline"] > MAX_LOW_FRACTION
     assert rel.longest_low_s["offline"] > 5.0  # a long stretch, not scattered frames
+    good = next(t for t in needle_passing if Path(t.path).stem == "Needle_Passing_E005")
+    ids, conf = decode_with_confidence(fit("E"), good)
+    assert segment_overlap(ids["offline"], good.labels) > 0.8
+    assert context_reliability(good.t_ns, conf).reliable
