@@ -151,10 +151,11 @@ def learn(
         err_console.print(f"[yellow]warning:[/] {copied['message']}", highlight=False, soft_wrap=True)
     unlabelled = (cal.error_labels or {}).get("logs_without_error_labels") or []  # None: no log has error labels
     if unlabelled:  # on stderr, with --json too: the constraints are not what error-free clips do alone
-        err_console.print(f"[yellow]warning:[/] {len(unlabelled)} of the labelled logs "
-                          f"{'has' if len(unlabelled) == 1 else 'have'} no executional-error labels (/labels/error): {', '.join(unlabelled)}; every clip of theirs is taken as "
-                          "error-free for the constraints and the error envelope (the error detector's "
-                          "forests learn from the other logs only). Leave them out to learn from known "
+        verb = "has" if len(unlabelled) == 1 else "have"
+        err_console.print(f"[yellow]warning:[/] {len(unlabelled)} of the labelled logs {verb} no executional-error "
+                          f"labels (/labels/error): {', '.join(unlabelled)}. Every clip of a log without them is "
+                          "taken as error-free for the constraints and the error envelope (the error detector's "
+                          "forests learn from the other logs only); leave such logs out to learn from known "
                           "error-free clips alone.", highlight=False, soft_wrap=True)
     if as_json:
         typer.echo(json.dumps(cal.to_json(), indent=1))
