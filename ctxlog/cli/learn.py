@@ -202,7 +202,7 @@ def learn(
     el = cal.error_labels
     if el and model.errors is not None:
         thr = model.errors.threshold_
-        bare = len(el.get("logs_without_error_labels") or [])
+        bare = len(unlabelled)
         console.print(f"executional-error labels in {el['logs_with_error_labels']} logs: constraints learned from "
                       f"{el['error_free_clips']} error-free clips"
                       + (f" and every clip of the {bare} log{'' if bare == 1 else 's'} without such labels" if bare else "")

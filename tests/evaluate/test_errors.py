@@ -35,6 +35,26 @@ def _csv_clips(path):
                 for r in csv.DictReader(f)]
 
 
+def _clip_samples(task, clips_by_trial, keep) -> dict[str, int]:
+    """Per gesture id ("1" for G1): the samples of the clips ``keep(trial, erroneous)`` takes,
+    counted from the JIGSAWS CSVs (clips cut at the kinematics' last row)."""
+    out: dict[str, int] = {}
+    for trial, cs in clips_by_trial.items():
+        rows = sum(1 for ln in (task / "kinematics" / "AllGestures" / f"{trial}.txt").read_text().splitlines()
+                   if ln.strip())
+        for s_, e_, g, err, _ in cs:
+            if keep(trial, err):
+                out[g[1:]] = out.get(g[1:], 0) + min(e_, rows) - s_ + 1
+    return out
+
+
+def _constraint_samples(model) -> dict[str, int]:
+    """Per gesture id: the samples the model's constraints were fitted on (left grasper's n)."""
+    cons = model.constraints
+    n = cons.stats_[:, cons.keys.index("left.grasper"), STATS.index("n")]
+    return {str(s): int(c) for s, c in zip(cons.subtasks_, n, strict=True) if np.isfinite(c)}
+
+
 @pytest.fixture(scope="module")
 def suturing(shared_data, tmp_path_factory):
     """The 18 real Suturing trials converted with their error labels."""
@@ -145,16 +165,9 @@ def test_learn_annotate_export_on_real_trials(suturing, tmp_path):
     assert counts["error_free_clips"] == sum(1 - c[3] for cs in csvs for c in cs)
     assert isinstance(model.errors, ExecutionalErrorDetector)
     # the constraints hold exactly the samples of the error-free clips, per gesture
-    n_rows = {p.stem: sum(1 for ln in (task / "kinematics" / "AllGestures" / f"{p.stem}.txt").read_text()
-                          .splitlines() if ln.strip()) for p in train}
-    expect: dict[str, int] = {}
-    for p, cs in zip(train, csvs, strict=True):
-        for s_, e_, g, err, _ in cs:
-            if not err:
-                expect[g[1:]] = expect.get(g[1:], 0) + min(e_, n_rows[p.stem]) - s_ + 1
-    cons = model.constraints
-    n = cons.stats_[:, cons.keys.index("left.grasper"), STATS.index("n")]
-    assert {str(s): int(c) for s, c in zip(cons.subtasks_, n, strict=True) if np.isfinite(c)} == expect
+    expect = _clip_samples(task, {p.stem: cs for p, cs in zip(train, csvs, strict=True)},
+                           lambda trial, err: not err)
+    assert _constraint_samples(model) == expect
     mpath = tmp_path / "m.json"
     model.save(mpath)
     runner = CliRunner()
@@ -226,17 +239,10 @@ def test_learn_names_labelled_logs_without_error_labels_and_takes_their_clips_as
     assert counts["logs_with_error_labels"] == 2 and counts["logs_without_error_labels"] == ["Suturing_D001.mcap"]
     assert counts["error_free_clips"] == sum(1 - c[3] for cs in labelled for c in cs)
     # per gesture: the error-free clips' samples of B002 and C001 plus every clip sample of D001
-    n_rows = {p.stem: sum(1 for ln in (task / "kinematics" / "AllGestures" / f"{p.stem}.txt").read_text()
-                          .splitlines() if ln.strip()) for p in (logs[0], logs[1], out / "Suturing_D001.mcap")}
-    expect: dict[str, int] = {}
-    for stem, cs in zip(("Suturing_B002", "Suturing_C001", "Suturing_D001"),
-                        [*labelled, _csv_clips(task / "errors" / "Suturing_D001.csv")], strict=True):
-        for s_, e_, g, err, _ in cs:
-            if not err or stem == "Suturing_D001":
-                expect[g[1:]] = expect.get(g[1:], 0) + min(e_, n_rows[stem]) - s_ + 1
-    cons = model.constraints
-    n = cons.stats_[:, cons.keys.index("left.grasper"), STATS.index("n")]
-    assert {str(s): int(c) for s, c in zip(cons.subtasks_, n, strict=True) if np.isfinite(c)} == expect
+    clips = {"Suturing_B002": labelled[0], "Suturing_C001": labelled[1],
+             "Suturing_D001": _csv_clips(task / "errors" / "Suturing_D001.csv")}
+    expect = _clip_samples(task, clips, lambda trial, err: not err or trial == "Suturing_D001")
+    assert _constraint_samples(model) == expect
 
 
 def test_error_evaluation_rows_on_real_suturing(suturing):
