@@ -644,7 +644,7 @@ def learn(paths: Sequence[str | os.PathLike[str]], *, method: str = DEFAULT_METH
     has_errors = any(t.errors is not None for t in lab)
     # with executional-error labels the constraints are what error-free clips do: erroneous
     # clips and frames outside every labelled clip (unlabelled, not known to be safe) are left out
-    safe = [safe_labels(y, t.errors) if t.errors is not None else y for t, y in zip(lab, labels, strict=True)]
+    safe = [safe_labels(y, t.errors) for t, y in zip(lab, labels, strict=True)]
 
     # the segmenter on every log is fitted on a thread of its own, beside the calibration's fits
     seg, cal = run_beside(

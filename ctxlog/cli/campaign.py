@@ -66,7 +66,9 @@ def campaign(
     grid: Path = typer.Argument(None, help="Grid file (TOML; see docs/campaign_study.toml)."),
     out: Path = typer.Option(Path("campaign_out"), "--out", "-o", help="Campaign directory (results "
                              "in runs/<id>.json, faulty logs in logs/, models in models/)."),
-    workers: int = typer.Option(2, "--workers", "-j", help="Parallel worker processes."),
+    workers: int | None = typer.Option(None, "--workers", "-j", show_default=False,
+                                       help="Parallel worker processes (default 2) and the threads of the "
+                                            "models' `learn` fits (default one per CPU); 0 = one per CPU for both."),
     logs: list[Path] = typer.Option(None, "--log", help="Log(s) to inject into (overrides the grid's)."),
     kind: str = typer.Option(None, "--type", help="Without a grid: fault type (jump, grasper, scale)."),
     magnitudes: list[float] = typer.Option(None, "--magnitude", help="Without a grid: magnitudes (repeat)."),
@@ -91,6 +93,12 @@ def campaign(
     Each run has a deterministic id; finished runs are never redone, so an interrupted campaign
     resumes and a repeated command does no work. Then: ctxlog evaluate --campaign OUT.
     """
+    from ..analysis.threads import resolve_workers
+
+    try:  # the models' fits' threads (None: one per CPU); the runs' processes (default 2)
+        fits = None if workers is None else resolve_workers(workers)
+    except ValueError as err:
+        raise CampaignError(f"--workers: {err}") from None
     cfg = config_from_options(grid, logs, kind, magnitudes, subtasks, durations, seeds, margins,
                               model, no_vision, learn)
     if inject_only:
@@ -117,7 +125,8 @@ def campaign(
         def on_run(res: object) -> None:
             bar.advance(task)
 
-        summ = run_campaign(cfg, out, workers=workers, retry_failed=retry_failed, limit=limit,
+        summ = run_campaign(cfg, out, workers=2 if fits is None else fits, learn_workers=fits,
+                            retry_failed=retry_failed, limit=limit,
                             on_progress=on_progress, on_run=on_run, on_start=on_start)
     if as_json:
         typer.echo(json.dumps(summ.to_dict(), indent=1))

@@ -54,6 +54,31 @@ def test_campaign_and_evaluate_cli(small_logs: list[Path], tmp_path: Path):
     assert r.exit_code == EXIT_INPUT and "nothing to evaluate" in r.output
 
 
+def test_campaign_workers_reach_the_models_fits(small_logs: list[Path], tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch):
+    """`ctxlog campaign -j N` sets the threads of the per-subject models' `learn` fits as well as
+    the runs' processes (the fits' default: one per CPU); a negative N is a usage error."""
+    import ctxlog.evaluate.analyzer as analyzer
+    from ctxlog.errors import InputError
+
+    got: list[object] = []
+
+    def record(paths, dst, **kw):  # type: ignore[no-untyped-def]
+        got.append(kw["workers"])
+        raise InputError("stop here")
+
+    monkeypatch.setattr(analyzer, "learn_to", record)
+    base = ["campaign", "--out", str(tmp_path / "camp"), "--log", str(small_logs[0]), "--log", str(small_logs[1]), "--type", "jump",
+            "--magnitude", "0.01", "--subtask", "Moving up", "--seed", "0", "--model", "loso"]
+    for args, want in (([], None), (["-j", "1"], 1)):
+        r = runner.invoke(app, [*base, *args])
+        assert r.exit_code == EXIT_INPUT and "stop here" in r.output, r.output
+        assert got.pop() == want
+    r = runner.invoke(app, [*base, "-j", "-1"])
+    assert r.exit_code == EXIT_INPUT and "--workers: expected a number of threads >= 1" in r.output
+    assert got == []
+
+
 def test_parse_learn_options():
     import pytest
 
