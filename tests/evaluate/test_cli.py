@@ -68,15 +68,15 @@ def test_campaign_workers_reach_the_models_fits(small_logs: list[Path], tmp_path
         raise InputError("stop here")
 
     monkeypatch.setattr(analyzer, "learn_to", record)
-    base = ["campaign", "--out", str(tmp_path / "camp"), "--log", str(small_logs[0]), "--log", str(small_logs[1]), "--type", "jump",
-            "--magnitude", "0.01", "--subtask", "Moving up", "--seed", "0", "--model", "loso"]
+    base = ["campaign", "--out", str(tmp_path / "camp"), "--log", str(small_logs[0]), "--log", str(small_logs[1]),
+            "--type", "jump", "--magnitude", "0.01", "--subtask", "Moving up", "--seed", "0", "--model", "loso"]
     for args, want in (([], None), (["-j", "1"], 1)):
         r = runner.invoke(app, [*base, *args])
         assert r.exit_code == EXIT_INPUT and "stop here" in r.output, r.output
         assert got.pop() == want
-    r = runner.invoke(app, [*base, "-j", "-1"])
+    r = runner.invoke(app, [*base, "-j", "-1", "--out", str(tmp_path / "camp2")])
     assert r.exit_code == EXIT_INPUT and "--workers: expected a number of threads >= 1" in r.output
-    assert got == []
+    assert got == [] and not (tmp_path / "camp2").exists()
 
 
 def test_parse_learn_options():
