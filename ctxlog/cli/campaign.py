@@ -9,7 +9,7 @@ from typing import Any
 import typer
 
 from ..evaluate.campaign import CampaignConfig, CampaignError, run_campaign
-from .output import STATE, console, err_console, handle_errors, progress_bar
+from .output import STATE, console, err_console, handle_errors, progress_bar, workers_option
 
 
 def register(app: typer.Typer) -> None:
@@ -93,12 +93,7 @@ def campaign(
     Each run has a deterministic id; finished runs are never redone, so an interrupted campaign
     resumes and a repeated command does no work. Then: ctxlog evaluate --campaign OUT.
     """
-    from ..analysis.threads import resolve_workers
-
-    try:  # the models' fits' threads (None: one per CPU); the runs' processes (default 2)
-        fits = None if workers is None else resolve_workers(workers)
-    except ValueError as err:
-        raise CampaignError(f"--workers: {err}") from None
+    fits = workers_option(workers, CampaignError)  # the models' fits' threads (None: one per CPU)
     cfg = config_from_options(grid, logs, kind, magnitudes, subtasks, durations, seeds, margins,
                               model, no_vision, learn)
     if inject_only:

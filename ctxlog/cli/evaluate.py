@@ -9,7 +9,7 @@ from typing import Any
 import typer
 
 from ..errors import InputError
-from .output import STATE, console, err_console, handle_errors, progress_bar
+from .output import STATE, console, err_console, handle_errors, progress_bar, workers_option
 
 REPO_GRID = Path(__file__).resolve().parents[2] / "docs" / "campaign_study.toml"
 
@@ -83,15 +83,12 @@ def evaluate(
 
     One command from the sample logs: ctxlog evaluate --sample-logs sample_logs --out eval_out
     """
-    from ..analysis.threads import resolve_workers
     from ..evaluate.campaign import CampaignConfig, load_results, run_campaign
     from ..evaluate.report import write_report
     from ..evaluate.segmentation import loso_segmentation
 
-    try:  # the leave one subject out fits' threads (None: one per CPU); the campaign's processes
-        folds = None if workers is None else resolve_workers(workers)
-    except ValueError as err:
-        raise EvaluateUsageError(f"--workers: {err}") from None
+    # the leave one subject out fits' threads (None: one per CPU); the campaign's processes
+    folds = workers_option(workers, EvaluateUsageError)
     processes = 2 if folds is None else folds
     if errors:
         from ..analysis.segment import NORMALIZE

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from ..errors import InputError
-from .output import console, err_console, handle_errors, progress_bar
+from .output import console, err_console, handle_errors, progress_bar, workers_option
 
 
 def register(app: typer.Typer) -> None:
@@ -109,15 +109,11 @@ def learn(
     """
     from ..analysis import learn as learn_model
     from ..analysis.segment import METHODS, NORMALIZE
-    from ..analysis.threads import resolve_workers
 
     if method not in METHODS:
         raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
     grid = _margins(margins)
-    try:
-        resolve_workers(workers)
-    except ValueError as err:
-        raise InputError(f"--workers: {err}") from None
+    workers_option(workers)  # a negative --workers is refused before anything is read
     from ..analysis.constraints import PARAMETERS
 
     params = [x.strip() for x in parameters.split(",") if x.strip()]

@@ -21,7 +21,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from ..errors import EXIT_INTERNAL, CtxlogError
+from ..errors import EXIT_INTERNAL, CtxlogError, InputError
 
 console = Console(width=None if sys.stdout.isatty() else 160)
 err_console = Console(stderr=True)
@@ -84,6 +84,20 @@ def progress(items: Iterable[T], total: int | None = None, description: str = ""
         for it in items:
             yield it
             bar.advance(task)
+
+
+def workers_option(workers: int | None, error: type[CtxlogError] = InputError) -> int | None:
+    """A command's ``--workers N``: N threads, 0 one per CPU (resolved to the number), None (the
+    option not given) stays None; a negative N raises ``error`` naming the option."""
+    # imported here: the analysis stack is not imported at start-up
+    from ..analysis.threads import resolve_workers
+
+    if workers is None:
+        return None
+    try:
+        return resolve_workers(workers)
+    except ValueError as err:
+        raise error(f"--workers: {err}") from None
 
 
 def fmt_ns(t_ns: int) -> str:

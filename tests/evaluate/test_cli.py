@@ -34,6 +34,22 @@ def test_inject_cli(small_logs: list[Path], tmp_path: Path):
     assert r.exit_code == EXIT_INPUT and "three" in r.output
 
 
+def _record_learn_workers(monkeypatch: pytest.MonkeyPatch) -> list[object]:
+    """The ``workers`` each campaign model's ``learn_to`` is called with, recorded before it stops
+    the command with an input error ("stop here")."""
+    import ctxlog.evaluate.analyzer as analyzer
+    from ctxlog.errors import InputError
+
+    got: list[object] = []
+
+    def record(paths, dst, **kw):  # type: ignore[no-untyped-def]
+        got.append(kw["workers"])
+        raise InputError("stop here")
+
+    monkeypatch.setattr(analyzer, "learn_to", record)
+    return got
+
+
 def test_campaign_and_evaluate_cli(small_logs: list[Path], tmp_path: Path):
     model = tmp_path / "model.json"
     model.write_text("{}")
@@ -58,16 +74,7 @@ def test_campaign_workers_reach_the_models_fits(small_logs: list[Path], tmp_path
                                                  monkeypatch: pytest.MonkeyPatch):
     """`ctxlog campaign -j N` sets the threads of the per-subject models' `learn` fits as well as
     the runs' processes (the fits' default: one per CPU); a negative N is a usage error."""
-    import ctxlog.evaluate.analyzer as analyzer
-    from ctxlog.errors import InputError
-
-    got: list[object] = []
-
-    def record(paths, dst, **kw):  # type: ignore[no-untyped-def]
-        got.append(kw["workers"])
-        raise InputError("stop here")
-
-    monkeypatch.setattr(analyzer, "learn_to", record)
+    got = _record_learn_workers(monkeypatch)
     base = ["campaign", "--out", str(tmp_path / "camp"), "--log", str(small_logs[0]), "--log", str(small_logs[1]),
             "--type", "jump", "--magnitude", "0.01", "--subtask", "Moving up", "--seed", "0", "--model", "loso"]
     for args, want in (([], None), (["-j", "1"], 1)):
@@ -123,16 +130,7 @@ def test_evaluate_workers_reach_the_fold_threads(sample_logs: Path, tmp_path: Pa
 def test_evaluate_workers_reach_the_campaign_models_fits(sample_logs: Path, tmp_path: Path,
                                                           monkeypatch: pytest.MonkeyPatch):
     """-j N also sets the threads of the campaign's own `learn` fits (the default: one per CPU)."""
-    import ctxlog.evaluate.analyzer as analyzer
-    from ctxlog.errors import InputError
-
-    got: list[object] = []
-
-    def record(paths, dst, **kw):  # type: ignore[no-untyped-def]
-        got.append(kw["workers"])
-        raise InputError("stop here")
-
-    monkeypatch.setattr(analyzer, "learn_to", record)
+    got = _record_learn_workers(monkeypatch)
     for args, want in (([], None), (["-j", "1"], 1)):
         r = runner.invoke(app, ["evaluate", "--sample-logs", str(sample_logs), *args, "--out", str(tmp_path / "ev")])
         assert r.exit_code == EXIT_INPUT and "stop here" in r.output
