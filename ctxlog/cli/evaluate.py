@@ -9,7 +9,15 @@ from typing import Any
 import typer
 
 from ..errors import InputError
-from .output import STATE, console, err_console, handle_errors, progress_bar, workers_option
+from .output import (
+    STATE,
+    console,
+    err_console,
+    handle_errors,
+    progress_bar,
+    segment_options,
+    workers_option,
+)
 
 REPO_GRID = Path(__file__).resolve().parents[2] / "docs" / "campaign_study.toml"
 
@@ -91,12 +99,7 @@ def evaluate(
     folds = workers_option(workers, EvaluateUsageError)
     processes = 2 if folds is None else folds
     if errors:
-        from ..analysis.segment import NORMALIZE
-
-        if emission not in ("boosted", "gaussian"):
-            raise EvaluateUsageError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
-        if normalize not in (*NORMALIZE, "auto"):
-            raise EvaluateUsageError(f"--segment-normalize: expected {', '.join(NORMALIZE)} or auto, got {normalize!r}")
+        segment_options(normalize, emission, EvaluateUsageError)
         _evaluate_errors(errors, out, as_json, grasper_gate, emission, normalize, folds)
         if sample_logs is None and campaign_dir is None and not logs:
             return

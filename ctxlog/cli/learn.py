@@ -9,7 +9,14 @@ import typer
 from rich.table import Table
 
 from ..errors import InputError
-from .output import console, err_console, handle_errors, progress_bar, workers_option
+from .output import (
+    console,
+    err_console,
+    handle_errors,
+    progress_bar,
+    segment_options,
+    workers_option,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -108,12 +115,15 @@ def learn(
     the boundary tolerance; all are stored in the model too.
     """
     from ..analysis import learn as learn_model
-    from ..analysis.segment import METHODS, NORMALIZE
+    from ..analysis.segment import METHODS
 
     if method not in METHODS:
         raise InputError(f"--method: unknown method {method!r}; choose one of {sorted(METHODS)}")
     grid = _margins(margins)
     workers_option(workers)  # a negative --workers is refused before anything is read
+    segment_options(normalize, emission)
+    if normalize == "auto" and method != "hmm":
+        raise InputError(f"--segment-normalize auto: an option of the hmm segmenter, not of --method {method}")
     from ..analysis.constraints import PARAMETERS
 
     params = [x.strip() for x in parameters.split(",") if x.strip()]
@@ -128,13 +138,7 @@ def learn(
         if not p.is_file():
             raise InputError(f"{p}: no such log file")
     err_console.print(f"learning from {len(logs)} logs (method {method}, leave-one-out calibration)...")
-    if normalize not in (*NORMALIZE, "auto"):
-        raise InputError(f"--segment-normalize: expected {', '.join(NORMALIZE)} or auto, got {normalize!r}")
-    if normalize == "auto" and method != "hmm":
-        raise InputError(f"--segment-normalize auto: an option of the hmm segmenter, not of --method {method}")
     excl = [x.strip() for x in exclude.split(",") if x.strip()]
-    if emission not in ("boosted", "gaussian"):
-        raise InputError(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
     seg_params = ({"exclude": excl, "normalize": normalize, "grasper_gate": grasper_gate, "relative": relative,
                    "emission": emission} if method == "hmm" else {})
     with progress_bar("learning", steps=False) as (bar, task, _):

@@ -100,6 +100,17 @@ def workers_option(workers: int | None, error: type[CtxlogError] = InputError) -
         raise error(f"--workers: {err}") from None
 
 
+def segment_options(normalize: str, emission: str, error: type[CtxlogError] = InputError) -> None:
+    """A command's ``--segment-normalize`` and ``--segment-emission`` (learn, evaluate --errors):
+    raise ``error`` naming the option and the values it takes."""
+    from ..analysis.segment import NORMALIZE  # the analysis stack is not imported at start-up
+
+    if normalize not in (*NORMALIZE, "auto"):
+        raise error(f"--segment-normalize: expected {', '.join(NORMALIZE)} or auto, got {normalize!r}")
+    if emission not in ("boosted", "gaussian"):
+        raise error(f"--segment-emission: expected boosted or gaussian, got {emission!r}")
+
+
 def fmt_ns(t_ns: int) -> str:
     """UTC ISO time with ms, for tables."""
     import datetime as dt

@@ -13,7 +13,7 @@ from ctxlog.analysis.features import load_track
 from ctxlog.analysis.loso import loso
 from ctxlog.analysis.model import load_model
 from ctxlog.cli.app import app
-from ctxlog.errors import ModelError
+from ctxlog.errors import EXIT_INPUT, ModelError
 
 # the Gaussian emissions without the grasper: the fastest hmm to fit, the choice is the same code
 PARAMS = {"emission": "gaussian", "exclude": ["grasper"]}
@@ -54,3 +54,14 @@ def test_cli_rejects_auto_for_the_paper_baseline(sample_logs: Path, tmp_path: Pa
     res = CliRunner().invoke(app, ["learn", *map(str, _logs(sample_logs, (1, 2))), "-o", str(out),
                                    "--method", "paper", "--segment-normalize", "auto"])
     assert res.exit_code != 0 and "an option of the hmm segmenter" in res.output and not out.exists()
+
+
+def test_cli_refuses_unknown_segmenter_options_before_reading(sample_logs: Path, tmp_path: Path) -> None:
+    # learn and evaluate --errors share the check (ctxlog.cli.output.segment_options); the log named
+    # here does not exist, so only a check made before anything is read gives this message
+    out = tmp_path / "m.json"
+    for opt, value, said in (("--segment-normalize", "zscore", "expected none, log, both, ensemble or auto, got 'zscore'"),
+                             ("--segment-emission", "forest", "expected boosted or gaussian, got 'forest'")):
+        res = CliRunner().invoke(app, ["learn", str(tmp_path / "missing.mcap"), "-o", str(out), opt, value])
+        assert res.exit_code == EXIT_INPUT, res.output
+        assert f"{opt}: {said}" in res.output and "no such log file" not in res.output and not out.exists()
