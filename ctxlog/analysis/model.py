@@ -5,7 +5,7 @@ boosted trees' node arrays, which it stores packed (base64 of their int64 / floa
 :func:`~ctxlog.analysis.jsonfile.pack_array`: the same bits, packed in ~3 ms where
 their ~46,000 numbers as decimal text take ~35 ms to write)::
 
-    {"format": 6, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
+    {"format": 7, "kind": "ctxlog.ContextModel", "ctxlog_version": "...",
      "params": {"method", "margins", "persistence_ms", "vision", ...},
      "state": {"label_kind", "subtasks": {id: name}, "reference_transitions": {"sequence", "fractions"},
                "segmenter": {...}, "constraints": {... "stats_": [S][F][9], "edges_": ...},

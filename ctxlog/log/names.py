@@ -51,7 +51,7 @@ class Analysis:
     PREFIX = Topic.ANALYSIS_PREFIX
     SUBTASK = "/ctxlog/subtask"  # ctxlog.Label: offline (Viterbi) context
     SUBTASK_CAUSAL = "/ctxlog/subtask_causal"  # ctxlog.Label: causal (forward-only) context
-    SUBTASK_SPANS = "/ctxlog/subtask_spans"  # foxglove.Event per causal segment
+    SUBTASK_SPANS = "/ctxlog/subtask_spans"  # foxglove.Event per segment of each decoding (key decoding)
     VIOLATIONS = "/ctxlog/violations"  # foxglove.Event per constraint violation
     VIOLATION_LOG = "/ctxlog/violation_log"  # foxglove.Log, one line per violation
     RISK_ALARMS = "/ctxlog/risk_alarms"  # foxglove.Event: the risk-graded monitor's alarm
@@ -64,7 +64,7 @@ class Analysis:
     FAILURES = "/ctxlog/failures"  # foxglove.Event per failure detected from video
     FAILURE_LOG = "/ctxlog/failure_log"  # foxglove.Log
     TIME_TO_REACT = "/ctxlog/time_to_react"  # foxglove.Event: violation onset -> failure, s
-    SSIM_PREFIX = "/ctxlog/ssim/"  # /ctxlog/ssim/<camera>: ctxlog.Scalar, 1 - SSIM per frame
+    SSIM_PREFIX = "/ctxlog/ssim/"  # /ctxlog/ssim/<camera>: ctxlog.Scalar, SSIM with the previous frame
     PLOT_PREFIX = "/ctxlog/plot/"  # kinematics as plottable scalars (viewers)
     ALERTS = "/ctxlog/alerts"  # live monitor: foxglove.Log
     ALERT_EVENTS = "/ctxlog/alert_events"  # live monitor: JSON events
