@@ -27,7 +27,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-IGNORE = -1
+from ..analysis.features import UNLABELLED
+
+IGNORE = UNLABELLED  # -1: frames outside every labelled segment, as the analysis marks them
 
 
 def _check(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
