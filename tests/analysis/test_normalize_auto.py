@@ -56,7 +56,7 @@ def test_cli_rejects_auto_for_the_paper_baseline(sample_logs: Path, tmp_path: Pa
     assert res.exit_code != 0 and "an option of the hmm segmenter" in res.output and not out.exists()
 
 
-def test_cli_refuses_unknown_segmenter_options_before_reading(sample_logs: Path, tmp_path: Path) -> None:
+def test_cli_refuses_unknown_segmenter_options_before_reading(tmp_path: Path) -> None:
     # learn and evaluate --errors share the check (ctxlog.cli.output.segment_options); the log named
     # here does not exist, so only a check made before anything is read gives this message
     out = tmp_path / "m.json"
