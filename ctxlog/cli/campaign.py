@@ -93,7 +93,7 @@ def campaign(
     Each run has a deterministic id; finished runs are never redone, so an interrupted campaign
     resumes and a repeated command does no work. Then: ctxlog evaluate --campaign OUT.
     """
-    fits = workers_option(workers, CampaignError)  # the models' fits' threads (None: one per CPU)
+    fits = workers_option(workers, CampaignError)  # fits' threads and runs' processes (None: defaults)
     cfg = config_from_options(grid, logs, kind, magnitudes, subtasks, durations, seeds, margins,
                               model, no_vision, learn)
     if inject_only:
@@ -120,7 +120,7 @@ def campaign(
         def on_run(res: object) -> None:
             bar.advance(task)
 
-        summ = run_campaign(cfg, out, workers=2 if fits is None else fits, learn_workers=fits,
+        summ = run_campaign(cfg, out, workers=fits, learn_workers=fits,
                             retry_failed=retry_failed, limit=limit,
                             on_progress=on_progress, on_run=on_run, on_start=on_start)
     if as_json:

@@ -95,9 +95,8 @@ def evaluate(
     from ..evaluate.report import write_report
     from ..evaluate.segmentation import loso_segmentation
 
-    # the leave one subject out fits' threads (None: one per CPU); the campaign's processes
+    # the leave one subject out fits' threads and the campaign's processes (None: a fit per CPU, RUN_PROCESSES runs)
     folds = workers_option(workers, EvaluateUsageError)
-    processes = 2 if folds is None else folds
     if errors:
         segment_options(normalize, emission, EvaluateUsageError)
         _evaluate_errors(errors, out, as_json, grasper_gate, emission, normalize, folds)
@@ -127,7 +126,7 @@ def evaluate(
             over["learn"] = parse_learn(learn)  # type: ignore[assignment]
         cfg = CampaignConfig.from_toml(g, over)
         with progress_bar("campaign") as (bar, task, show):
-            summ = run_campaign(cfg, out / "campaign", workers=processes, learn_workers=folds,
+            summ = run_campaign(cfg, out / "campaign", workers=folds, learn_workers=folds,
                                 on_progress=lambda m: (bar.update(task, description=m), None if show else _say(m)),
                                 on_start=lambda n: bar.update(task, total=n, description="runs"),
                                 on_run=lambda r: bar.advance(task))

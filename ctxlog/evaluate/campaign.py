@@ -70,6 +70,7 @@ from .results import RESULT_FORMAT, RunResult
 CAMPAIGN_FORMAT = 2  # in run ids and campaign.json: 2 = summaries keep the causal violations' steps (risk model)
 # result files of the same runs: 3 only renames the summaries' "path" to "decoding" (read migrated)
 RUN_FORMATS = (CAMPAIGN_FORMAT, RESULT_FORMAT)
+RUN_PROCESSES = 2  # the runs' worker processes when no --workers is given (each run is a process of its own)
 
 
 class CampaignError(InputError):
@@ -466,7 +467,7 @@ class CampaignSummary:
         return asdict(self) | {"out": str(self.out)}
 
 
-def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: int = 2,
+def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: int | None = None,
                  learn_workers: int | None = None, retry_failed: bool = False, limit: int | None = None,
                  on_progress: Callable[[str], None] | None = None,
                  on_run: Callable[[RunResult], None] | None = None,
@@ -475,10 +476,11 @@ def run_campaign(cfg: CampaignConfig, out: str | os.PathLike[str], *, workers: i
 
     ``on_progress(msg)`` gets stage messages; ``on_run(result)`` is called after each finished
     or skipped run (for a progress bar). ``limit`` caps how many runs are executed this call.
-    ``workers``: the runs' processes; ``learn_workers``: the threads of the models' fits
-    (:func:`prepare_models`).
+    ``workers``: the runs' processes (None: :data:`RUN_PROCESSES`); ``learn_workers``: the threads
+    of the models' fits (:func:`prepare_models`; None: one per CPU).
     """
     t0 = time.perf_counter()
+    workers = RUN_PROCESSES if workers is None else workers
     out = Path(out)
     try:
         (out / "runs").mkdir(parents=True, exist_ok=True)
